@@ -1,0 +1,253 @@
+"""Typed configuration with strict keys.
+
+One ``ExperimentConfig`` holds every stage's section. It is built as
+``defaults (here) <- ablations/presets/<preset>.yaml <- ablations/variants/<variant>.yaml <- overrides``;
+presets state only scale, variants only their difference from ``full``. Any unknown key, at any depth, is an
+error that names the valid keys, so a typo never silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+
+ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
+PRESETS = ("smoke", "quick", "standard", "paper")
+VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")
+
+
+class ConfigError(ValueError):
+    """A configuration problem, phrased for the person who typed it."""
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _reject_unknown_keys(cls, data: Any):
+        if isinstance(data, dict):
+            unknown = sorted(set(data) - set(cls.model_fields))
+            if unknown:
+                raise ValueError(
+                    f"unknown key(s) {unknown} in {cls.__name__}; valid keys: {sorted(cls.model_fields)}")
+        return data
+
+
+class SimConfig(Strict):
+    image_size: int = 128
+    cameras: list[str] = ["front", "left_shoulder", "right_shoulder", "wrist"]
+    control_hz: float = 10.0          # rate at which frames are recorded
+    physics_hz: float = 240.0
+    max_episode_keyframes: int = 25   # RLBench's 25-action limit
+    ik_iterations: int = 100
+
+
+class DemoConfig(Strict):
+    tasks: list[str] = ["stack_blocks"]
+    episodes_per_task: int = 10
+    seed: int = 0
+    workers: int = 2
+    max_attempts_factor: float = 2.0  # give up on a task after this many times the requested attempts
+
+
+class MotionSaliencyConfig(Strict):
+    enabled: bool = True
+    threshold_m: float = 0.05
+
+
+class IKRetreatConfig(Strict):
+    enabled: bool = True
+    alpha: float = 0.85               # fraction of the demonstrated approach kept, in [0.8, 0.9]
+    perturbation_m: float = 0.02      # IK feasibility probed under perturbations of this size
+
+
+class ViaPointConfig(Strict):
+    enabled: bool = True
+    clearance_m: float = 0.03
+
+
+class CurvaturePeakConfig(Strict):
+    enabled: bool = True
+    tasks: list[str] = ["wipe_desk"]
+    max_points: int = 6
+
+
+class ClearanceOffsetConfig(Strict):
+    enabled: bool = True
+    offset_m: float = 0.008
+    min_height_m: float = 0.01
+
+
+class CleaningConfig(Strict):
+    motion_saliency: MotionSaliencyConfig = MotionSaliencyConfig()
+    ik_retreat: IKRetreatConfig = IKRetreatConfig()
+    via_points: ViaPointConfig = ViaPointConfig()
+    curvature_peaks: CurvaturePeakConfig = CurvaturePeakConfig()
+    clearance_offset: ClearanceOffsetConfig = ClearanceOffsetConfig()
+
+
+class ReplayConfig(Strict):
+    strategy: Literal["conventional", "optimized"] = "optimized"
+    demo_aug_every: int = 10          # N: every N-th frame becomes a demo-augmentation sample
+    clean: bool = True                # apply the cleaning remedies (each also switchable below)
+    cleaning: CleaningConfig = CleaningConfig()
+    max_points: int = 8192            # points kept per sample after cropping (random subset, seeded)
+    keyframe_period: int = 1          # cyclic alternation: keyframe batches per demo-aug batch
+    demo_aug_period: int = 1
+
+
+class RenderConfig(Strict):
+    image_size: int = 64
+    views: list[str] = ["top", "front", "side"]
+    stage2_image_size: int = 64
+    stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
+
+
+class ModelConfig(Strict):
+    render: RenderConfig = RenderConfig()
+    color_stream: Literal["invert", "depth", "none"] = "invert"   # second stream: CIB, depth branch, or none
+    coarse_to_fine: bool = True
+    vision_encoder: Literal["scratch", "sam2"] = "scratch"
+    sam2_checkpoint: str | None = None
+    text_encoder: Literal["minilm", "clip"] = "minilm"
+    clip_checkpoint: str | None = None
+    widths: list[int] = [16, 32, 64, 128]
+    transformer_layers: int = 2
+    transformer_heads: int = 4
+
+
+class MixupConfig(Strict):
+    intra_task: bool = True
+    intra_task_prob: float = 0.4
+    cross_task: bool = True
+    cross_task_prob: float = 0.5
+    cross_task_m: int = 2
+
+
+class AugmentConfig(Strict):
+    se3: bool = True
+    translation_frac: float = 0.125
+    yaw_deg: float = 45.0
+    mixup: MixupConfig = MixupConfig()
+
+
+class TrainConfig(Strict):
+    steps: int = 2000
+    batch_size: int = 8
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    optimizer: Literal["adamw", "lamb"] = "adamw"
+    warmup_steps: int = 100
+    grad_clip: float = 1.0
+    checkpoint_every: int = 250
+    success_check_every: int = 0      # 0: no in-training closed-loop checks
+    success_check_episodes: int = 2
+    seed: int = 0
+    threads: int = 1
+    device: str = "auto"
+
+
+class EvalConfig(Strict):
+    suites: list[Literal["rlbench", "colosseum"]] = ["rlbench", "colosseum"]
+    episodes: int = 25
+    repeats: int = 4
+    perturbations: list[str] = ["all_factors"]
+    workers: int = 2
+    max_actions: int = 25
+
+
+class TrackingConfig(Strict):
+    uri: str | None = None            # None: sqlite store under the project folder
+    experiment: str = "tgm"
+
+
+class ExperimentConfig(Strict):
+    preset: str = "quick"
+    variant: str = "full"
+    sim: SimConfig = SimConfig()
+    demos: DemoConfig = DemoConfig()
+    replay: ReplayConfig = ReplayConfig()
+    model: ModelConfig = ModelConfig()
+    augment: AugmentConfig = AugmentConfig()
+    train: TrainConfig = TrainConfig()
+    eval: EvalConfig = EvalConfig()
+    tracking: TrackingConfig = TrackingConfig()
+
+
+def deep_merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_yaml(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"cannot parse {path}: {e}") from e
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} must hold a mapping at top level")
+    return data
+
+
+def parse_override(text: str) -> dict:
+    """``train.steps=500`` -> ``{"train": {"steps": 500}}``; the value is parsed as YAML."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like section.key=value")
+    key, value = text.split("=", 1)
+    node: dict = {}
+    cur = node
+    parts = key.strip().split(".")
+    for p in parts[:-1]:
+        cur[p] = {}
+        cur = cur[p]
+    cur[parts[-1]] = yaml.safe_load(value)
+    return node
+
+
+def _format_validation_error(e: ValidationError) -> str:
+    lines = []
+    for err in e.errors():
+        loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
+        lines.append(f"{loc}: {err['msg']}")
+    return "invalid configuration:\n  " + "\n  ".join(lines)
+
+
+def load_config(preset: str = "quick", variant: str = "full", overrides: list[str] | dict | None = None,
+                ablations_dir: Path | None = None) -> ExperimentConfig:
+    root = Path(ablations_dir) if ablations_dir else ABLATIONS_DIR
+    preset_path = root / "presets" / f"{preset}.yaml"
+    variant_path = root / "variants" / f"{variant}.yaml"
+    if not preset_path.exists():
+        valid = sorted(p.stem for p in (root / "presets").glob("*.yaml"))
+        raise ConfigError(f"unknown preset {preset!r}; valid presets: {valid}")
+    if not variant_path.exists():
+        valid = sorted(p.stem for p in (root / "variants").glob("*.yaml"))
+        raise ConfigError(f"unknown variant {variant!r}; valid variants: {valid}")
+    data = deep_merge(_read_yaml(preset_path), _read_yaml(variant_path))
+    if isinstance(overrides, dict):
+        data = deep_merge(data, overrides)
+    else:
+        for o in overrides or []:
+            data = deep_merge(data, parse_override(o))
+    data["preset"], data["variant"] = preset, variant
+    return validate_config(data)
+
+
+def validate_config(data: dict) -> ExperimentConfig:
+    try:
+        return ExperimentConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_format_validation_error(e)) from None
+
+
+def section_dict(cfg: BaseModel) -> dict:
+    return cfg.model_dump(mode="json")
