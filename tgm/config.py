@@ -68,18 +68,24 @@ class IKRetreatConfig(Strict):
 class ViaPointConfig(Strict):
     enabled: bool = True
     clearance_m: float = 0.03
+    max_candidates: int = 32          # demonstrated frames tried as via-points (highest first)
 
 
 class CurvaturePeakConfig(Strict):
     enabled: bool = True
     tasks: list[str] = ["wipe_desk"]
-    max_points: int = 6
+    max_points: int = 6               # inserted keyframes per episode at most (strongest peaks first)
+    min_angle_deg: float = 45.0       # turning angle that makes a peak
+    spacing_m: float = 0.005          # arc-length resampling of the path
+    window_m: float = 0.02            # chord length either side of a point for its turning angle
+    min_separation_m: float = 0.03    # from each other and from the segment's keyframes
 
 
 class ClearanceOffsetConfig(Strict):
     enabled: bool = True
     offset_m: float = 0.008
     min_height_m: float = 0.01
+    table_height_m: float = 0.0       # table top in world z (our scenes put it at 0)
 
 
 class CleaningConfig(Strict):
@@ -98,6 +104,10 @@ class ReplayConfig(Strict):
     max_points: int = 8192            # points kept per sample after cropping (random subset, seeded)
     keyframe_period: int = 1          # cyclic alternation: keyframe batches per demo-aug batch
     demo_aug_period: int = 1
+    seed: int = 0                     # point subsets and sampler streams
+    chunk_size: int = 256             # observations per chunk file
+    xyz_encoding: Literal["int16", "float16"] = "int16"   # int16: quantised over the scene bounds (~14 um)
+    compress: bool = False            # deflate the chunk files (np.savez_compressed)
 
 
 class RenderConfig(Strict):
