@@ -40,7 +40,7 @@ class Strict(BaseModel):
 class SimConfig(Strict):
     image_size: int = 128
     cameras: list[str] = ["front", "left_shoulder", "right_shoulder", "wrist"]
-    control_hz: float = 10.0          # rate at which frames are recorded
+    control_hz: float = 5.0          # rate at which frames are recorded
     physics_hz: float = 240.0
     max_episode_keyframes: int = 25   # RLBench's 25-action limit
     ik_iterations: int = 100
@@ -107,7 +107,6 @@ class ReplayConfig(Strict):
     seed: int = 0                     # point subsets and sampler streams
     chunk_size: int = 256             # observations per chunk file
     xyz_encoding: Literal["int16", "float16"] = "int16"   # int16: quantised over the scene bounds (~14 um)
-    compress: bool = False            # deflate the chunk files (np.savez_compressed)
 
 
 class RenderConfig(Strict):

@@ -1,0 +1,1 @@
+"""The simulated benchmark: PyBullet world, Panda, cameras, tasks, experts, COLOSSEUM perturbations."""

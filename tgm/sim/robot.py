@@ -1,0 +1,145 @@
+"""Franka Panda: loading with low-poly visuals, IK, and a Cartesian motion layer driven through physics.
+
+Measured facts this relies on (ARCHITECTURE.md): the Panda's visual meshes have ~100k faces, so its collision
+meshes are used as visuals (rendering ~4x faster); IK needs ~100 iterations for millimetre accuracy; grasping
+is reliable with finger friction 1.5 + friction anchors and a gear constraint between the fingers (the URDF
+mimic tag is ignored by PyBullet).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+
+ARM_JOINTS = list(range(7))
+FINGER_JOINTS = [9, 10]
+GRASP_LINK = 11          # panda_grasptarget, between the fingertips
+HAND_LINK = 8
+REST_POSE = [0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785]
+FINGER_OPEN = 0.04
+ROBOT_BASE = (-0.45, 0.0, 0.0)
+# The grasp frame's z axis is the approach direction; "pointing down" is a rotation of pi about x.
+DOWN_EULER = (np.pi, 0.0, 0.0)
+
+_LINK_COLORS = {  # white arm, dark joints, grey hand: roughly the real robot's look
+    **{i: (0.92, 0.92, 0.92, 1) for i in range(-1, 7)}, 7: (0.25, 0.25, 0.25, 1), 8: (0.6, 0.6, 0.6, 1),
+    9: (0.3, 0.3, 0.3, 1), 10: (0.3, 0.3, 0.3, 1),
+}
+
+
+def low_poly_urdf() -> str:
+    """A copy of pybullet_data's panda.urdf whose visual meshes are its collision meshes (absolute paths)."""
+    src_dir = Path(pybullet_data.getDataPath()) / "franka_panda"
+    cache = Path(os.environ.get("TGM_CACHE", Path(tempfile.gettempdir()) / "tgm_cache"))
+    cache.mkdir(parents=True, exist_ok=True)
+    out = cache / "panda_lowpoly.urdf"
+    if not out.exists():
+        text = (src_dir / "panda.urdf").read_text()
+        text = text.replace("meshes/visual/", "meshes/collision/")
+        text = re.sub(r'package://meshes/', (src_dir / "meshes").as_posix() + "/", text)
+        tmp = out.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    return str(out)
+
+
+@dataclass
+class MotionResult:
+    reached: bool
+    position_error_m: float
+    ik_failed: bool = False
+    collided: bool = False
+
+
+class Panda:
+    def __init__(self, client: int, ik_iterations: int = 100):
+        self.c = client
+        self.ik_iterations = ik_iterations
+        self.id = pb.loadURDF(low_poly_urdf(), ROBOT_BASE, [0, 0, 0, 1], useFixedBase=True,
+                              flags=pb.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS, physicsClientId=client)
+        for link, color in _LINK_COLORS.items():
+            pb.changeVisualShape(self.id, link, rgbaColor=color, physicsClientId=client)
+        info = [pb.getJointInfo(self.id, j, physicsClientId=client) for j in ARM_JOINTS]
+        self.lower = [i[8] for i in info]
+        self.upper = [i[9] for i in info]
+        self.ranges = [u - l for l, u in zip(self.lower, self.upper)]
+        self.max_force = [87, 87, 87, 87, 12, 12, 12]
+        for j in FINGER_JOINTS:
+            pb.changeDynamics(self.id, j, lateralFriction=1.5, spinningFriction=0.003, frictionAnchor=True,
+                              physicsClientId=client)
+        gear = pb.createConstraint(self.id, FINGER_JOINTS[0], self.id, FINGER_JOINTS[1], pb.JOINT_GEAR,
+                                   [1, 0, 0], [0, 0, 0], [0, 0, 0], physicsClientId=client)
+        pb.changeConstraint(gear, gearRatio=-1, erp=0.1, maxForce=50, physicsClientId=client)
+        self.gripper_target = FINGER_OPEN
+        self.reset()
+
+    # --- state -------------------------------------------------------------------------------------------
+    def reset(self, joints=None) -> None:
+        q = REST_POSE if joints is None else joints
+        for j, v in zip(ARM_JOINTS, q):
+            pb.resetJointState(self.id, j, v, 0.0, physicsClientId=self.c)
+        for j in FINGER_JOINTS:
+            pb.resetJointState(self.id, j, FINGER_OPEN, 0.0, physicsClientId=self.c)
+        self.gripper_target = FINGER_OPEN
+        self.hold(list(q))
+        self._command_gripper()
+
+    def joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        states = pb.getJointStates(self.id, ARM_JOINTS + FINGER_JOINTS, physicsClientId=self.c)
+        return (np.array([s[0] for s in states], np.float32), np.array([s[1] for s in states], np.float32))
+
+    def grasp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        s = pb.getLinkState(self.id, GRASP_LINK, computeForwardKinematics=True, physicsClientId=self.c)
+        return np.array(s[4]), np.array(s[5])
+
+    def link_pose(self, link: int) -> tuple[np.ndarray, np.ndarray]:
+        s = pb.getLinkState(self.id, link, computeForwardKinematics=True, physicsClientId=self.c)
+        return np.array(s[4]), np.array(s[5])
+
+    def finger_width(self) -> float:
+        return float(sum(pb.getJointState(self.id, j, physicsClientId=self.c)[0] for j in FINGER_JOINTS))
+
+    @property
+    def is_open(self) -> bool:
+        return self.gripper_target > FINGER_OPEN / 2
+
+    # --- commands ----------------------------------------------------------------------------------------
+    def ik(self, position, quaternion) -> np.ndarray:
+        q = pb.calculateInverseKinematics(
+            self.id, GRASP_LINK, list(position), list(quaternion), lowerLimits=self.lower,
+            upperLimits=self.upper, jointRanges=self.ranges, restPoses=REST_POSE,
+            maxNumIterations=self.ik_iterations, residualThreshold=1e-5, physicsClientId=self.c)
+        return np.clip(np.array(q[:7]), self.lower, self.upper)
+
+    def ik_error(self, q, position, quaternion) -> tuple[float, float]:
+        """Position (m) and angle (rad) error of joint configuration q for the target pose (FK by reset)."""
+        saved = [pb.getJointState(self.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
+        for j, v in zip(ARM_JOINTS, q):
+            pb.resetJointState(self.id, j, v, physicsClientId=self.c)
+        p, o = self.grasp_pose()
+        for j, (v, dv) in zip(ARM_JOINTS, saved):
+            pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
+        from tgm.model.action import quat_angle
+
+        return float(np.linalg.norm(p - np.asarray(position))), quat_angle(o, quaternion)
+
+    def hold(self, q) -> None:
+        pb.setJointMotorControlArray(self.id, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=list(q),
+                                     forces=self.max_force, positionGains=[0.3] * 7, velocityGains=[1.0] * 7,
+                                     physicsClientId=self.c)
+
+    def set_gripper(self, open_: bool) -> None:
+        self.gripper_target = FINGER_OPEN if open_ else 0.0
+        self._command_gripper()
+
+    def _command_gripper(self) -> None:
+        for j in FINGER_JOINTS:
+            pb.setJointMotorControl2(self.id, j, pb.POSITION_CONTROL, targetPosition=self.gripper_target,
+                                     force=40, maxVelocity=0.2, physicsClientId=self.c)

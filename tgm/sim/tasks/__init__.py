@@ -1,0 +1,49 @@
+"""Task registry: one module per task, looked up by RLBench-style name."""
+
+from __future__ import annotations
+
+import importlib
+
+from tgm.sim.tasks.base import Task
+
+TASK_NAMES = (
+    "open_drawer", "put_item_in_drawer", "slide_block_to_color_target", "push_buttons", "stack_blocks",
+    "stack_cups", "close_jar", "meat_off_grill", "insert_onto_square_peg", "place_shape_in_shape_sorter",
+    "turn_tap", "put_money_in_safe", "setup_chess", "wipe_desk",
+)
+
+
+class UnknownTaskError(ValueError):
+    pass
+
+
+def check_tasks(names) -> list[str]:
+    names = list(names)
+    unknown = [n for n in names if n not in TASK_NAMES]
+    if unknown:
+        raise UnknownTaskError(f"unknown task(s) {unknown}; valid tasks: {list(TASK_NAMES)}")
+    return names
+
+
+def get_task(name: str) -> Task:
+    check_tasks([name])
+    module = importlib.import_module(f"tgm.sim.tasks.{name}")
+    for obj in vars(module).values():
+        if isinstance(obj, type) and issubclass(obj, Task) and obj is not Task and obj.name == name:
+            return obj()
+    raise UnknownTaskError(f"module tgm.sim.tasks.{name} defines no Task named {name!r}")
+
+
+def available_tasks() -> list[str]:
+    """Tasks whose module exists (all of TASK_NAMES once every task is written)."""
+    out = []
+    for n in TASK_NAMES:
+        try:
+            importlib.import_module(f"tgm.sim.tasks.{n}")
+            out.append(n)
+        except ModuleNotFoundError:
+            pass
+    return out
+
+
+__all__ = ["Task", "TASK_NAMES", "get_task", "check_tasks", "available_tasks", "UnknownTaskError"]
