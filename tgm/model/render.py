@@ -41,6 +41,7 @@ _VIEW_AXES = {
 _DEPTH_BITS = 20                  # 1e-6 of the cube: far below a pixel, so ties are only exact duplicates
 _INDEX_BITS = 32
 _EMPTY = torch.iinfo(torch.int64).max
+_OUTSIDE = (1 << 62) | ((1 << _INDEX_BITS) - 1)
 
 
 class RenderedViews(NamedTuple):
@@ -145,58 +146,71 @@ def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, s
     ``points`` [N, 3] world xyz and ``rgb`` [N, 3] (uint8 0..255 or float 0..1) are the packed clouds of a batch;
     ``batch_index`` [N] says which cloud each point belongs to (None: one cloud). ``bounds`` is one cube for all
     clouds or [B, 6], one per cloud (the stage-2 zoomed crops). Points outside their cloud's cube are dropped.
+    The returned images are views of [C, B, V, S, S] buffers (not contiguous): the first convolution copies them.
     """
     points = torch.as_tensor(points, dtype=torch.float32)
     device = points.device
     n_pts = points.shape[0]
-    if batch_index is None:
-        batch_index = torch.zeros(n_pts, dtype=torch.int64, device=device)
-        batch_size = 1 if batch_size is None else batch_size
-    elif batch_size is None:
-        batch_size = int(batch_index.max()) + 1 if n_pts else 1
-    batch_index = batch_index.to(device=device, dtype=torch.int64)
-    colours = torch.as_tensor(rgb, device=device)
-    colours = colours.float() / 255.0 if not colours.is_floating_point() else colours.float()
+    if batch_index is not None:
+        batch_index = batch_index.to(device=device, dtype=torch.int64)
+        if batch_size is None:
+            batch_size = int(batch_index.max()) + 1 if n_pts else 1
+    batch_size = 1 if batch_size is None else batch_size
     if n_pts >= 1 << _INDEX_BITS:
         raise ValueError("too many points in one render call for the packed key")
     b = as_bounds(bounds, batch_size, device)
-    n = normalise(points, b[batch_index])
-    inside = ((n >= 0) & (n <= 1)).all(dim=1)
-    idx = torch.nonzero(inside).squeeze(1)
-    n_in, bi = n[idx], batch_index[idx]
+    if batch_size > 1 and batch_index is not None and not bool((b == b[:1]).all()):
+        bp = b.index_select(0, batch_index)                                  # per-cloud cubes (stage 2)
+        n = (points - bp[:, :3]) / (bp[:, 3:] - bp[:, :3])
+    else:
+        n = (points - b[0, :3]) / (b[0, 3:] - b[0, :3])
+    # channel-first rows with one zero "dummy point" at index N: empty pixels gather it, so no masking is needed
+    n_t = torch.zeros(3, n_pts + 1, device=device)
+    n_t[:, :n_pts] = n.t()
+    outside = (n_t[:, :n_pts].amin(dim=0) < 0) | (n_t[:, :n_pts].amax(dim=0) > 1)
+    # low key bits: the point's index, or for an outside point the flag bit 62 plus all-ones (-> the dummy), so
+    # an outside point loses against every inside point and a pixel it alone reaches still reads as empty
+    low = torch.arange(n_pts, device=device).masked_fill_(outside, _OUTSIDE)
 
     n_views, pix = len(views), size * size
-    keys, slots = [], []
-    for vi, view in enumerate(views):
-        u, v, d = _view_uvd(n_in, view)
-        col = (u * size).long().clamp_(0, size - 1)
-        row = (v * size).long().clamp_(0, size - 1)
-        qd = (d * ((1 << _DEPTH_BITS) - 1)).long()
-        keys.append((qd << _INDEX_BITS) | idx)
-        slots.append((bi * n_views + vi) * pix + row * size + col)
-    keys, slots = torch.cat(keys), torch.cat(slots)
+    depth_scale = float((1 << _DEPTH_BITS) - 1)
+    base = batch_index * (n_views * pix) if (batch_index is not None and batch_size > 1) else None
+    slots = torch.empty(n_views, n_pts, dtype=torch.int64, device=device)
+    keys = torch.empty(n_views, n_pts, dtype=torch.int64, device=device)
+    for vi, view in enumerate(views):                     # three views: a loop over views, never over points
+        (au, fu), (av, fv), (ad, fd) = _VIEW_AXES[view]
+        rows = n_t[:, :n_pts]
+        u = torch.sub(size, rows[au], alpha=size) if fu else rows[au] * size
+        v = torch.sub(size, rows[av], alpha=size) if fv else rows[av] * size
+        d = torch.sub(depth_scale, rows[ad], alpha=depth_scale) if fd else rows[ad] * depth_scale
+        # a point on the far face (n = 1) falls into the last pixel
+        col = u.clamp_(0, size - 1).long()
+        row = v.clamp_(0, size - 1).long()
+        torch.add(col, row, alpha=size, out=slots[vi])
+        slots[vi] += vi * pix if base is None else base + vi * pix
+        torch.bitwise_or(d.clamp_(0, depth_scale).long() << _INDEX_BITS, low, out=keys[vi])
     zbuf = torch.full((batch_size * n_views * pix,), _EMPTY, dtype=torch.int64, device=device)
-    zbuf.scatter_reduce_(0, slots, keys, reduce="amin", include_self=True)
+    zbuf.scatter_reduce_(0, slots.view(-1), keys.view(-1), reduce="amin", include_self=True)
 
-    occupied = zbuf != _EMPTY
-    winner = torch.where(occupied, zbuf & ((1 << _INDEX_BITS) - 1), torch.zeros_like(zbuf))
-    occ = occupied.float().unsqueeze(1)                                         # [P, 1]
-    win_rgb = colours[winner] * occ
-    win_n = n[winner] * occ
-    # depth of the winner along each slot's own view: recompute from its normalised coordinates
-    view_of_slot = torch.arange(n_views, device=device).repeat_interleave(pix).repeat(batch_size)
-    depth = torch.zeros(zbuf.shape[0], device=device)
-    for vi, view in enumerate(views):
-        axis, flip = _VIEW_AXES[view][2]
-        c = win_n[:, axis]
-        depth = torch.where(view_of_slot == vi, (1.0 - c) if flip else c, depth)
-    depth = depth * occ[:, 0]
+    winner = (zbuf & ((1 << _INDEX_BITS) - 1)).clamp_(max=n_pts)            # empty -> the dummy point
+    occ = (winner < n_pts).float()
+    colours = torch.as_tensor(rgb, device=device)
+    col_t = torch.zeros(3, n_pts + 1, dtype=colours.dtype, device=device)
+    col_t[:, :n_pts] = colours.t()
+    # gather first, convert after: there are fewer pixels than points; 1-D gathers per channel are the fastest
+    g = torch.empty(6, winner.shape[0], device=device)
+    for c in range(3):
+        g[c] = col_t[c].index_select(0, winner)
+        g[3 + c] = n_t[c].index_select(0, winner)
+    if not colours.is_floating_point():
+        g[:3] *= 1.0 / 255.0
+    depth = ((zbuf >> _INDEX_BITS) & ((1 << _DEPTH_BITS) - 1)).float().mul_(occ / depth_scale)
 
-    def img(t: torch.Tensor) -> torch.Tensor:                                  # [P, C] -> [B, V, C, S, S]
-        return t.reshape(batch_size, n_views, size, size, -1).permute(0, 1, 4, 2, 3).contiguous()
+    def img(t: torch.Tensor) -> torch.Tensor:                                  # [C, P] -> [B, V, C, S, S]
+        return t.view(-1, batch_size, n_views, size, size).permute(1, 2, 0, 3, 4)
 
-    inverted = img((1.0 - colours[winner]) * occ) if invert else None
-    return RenderedViews(img(win_rgb), inverted, img(depth.unsqueeze(1)), img(win_n), img(occ), b)
+    inverted = img(occ - g[:3]) if invert else None                          # 1 - rgb on points, 0 elsewhere
+    return RenderedViews(img(g[:3]), inverted, img(depth.unsqueeze(0)), img(g[3:]), img(occ.unsqueeze(0)), b)
 
 
 def view_grid_scores(heatmaps: torch.Tensor) -> torch.Tensor:

@@ -65,6 +65,8 @@ class World:
                                      physicsClientId=self.c)
         self.perturbation = perturbation
         self.objects: dict[str, Obj] = {}
+        # called after every physics step with the world (tasks that track events, e.g. button presses)
+        self.step_hooks: list[Callable[["World"], None]] = []
         self.camera_poses = {n: cams.CameraPose(*map(np.asarray, p[:3]), p[3])
                              for n, p in cams.STATIC_CAMERAS.items()}
         self.light_color = None
@@ -180,6 +182,8 @@ class World:
         for _ in range(n):
             pb.stepSimulation(physicsClientId=self.c)
             self._step_count += 1
+            for hook in self.step_hooks:
+                hook(self)
             if self.recorder is not None and self._step_count % self.steps_per_frame == 0:
                 self.recorder()
 
