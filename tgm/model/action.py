@@ -90,9 +90,24 @@ def quat_angle(q1, q2) -> float:
     return float(2 * np.arccos(min(1.0, d)))
 
 
+GIMBAL_EPS = 1e-6
+
+
 def canonical_euler(euler) -> np.ndarray:
-    """A unique Euler triple for the orientation (via the quaternion), handling the gimbal case."""
-    return np.asarray(quat_to_euler(euler_to_quat(euler)))
+    """A unique Euler triple for the orientation (via the quaternion), handling the gimbal case.
+
+    At pitch = +-90 deg only roll - yaw (pitch +90) or roll + yaw (pitch -90) is defined, and the arctan2 in
+    :func:`quat_to_euler` returns whatever rounding noise makes of it; so there the yaw is set to 0 and the whole
+    in-plane angle is read from the rotation matrix into roll. Equal orientations then get equal codes.
+    """
+    q = euler_to_quat(euler)
+    roll, pitch, yaw = quat_to_euler(q)
+    if abs(np.cos(pitch)) > GIMBAL_EPS:
+        return np.array([roll, pitch, yaw])
+    m = quat_to_matrix(q)
+    # R = Ry(+-90) Rx(roll): column 1 is (+-sin roll, cos roll, 0)
+    sign = 1.0 if pitch > 0 else -1.0
+    return np.array([np.arctan2(sign * m[0, 1], m[1, 1]), sign * np.pi / 2, 0.0])
 
 
 def euler_to_bins(euler) -> np.ndarray:
