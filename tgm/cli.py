@@ -1,0 +1,132 @@
+"""The `tgm` command: tasks, demos, replay, train, eval, report, ablate, ui."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="TGM-VLA: simulated benchmark, policy, ablations and paper tables.")
+demos_app = typer.Typer(no_args_is_help=True, help="Generate, verify and look at expert demonstrations.")
+app.add_typer(demos_app, name="demos")
+
+
+def _fail(msg: str, code: int = 2):
+    typer.secho(f"error: {msg}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code)
+
+
+def _split(values: Optional[List[str]]) -> list[str]:
+    """Accept both `--tasks a b` style (repeated) and comma lists."""
+    out = []
+    for v in values or []:
+        out.extend(x for x in v.split(",") if x)
+    return out
+
+
+def _print_json(obj) -> None:
+    typer.echo(json.dumps(obj, indent=2, sort_keys=True, default=str))
+
+
+@app.command()
+def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable output")):
+    """List the tasks with their variations and example instructions."""
+    from tgm.sim.tasks import TASK_NAMES, get_task
+
+    rows = []
+    for name in TASK_NAMES:
+        try:
+            t = get_task(name)
+        except ModuleNotFoundError:
+            rows.append({"task": name, "available": False})
+            continue
+        rows.append({"task": name, "available": True, "variations": t.n_variations,
+                     "examples": t.instructions(0)[:3],
+                     "unsupported_factors": dict(t.unsupported_factors)})
+    if as_json:
+        _print_json(rows)
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="tgm tasks")
+    for col in ("task", "variations", "example instructions (variation 0)", "factors not applicable"):
+        table.add_column(col)
+    for r in rows:
+        if not r["available"]:
+            table.add_row(r["task"], "-", "(not available)", "")
+            continue
+        table.add_row(r["task"], str(r["variations"]), "\n".join(r["examples"]),
+                      ", ".join(r["unsupported_factors"]) or "-")
+    Console().print(table)
+
+
+@demos_app.command("generate")
+def demos_generate(
+    out: Path = typer.Option(..., "--out", help="demo store folder"),
+    tasks: List[str] = typer.Option(["stack_blocks"], "--tasks", help="task names (repeat or comma-separate)"),
+    episodes: int = typer.Option(10, "--episodes", help="successful demos per task"),
+    seed: int = typer.Option(0, "--seed", help="first training seed"),
+    perturbation: Optional[str] = typer.Option(None, "--perturbation", help="COLOSSEUM factor"),
+    workers: int = typer.Option(2, "--workers", help="parallel worker processes (at most the core count)"),
+    image_size: int = typer.Option(128, "--image-size"),
+):
+    """Record expert demonstrations (atomic per-episode files + index; reruns skip valid episodes)."""
+    from tgm.data.demos import generate_demos
+
+    try:
+        manifest = generate_demos(_split(tasks), episodes, out, seed=seed, workers=workers,
+                                  perturbation=perturbation, image_size=image_size)
+    except ValueError as e:
+        _fail(str(e))
+    _print_json(manifest)
+    if manifest["incomplete"]:
+        _fail(f"some tasks have fewer than {episodes} successful demos: {manifest['incomplete']}", 1)
+
+
+@demos_app.command("verify")
+def demos_verify(store: Path = typer.Argument(..., help="demo store folder")):
+    """Find truncated or corrupt episode files and name them (exit 1 when any)."""
+    from tgm.data.episodes import EpisodeStore
+
+    if not store.exists():
+        _fail(f"no such demo store: {store}")
+    problems = EpisodeStore(store).verify()
+    n = len(list(store.glob("*.npz")))
+    _print_json({"store": str(store), "files": n, "problems": problems})
+    if problems:
+        raise typer.Exit(1)
+
+
+@demos_app.command("show")
+def demos_show(store: Path = typer.Argument(...), episode: int = typer.Option(0, "--episode", "-e"),
+               out: Optional[Path] = typer.Option(None, "--out", help="PNG path")):
+    """Write a PNG sheet of the four cameras at each keyframe of episode I (index order)."""
+    from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
+    from tgm.data.visualize import keyframe_sheet
+
+    st = EpisodeStore(store)
+    entries = st.entries()
+    if not entries:
+        _fail(f"no episodes in {store}")
+    if not 0 <= episode < len(entries):
+        _fail(f"episode index {episode} out of range: the store has {len(entries)} episodes")
+    try:
+        ep = st.load(entries[episode])
+    except CorruptEpisodeError as e:
+        _fail(str(e))
+    path = out or store / f"sheet_{Path(entries[episode]['file']).stem}.png"
+    keyframe_sheet(ep, path)
+    typer.echo(str(path))
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

@@ -1,0 +1,165 @@
+"""The demos stage: run scripted experts in parallel worker processes and fill an EpisodeStore.
+
+Per task, the first N seeds (in seed order) on which the expert succeeds are kept; failed demos are discarded
+and counted. Results are deterministic whatever the number of workers. Each finished episode is written
+atomically by its worker and entered into the index at once, so an interrupted run loses at most the
+episodes in flight, and a rerun skips every valid episode (and every seed already known to fail).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+
+from tgm.data.episodes import EpisodeStore, episode_filename, verify_episode
+from tgm.io import hash_obj, write_manifest
+from tgm.sim.seeds import train_seeds
+from tgm.sim.tasks import check_tasks
+
+_WORKER_ENVS: dict = {}
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def _record(job: tuple) -> dict:
+    """Worker: record one demo (task, seed, perturbation) and save it when successful."""
+    from tgm.sim.env import TgmEnv
+    from tgm.sim.expert import record_demo
+
+    task, seed, perturbation, image_size, out_dir = job
+    key = (task, perturbation, image_size)
+    env = _WORKER_ENVS.get(key)
+    if env is None:
+        env = _WORKER_ENVS[key] = TgmEnv(task, image_size=image_size, perturbation=perturbation)
+    try:
+        ep, stats = record_demo(env, seed)
+    except Exception as e:  # noqa: BLE001 - a simulator crash is a failed demo, never a lost run
+        _WORKER_ENVS.pop(key, None)
+        return {"task": task, "seed": seed, "perturbation": perturbation, "success": False,
+                "failure": f"sim_crash: {type(e).__name__}: {e}"}
+    entry = {"task": task, "seed": seed, "perturbation": perturbation, "success": ep.success,
+             "failure": stats["failure"], "seconds": stats["seconds"], "frames": stats["frames"],
+             "keyframes": stats["keyframes"]}
+    if ep.success:
+        entry.update(EpisodeStore(out_dir).add(ep))
+        entry.update(_keyframe_agreement(ep))
+    return entry
+
+
+def _keyframe_agreement(ep) -> dict:
+    try:
+        from tgm.data.keyframes import discover_episode_keyframes, keyframe_agreement
+    except ImportError:
+        return {}
+    found = discover_episode_keyframes(ep)
+    return {"heuristic_agreement": keyframe_agreement(ep.keyframes, found)}
+
+
+def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 2, perturbation: str | None = None,
+                   image_size: int = 128, max_attempts_factor: float = 2.0, progress: bool = True) -> dict:
+    """Generate ``episodes`` successful demos per task into ``out_dir``; returns the manifest."""
+    from tgm.sim.perturb import check_factor
+
+    tasks = check_tasks(tasks)
+    if perturbation:
+        perturbation = check_factor(perturbation)
+    if episodes < 1:
+        raise ValueError("episodes must be at least 1")
+    workers = max(1, min(int(workers), os.cpu_count() or 1))
+    store = EpisodeStore(out_dir)
+    store.root.mkdir(parents=True, exist_ok=True)
+    index = store.read_index()
+    eps = index.setdefault("episodes", {})
+    failed = index.setdefault("failed", {})
+    # forget entries whose file is gone or corrupt: they will be regenerated
+    for name in list(eps):
+        if verify_episode(store.root / name) is not None:
+            del eps[name]
+    t0 = time.perf_counter()
+    max_attempts = int(episodes * max_attempts_factor) + 5
+    state = {t: {"next": seed, "attempts": 0} for t in tasks}
+
+    def have(task):
+        return sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation)
+
+    def known(task, s):
+        return (episode_filename(task, s, perturbation) in eps) or (f"{task}/{perturbation}/{s}" in failed)
+
+    def next_jobs():
+        jobs = []
+        for t in tasks:
+            need = episodes - have(t) - sum(1 for j in pending if j[0] == t)
+            st = state[t]
+            while need > 0 and st["attempts"] < max_attempts:
+                s = st["next"]
+                st["next"] += 1
+                st["attempts"] += 1
+                train_seeds(s, 1)
+                if known(t, s):
+                    continue
+                jobs.append((t, s, perturbation, image_size, str(store.root)))
+                need -= 1
+        return jobs
+
+    pending: list = []
+    total = episodes * len(tasks)
+    bar = _progress(total, initial=sum(min(episodes, have(t)) for t in tasks), enabled=progress)
+    ctx = mp.get_context("spawn")
+    pool = ctx.Pool(workers, initializer=_worker_init) if workers > 1 else None
+    n_new, n_failed = 0, 0
+    try:
+        while True:
+            jobs = next_jobs()
+            if not jobs:
+                break
+            pending = jobs
+            results = pool.imap_unordered(_record, jobs) if pool else map(_record, jobs)
+            for r in results:
+                if r["success"]:
+                    eps[r["file"]] = {k: v for k, v in r.items() if k not in ("seconds",)}
+                    n_new += 1
+                    bar.update(1)
+                else:
+                    failed[f"{r['task']}/{r['perturbation']}/{r['seed']}"] = r.get("failure")
+                    n_failed += 1
+                store.write_index(index)
+            pending = []
+    finally:
+        if pool:
+            pool.terminate()
+            pool.join()
+        bar.close()
+    wall = time.perf_counter() - t0
+    per_task = {t: have(t) for t in tasks}
+    short = {t: n for t, n in per_task.items() if n < episodes}
+    failed_per_task = {t: sum(1 for k in failed if k.startswith(f"{t}/{perturbation}/")) for t in tasks}
+    manifest = {
+        "stage": "demos", "tasks": tasks, "episodes_per_task": episodes, "seed": seed,
+        "perturbation": perturbation, "image_size": image_size, "episodes": per_task,
+        "failed_discarded": failed_per_task, "new_episodes": n_new, "new_failures": n_failed,
+        "bytes": sum(e.get("bytes", 0) for e in eps.values()), "wall_time_s": round(wall, 2),
+        "content_hash": store.content_hash(), "config_hash": hash_obj([tasks, episodes, seed, perturbation,
+                                                                       image_size]),
+        "heuristic_keyframe_agreement": _mean_agreement(eps.values()),
+        "incomplete": short,
+    }
+    write_manifest(store.root, manifest)
+    return manifest
+
+
+def _mean_agreement(entries) -> dict:
+    vals = [e["heuristic_agreement"] for e in entries if e.get("heuristic_agreement")]
+    if not vals:
+        return {}
+    keys = [k for k, v in vals[0].items() if isinstance(v, (int, float))]
+    return {k: round(sum(v[k] for v in vals) / len(vals), 4) for k in keys}
+
+
+def _progress(total: int, initial: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc="demos", unit="ep", disable=not enabled, dynamic_ncols=True)
+
