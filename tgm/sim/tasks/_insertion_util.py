@@ -1,0 +1,158 @@
+"""Helpers shared by the insertion-group tasks (close_jar, meat_off_grill, insert_onto_square_peg,
+place_shape_in_shape_sorter): multi-shape rigid bodies with per-part yaw and cylinders, box-decomposition of a
+plate with holes, and the transform bookkeeping of a held object (grasp offset -> gripper target)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from tgm.sim.colors import rgba
+from tgm.sim.world import Obj, World
+
+
+def role_scale(world: World, role: str | None, scalable: bool = True) -> float:
+    """The MO-SIZE / RO-SIZE scale World.add_* would apply to an object of ``role``."""
+    if not scalable or world.perturbation is None:
+        return 1.0
+    return float(world.perturbation.scale_for(role))
+
+
+def add_parts(world: World, name: str, parts: list[tuple], position, color, mass: float = 0.1, yaw: float = 0.0,
+              role: str | None = None, friction: float = 1.0, scale: float = 1.0, size: tuple = (),
+              semantic_color: bool = False, colors: list | None = None) -> Obj:
+    """A rigid body of boxes and cylinders: parts = [("box", half_extents, offset[, yaw]) |
+    ("cyl", (radius, half_height), offset)], all already in metres; ``scale`` multiplies every dimension and
+    offset (pass ``role_scale``). ``size`` is stored on the Obj (scaled by the caller's convention)."""
+    s = float(scale)
+    types, halves, radii, lengths, offs, orns, cols = [], [], [], [], [], [], []
+    for i, part in enumerate(parts):
+        kind, dims, off = part[0], part[1], part[2]
+        pyaw = part[3] if len(part) > 3 else 0.0
+        offs.append([o * s for o in off])
+        orns.append(list(pb.getQuaternionFromEuler([0, 0, pyaw])))
+        if kind == "box":
+            types.append(pb.GEOM_BOX)
+            halves.append([h * s for h in dims])
+            radii.append(0.0)
+            lengths.append(0.0)
+        elif kind == "cyl":
+            types.append(pb.GEOM_CYLINDER)
+            halves.append([0.0, 0.0, 0.0])
+            radii.append(dims[0] * s)
+            lengths.append(2 * dims[1] * s)
+        else:
+            raise ValueError(f"unknown part kind {kind!r}")
+        cols.append(rgba(colors[i] if colors is not None else color))
+    c = world.c
+    col = pb.createCollisionShapeArray(types, radii=radii, halfExtents=halves, lengths=lengths,
+                                       collisionFramePositions=offs, collisionFrameOrientations=orns,
+                                       physicsClientId=c)
+    vis = pb.createVisualShapeArray(types, radii=radii, halfExtents=halves, lengths=lengths,
+                                    visualFramePositions=offs, visualFrameOrientations=orns, rgbaColors=cols,
+                                    physicsClientId=c)
+    body = pb.createMultiBody(mass, col, vis, list(position), pb.getQuaternionFromEuler([0, 0, yaw]),
+                              physicsClientId=c)
+    pb.changeDynamics(body, -1, lateralFriction=friction, spinningFriction=0.002, rollingFriction=0.0001,
+                      physicsClientId=c)
+    obj = Obj(name, body, "compound", tuple(size) if size else (s,), tuple(color), role, scale=s,
+              semantic_color=semantic_color)
+    return world._register(obj)
+
+
+def plate_with_holes(outer_half: tuple[float, float], holes: list[list[tuple]]) -> list[tuple]:
+    """Boxes (half_x, half_y, centre_x, centre_y) covering the rectangle [-hx, hx] x [-hy, hy] minus the holes.
+    Each hole is a union of axis-aligned rectangles (cx, cy, half_x, half_y). Grid decomposition on the
+    rectangles' edges, with cells merged along x into strips to keep the part count low."""
+    hx, hy = outer_half
+    rects = [r for h in holes for r in h]
+    xs = sorted({-hx, hx, *[min(max(r[0] + sx * r[2], -hx), hx) for r in rects for sx in (-1, 1)]})
+    ys = sorted({-hy, hy, *[min(max(r[1] + sy * r[3], -hy), hy) for r in rects for sy in (-1, 1)]})
+
+    def inside(x, y):
+        return any(abs(x - r[0]) < r[2] and abs(y - r[1]) < r[3] for r in rects)
+
+    out = []
+    for j in range(len(ys) - 1):
+        y0, y1 = ys[j], ys[j + 1]
+        if y1 - y0 < 1e-6:
+            continue
+        run = None
+        for i in range(len(xs) - 1):
+            x0, x1 = xs[i], xs[i + 1]
+            if x1 - x0 < 1e-6:
+                continue
+            solid = not inside((x0 + x1) / 2, (y0 + y1) / 2)
+            if solid:
+                run = (run[0], x1) if run else (x0, x1)
+            elif run:
+                out.append(run + (y0, y1))
+                run = None
+        if run:
+            out.append(run + (y0, y1))
+    return [((b - a) / 2, (d - c) / 2, (a + b) / 2, (c + d) / 2) for a, b, c, d in out]
+
+
+def yaw_of(quat) -> float:
+    return float(pb.getEulerFromQuaternion(list(quat))[2])
+
+
+def tilt_of(quat) -> float:
+    """Angle (rad) between the body's z axis and world z."""
+    m = np.array(pb.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
+    return float(np.arccos(np.clip(m[2, 2], -1.0, 1.0)))
+
+
+def wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def fold_gripper_yaw(yaw: float) -> float:
+    """The parallel gripper is symmetric under a half turn: fold a yaw into [-pi/2, pi/2)."""
+    return float((yaw + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def rot2(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def held_offset(world: World, name: str) -> dict:
+    """Where the held object sits relative to the grasp frame (in the gripper's yaw frame)."""
+    gp, gq = world.robot.grasp_pose()
+    op, oq = world.pose(name)
+    # the grasp frame points down (Euler (pi, 0, yaw)); its world yaw about +z is -euler_z. Work with the
+    # heading of the frame's x axis, which is what matters for planar bookkeeping.
+    gyaw = gripper_heading(gq)
+    d = rot2(-gyaw) @ (op[:2] - gp[:2])
+    return {"dxy": d, "dz": float(op[2] - gp[2]), "dyaw": wrap(yaw_of(oq) - gyaw), "gyaw": gyaw}
+
+
+def gripper_heading(quat) -> float:
+    m = np.array(pb.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
+    return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def gripper_target(offset: dict, obj_xy, obj_z: float, obj_yaw_options) -> tuple[np.ndarray, float]:
+    """Grasp-frame position and ``act`` yaw that bring the held object to (obj_xy, obj_z) with a yaw from
+    ``obj_yaw_options`` (symmetric equivalents): the option needing the least wrist rotation is used."""
+    best = None
+    for oy in obj_yaw_options:
+        heading = wrap(oy - offset["dyaw"])
+        turn = abs(wrap(heading - offset["gyaw"]))
+        if best is None or turn < best[0]:
+            best = (turn, heading)
+    heading = best[1]
+    xy = np.asarray(obj_xy, float) - rot2(heading) @ offset["dxy"]
+    z = obj_z - offset["dz"]
+    return np.array([xy[0], xy[1], z]), heading_to_act_yaw(heading)
+
+
+def heading_to_act_yaw(heading: float) -> float:
+    """Task.act(yaw) builds Euler (pi, 0, yaw); return the yaw whose grasp frame x axis has this heading."""
+    from tgm.sim.world import down_quat
+
+    h0 = gripper_heading(down_quat(0.0))
+    h1 = gripper_heading(down_quat(0.5))
+    sign = 1.0 if abs(wrap(h1 - h0 - 0.5)) < 1e-6 else -1.0
+    return wrap(sign * (heading - h0))
