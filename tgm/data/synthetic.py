@@ -84,10 +84,9 @@ def make_episode(task: str = "synthetic", seed: int = 0, keyframe_positions=None
         extr.append(ee)
     intr = np.asarray(intr)
     extr = np.tile(np.asarray(extr)[None], (t, 1, 1, 1))
-    depth = np.full((t, cameras, size, size), 1.2, np.float32)
+    depth = np.full((t, cameras, size, size), 1.19, np.float32)   # table surface at z ~ 0.01
     bx, by = int(rng.integers(0, size - 2)), int(rng.integers(0, size - 2))
     depth[:, :, by:by + 2, bx:bx + 2] = 1.1
-    depth += (np.arange(t, dtype=np.float32) * 1e-3)[:, None, None, None]  # frames differ
     rgb = rng.integers(0, 256, size=(t, cameras, size, size, 3), dtype=np.uint8)
     return Episode(
         task=task, variation=variation, instruction=instruction or f"do the {task} thing", seed=seed, success=True,

@@ -1,0 +1,124 @@
+import math
+
+import numpy as np
+import pytest
+
+from tgm.data.sampling import (DEMO_AUG, KEYFRAME, CyclicAlternatingSampler, UniformSampler, conventional_breakdown,
+                               conventional_count, conventional_samples, optimized_count, optimized_samples,
+                               temporal_histogram)
+
+CASES = [
+    ([18, 35, 51, 65], 66, 10),
+    ([10, 20, 30, 40, 50], 51, 10),     # keyframes on multiples of N
+    ([5, 9, 13, 77, 120, 199], 200, 10),
+    ([3], 4, 10),
+    ([7, 14, 21], 30, 1),
+    ([1, 2, 3, 50], 60, 7),
+]
+
+
+@pytest.mark.parametrize("kf,t,n", CASES)
+def test_conventional_count_closed_form(kf, t, n):
+    s = conventional_samples(kf, t, n)
+    assert len(s) == conventional_count(kf, n) == sum(math.ceil(k / n) for k in kf)
+    b = conventional_breakdown(kf, n)
+    assert b["total"] == len(s)
+    assert sum(1 for x in s if x.kind == DEMO_AUG) == b["demo_aug_direct"]
+    assert b["per_target"] == temporal_histogram([x.target for x in s], len(kf))
+    # every keyframe sample observed at the previous keyframe (frame 0 for the first)
+    for x in s:
+        if x.kind == KEYFRAME:
+            assert x.frame == (0 if x.target == 0 else kf[x.target - 1])
+        assert x.frame < kf[x.target]
+        assert x.target == 0 or x.frame >= kf[x.target - 1]
+
+
+def test_conventional_evenly_spaced_is_quadratic():
+    k, L, n = 6, 20, 10
+    kf = [(j + 1) * L for j in range(k)]
+    assert conventional_count(kf, n) == (L // n) * k * (k + 1) // 2
+
+
+def test_conventional_is_temporally_biased_and_redundant():
+    kf = [20, 40, 60, 80, 100]
+    s = conventional_samples(kf, 101, 10)
+    hist = temporal_histogram([x.target for x in s], 5)
+    assert hist == [2, 4, 6, 8, 10]
+    pairs = [(x.frame, x.target) for x in s]
+    assert len(set(pairs)) < len(pairs)
+
+
+@pytest.mark.parametrize("kf,t,n", CASES)
+def test_optimized_no_duplicates_and_closed_form(kf, t, n):
+    kp, da = optimized_samples(kf, t, n)
+    pairs = [(x.frame, x.target) for x in kp + da]
+    assert len(pairs) == len(set(pairs))
+    assert len(kp) == len(kf)
+    c = optimized_count(kf, n)
+    assert (c["keyframe"], c["demo_aug"]) == (len(kp), len(da))
+    # the optimized pairs are exactly the distinct conventional pairs
+    conv = {(x.frame, x.target) for x in conventional_samples(kf, t, n)}
+    assert set(pairs) == conv
+    assert all(x.kind == DEMO_AUG and x.frame % n == 0 and x.frame > 0 for x in da)
+
+
+def test_cyclic_sampler_alternates_and_covers_pools():
+    kf, da = np.arange(0, 10), np.arange(100, 130)
+    s = CyclicAlternatingSampler.from_pools(kf, da, batch_size=4, keyframe_period=1, demo_aug_period=2, seed=1)
+    it = iter(s)
+    batches = [next(it) for _ in range(30)]
+    for i, b in enumerate(batches):
+        pool = kf if i % 3 == 0 else da
+        assert np.isin(b, pool).all() and len(b) == 4
+        assert s.pool_at(i) == ("keyframe" if i % 3 == 0 else "demo_aug")
+    # within an epoch each pool element appears once: the first 10 keyframe draws are a permutation
+    kdraws = np.concatenate([b for i, b in enumerate(batches) if i % 3 == 0])
+    assert sorted(kdraws[:8].tolist()) == sorted(set(kdraws[:8].tolist()))
+    assert set(kdraws[:10].tolist()) == set(kf.tolist())
+
+
+def test_sampler_determinism_and_exact_resume():
+    kf, da = np.arange(7), np.arange(7, 40)
+    mk = lambda: CyclicAlternatingSampler.from_pools(kf, da, 5, 2, 1, seed=3)  # noqa: E731
+    full = [b.tolist() for _, b in zip(range(40), iter(mk()))]
+    again = [b.tolist() for _, b in zip(range(40), iter(mk()))]
+    assert full == again
+    s = mk()
+    it = iter(s)
+    first = [next(it).tolist() for _ in range(13)]
+    state = s.state_dict()
+    import json
+    state = json.loads(json.dumps(state))   # survives a checkpoint round trip
+    resumed = mk()
+    resumed.load_state_dict(state)
+    rest = [b.tolist() for _, b in zip(range(27), iter(resumed))]
+    assert first + rest == full
+    other = CyclicAlternatingSampler.from_pools(kf, da, 5, 2, 1, seed=4)
+    assert [b.tolist() for _, b in zip(range(40), iter(other))] != full
+    with pytest.raises(ValueError):
+        CyclicAlternatingSampler.from_pools(np.arange(8), da, 5, 2, 1, seed=3).load_state_dict(state)
+
+
+def test_uniform_sampler_interface_and_resume():
+    s = UniformSampler(23, 4, seed=0, num_batches=12)
+    assert len(s) == 12
+    full = [b.tolist() for b in s]
+    assert len(full) == 12
+    assert sorted(sum(full[:6], [])[:23]) == list(range(23))
+    s2 = UniformSampler(23, 4, seed=0, num_batches=12)
+    it = iter(s2)
+    head = [next(it).tolist() for _ in range(5)]
+    st = s2.state_dict()
+    s3 = UniformSampler(23, 4, seed=0, num_batches=12)
+    s3.load_state_dict(st)
+    assert head + [b.tolist() for b in s3] == full
+    with pytest.raises(ValueError):
+        CyclicAlternatingSampler.from_pools(np.arange(3), np.arange(3), 2).load_state_dict(st)
+
+
+def test_empty_demo_aug_pool_falls_back_to_keyframes():
+    s = CyclicAlternatingSampler.from_pools(np.arange(5), np.array([], int), 2, seed=0)
+    it = iter(s)
+    assert all(np.isin(next(it), np.arange(5)).all() for _ in range(5))
+    with pytest.raises(ValueError):
+        CyclicAlternatingSampler.from_pools(np.array([], int), np.array([], int), 2)
