@@ -100,7 +100,8 @@ class PerturbationState:
             if f_color in self.active:
                 for o in objs:
                     if not o.semantic_color:
-                        c = palette[int(rng.integers(len(palette)))]
+                        choices = [c for c in palette if tuple(COLORS[c]) != tuple(o.color)]
+                        c = choices[int(rng.integers(len(choices)))]
                         world.set_color(o, COLORS[c])
                         self.log.setdefault(f_color, {})[o.name] = c
             if f_tex in self.active:

@@ -42,7 +42,7 @@ class StackBlocks(Task):
             import pybullet as pb
             obj = world.add_box(f"block_{i}", (BLOCK_HALF,) * 3, (*p, BLOCK_HALF), COLORS[c], mass=0.05,
                                 orientation=pb.getQuaternionFromEuler([0, 0, yaw]), role="manipulated",
-                                semantic_color=True)
+                                semantic_color=is_target)
             (self.targets if is_target else self.others).append(obj.name)
 
     def expert(self, world):
