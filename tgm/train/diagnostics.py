@@ -33,7 +33,7 @@ REMEDIES = {
 
 @dataclass(frozen=True)
 class DiagnosticsConfig:
-    smooth: int = 3            # moving-average window (points) before peak / final statistics
+    smooth: int = 3            # centred moving-average window (points) before peak / final statistics
     final_window: float = 0.2  # fraction of the curve (at least 1 point) whose mean is the "final" success
     decline: float = 0.2       # Scenario A: peak - final at least this
     tail: float = 0.3          # Scenario A: the last fraction of the smoothed curve stays below peak - decline/2
@@ -68,12 +68,11 @@ def _values(curve) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _smooth(v: np.ndarray, w: int) -> np.ndarray:
-    if w <= 1 or v.size < w:
+    """Centred moving average over ``w`` points (the window shrinks at the ends)."""
+    if w <= 1 or v.size < 2:
         return v.copy()
-    c = np.cumsum(np.concatenate([[0.0], v]))
-    out = (c[w:] - c[:-w]) / w                      # trailing window, length n - w + 1
-    head = np.array([v[:i + 1].mean() for i in range(w - 1)])
-    return np.concatenate([head, out])
+    lo, hi = (w - 1) // 2, w // 2
+    return np.array([v[max(0, i - lo):i + hi + 1].mean() for i in range(v.size)])
 
 
 def _final(v: np.ndarray, frac: float) -> float:

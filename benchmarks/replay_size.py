@@ -1,0 +1,82 @@
+"""Replay size: build the conventional and the optimized replay from the same demo folder; print ONE JSON line.
+
+    python benchmarks/replay_size.py --demos DEMOS_DIR [--out DIR] [--preset quick]
+    python benchmarks/replay_size.py --synthetic 20      # synthetic episodes (no simulator needed)
+
+The conventional replay is built without cleaning (PerAct / RVT-2 practice), the optimized one with the
+preset's replay config (cleaning on, no physics checkers unless the simulator provides them). Target from the
+paper (62 GB / 411 GB): optimized bytes at most 15% of conventional.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from tgm.config import load_config  # noqa: E402
+from tgm.data.replay import build_replay  # noqa: E402
+
+
+def synthetic_demos(root: Path, n: int) -> None:
+    from tgm.data.synthetic import make_episode, write_store
+
+    eps = []
+    for s in range(n):
+        k = 6 + s % 5
+        kp = [[0.05 * (j % 5), 0.04 * (j % 3) - 0.04, 0.03 + 0.03 * (j % 4)] for j in range(k)]
+        eps.append(make_episode("synthetic", s, keyframe_positions=kp, frames_per_segment=[15 + (j * 7 + s) % 11
+                                                                                            for j in range(k)],
+                                size=32, cameras=4, gripper_toggles=(1, 3)))
+    write_store(root, eps)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--demos", type=Path, help="episode store folder (tgm demos output)")
+    ap.add_argument("--synthetic", type=int, default=0, help="generate this many synthetic episodes instead")
+    ap.add_argument("--out", type=Path, default=None, help="where to build the replays (default: a temp folder)")
+    ap.add_argument("--preset", default="quick")
+    ap.add_argument("--set", action="append", default=[], help="config override, e.g. replay.max_points=4096")
+    ap.add_argument("--keep", action="store_true", help="keep the built replays")
+    args = ap.parse_args(argv)
+    if args.demos is None and not args.synthetic:
+        ap.error("give --demos DIR (or --synthetic N)")
+    work = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="replay_size_"))
+    work.mkdir(parents=True, exist_ok=True)
+    demos = args.demos
+    if demos is None:
+        demos = work / "demos"
+        synthetic_demos(demos, args.synthetic)
+    cfg = load_config(args.preset, "full", args.set).replay
+    conv_cfg = cfg.model_copy(update={"strategy": "conventional", "clean": False})
+    opt_cfg = cfg.model_copy(update={"strategy": "optimized"})
+    res = {"benchmark": "replay_size", "demos": str(demos), "preset": args.preset,
+           "demo_aug_every": cfg.demo_aug_every, "max_points": cfg.max_points}
+    for name, c in (("conventional", conv_cfg), ("optimized", opt_cfg)):
+        t0 = time.perf_counter()
+        m = build_replay(demos, c, work / name)
+        res[name] = {"bytes": m["bytes_on_disk"], "bytes_observations": m["bytes_observations"],
+                     "samples": m["num_samples"], "observations": m["num_observations"],
+                     "unique_pairs": m["num_unique_pairs"], "per_kind": m["counts_per_kind"],
+                     "build_s": round(time.perf_counter() - t0, 3), "episodes": m["inputs"]["episodes"],
+                     "temporal_histogram_normalized": m["temporal_histogram_normalized"],
+                     "cleaned": {r: v["num_changed"] for r, v in m["cleaning"]["remedies"].items()}}
+    res["bytes_ratio"] = round(res["optimized"]["bytes"] / max(res["conventional"]["bytes"], 1), 4)
+    res["samples_ratio"] = round(res["optimized"]["samples"] / max(res["conventional"]["samples"], 1), 4)
+    res["target_bytes_ratio"] = 0.15
+    res["meets_target"] = res["bytes_ratio"] <= 0.15
+    if not args.keep and not args.out:
+        shutil.rmtree(work, ignore_errors=True)
+    print(json.dumps(res, sort_keys=True))
+    return res
+
+
+if __name__ == "__main__":
+    main()
