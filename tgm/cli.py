@@ -68,19 +68,28 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable o
 @demos_app.command("generate")
 def demos_generate(
     out: Path = typer.Option(..., "--out", help="demo store folder"),
-    tasks: List[str] = typer.Option(["stack_blocks"], "--tasks", help="task names (repeat or comma-separate)"),
-    episodes: int = typer.Option(10, "--episodes", help="successful demos per task"),
-    seed: int = typer.Option(0, "--seed", help="first training seed"),
+    preset: Optional[str] = typer.Option(None, "--preset", help="take tasks/episodes/seed/workers from a preset"),
+    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="task names (repeat or comma-separate)"),
+    episodes: Optional[int] = typer.Option(None, "--episodes", help="successful demos per task"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="first training seed"),
     perturbation: Optional[str] = typer.Option(None, "--perturbation", help="COLOSSEUM factor"),
-    workers: int = typer.Option(2, "--workers", help="parallel worker processes (at most the core count)"),
-    image_size: int = typer.Option(128, "--image-size"),
+    workers: Optional[int] = typer.Option(None, "--workers", help="worker processes (at most the core count)"),
+    image_size: Optional[int] = typer.Option(None, "--image-size"),
 ):
     """Record expert demonstrations (atomic per-episode files + index; reruns skip valid episodes)."""
+    from tgm.config import ConfigError, load_config
     from tgm.data.demos import generate_demos
 
     try:
-        manifest = generate_demos(_split(tasks), episodes, out, seed=seed, workers=workers,
-                                  perturbation=perturbation, image_size=image_size)
+        cfg = load_config(preset or "smoke")
+    except ConfigError as e:
+        _fail(str(e))
+    d = cfg.demos
+    episodes = episodes if episodes is not None else d.episodes_per_task
+    try:
+        manifest = generate_demos(_split(tasks) or d.tasks, episodes, out, seed=d.seed if seed is None else seed,
+                                  workers=workers or d.workers, perturbation=perturbation,
+                                  image_size=image_size or cfg.sim.image_size)
     except ValueError as e:
         _fail(str(e))
     _print_json(manifest)

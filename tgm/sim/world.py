@@ -70,11 +70,9 @@ class World:
         self.camera_poses = {n: cams.CameraPose(*map(np.asarray, p[:3]), p[3])
                              for n, p in cams.STATIC_CAMERAS.items()}
         self.light_color = None
-        self.floor = self._static_box((3.0, 3.0, 0.01), (0, 0, FLOOR_Z - 0.01), (0.35, 0.35, 0.38))
-        self.walls = [self._static_box((0.01, 3.0, 1.5), (2.2, 0, 0.0), (0.55, 0.58, 0.6)),
-                      self._static_box((0.01, 3.0, 1.5), (-2.2, 0, 0.0), (0.55, 0.58, 0.6)),
-                      self._static_box((3.0, 0.01, 1.5), (0, 2.2, 0.0), (0.55, 0.58, 0.6)),
-                      self._static_box((3.0, 0.01, 1.5), (0, -2.2, 0.0), (0.55, 0.58, 0.6))]
+        # A floor and no walls: large surfaces close to a camera are what TinyRenderer spends its time on.
+        self.floor = self._static_box((1.6, 1.6, 0.01), (0.1, 0, FLOOR_Z - 0.01), (0.35, 0.35, 0.38))
+        self.walls: list[int] = []
         self.table = self._static_box(TABLE_HALF, (0.05, 0.0, -TABLE_HALF[2]), TABLE_COLOR, friction=0.8)
         self.robot = Panda(self.c, self.ik_iterations)
         self._step_count = 0
