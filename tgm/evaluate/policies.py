@@ -1,0 +1,166 @@
+"""Policies the evaluator can run: the protocol, the oracle, the random baseline, and ``load_policy``.
+
+A policy maps an observation (the env's observation dict) and the instruction to one 8D keyframe ``Action``.
+``reset(env_info)`` is called at the start of every episode with the env's ``info()`` dict plus ``env`` (the
+live ``TgmEnv``; only the oracle may look at it) and ``seed``.
+
+``needs_observation`` tells the rollout whether it must render cameras before each ``act``: the oracle reads the
+simulator, not the pixels, so it can be evaluated with rendering off (a real policy always gets rendered
+observations). Without rendering, ``act`` receives a proprioceptive observation (gripper pose, gripper open,
+joint positions, instruction) and no images.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from tgm.model.action import Action
+
+
+@runtime_checkable
+class Policy(Protocol):
+    needs_observation: bool
+
+    def reset(self, env_info: dict) -> None: ...
+
+    def act(self, observation: dict, instruction: str) -> Action: ...
+
+
+class PolicyLoadError(RuntimeError):
+    """The policy spec cannot be turned into a policy (phrased for the person who typed it)."""
+
+
+def hold_action(observation: dict | None, env=None) -> Action:
+    """An action that keeps the gripper where it is (used when a policy has nothing left to do)."""
+    from tgm.model.action import quat_to_euler
+
+    if observation is not None and "gripper_pose" in observation:
+        pose = np.asarray(observation["gripper_pose"], float)
+        open_ = bool(observation.get("gripper_open", 1.0) > 0.5)
+    else:
+        p, q = env.world.robot.grasp_pose()
+        pose = np.concatenate([p, q])
+        open_ = bool(env.world.robot.is_open)
+    return Action(tuple(float(v) for v in pose[:3]), quat_to_euler(pose[3:7]), open_, True)
+
+
+class OraclePolicy:
+    """Replays the scripted expert's keyframes for the episode's seed.
+
+    The expert is a generator that reads the scene between keyframes, so the oracle pulls one action per
+    ``act`` call from ``env.expert_actions()`` (the rollout executes each before asking for the next). When the
+    expert is exhausted before the task's check passes, the oracle holds its pose until the action limit.
+    """
+
+    needs_observation = False
+    name = "oracle"
+
+    def __init__(self):
+        self._actions = None
+        self._env = None
+
+    def reset(self, env_info: dict) -> None:
+        env = env_info.get("env")
+        if env is None:
+            raise ValueError("OraclePolicy.reset needs env_info['env'] (the live TgmEnv)")
+        self._env = env
+        self._actions = iter(env.expert_actions())
+
+    def act(self, observation: dict, instruction: str) -> Action:
+        if self._actions is None:
+            raise RuntimeError("call reset(env_info) before act()")
+        try:
+            return next(self._actions)
+        except StopIteration:
+            self._actions = iter(())
+            return hold_action(observation, self._env)
+
+
+class RandomPolicy:
+    """Uniformly random keyframes: positions in the tabletop workspace (objects live in x [-0.15, 0.3],
+    y [-0.3, 0.3]; heights up to 0.3 m), a random yaw of a top-down gripper (or a uniformly random
+    orientation), a random gripper state; collisions are not ignored. Seeded per episode (reproducible)."""
+
+    needs_observation = False
+    name = "random"
+    LOW = (-0.15, -0.3, 0.0)
+    HIGH = (0.3, 0.3, 0.3)
+
+    def __init__(self, seed: int = 0, orientation: str = "down"):
+        if orientation not in ("down", "uniform"):
+            raise ValueError("orientation must be 'down' or 'uniform'")
+        self.base_seed = seed
+        self.orientation = orientation
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, env_info: dict) -> None:
+        self.rng = np.random.default_rng([self.base_seed, int(env_info.get("seed") or 0)])
+
+    def act(self, observation: dict, instruction: str) -> Action:
+        from tgm.model.action import quat_to_euler
+        from tgm.sim.world import down_quat
+
+        pos = self.rng.uniform(self.LOW, self.HIGH)
+        if self.orientation == "down":
+            euler = quat_to_euler(down_quat(float(self.rng.uniform(-np.pi, np.pi))))
+        else:
+            q = self.rng.normal(size=4)
+            euler = quat_to_euler(q / np.linalg.norm(q))
+        return Action(tuple(float(v) for v in pos), tuple(float(v) for v in euler), bool(self.rng.random() < 0.5),
+                      False)
+
+
+def load_policy(spec, **kwargs) -> Policy:
+    """``spec``: 'oracle' | 'random' | a checkpoint directory | 'package.module:factory' | a Policy object.
+
+    A checkpoint directory is loaded by ``tgm.model.policy.load_checkpoint_policy(path)`` (imported lazily, so
+    the evaluator does not import torch for the oracle). ``module:factory`` calls ``factory(**kwargs)`` (used
+    for plug-in and fault-injection policies; it must be importable in worker processes too).
+    """
+    if not isinstance(spec, (str, Path)):
+        if isinstance(spec, Policy) or (hasattr(spec, "act") and hasattr(spec, "reset")):
+            return spec
+        raise PolicyLoadError(f"not a policy spec: {spec!r}")
+    text = str(spec)
+    if text == "oracle":
+        return OraclePolicy()
+    if text == "random":
+        return RandomPolicy(**kwargs)
+    path = Path(text).expanduser()
+    if path.is_dir():
+        try:
+            module = importlib.import_module("tgm.model.policy")
+        except ImportError as e:
+            raise PolicyLoadError(
+                f"cannot load checkpoint {path}: tgm.model.policy is not importable ({e}); the trained-policy "
+                "loader is not available in this installation") from e
+        loader = getattr(module, "load_checkpoint_policy", None)
+        if loader is None:
+            raise PolicyLoadError(
+                f"cannot load checkpoint {path}: tgm.model.policy defines no load_checkpoint_policy(path)")
+        policy = loader(path)
+        if not hasattr(policy, "needs_observation"):
+            try:
+                policy.needs_observation = True
+            except AttributeError:
+                pass
+        return policy
+    if ":" in text and not path.exists():
+        mod_name, _, attr = text.partition(":")
+        try:
+            factory = getattr(importlib.import_module(mod_name), attr)
+        except (ImportError, AttributeError) as e:
+            raise PolicyLoadError(f"cannot import policy factory {text!r}: {e}") from e
+        return factory(**kwargs)
+    if path.exists():
+        raise PolicyLoadError(f"policy {text!r} is a file; a checkpoint is a directory")
+    raise PolicyLoadError(f"unknown policy {text!r}: expected 'oracle', 'random', a checkpoint directory, "
+                          "or 'module:factory'")
+
+
+def policy_needs_observation(policy) -> bool:
+    return bool(getattr(policy, "needs_observation", True))
