@@ -112,8 +112,10 @@ class ReplayConfig(Strict):
 class RenderConfig(Strict):
     image_size: int = 64
     views: list[str] = ["top", "front", "side"]
-    stage2_image_size: int = 64
+    stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels; 64 px cost 40% more CPU time per step
     stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
+    stage2_noise_m: float = 0.03      # training: the crop is centred on the target plus uniform noise of this size
+    heatmap_sigma_px: float = 1.5     # Gaussian target width, in pixels of each stage's views
 
 
 class ModelConfig(Strict):
@@ -124,6 +126,10 @@ class ModelConfig(Strict):
     sam2_checkpoint: str | None = None
     text_encoder: Literal["minilm", "clip"] = "minilm"
     clip_checkpoint: str | None = None
+    clip_model: str = "ViT-B-32"
+    sam2_config: str = "configs/sam2.1/sam2.1_hiera_t.yaml"
+    text_dim: int = 384               # 384 for all-MiniLM-L6-v2; CLIP ViT-B-32 gives 512
+    language_tokens: int = 4          # the instruction embedding is projected to this many transformer tokens
     widths: list[int] = [16, 32, 64, 128]
     transformer_layers: int = 2
     transformer_heads: int = 4

@@ -1,0 +1,115 @@
+"""One stage of the policy network: the multi-view transformer of Fig. 2 with its heatmap and action heads.
+
+views (RGB + second colour stream, each with depth/coords/occupancy) -> shared encoder + stream fusion ->
+low-resolution tokens of every view plus language tokens -> transformer layers that alternate attention within
+each view and across views (as in RVT) -> an upsampling UNet decoder with skips (FiLM-conditioned on the
+instruction) -> one heatmap per view. Rotation (72 bins x 3 axes), gripper open (2) and ignore-collisions (2)
+come from decoder features sampled at a 3D location's projection in every view plus pooled view features.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from tgm.model.action import ROTATION_BINS
+from tgm.model.encoders import STREAM_CHANNELS, ColorInversionBranch, ConvBlock, build_vision_encoder
+from tgm.model.render import RenderedViews, world_to_pixel
+
+N_VIEWS = 3
+
+
+class MultiViewTransformer(nn.Module):
+    """Transformer over per-view tokens and language tokens; even layers attend within a view (each view's tokens
+    plus the language tokens), odd layers across all views."""
+
+    def __init__(self, dim: int, heads: int, layers: int, tokens_per_view: int, n_lang: int):
+        super().__init__()
+        self.n_lang = n_lang
+        self.pos = nn.Parameter(torch.zeros(1, N_VIEWS, tokens_per_view, dim))
+        self.view_embed = nn.Parameter(torch.zeros(1, N_VIEWS, 1, dim))
+        nn.init.trunc_normal_(self.pos, std=0.02)
+        nn.init.trunc_normal_(self.view_embed, std=0.02)
+        self.layers = nn.ModuleList(
+            nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, activation="gelu", batch_first=True,
+                                       norm_first=True) for _ in range(layers))
+
+    def forward(self, tokens: torch.Tensor, lang: torch.Tensor) -> torch.Tensor:
+        """tokens [B, V, L, D], lang [B, T, D] -> tokens [B, V, L, D]."""
+        b, v, l, d = tokens.shape
+        x = tokens + self.pos + self.view_embed
+        t = lang.shape[1]
+        for i, layer in enumerate(self.layers):
+            if i % 2 == 0:   # within each view: fold views into the batch, each with its own copy of the language
+                seq = torch.cat([lang.unsqueeze(1).expand(b, v, t, d), x], dim=2).reshape(b * v, t + l, d)
+                out = layer(seq).reshape(b, v, t + l, d)
+                lang = out[:, :, :t].mean(dim=1)
+                x = out[:, :, t:]
+            else:            # across views: one sequence of all views' tokens and the language
+                seq = torch.cat([lang, x.reshape(b, v * l, d)], dim=1)
+                out = layer(seq)
+                lang = out[:, :t]
+                x = out[:, t:].reshape(b, v, l, d)
+        return x
+
+
+class StageNet(nn.Module):
+    """Views + instruction embedding -> per-view heatmap logits and features for the action head."""
+
+    def __init__(self, cfg, image_size: int, text_dim: int):
+        super().__init__()
+        widths = list(cfg.widths)
+        self.cfg = cfg
+        self.image_size = image_size
+        if image_size % (1 << (len(widths) - 1)):
+            raise ValueError(f"image size {image_size} must be divisible by {1 << (len(widths) - 1)}")
+        cond = widths[-1]
+        self.cond = nn.Sequential(nn.Linear(text_dim, cond), nn.GELU(), nn.Linear(cond, cond))
+        self.lang_tokens = nn.Linear(text_dim, cfg.language_tokens * widths[-1])
+        encoder = build_vision_encoder(cfg, STREAM_CHANNELS, cond)
+        self.branch = ColorInversionBranch(encoder, cfg.color_stream)
+        low = image_size >> (len(widths) - 1)
+        self.transformer = MultiViewTransformer(widths[-1], cfg.transformer_heads, cfg.transformer_layers,
+                                                low * low, cfg.language_tokens)
+        # the upsampling head: UNet decoder with skip connections from the fused encoder features
+        # (the coarser map is projected to the skip's width and added: cheaper than concatenation on a CPU)
+        self.lateral = nn.ModuleList(nn.Conv2d(widths[i + 1], widths[i], 1)
+                                     for i in reversed(range(len(widths) - 1)))
+        self.up = nn.ModuleList(ConvBlock(widths[i], widths[i], 1, cond) for i in reversed(range(len(widths) - 1)))
+        self.heatmap = nn.Conv2d(widths[0], 1, 1)
+        feat = N_VIEWS * (widths[0] + widths[-1])
+        self.action_mlp = nn.Sequential(nn.Linear(feat + cond, 256), nn.GELU(),
+                                        nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
+
+    def forward(self, views: RenderedViews, text: torch.Tensor) -> dict:
+        b = text.shape[0]
+        widths = list(self.cfg.widths)
+        cond = self.cond(text)                                                  # [B, C]
+        cond_v = cond.repeat_interleave(N_VIEWS, dim=0)                          # [B*V, C]
+        feats = self.branch(views, cond_v)                                       # per scale [B*V, w, s, s]
+        low = feats[-1]
+        s = low.shape[-1]
+        tokens = low.reshape(b, N_VIEWS, widths[-1], s * s).transpose(2, 3)
+        lang = self.lang_tokens(text).reshape(b, self.cfg.language_tokens, widths[-1])
+        tokens = self.transformer(tokens, lang)
+        x = tokens.transpose(2, 3).reshape(b * N_VIEWS, widths[-1], s, s)
+        pooled = x.amax(dim=(-1, -2)).reshape(b, N_VIEWS * widths[-1])
+        for lateral, block, skip in zip(self.lateral, self.up, reversed(feats[:-1])):
+            x = F.interpolate(lateral(x), scale_factor=2, mode="bilinear", align_corners=False)
+            x = block(x + skip, cond_v)
+        logits = self.heatmap(x).reshape(b, N_VIEWS, self.image_size, self.image_size)
+        return {"heatmap_logits": logits, "features": x, "pooled": pooled, "cond": cond}
+
+    def action_logits(self, out: dict, location: torch.Tensor, bounds: torch.Tensor) -> dict:
+        """Rotation/gripper/collision logits from the features at ``location`` [B, 3] (world) in each view."""
+        b = location.shape[0]
+        size = self.image_size
+        uv = world_to_pixel(location[:, None], bounds[:, None], size)[:, 0]      # [B, V, 2] pixels
+        grid = (uv / size * 2 - 1).reshape(b * N_VIEWS, 1, 1, 2)                 # align_corners=False coords
+        local = F.grid_sample(out["features"], grid, mode="bilinear", align_corners=False)
+        local = local.reshape(b, -1)
+        h = self.action_mlp(torch.cat([local, out["pooled"], out["cond"]], dim=1))
+        r = 3 * ROTATION_BINS
+        return {"rotation": h[:, :r].reshape(b, 3, ROTATION_BINS), "gripper": h[:, r:r + 2],
+                "collision": h[:, r + 2:r + 4]}

@@ -1,0 +1,129 @@
+"""The two-stage TGM-VLA policy network (Fig. 2): coarse heatmaps over the whole scene, then a zoomed re-render.
+
+Stage 1 renders the scene cube (``SCENE_BOUNDS``) and predicts one heatmap per view; back-projection picks the 3D
+point with the highest summed score. Stage 2 (coarse to fine) re-renders a small cube around that point (during
+training, around the target plus noise, so stage 2 sees the errors stage 1 will make) and refines the position;
+rotation, gripper and collision come from stage-2 features at the location (the target's during training, the
+prediction's at inference). Losses: per-view pixel cross-entropy against normalised Gaussian targets (multi-peak
+under intra-task mixup), cross-entropy for rotation bins, gripper and collision.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from tgm.model.action import ACTION_DIM, decode_rotation
+from tgm.model.network import StageNet
+from tgm.model.render import (SCENE_BOUNDS, as_bounds, back_project, gaussian_heatmaps, heatmap_valid, render_views,
+                              zoom_bounds)
+
+
+def heatmap_cross_entropy(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy over each view's pixels: logits/target [B, V, S, S], target normalised per view; views whose
+    target lies outside the rendered cube (``valid`` [B, V] false) do not count."""
+    logp = F.log_softmax(logits.flatten(2), dim=-1)
+    ce = -(target.flatten(2) * logp).sum(-1)                                   # [B, V]
+    w = valid.float()
+    return (ce * w).sum() / w.sum().clamp_min(1.0)
+
+
+class TGMPolicyNet(nn.Module):
+    def __init__(self, cfg, text_dim: int | None = None, scene_bounds=SCENE_BOUNDS):
+        super().__init__()
+        self.cfg = cfg
+        self.text_dim = int(text_dim or cfg.text_dim)
+        self.register_buffer("scene_bounds", torch.tensor(scene_bounds, dtype=torch.float32), persistent=False)
+        r = cfg.render
+        self.invert = cfg.color_stream == "invert"
+        self.stage1 = StageNet(cfg, r.image_size, self.text_dim)
+        self.stage2 = StageNet(cfg, r.stage2_image_size, self.text_dim) if cfg.coarse_to_fine else None
+
+    # ------------------------------------------------------------------------------------------ rendering
+    def render(self, batch: dict, bounds, size: int):
+        return render_views(batch["points"], batch["rgb"], bounds, size, batch_index=batch["batch_index"],
+                            batch_size=batch["batch_size"], invert=self.invert)
+
+    def _stage(self, net: StageNet, batch: dict, bounds: torch.Tensor):
+        views = self.render(batch, bounds, net.image_size)
+        return net(views, batch["text"]), views.bounds
+
+    # ------------------------------------------------------------------------------------------- training
+    def loss(self, batch: dict, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+        b = batch["batch_size"]
+        sigma = self.cfg.render.heatmap_sigma_px
+        tp, tm = batch["target_points"], batch["target_mask"]
+        bounds1 = as_bounds(self.scene_bounds, b)
+        out1, bounds1 = self._stage(self.stage1, batch, bounds1)
+        size1 = self.stage1.image_size
+        h1 = gaussian_heatmaps(tp, bounds1, size1, sigma, tm)
+        loss_h1 = heatmap_cross_entropy(out1["heatmap_logits"], h1, heatmap_valid(tp, bounds1, size1, tm))
+        metrics = {"loss_heatmap1": float(loss_h1)}
+        total = loss_h1
+        target = batch["action"][:, :3]
+        if self.stage2 is not None:
+            noise = (torch.rand(b, 3, generator=generator) * 2 - 1) * self.cfg.render.stage2_noise_m
+            bounds2 = zoom_bounds(target + noise, self.cfg.render.stage2_crop_m)
+            out2, bounds2 = self._stage(self.stage2, batch, bounds2)
+            size2 = self.stage2.image_size
+            h2 = gaussian_heatmaps(tp, bounds2, size2, sigma, tm)
+            loss_h2 = heatmap_cross_entropy(out2["heatmap_logits"], h2, heatmap_valid(tp, bounds2, size2, tm))
+            metrics["loss_heatmap2"] = float(loss_h2)
+            total = total + loss_h2
+            act = self.stage2.action_logits(out2, target, bounds2)
+        else:
+            act = self.stage1.action_logits(out1, target, bounds1)
+        loss_rot = F.cross_entropy(act["rotation"].reshape(-1, act["rotation"].shape[-1]),
+                                   batch["rotation_bins"].reshape(-1))
+        loss_grip = F.cross_entropy(act["gripper"], batch["gripper"])
+        loss_coll = F.cross_entropy(act["collision"], batch["collision"])
+        total = total + loss_rot + loss_grip + loss_coll
+        with torch.no_grad():
+            pos1 = back_project(F.softmax(out1["heatmap_logits"].flatten(2), -1).view_as(out1["heatmap_logits"]),
+                                bounds1)
+            metrics.update(
+                loss=float(total), loss_rotation=float(loss_rot), loss_gripper=float(loss_grip),
+                loss_collision=float(loss_coll),
+                stage1_error_m=float((pos1 - target).norm(dim=1).mean()),
+                rotation_acc=float((act["rotation"].argmax(-1) == batch["rotation_bins"]).float().mean()),
+                gripper_acc=float((act["gripper"].argmax(-1) == batch["gripper"]).float().mean()))
+        return total, metrics
+
+    # ------------------------------------------------------------------------------------------ inference
+    @torch.no_grad()
+    def predict_batch(self, batch: dict) -> torch.Tensor:
+        """Batch (as from ``collate``, targets unused) -> actions [B, 8] in tgm.model.action layout."""
+        b = batch["batch_size"]
+        out1, bounds1 = self._stage(self.stage1, batch, as_bounds(self.scene_bounds, b))
+        pos = back_project(_probabilities(out1["heatmap_logits"]), bounds1)
+        if self.stage2 is not None:
+            out2, bounds2 = self._stage(self.stage2, batch, zoom_bounds(pos, self.cfg.render.stage2_crop_m))
+            pos = back_project(_probabilities(out2["heatmap_logits"]), bounds2)
+            act = self.stage2.action_logits(out2, pos, bounds2)
+        else:
+            act = self.stage1.action_logits(out1, pos, bounds1)
+        euler = torch.from_numpy(decode_rotation(act["rotation"].argmax(-1).numpy())).float()
+        return torch.cat([pos, euler, act["gripper"].argmax(-1, keepdim=True).float(),
+                          act["collision"].argmax(-1, keepdim=True).float()], dim=1)
+
+    @torch.no_grad()
+    def predict(self, points, rgb, instruction_embedding) -> np.ndarray:
+        """One observation: points [N, 3], rgb [N, 3] uint8, embedding [D] -> action array [8] (float32)."""
+        pts = torch.as_tensor(np.asarray(points, np.float32))
+        batch = {"points": pts, "rgb": torch.as_tensor(np.asarray(rgb, np.uint8)),
+                 "batch_index": torch.zeros(len(pts), dtype=torch.int64), "batch_size": 1,
+                 "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32)).reshape(1, -1)}
+        was_training = self.training
+        self.eval()
+        try:
+            a = self.predict_batch(batch)[0].numpy().astype(np.float32)
+        finally:
+            self.train(was_training)
+        assert a.shape == (ACTION_DIM,)
+        return a
+
+
+def _probabilities(logits: torch.Tensor) -> torch.Tensor:
+    return F.softmax(logits.flatten(2), dim=-1).view_as(logits)
