@@ -45,6 +45,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--set", action="append", default=[], help="config override, e.g. replay.max_points=4096")
     ap.add_argument("--keep", action="store_true", help="keep the built replays")
+    ap.add_argument("--sweep", default="", help="also report the ratios for these N (demo_aug_every), e.g. 10,5,2")
     args = ap.parse_args(argv)
     if args.demos is None and not args.synthetic:
         ap.error("give --demos DIR (or --synthetic N)")
@@ -71,6 +72,21 @@ def main(argv=None) -> dict:
     res["bytes_ratio"] = round(res["optimized"]["bytes"] / max(res["conventional"]["bytes"], 1), 4)
     res["samples_ratio"] = round(res["optimized"]["samples"] / max(res["conventional"]["samples"], 1), 4)
     res["target_bytes_ratio"] = 0.15
+    if args.sweep:
+        res["sweep"] = {}
+        for n in [int(x) for x in args.sweep.split(",") if x.strip()]:
+            row = {}
+            for name, c in (("conventional", conv_cfg), ("optimized", opt_cfg)):
+                m = build_replay(demos, c.model_copy(update={"demo_aug_every": n}), work / f"{name}_n{n}")
+                row[name] = {"bytes": m["bytes_on_disk"], "samples": m["num_samples"]}
+                shutil.rmtree(work / f"{name}_n{n}", ignore_errors=True)
+            row["bytes_ratio"] = round(row["optimized"]["bytes"] / max(row["conventional"]["bytes"], 1), 4)
+            res["sweep"][str(n)] = row
+    try:
+        from tgm.data.keyframes import store_keyframe_agreement
+        res["keyframe_agreement"] = store_keyframe_agreement(demos, tolerance_frames=2)
+    except Exception as e:  # noqa: BLE001 - diagnostic extra, never fails the benchmark
+        res["keyframe_agreement"] = f"unavailable: {type(e).__name__}: {e}"
     res["meets_target"] = res["bytes_ratio"] <= 0.15
     if not args.keep and not args.out:
         shutil.rmtree(work, ignore_errors=True)

@@ -87,4 +87,24 @@ def keyframe_agreement(expert, heuristic, tolerance_frames: int = 2) -> dict:
     }
 
 
-__all__ = ["discover_keyframes", "discover_episode_keyframes", "keyframe_agreement"]
+def store_keyframe_agreement(demos_dir, tolerance_frames: int = 2, **discover_kwargs) -> dict:
+    """Expert versus heuristic keyframes over a demo store: per-task means of precision / recall / F1 /
+    offsets and the keyframe counts (JSON-able)."""
+    from tgm.data.episodes import EpisodeStore
+
+    store = EpisodeStore(demos_dir)
+    per_task: dict[str, list[dict]] = {}
+    for entry in store.entries():
+        ep = store.load(entry, frames=False)
+        r = keyframe_agreement(ep.keyframes, discover_episode_keyframes(ep, **discover_kwargs), tolerance_frames)
+        per_task.setdefault(ep.task, []).append(r)
+    out = {}
+    for task, rs in per_task.items():
+        out[task] = {k: float(np.nanmean([r[k] for r in rs])) if rs else float("nan")
+                     for k in ("precision", "recall", "f1", "mean_abs_offset", "mean_offset", "num_expert",
+                               "num_heuristic")}
+        out[task]["episodes"] = len(rs)
+    return {"tolerance_frames": int(tolerance_frames), "tasks": out}
+
+
+__all__ = ["discover_keyframes", "discover_episode_keyframes", "keyframe_agreement", "store_keyframe_agreement"]

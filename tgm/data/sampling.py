@@ -31,6 +31,12 @@ after it, unless that pair is already a keyframe sample (``i`` is itself a keyfr
 before cleaning (the motion-saliency filter then drops demo-aug samples too close to their target).
 Observations are stored once per (episode, frame): at most ``K + floor((k_{K-1}-1)/N)`` per episode.
 
+Storage ratio. With keyframes evenly spaced ``L`` frames apart (L a multiple of N) and no cleaning,
+``S_opt / S_conv = (K + K L/N - #coinciding) / ((L/N) K (K+1)/2) ~= 2 (1 + N/L) / (K + 1)``: it falls with the
+number of keyframes and can never go below ``2 / (K + 1)``, however dense the demo augmentation. The paper's
+15% (62/411 GB on RLBench's long demos) needs about K >= 13 keyframes per episode; short tasks (K = 3..7, as
+in our quick preset) give 30-60%.
+
 Training consumes the pools through ``CyclicAlternatingSampler`` (batches alternate between the keyframe and
 demo-aug pools, ``keyframe_period`` then ``demo_aug_period`` batches per cycle); the conventional baseline uses
 ``UniformSampler``. Both are reproducible by seed and resumable exactly through ``state_dict``.
