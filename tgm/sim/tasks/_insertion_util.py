@@ -10,6 +10,8 @@ import pybullet as pb
 from tgm.sim.colors import rgba
 from tgm.sim.world import Obj, World
 
+MAX_SHAPES = 16
+
 
 def role_scale(world: World, role: str | None, scalable: bool = True) -> float:
     """The MO-SIZE / RO-SIZE scale World.add_* would apply to an object of ``role``."""
@@ -45,17 +47,34 @@ def add_parts(world: World, name: str, parts: list[tuple], position, color, mass
             raise ValueError(f"unknown part kind {kind!r}")
         cols.append(rgba(colors[i] if colors is not None else color))
     c = world.c
-    col = pb.createCollisionShapeArray(types, radii=radii, halfExtents=halves, lengths=lengths,
-                                       collisionFramePositions=offs, collisionFrameOrientations=orns,
-                                       physicsClientId=c)
-    vis = pb.createVisualShapeArray(types, radii=radii, halfExtents=halves, lengths=lengths,
-                                    visualFramePositions=offs, visualFrameOrientations=orns, rgbaColors=cols,
-                                    physicsClientId=c)
-    body = pb.createMultiBody(mass, col, vis, list(position), pb.getQuaternionFromEuler([0, 0, yaw]),
+    # PyBullet holds at most 16 shapes per shape array (more crash createVisualShapeArray): bodies with more
+    # parts get the extra chunks as fixed links (all links are recoloured together through Obj.links)
+    chunks = [list(range(i, min(i + MAX_SHAPES, len(types)))) for i in range(0, len(types), MAX_SHAPES)]
+    cols_ids, vis_ids = [], []
+    for idx in chunks:
+        pick = lambda xs: [xs[i] for i in idx]  # noqa: E731
+        cols_ids.append(pb.createCollisionShapeArray(
+            pick(types), radii=pick(radii), halfExtents=pick(halves), lengths=pick(lengths),
+            collisionFramePositions=pick(offs), collisionFrameOrientations=pick(orns), physicsClientId=c))
+        vis_ids.append(pb.createVisualShapeArray(
+            pick(types), radii=pick(radii), halfExtents=pick(halves), lengths=pick(lengths),
+            visualFramePositions=pick(offs), visualFrameOrientations=pick(orns), rgbaColors=pick(cols),
+            physicsClientId=c))
+    n = len(chunks) - 1
+    if n and mass > 0:
+        raise ValueError(f"{name}: a dynamic body may have at most {MAX_SHAPES} parts")
+    body = pb.createMultiBody(mass, cols_ids[0], vis_ids[0], list(position), pb.getQuaternionFromEuler([0, 0, yaw]),
+                              linkMasses=[0.0] * n, linkCollisionShapeIndices=cols_ids[1:],
+                              linkVisualShapeIndices=vis_ids[1:], linkPositions=[[0, 0, 0]] * n,
+                              linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=[[0, 0, 0]] * n,
+                              linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
+                              linkJointTypes=[pb.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
                               physicsClientId=c)
-    pb.changeDynamics(body, -1, lateralFriction=friction, spinningFriction=0.002, rollingFriction=0.0001,
-                      physicsClientId=c)
-    obj = Obj(name, body, "compound", tuple(size) if size else (s,), tuple(color), role, scale=s,
+    links = [-1, *range(n)]
+    for link in links:
+        pb.changeDynamics(body, link, lateralFriction=friction, spinningFriction=0.002, rollingFriction=0.0001,
+                          physicsClientId=c)
+    obj = Obj(name, body, "compound", tuple(size) if size else (s,), tuple(color), role, links=links, scale=s,
               semantic_color=semantic_color)
     return world._register(obj)
 
@@ -135,13 +154,14 @@ def gripper_heading(quat) -> float:
 
 def gripper_target(offset: dict, obj_xy, obj_z: float, obj_yaw_options) -> tuple[np.ndarray, float]:
     """Grasp-frame position and ``act`` yaw that bring the held object to (obj_xy, obj_z) with a yaw from
-    ``obj_yaw_options`` (symmetric equivalents): the option needing the least wrist rotation is used."""
+    ``obj_yaw_options`` (symmetric equivalents): the one whose wrist heading is nearest neutral is used."""
     best = None
     for oy in obj_yaw_options:
         heading = wrap(oy - offset["dyaw"])
-        turn = abs(wrap(heading - offset["gyaw"]))
-        if best is None or turn < best[0]:
-            best = (turn, heading)
+        # the wrist reaches headings near the neutral one (act yaw 0) best; then prefer small rotations
+        cost = abs(heading) + 0.5 * abs(wrap(heading - offset["gyaw"]))
+        if best is None or cost < best[0]:
+            best = (cost, heading)
     heading = best[1]
     xy = np.asarray(obj_xy, float) - rot2(heading) @ offset["dxy"]
     z = obj_z - offset["dz"]

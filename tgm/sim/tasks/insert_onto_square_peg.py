@@ -15,6 +15,7 @@ from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset, role_scale,
                                            rot2, yaw_of)
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import down_quat
 
 HOLE_HALF = 0.025
 BAR_HALF = 0.01
@@ -73,8 +74,19 @@ class InsertOntoSquarePeg(Task):
             if c == color:
                 self.target_peg = peg
         # the ring lies on the table in front of the base, at a random yaw
-        rx, ry = rng.uniform(-0.1, -0.02), rng.uniform(-0.18, 0.18)
-        ryaw = rng.uniform(-np.pi, np.pi)
+        outer = (HOLE_HALF + 2 * BAR_HALF + 2 * TAB_HALF[0]) * ms
+        for _ in range(500):
+            rx, ry = rng.uniform(-0.1, 0.26), rng.uniform(-0.25, 0.25)
+            ryaw = rng.uniform(-np.pi, np.pi)
+            local = rot2(byaw).T @ (np.array([rx, ry]) - np.array([bx, by]))
+            if abs(local[0]) < BASE_HALF[0] * rs + outer + 0.03 and abs(local[1]) < BASE_HALF[1] * rs + outer + 0.03:
+                continue
+            tab = np.array([rx, ry]) + rot2(ryaw) @ np.array([outer - TAB_HALF[0] * ms, 0.0])
+            if world.reachable((tab[0], tab[1], 2 * RING_HH * ms - GRASP_BELOW_TOP),
+                               down_quat(fold_gripper_yaw(ryaw))):
+                break
+        else:
+            raise RuntimeError("could not place the ring")
         self.ring = add_parts(world, "square_ring", ring_parts(), (rx, ry, RING_HH * ms), COLORS[ring_color],
                               mass=0.05, yaw=ryaw, role="manipulated", scale=ms,
                               size=(HOLE_HALF * ms, BAR_HALF * ms, RING_HH * ms))
