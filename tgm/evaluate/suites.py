@@ -253,41 +253,52 @@ def _run_in_process(todo, strip_for, log, bar, init_args, on_record) -> None:
 
 def _run_pool(todo, strip_for, log, bar, init_args, on_record, workers: int, start_method: str,
               retries: int) -> None:
+    """Episodes on a process pool, at most ``workers`` in flight. When a worker process dies the pool is
+    rebuilt; the episodes that were in flight are re-run one at a time (so the culprit is known), and an
+    episode whose process dies ``retries + 1`` times when run alone is recorded as ``sim_crash``."""
     import multiprocessing as mp
 
     ctx = mp.get_context(start_method)
     queue = list(todo)[::-1]       # pop() from the end keeps plan order
-    lost: dict[tuple, int] = {}    # episodes in flight when a worker process died
-    while queue:
+    suspects: list[dict] = []      # in flight when a worker died: re-run alone
+    deaths: dict[tuple, int] = {}  # worker deaths of an episode run alone
+    while queue or suspects:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
                                    initargs=init_args)
-        inflight: dict = {}
+        inflight: dict = {}        # future -> (spec, ran alone)
         broken = False
         try:
-            while queue or inflight:
-                while queue and len(inflight) < workers and not broken:
-                    spec = queue.pop()
-                    inflight[pool.submit(_run_spec, spec, strip_for(spec))] = spec
+            while True:
+                while not broken and not any(sp.get("_suspect") for sp, _ in inflight.values()):
+                    if suspects and not inflight:
+                        spec = suspects.pop()
+                    elif not suspects and queue and len(inflight) < workers:
+                        spec = queue.pop()
+                    else:
+                        break
+                    alone = not inflight and (spec.get("_suspect", False) or workers == 1)
+                    inflight[pool.submit(_run_spec, _clean_spec(spec), strip_for(spec))] = (spec, alone)
                 if not inflight:
                     break
                 done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
                 for fut in done:
-                    spec = inflight.pop(fut)
+                    spec, alone = inflight.pop(fut)
                     try:
                         rec = fut.result()
                     except BrokenProcessPool:
                         broken = True
                         key = record_key(spec)
-                        lost[key] = lost.get(key, 0) + 1
-                        if lost[key] > retries:
+                        if alone:
+                            deaths[key] = deaths.get(key, 0) + 1
+                        if deaths.get(key, 0) > retries:
                             rec = crash_record(spec["task"], spec["seed"],
                                                None if spec["setting"] == NONE else spec["setting"],
-                                               "worker process died (simulator crash) on every attempt",
+                                               "the worker process died (simulator crash) on every attempt",
                                                {k: spec[k] for k in ("suite", "task", "setting", "repeat",
                                                                      "episode", "seed")})
-                            rec["attempts"] = lost[key]
+                            rec["attempts"] = deaths[key]
                         else:
-                            queue.append(spec)
+                            suspects.append({**spec, "_suspect": True})
                             continue
                     log.append(rec)
                     on_record(rec)
@@ -296,6 +307,10 @@ def _run_pool(todo, strip_for, log, bar, init_args, on_record, workers: int, sta
                     break
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _clean_spec(spec: dict) -> dict:
+    return {k: v for k, v in spec.items() if not k.startswith("_")}
 
 
 def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None, episodes: int = 25,
