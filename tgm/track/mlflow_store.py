@@ -1,0 +1,444 @@
+"""The one place in ``tgm`` that talks to MLflow.
+
+Conventions (see ``reports/tables.py`` for the metric/param naming contract the reports read):
+
+- One experiment per study; one *parent* run per ablation flow run (tag ``stage=study``); one *child* run per
+  stage instance (tags ``stage`` in demos|replay|train|evaluate|report, ``variant``, ...), nested through the
+  ``mlflow.parentRunId`` tag.
+- Everything goes through :class:`mlflow.MlflowClient` with explicit run ids. The fluent API
+  (``mlflow.start_run``/``mlflow.log_metric``) keeps a thread-local active-run stack: under a thread pool
+  ``nested=True`` silently makes top-level runs and ``log_metric`` without an active run leaks a run that stays
+  RUNNING. Nothing here uses it.
+- Default store: SQLite at ``<project>/.tgm/mlflow.db`` with artifacts in ``<project>/.tgm/mlartifacts``
+  (project = ``$TGM_HOME`` or the repository root). A server is configuration: ``TrackingConfig.uri`` or
+  ``MLFLOW_TRACKING_URI``.
+- Secrets never reach MLflow: any param/tag whose key has a word token|secret|password|passwd|key|apikey|
+  credential(s) is redacted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import random
+import re
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
+DEFAULT_EXPERIMENT = "tgm"
+STAGES = ("demos", "replay", "train", "evaluate", "report")
+PARENT_STAGE = "study"
+PARENT_TAG = "mlflow.parentRunId"
+REDACTED = "[redacted]"
+
+# MLflow limits (mlflow.utils.validation): param values 6000 chars, keys 250, tag values 8000;
+# log_batch: 1000 metrics, 100 params, 100 tags per call.
+MAX_PARAM_VAL = 6000
+MAX_KEY = 250
+MAX_TAG_VAL = 8000
+BATCH_METRICS = 1000
+BATCH_PARAMS = 100
+BATCH_TAGS = 100
+
+_SECRET_WORDS = {"token", "secret", "password", "passwd", "key", "apikey", "credential", "credentials", "auth"}
+_WORD_SPLIT = re.compile(r"[._\-/\s]+")
+
+
+# ----------------------------------------------------------------------------------------------- locations
+def project_home() -> Path:
+    """``$TGM_HOME`` if set, else the repository root."""
+    env = os.environ.get("TGM_HOME")
+    return Path(env).expanduser().resolve() if env else PROJECT_ROOT
+
+
+def default_tracking_uri(home: Path | None = None) -> str:
+    db = (home or project_home()) / ".tgm" / "mlflow.db"
+    return f"sqlite:///{db}"
+
+
+def resolve_tracking_uri(uri: str | None = None) -> str:
+    """Explicit ``uri`` (e.g. ``TrackingConfig.uri``) > ``MLFLOW_TRACKING_URI`` > the project's SQLite store."""
+    return uri or os.environ.get("MLFLOW_TRACKING_URI") or default_tracking_uri()
+
+
+def sqlite_path(uri: str) -> Path | None:
+    if uri.startswith("sqlite:///"):
+        return Path(uri[len("sqlite:///"):])
+    return None
+
+
+def artifact_root_for(uri: str) -> str | None:
+    """Artifact root beside a SQLite store (``<dir of db>/mlartifacts``); None for servers (they decide)."""
+    db = sqlite_path(uri)
+    if db is None:
+        return None
+    return (db.parent / "mlartifacts").resolve().as_uri()
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+def is_secret_key(key: str) -> bool:
+    words = [w.lower() for w in _WORD_SPLIT.split(str(key)) if w]
+    return any(w in _SECRET_WORDS or w.endswith("token") or w.endswith("password") for w in words)
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested dicts -> dotted keys. Lists stay values (JSON-encoded when logged)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping) and v:
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def _to_str(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v, sort_keys=True, default=str)
+    return str(v)
+
+
+def _truncate(s: str, limit: int) -> str:
+    if len(s) <= limit:
+        return s
+    digest = hashlib.sha1(s.encode()).hexdigest()[:8]
+    marker = f"...[truncated {len(s)} chars, sha1 {digest}]"
+    return s[: limit - len(marker)] + marker
+
+
+def clean_params(params: Mapping[str, Any]) -> dict[str, str]:
+    """Flatten, redact secrets, stringify, truncate to MLflow's limits."""
+    out = {}
+    for k, v in flatten(params).items():
+        key = _truncate(str(k), MAX_KEY)
+        out[key] = REDACTED if is_secret_key(k) else _truncate(_to_str(v), MAX_PARAM_VAL)
+    return out
+
+
+def clean_tags(tags: Mapping[str, Any] | None) -> dict[str, str]:
+    out = {}
+    for k, v in (tags or {}).items():
+        if v is None:
+            continue
+        out[_truncate(str(k), MAX_KEY)] = REDACTED if is_secret_key(k) else _truncate(_to_str(v), MAX_TAG_VAL)
+    return out
+
+
+def git_commit(cwd: Path | None = None) -> str | None:
+    """HEAD commit of the project (``+dirty`` suffix with uncommitted changes); None outside git."""
+    try:
+        cwd = cwd or PROJECT_ROOT
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return sha + ("+dirty" if dirty else "")
+    except Exception:
+        return None
+
+
+def _is_transient(e: Exception) -> bool:
+    msg = str(e).lower()
+    return any(s in msg for s in ("database is locked", "database table is locked", "busy", "deadlock",
+                                  "temporarily unavailable", "connection reset", "timed out"))
+
+
+def _retry(fn, *args, attempts: int = 12, **kwargs):
+    """SQLite under several writer processes answers 'database is locked' now and then: back off and retry."""
+    for i in range(attempts):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as e:  # noqa: BLE001 - MLflow wraps sqlalchemy errors in MlflowException
+            if i == attempts - 1 or not _is_transient(e):
+                raise
+            time.sleep(min(2.0, 0.05 * 2 ** i) * (0.5 + random.random()))
+
+
+# ----------------------------------------------------------------------------------------------- tracker
+class Tracker:
+    """Explicit-run-id MLflow access for one study (experiment).
+
+    >>> t = Tracker()                                     # project SQLite store, experiment "tgm"
+    >>> parent = t.start_parent("ablation-quick", params=cfg_dict, tags={"preset": "quick"})
+    >>> rid = t.start_child(parent, "train", "train/full", tags={"variant": "full"})
+    >>> t.log_metric_series(rid, "loss", [(0, 1.2), (10, 0.8)]); t.end(rid)
+    """
+
+    def __init__(self, uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT):
+        from mlflow import MlflowClient
+
+        self.uri = resolve_tracking_uri(uri)
+        db = sqlite_path(self.uri)
+        if db is not None:
+            db.parent.mkdir(parents=True, exist_ok=True)
+        self.client = _retry(MlflowClient, tracking_uri=self.uri, registry_uri=self.uri)
+        self.experiment_name = experiment
+        self.experiment_id = self.ensure_experiment(experiment)
+
+    @classmethod
+    def from_config(cls, cfg) -> "Tracker":
+        """From an ``ExperimentConfig`` (or its ``tracking`` section)."""
+        tracking = getattr(cfg, "tracking", cfg)
+        return cls(uri=tracking.uri, experiment=tracking.experiment)
+
+    # -- experiments
+    def ensure_experiment(self, name: str) -> str:
+        exp = _retry(self.client.get_experiment_by_name, name)
+        if exp is not None:
+            if exp.lifecycle_stage == "deleted":
+                _retry(self.client.restore_experiment, exp.experiment_id)
+            return exp.experiment_id
+        root = artifact_root_for(self.uri)
+        location = f"{root}/{name}" if root else None
+        try:
+            return _retry(self.client.create_experiment, name, artifact_location=location)
+        except Exception:
+            exp = _retry(self.client.get_experiment_by_name, name)   # another process won the race
+            if exp is None:
+                raise
+            return exp.experiment_id
+
+    # -- runs
+    def _create(self, name: str, tags: dict[str, str]) -> str:
+        run = _retry(self.client.create_run, self.experiment_id, run_name=name, tags=tags)
+        return run.info.run_id
+
+    def start_parent(self, name: str, params: Mapping[str, Any] | None = None,
+                     tags: Mapping[str, Any] | None = None) -> str:
+        base = {"stage": PARENT_STAGE, "git_commit": git_commit()}
+        rid = self._create(name, clean_tags({**base, **(tags or {})}))
+        if params:
+            self.log_params(rid, params)
+        return rid
+
+    def start_child(self, parent_id: str, stage: str, name: str | None = None,
+                    params: Mapping[str, Any] | None = None, tags: Mapping[str, Any] | None = None) -> str:
+        if stage not in STAGES:
+            raise ValueError(f"unknown stage {stage!r}; valid stages: {list(STAGES)}")
+        base = {PARENT_TAG: parent_id, "stage": stage, "git_commit": git_commit()}
+        rid = self._create(name or stage, clean_tags({**base, **(tags or {})}))
+        if params:
+            self.log_params(rid, params)
+        return rid
+
+    @contextlib.contextmanager
+    def child(self, parent_id: str, stage: str, name: str | None = None, params=None, tags=None):
+        """``with tracker.child(parent, "train", "train/full") as rid:`` ends FINISHED, or FAILED on error."""
+        rid = self.start_child(parent_id, stage, name, params=params, tags=tags)
+        try:
+            yield rid
+        except BaseException:
+            self.end(rid, "FAILED")
+            raise
+        self.end(rid, "FINISHED")
+
+    def end(self, run_id: str, status: str = "FINISHED") -> None:
+        _retry(self.client.set_terminated, run_id, status)
+
+    # -- logging
+    def log_params(self, run_id: str, params: Mapping[str, Any]) -> None:
+        from mlflow.entities import Param
+
+        items = sorted(clean_params(params).items())
+        for i in range(0, len(items), BATCH_PARAMS):
+            _retry(self.client.log_batch, run_id,
+                   params=[Param(k, v) for k, v in items[i:i + BATCH_PARAMS]], synchronous=True)
+
+    def log_config(self, run_id: str, cfg: Mapping[str, Any] | Any) -> None:
+        """The config as dotted params and as ``config.json`` (secrets redacted in both)."""
+        if hasattr(cfg, "model_dump"):
+            cfg = cfg.model_dump(mode="json")
+        self.log_params(run_id, cfg)
+        self.log_dict(run_id, _redact_tree(cfg), "config.json")
+
+    def log_metrics(self, run_id: str, metrics: Mapping[str, float], step: int | None = None) -> None:
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        ms = [Metric(str(k), float(v), ts, int(step or 0)) for k, v in metrics.items() if v is not None]
+        for i in range(0, len(ms), BATCH_METRICS):
+            _retry(self.client.log_batch, run_id, metrics=ms[i:i + BATCH_METRICS], synchronous=True)
+
+    def log_metric_series(self, run_id: str, name: str, points: Iterable[tuple[int, float]]) -> None:
+        """A whole curve ``[(step, value), ...]`` in a few ``log_batch`` calls."""
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        ms = [Metric(name, float(v), ts, int(s)) for s, v in points]
+        for i in range(0, len(ms), BATCH_METRICS):
+            _retry(self.client.log_batch, run_id, metrics=ms[i:i + BATCH_METRICS], synchronous=True)
+
+    def set_tags(self, run_id: str, tags: Mapping[str, Any]) -> None:
+        from mlflow.entities import RunTag
+
+        items = sorted(clean_tags(tags).items())
+        for i in range(0, len(items), BATCH_TAGS):
+            _retry(self.client.log_batch, run_id,
+                   tags=[RunTag(k, v) for k, v in items[i:i + BATCH_TAGS]], synchronous=True)
+
+    def set_lineage(self, run_id: str, *, input_hashes: Mapping[str, str] | None = None,
+                    flow_run_id: str | None = None, variant: str | None = None, stage: str | None = None) -> None:
+        """The standard lineage tags: ``git_commit``, ``input_hash/<name>``, ``prefect_flow_run_id``, ..."""
+        tags: dict[str, Any] = {"git_commit": git_commit(), "prefect_flow_run_id": flow_run_id,
+                                "variant": variant, "stage": stage}
+        for k, v in (input_hashes or {}).items():
+            tags[f"input_hash/{k}"] = v
+        self.set_tags(run_id, tags)
+
+    def log_artifact(self, run_id: str, path: str | Path, artifact_path: str | None = None) -> None:
+        p = Path(path)
+        if p.is_dir():
+            _retry(self.client.log_artifacts, run_id, str(p), artifact_path)
+        else:
+            _retry(self.client.log_artifact, run_id, str(p), artifact_path)
+
+    def log_dict(self, run_id: str, obj: Any, artifact_file: str) -> None:
+        with tempfile.TemporaryDirectory() as d:
+            f = Path(d) / Path(artifact_file).name
+            f.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str))
+            parent = str(Path(artifact_file).parent)
+            self.log_artifact(run_id, f, None if parent == "." else parent)
+
+    # -- system metrics
+    @contextlib.contextmanager
+    def system_metrics(self, run_id: str, interval_s: float = 10.0):
+        """System metrics on an explicit run: MLflow's ``SystemMetricsMonitor`` (it takes a run id and a
+        tracking URI, unlike the fluent ``enable_system_metrics_logging``) plus this process's CPU % and RSS
+        (``system/process_cpu_percent``, ``system/process_rss_mb``) sampled by psutil at start and end."""
+        monitor = None
+        try:
+            from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+
+            monitor = SystemMetricsMonitor(run_id, sampling_interval=interval_s, tracking_uri=self.uri)
+            monitor.start()
+        except Exception:  # noqa: BLE001 - system metrics are best effort
+            monitor = None
+        self._log_process_metrics(run_id, step=0)
+        try:
+            yield
+        finally:
+            self._log_process_metrics(run_id, step=1)
+            if monitor is not None:
+                with contextlib.suppress(Exception):
+                    monitor.finish()
+
+    def _log_process_metrics(self, run_id: str, step: int) -> None:
+        try:
+            import psutil
+
+            proc = psutil.Process()
+            cpu = proc.cpu_percent(interval=0.1)
+            rss = proc.memory_info().rss / 2 ** 20
+            self.log_metrics(run_id, {"system/process_cpu_percent": cpu, "system/process_rss_mb": rss,
+                                      "system/cpu_utilization_percentage_host": psutil.cpu_percent(None)},
+                             step=step)
+        except Exception:  # noqa: BLE001
+            pass
+
+    # -- queries
+    def find_runs(self, experiment: str | None = None, filter: str = "", parent_id: str | None = None,
+                  order_by: list[str] | None = None) -> list:
+        """All runs of ``experiment`` (default: this tracker's) matching an MLflow filter string, paginated.
+        ``parent_id`` restricts to direct children."""
+        exp_id = self.experiment_id
+        if experiment and experiment != self.experiment_name:
+            exp = _retry(self.client.get_experiment_by_name, experiment)
+            if exp is None:
+                return []
+            exp_id = exp.experiment_id
+        if parent_id:
+            clause = f"tags.mlflow.parentRunId = '{parent_id}'"
+            filter = f"{filter} and {clause}" if filter else clause
+        runs, token = [], None
+        while True:
+            page = _retry(self.client.search_runs, [exp_id], filter_string=filter, max_results=1000,
+                          order_by=order_by or ["attributes.start_time DESC"], page_token=token)
+            runs.extend(page)
+            token = page.token
+            if not token:
+                return runs
+
+    def latest_parent(self, experiment: str | None = None):
+        runs = self.find_runs(experiment, filter=f"tags.stage = '{PARENT_STAGE}'")
+        return runs[0] if runs else None
+
+    # -- models
+    def register_policy(self, run_id: str, checkpoint_dir: str | Path, name: str = "tgm-policy",
+                        tags: Mapping[str, Any] | None = None):
+        """Log the checkpoint folder (safetensors + JSON; nothing pickled but the tiny wrapper class) as an
+        MLflow pyfunc model under the run's ``policy`` artifact path and register a version of ``name``.
+        Returns the ``ModelVersion``."""
+        import mlflow.pyfunc
+        from mlflow.exceptions import MlflowException
+
+        from tgm.track.pyfunc_policy import TGMPolicyModel
+
+        ckpt = Path(checkpoint_dir)
+        if not ckpt.is_dir():
+            raise FileNotFoundError(f"checkpoint folder {ckpt} does not exist")
+        with tempfile.TemporaryDirectory() as d:
+            model_dir = Path(d) / "policy"
+            mlflow.pyfunc.save_model(path=str(model_dir), python_model=TGMPolicyModel(),
+                                     artifacts={"checkpoint": str(ckpt)}, pip_requirements=["tgm"],
+                                     metadata={"source_run_id": run_id})
+            self.log_artifact(run_id, model_dir, "policy")
+        run = _retry(self.client.get_run, run_id)
+        source = f"{run.info.artifact_uri}/policy"
+        try:
+            _retry(self.client.create_registered_model, name)
+        except MlflowException as e:
+            if "already exists" not in str(e).lower() and "RESOURCE_ALREADY_EXISTS" not in str(e):
+                raise
+        vtags = clean_tags({"variant": run.data.tags.get("variant"), **(tags or {})})
+        return _retry(self.client.create_model_version, name, source, run_id=run_id, tags=vtags)
+
+    def set_champion(self, model_name: str = "tgm-policy", version: str | int | None = None,
+                     metric: str = "success_avg", variant: str = "full") -> str:
+        """Alias ``champion`` on ``version``; without one, on the version (of a ``variant`` run) whose source
+        run has the highest ``metric`` (ties: newest). Returns the version."""
+        if version is None:
+            best = None
+            for mv in _retry(self.client.search_model_versions, f"name = '{model_name}'"):
+                run = _retry(self.client.get_run, mv.run_id) if mv.run_id else None
+                if run is None or run.data.tags.get("variant") != variant:
+                    continue
+                key = (run.data.metrics.get(metric, float("-inf")), int(mv.version))
+                if best is None or key > best[0]:
+                    best = (key, mv.version)
+            if best is None:
+                raise LookupError(f"no version of {model_name!r} from a {variant!r} run")
+            version = best[1]
+        _retry(self.client.set_registered_model_alias, model_name, "champion", str(version))
+        return str(version)
+
+
+def _redact_tree(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {k: (REDACTED if is_secret_key(k) else _redact_tree(v)) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_redact_tree(v) for v in obj]
+    return obj
+
+
+_lock = threading.Lock()
+_default: dict[tuple[str, str], Tracker] = {}
+
+
+def get_tracker(uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT) -> Tracker:
+    """A process-wide cached Tracker per (uri, experiment); MlflowClient is thread-safe for explicit ids."""
+    key = (resolve_tracking_uri(uri), experiment)
+    with _lock:
+        if key not in _default:
+            _default[key] = Tracker(key[0], experiment)
+        return _default[key]

@@ -1,0 +1,81 @@
+"""A light MLflow UI on the study's store: one worker, no job execution (about 5 s and 0.5 GB, instead of the
+default server's 14 processes and 2.4 GB)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from tgm.track.mlflow_store import DEFAULT_EXPERIMENT, artifact_root_for, resolve_tracking_uri
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def _mlflow_cmd() -> list[str]:
+    exe = Path(sys.executable).with_name("mlflow")
+    if exe.exists():
+        return [str(exe)]
+    found = shutil.which("mlflow")
+    return [found] if found else [sys.executable, "-m", "mlflow"]
+
+
+def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None = 5000,
+             experiment: str = DEFAULT_EXPERIMENT, timeout_s: float = 90.0, log_file: str | Path | None = None):
+    """Start ``mlflow ui`` on ``uri`` (default: the project's store), wait until it answers, and return
+    ``(process, url)`` where ``url`` is the study's runs page ``http://HOST:PORT/#/experiments/<id>``.
+    ``port=None`` or 0 picks a free port. Stop it with :func:`stop_ui`."""
+    from tgm.track.mlflow_store import Tracker
+
+    uri = resolve_tracking_uri(uri)
+    exp_id = Tracker(uri, experiment).experiment_id     # also creates the schema/experiment if new
+    port = port or free_port(host)
+    cmd = _mlflow_cmd() + ["ui", "--workers", "1", "--host", host, "--port", str(port),
+                           "--backend-store-uri", uri]
+    root = artifact_root_for(uri)
+    if root:
+        cmd += ["--default-artifact-root", root]
+    env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
+    out = open(log_file, "ab") if log_file else subprocess.DEVNULL
+    proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+    base = f"http://{host}:{port}"
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"mlflow ui exited with code {proc.returncode}: {' '.join(cmd)}")
+        try:
+            with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
+                if r.status == 200:
+                    break
+        except OSError:
+            pass
+        if time.monotonic() > deadline:
+            stop_ui(proc)
+            raise TimeoutError(f"mlflow ui did not answer on {base} within {timeout_s:.0f} s")
+        time.sleep(0.3)
+    return proc, f"{base}/#/experiments/{exp_id}"
+
+
+def stop_ui(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """Stop the UI started by :func:`start_ui` (its own process group: the server and its worker)."""
+    if proc.poll() is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout_s)
