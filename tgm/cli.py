@@ -13,6 +13,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="TGM-VLA: simulated benchmark, policy, ablations and paper tables.")
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, verify and look at expert demonstrations.")
 app.add_typer(demos_app, name="demos")
+replay_app = typer.Typer(no_args_is_help=True, help="Build and compare replay buffers (Sec. III-A).")
+app.add_typer(replay_app, name="replay")
 
 
 def _fail(msg: str, code: int = 2):
@@ -131,6 +133,72 @@ def demos_show(store: Path = typer.Argument(...), episode: int = typer.Option(0,
     path = out or store / f"sheet_{Path(entries[episode]['file']).stem}.png"
     keyframe_sheet(ep, path)
     typer.echo(str(path))
+
+
+@replay_app.command("build")
+def replay_build(
+    demos: Path = typer.Option(..., "--demos", help="demo store folder"),
+    out: Path = typer.Option(..., "--out", help="replay folder to write"),
+    strategy: str = typer.Option("optimized", "--strategy", help="conventional | optimized"),
+    clean: Optional[List[str]] = typer.Option(
+        None, "--clean", help="cleaning remedies to apply: all, none, or names (motion_saliency, ik_retreat, "
+        "via_points, curvature_peaks, clearance_offset); default: all for optimized, none for conventional"),
+    preset: str = typer.Option("quick", "--preset"),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. replay.demo_aug_every=5"),
+):
+    """Build a replay from demos and print its JSON summary (bytes, counts per kind/task, temporal histogram)."""
+    from tgm.config import ConfigError, load_config
+    from tgm.data.episodes import CorruptEpisodeError
+    from tgm.data.replay import ReplayBuildError, build_replay, replay_summary
+
+    if strategy not in ("conventional", "optimized"):
+        _fail(f"unknown strategy {strategy!r}; valid: conventional, optimized")
+    try:
+        cfg = load_config(preset, "full", [f"replay.strategy={strategy}", *(overrides or [])]).replay
+        cfg = _apply_clean(cfg, _split(clean), strategy)
+    except ConfigError as e:
+        _fail(str(e))
+    try:
+        manifest = build_replay(demos, cfg, out)
+    except (ReplayBuildError, CorruptEpisodeError) as e:
+        _fail(str(e))
+    _print_json(replay_summary(manifest))
+
+
+REMEDIES = ("motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset")
+
+
+def _apply_clean(cfg, names: list[str], strategy: str):
+    from tgm.config import ConfigError
+
+    if not names:
+        names = ["all"] if strategy == "optimized" else ["none"]
+    if names == ["none"]:
+        return cfg.model_copy(update={"clean": False})
+    chosen = set(REMEDIES) if names == ["all"] else set(names)
+    unknown = chosen - set(REMEDIES)
+    if unknown:
+        raise ConfigError(f"unknown remedy {sorted(unknown)}; valid: all, none, {', '.join(REMEDIES)}")
+    cleaning = cfg.cleaning.model_copy(update={
+        r: getattr(cfg.cleaning, r).model_copy(update={"enabled": r in chosen}) for r in REMEDIES})
+    return cfg.model_copy(update={"clean": True, "cleaning": cleaning})
+
+
+@replay_app.command("compare")
+def replay_compare(a: Path = typer.Argument(...), b: Path = typer.Argument(...),
+                   png: Optional[Path] = typer.Option(None, "--png", help="histogram PNG (default: beside B)")):
+    """Print a comparison table of two replays and write a PNG of their temporal histograms."""
+    from tgm.data.replay import ReplayBuildError, compare_replays
+
+    for p in (a, b):
+        if not (p / "manifest.json").exists():
+            _fail(f"{p} is not a replay folder (no manifest.json)")
+    try:
+        res = compare_replays(a, b, png or b / "temporal_histograms.png")
+    except ReplayBuildError as e:
+        _fail(str(e))
+    typer.echo(res["table"])
+    typer.echo(f"histograms: {res['png']}")
 
 
 def main() -> None:  # pragma: no cover
