@@ -1,0 +1,107 @@
+"""Checkpoints: safetensors weights plus a JSON sidecar (config, step, metrics), both written atomically.
+
+Loading never unpickles: weights come from safetensors, everything else from JSON, so a checkpoint from an
+untrusted folder cannot run code. Optimizer state (for resume) is flattened into the same safetensors file under
+an ``optim/`` prefix, with its non-tensor structure in the JSON.
+
+Layout of a checkpoint folder::
+
+    <dir>/step_000250.safetensors   tensors: model/<name>, optim/<param index>/<state key>
+    <dir>/step_000250.json          {"step", "config", "metrics", "optim": {...}, "extra": {...}, "format": 1}
+    <dir>/latest.json               {"step": 250, "name": "step_000250"} (written last: points at a complete pair)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from tgm.io import atomic_write_bytes, atomic_write_json
+
+FORMAT = 1
+
+
+def _optim_to_flat(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    sd = opt.state_dict()
+    tensors, scalars = {}, {}
+    for pid, st in sd["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"optim/{pid}/{k}"] = v.detach().cpu().contiguous()
+            else:
+                scalars[f"{pid}/{k}"] = v
+    return tensors, {"param_groups": sd["param_groups"], "scalars": scalars}
+
+
+def _optim_from_flat(tensors: dict[str, torch.Tensor], meta: dict) -> dict:
+    state: dict[int, dict] = {}
+    for key, v in tensors.items():
+        if key.startswith("optim/"):
+            _, pid, k = key.split("/", 2)
+            state.setdefault(int(pid), {})[k] = v
+    for key, v in meta.get("scalars", {}).items():
+        pid, k = key.split("/", 1)
+        state.setdefault(int(pid), {})[k] = v
+    # JSON turned tuples (Adam's betas) into lists; optimizers expect them back as tuples
+    groups = [{k: (tuple(v) if isinstance(v, list) and k != "params" else v) for k, v in g.items()}
+              for g in meta["param_groups"]]
+    return {"state": state, "param_groups": groups}
+
+
+def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module, config: dict,
+                    optimizer: torch.optim.Optimizer | None = None, metrics: dict | None = None,
+                    extra: dict | None = None) -> Path:
+    """Write ``step_XXXXXX.safetensors`` + ``.json`` and then ``latest.json``. Returns the weights path."""
+    directory = Path(directory)
+    name = f"step_{step:06d}"
+    tensors = {f"model/{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    meta = {"format": FORMAT, "step": int(step), "config": config, "metrics": metrics or {}, "extra": extra or {}}
+    if optimizer is not None:
+        opt_tensors, meta["optim"] = _optim_to_flat(optimizer)
+        tensors.update(opt_tensors)
+    weights = directory / f"{name}.safetensors"
+    atomic_write_bytes(weights, st_save(tensors, metadata={"format": str(FORMAT), "step": str(step)}))
+    atomic_write_json(directory / f"{name}.json", meta)
+    atomic_write_json(directory / "latest.json", {"step": int(step), "name": name})
+    return weights
+
+
+def latest_checkpoint(directory: str | Path) -> Path | None:
+    """The weights file ``latest.json`` points at, or None when the folder has no complete checkpoint."""
+    directory = Path(directory)
+    pointer = directory / "latest.json"
+    if not pointer.exists():
+        return None
+    name = json.loads(pointer.read_text())["name"]
+    path = directory / f"{name}.safetensors"
+    return path if path.exists() and path.with_suffix(".json").exists() else None
+
+
+def load_checkpoint(path: str | Path, model: torch.nn.Module | None = None,
+                    optimizer: torch.optim.Optimizer | None = None, strict: bool = True) -> dict:
+    """Read a checkpoint (a weights path or a folder, meaning its latest). Loads the weights into ``model`` and
+    the state into ``optimizer`` when given; returns the JSON metadata plus ``"model_state"``."""
+    path = Path(path)
+    if path.is_dir():
+        found = latest_checkpoint(path)
+        if found is None:
+            raise FileNotFoundError(f"no complete checkpoint in {path}")
+        path = found
+    tensors = st_load(path.read_bytes())            # safetensors: plain tensors, never pickle
+    meta = json.loads(path.with_suffix(".json").read_text())
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not {FORMAT}")
+    state = {k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")}
+    if model is not None:
+        model.load_state_dict(state, strict=strict)
+    if optimizer is not None:
+        if "optim" not in meta:
+            raise ValueError(f"{path} holds no optimizer state")
+        optimizer.load_state_dict(_optim_from_flat(tensors, meta["optim"]))
+    meta["model_state"] = state
+    meta["path"] = str(path)
+    return meta
