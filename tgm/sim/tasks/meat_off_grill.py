@@ -57,7 +57,15 @@ class MeatOffGrill(Task):
         self.target = MEAT_NAMES[variation]
         rs = role_scale(world, "receiver")
         ms = role_scale(world, "manipulated")
-        gp, pp = self.sample_positions(rng, 2, 0.1 * rs + 0.15, x_range=(-0.06, 0.22), y_range=(-0.2, 0.2))
+        for _ in range(200):   # grill and plate far enough apart (resample both when the grill sits central)
+            try:
+                gp, pp = self.sample_positions(rng, 2, 0.1 * rs + 0.15, x_range=(-0.07, 0.23),
+                                               y_range=(-0.21, 0.21), max_tries=100)
+                break
+            except RuntimeError:
+                continue
+        else:
+            raise RuntimeError("could not place the grill and the plate")
         gyaw = rng.uniform(-0.4, 0.4)
         parts, colors = grill_parts()
         self.grill = add_parts(world, "grill", parts, (gp[0], gp[1], 0.0), GRILL_BODY_COLOR, mass=0.0, yaw=gyaw,

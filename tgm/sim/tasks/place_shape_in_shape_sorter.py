@@ -3,9 +3,10 @@
 The sorter is a static hollow box whose top is built from boxes that leave four shaped holes (a 2x2 grid, in a
 random arrangement per seed): a square (cube), a stepped circle (cylinder), a slot (rectangular block) and a
 plus (cross). The holes follow the shapes' sizes plus a clearance, so MO-SIZE keeps every shape insertable; RO-
-SIZE scales the sorter's height and margins. 3 or 4 shapes lie on the table. The expert grasps the shape, brings
-it above its hole with a matching yaw (lifted approach), lowers it into the hole in a straight line (collisions
-ignored) and lets go. Success: the named shape inside the sorter's volume, below the top, nothing grasped.
+SIZE scales the sorter's height and margins. 3 or 4 shapes (random per seed) lie on the table. The expert grasps
+the shape, brings it above its hole with a matching yaw (lifted approach), lowers it into the hole in a straight
+line (collisions ignored) and lets go. Success: the named shape inside the sorter's volume, below the top,
+nothing grasped.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset, plate_with_holes,
                                            role_scale, rot2, wrap, yaw_of)
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import down_quat
 
 SHAPE_HH = 0.022
 CROSS_ARM = (0.04, 0.01)
@@ -50,19 +52,17 @@ def hole_rects(shape: str, s: float) -> list[tuple]:
 
 class PlaceShapeInShapeSorter(Task):
     name = "place_shape_in_shape_sorter"
-    n_variations = len(SHAPE_NAMES) * len(COUNTS)
-
-    def _decode(self, variation: int) -> tuple[str, int]:
-        return SHAPE_NAMES[variation % len(SHAPE_NAMES)], COUNTS[variation // len(SHAPE_NAMES)]
+    n_variations = len(SHAPE_NAMES)     # the named shape; how many shapes lie on the table is layout
 
     def instructions(self, variation: int) -> list[str]:
-        s, _ = self._decode(variation)
+        s = SHAPE_NAMES[variation]
         return [f"put the {s} in the shape sorter", f"pick up the {s} and put it in the sorter",
                 f"place the {s} into its slot in the shape sorter", f"slot the {s} into the shape sorter",
                 f"insert the {s} into the matching hole of the shape sorter"]
 
     def build(self, world, rng, variation):
-        self.target, count = self._decode(variation)
+        self.target = SHAPE_NAMES[variation]
+        count = int(COUNTS[int(rng.integers(len(COUNTS)))])
         ms = role_scale(world, "manipulated")
         rs = role_scale(world, "receiver")
         # --- the sorter: holes on a 2x2 grid in a random arrangement
@@ -98,18 +98,31 @@ class PlaceShapeInShapeSorter(Task):
         pts = []
         for n, ci in zip(present, colors):
             for _ in range(2000):
-                p = np.array([rng.uniform(-0.12, 0.28), rng.uniform(-0.26, 0.26)])
+                p = np.array([rng.uniform(-0.12, 0.27), rng.uniform(-0.25, 0.25)])
+                yaw = rng.uniform(-np.pi, np.pi)
                 local = R.T @ (p - np.array([sx, sy]))
                 if (abs(local[0]) < hx + 0.085 and abs(local[1]) < hy + 0.085) or \
                         any(np.linalg.norm(p - q) < 0.13 for q in pts):
                     continue
-                break
+                g, gyaw = self._grasp(n, (p[0], p[1], SHAPE_HH * ms), yaw, ms)
+                if world.reachable(g, down_quat(gyaw)):
+                    break
             else:
                 raise RuntimeError("could not place the shapes")
             pts.append(p)
             self.shapes[n] = add_parts(world, n, SHAPES[n][0], (p[0], p[1], SHAPE_HH * ms),
-                                       COLORS[COLOR_NAMES[int(ci)]], mass=0.05, yaw=rng.uniform(-np.pi, np.pi),
+                                       COLORS[COLOR_NAMES[int(ci)]], mass=0.05, yaw=yaw,
                                        role="manipulated", scale=ms, size=(SHAPE_HH * ms,))
+
+    @staticmethod
+    def _grasp(shape: str, pos, yaw: float, scale: float) -> tuple[np.ndarray, float]:
+        """Grasp point and act yaw for a shape lying at (pos, yaw): of the symmetric equivalents, the one whose
+        wrist heading is nearest neutral (the fingers close across the shape's local y axis)."""
+        sym = SHAPES[shape][2]
+        options = [0.0] if sym == 0 else [yaw + 2 * np.pi * k / sym for k in range(sym)]
+        heading = min(options, key=lambda h: abs(fold_gripper_yaw(h)))
+        g = np.asarray(pos[:2]) + rot2(heading) @ np.array([SHAPES[shape][3] * scale, 0.0])
+        return np.array([g[0], g[1], pos[2] + SHAPE_HH * scale - GRASP_BELOW_TOP]), fold_gripper_yaw(heading)
 
     def _hole_world(self, world, shape: str) -> np.ndarray:
         sp, _ = world.pose(self.sorter.name)
@@ -117,11 +130,10 @@ class PlaceShapeInShapeSorter(Task):
 
     def expert(self, world):
         obj = self.shapes[self.target]
-        s, hh = obj.scale, obj.size[0]
+        hh = obj.size[0]
         p, q = world.pose(obj.name)
-        yaw = yaw_of(q)
-        g = p[:2] + rot2(yaw) @ np.array([SHAPES[self.target][3] * s, 0.0])
-        yield self.act((g[0], g[1], p[2] + hh - GRASP_BELOW_TOP), fold_gripper_yaw(yaw), open_=False)
+        g, gyaw = self._grasp(self.target, p, yaw_of(q), obj.scale)
+        yield self.act(g, gyaw, open_=False)
         off = held_offset(world, obj.name)
         sym = SHAPES[self.target][2]
         if sym == 0:
