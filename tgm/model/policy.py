@@ -60,7 +60,7 @@ class TGMPolicyNet(nn.Module):
         size1 = self.stage1.image_size
         h1 = gaussian_heatmaps(tp, bounds1, size1, sigma, tm)
         loss_h1 = heatmap_cross_entropy(out1["heatmap_logits"], h1, heatmap_valid(tp, bounds1, size1, tm))
-        metrics = {"loss_heatmap1": float(loss_h1)}
+        metrics = {"loss_heatmap1": loss_h1.item()}
         total = loss_h1
         target = batch["action"][:, :3]
         if self.stage2 is not None:
@@ -70,7 +70,7 @@ class TGMPolicyNet(nn.Module):
             size2 = self.stage2.image_size
             h2 = gaussian_heatmaps(tp, bounds2, size2, sigma, tm)
             loss_h2 = heatmap_cross_entropy(out2["heatmap_logits"], h2, heatmap_valid(tp, bounds2, size2, tm))
-            metrics["loss_heatmap2"] = float(loss_h2)
+            metrics["loss_heatmap2"] = loss_h2.item()
             total = total + loss_h2
             act = self.stage2.action_logits(out2, target, bounds2)
         else:
@@ -84,8 +84,8 @@ class TGMPolicyNet(nn.Module):
             pos1 = back_project(F.softmax(out1["heatmap_logits"].flatten(2), -1).view_as(out1["heatmap_logits"]),
                                 bounds1)
             metrics.update(
-                loss=float(total), loss_rotation=float(loss_rot), loss_gripper=float(loss_grip),
-                loss_collision=float(loss_coll),
+                loss=total.item(), loss_rotation=loss_rot.item(), loss_gripper=loss_grip.item(),
+                loss_collision=loss_coll.item(),
                 stage1_error_m=float((pos1 - target).norm(dim=1).mean()),
                 rotation_acc=float((act["rotation"].argmax(-1) == batch["rotation_bins"]).float().mean()),
                 gripper_acc=float((act["gripper"].argmax(-1) == batch["gripper"]).float().mean()))

@@ -1,0 +1,90 @@
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from tgm.config import ModelConfig
+from tgm.model.action import ACTION_DIM
+from tgm.model.batch import collate, make_sample
+from tgm.model.encoders import color_streams
+from tgm.model.policy import TGMPolicyNet
+from tgm.model.render import render_views
+
+torch.set_num_threads(1)
+
+
+def _scene(rng, target, n_table=3000, n_cube=400):
+    """A grey table with a red cube at the target and a blue distractor cube."""
+    table = np.c_[rng.uniform(-0.3, 0.5, n_table), rng.uniform(-0.4, 0.4, n_table), np.zeros(n_table)]
+
+    def cube(x, y, h=0.04):
+        return np.array([x, y, h / 2]) + rng.uniform(-h / 2, h / 2, (n_cube, 3))
+
+    pts = np.concatenate([table, cube(target[0], target[1]), cube(-0.1, 0.2)]).astype(np.float32)
+    rgb = np.concatenate([np.full((n_table, 3), 90), np.tile([200, 30, 30], (n_cube, 1)),
+                          np.tile([30, 30, 200], (n_cube, 1))]).astype(np.uint8)
+    return pts, rgb
+
+
+def _tiny(**kw):
+    return ModelConfig(widths=[8, 16, 32], render={"image_size": 16, "stage2_image_size": 16}, **kw)
+
+
+@pytest.mark.parametrize("stream", ["invert", "depth", "none"])
+def test_color_streams_and_loss_for_every_variant(stream):
+    rng = np.random.default_rng(0)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 300, 50)
+    views = render_views(torch.tensor(pts), torch.tensor(rgb), size=16)
+    streams = color_streams(views, stream)
+    assert len(streams) == (1 if stream == "none" else 2) and streams[0].shape == (3, 8, 16, 16)
+    if stream == "invert":
+        occ = views.occupancy[0].bool().expand(-1, 3, -1, -1)
+        assert torch.allclose(streams[1][:, :3][occ], 1 - streams[0][:, :3][occ])
+    net = TGMPolicyNet(_tiny(color_stream=stream, coarse_to_fine=(stream != "none")))
+    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0], embedding=np.zeros(384, np.float32))
+    loss, metrics = net.loss(collate([s, s]))
+    assert loss.ndim == 0 and torch.isfinite(loss) and "loss_rotation" in metrics
+    loss.backward()
+    a = net.predict(pts, rgb, np.zeros(384, np.float32))
+    assert a.shape == (ACTION_DIM,) and a.dtype == np.float32
+
+
+def test_multi_peak_targets_in_the_loss():
+    rng = np.random.default_rng(1)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 300, 50)
+    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0], embedding=np.zeros(384, np.float32),
+                    extra_targets=np.array([[-0.1, 0.2, 0.04]], np.float32))
+    batch = collate([s, make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0],
+                                    embedding=np.zeros(384, np.float32))])
+    assert batch["target_points"].shape == (2, 2, 3) and batch["target_mask"].tolist() == [[True, True],
+                                                                                           [True, False]]
+    loss, _ = TGMPolicyNet(_tiny()).loss(batch)
+    assert torch.isfinite(loss)
+
+
+def test_net_fits_one_synthetic_sample():
+    """The default network learns one scene: loss falls and the predicted position ends within 2 cm."""
+    rng = np.random.default_rng(0)
+    target = np.array([0.15, -0.1, 0.04], np.float32)
+    pts, rgb = _scene(rng, target)
+    emb = rng.normal(size=384).astype(np.float32)
+    s = make_sample(pts, rgb, "pick the red cube", [*target, 0.0, 0.0, 0.5, 0.0, 0.0], embedding=emb)
+    torch.manual_seed(0)
+    net = TGMPolicyNet(ModelConfig())
+    opt = torch.optim.AdamW(net.parameters(), 2e-3)
+    batch = collate([s])
+    t0 = time.perf_counter()
+    losses = []
+    for _ in range(40):
+        loss, metrics = net.loss(batch, torch.Generator().manual_seed(len(losses)))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    a = net.predict(pts, rgb, emb)
+    assert time.perf_counter() - t0 < 60
+    assert np.mean(losses[-5:]) < 0.6 * losses[0], losses
+    assert np.linalg.norm(a[:3] - target) < 0.02, a
+    assert a[6] == 0.0 and a[7] == 0.0                       # gripper closed, collisions respected
+    assert abs(a[5] - 0.5) <= np.deg2rad(2.5) + 1e-6         # yaw within its 5-degree bin
