@@ -377,19 +377,19 @@ class Tracker:
     def register_policy(self, run_id: str, checkpoint_dir: str | Path, name: str = "tgm-policy",
                         tags: Mapping[str, Any] | None = None):
         """Log the checkpoint folder (safetensors + JSON; nothing pickled but the tiny wrapper class) as an
-        MLflow pyfunc model under the run's ``policy`` artifact path and register a version of ``name``.
+        MLflow pyfunc model ("models from code": ``tgm/track/pyfunc_policy.py``) under the run's ``policy`` artifact path and register a version of ``name``.
         Returns the ``ModelVersion``."""
         import mlflow.pyfunc
         from mlflow.exceptions import MlflowException
 
-        from tgm.track.pyfunc_policy import TGMPolicyModel
+        from tgm.track import pyfunc_policy
 
         ckpt = Path(checkpoint_dir)
         if not ckpt.is_dir():
             raise FileNotFoundError(f"checkpoint folder {ckpt} does not exist")
         with tempfile.TemporaryDirectory() as d:
             model_dir = Path(d) / "policy"
-            mlflow.pyfunc.save_model(path=str(model_dir), python_model=TGMPolicyModel(),
+            mlflow.pyfunc.save_model(path=str(model_dir), python_model=pyfunc_policy.__file__,
                                      artifacts={"checkpoint": str(ckpt)}, pip_requirements=["tgm"],
                                      metadata={"source_run_id": run_id})
             self.log_artifact(run_id, model_dir, "policy")

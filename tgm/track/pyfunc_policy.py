@@ -1,7 +1,8 @@
 """MLflow pyfunc wrapper for a trained TGM policy.
 
-The model's only artifact is the checkpoint folder (safetensors weights + JSON config); the weights are never
-pickled. The policy is loaded lazily, on the first ``predict``, through
+Logged as MLflow "models from code": this file is copied into the model and ``set_model`` below declares the
+model, so nothing is pickled at all. The model's only artifact is the checkpoint folder (safetensors weights +
+JSON config). The policy is loaded lazily, on the first ``predict``, through
 ``tgm.model.policy.load_checkpoint_policy``.
 
 Input: a list of ``{"observation": ..., "instruction": str}`` dicts (or one dict, or a DataFrame with those
@@ -10,8 +11,7 @@ columns). Output: a list of actions, each as a plain dict/list (whatever ``Actio
 
 from __future__ import annotations
 
-from typing import Any
-
+import mlflow.models
 import mlflow.pyfunc
 
 
@@ -32,7 +32,7 @@ class TGMPolicyModel(mlflow.pyfunc.PythonModel):
             self._policy = load_checkpoint_policy(self._checkpoint)
         return self._policy
 
-    def predict(self, context, model_input: Any, params: dict | None = None):
+    def predict(self, context, model_input, params=None):
         rows = model_input
         if hasattr(rows, "to_dict"):
             rows = rows.to_dict(orient="records")
@@ -47,3 +47,6 @@ class TGMPolicyModel(mlflow.pyfunc.PythonModel):
                     break
             out.append(action)
         return out
+
+
+mlflow.models.set_model(TGMPolicyModel())
