@@ -173,6 +173,12 @@ class EvalConfig(Strict):
     perturbations: list[str] = ["all_factors"]
     workers: int = 2
     max_actions: int = 25
+    tasks: list[str] | None = None    # None: the demo tasks (cfg.demos.tasks)
+    # render cameras for every observation: auto = only when the policy reads observations (not the oracle)
+    render: Literal["auto", "always", "never"] = "auto"
+    strip_episodes: list[str] = []    # PNG strips of these episodes: "E", "TASK:E", "TASK:SETTING:E", ...
+    retries: int = 1                  # an episode that crashes is retried this often, then recorded as sim_crash
+    start_method: Literal["spawn", "forkserver"] = "spawn"
 
 
 class TrackingConfig(Strict):

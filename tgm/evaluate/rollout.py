@@ -133,7 +133,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     does not). A strip is rendered regardless: ``strip_path`` gets the front camera at reset and after every
     action, captioned with the action number and the gripper state.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     env.max_actions = int(max_actions)
     want_frames = strip_path is not None
     observe = bool(render or want_frames)
@@ -199,7 +199,8 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         "task": env.task_name, "variation": int(info["variation"]), "seed": int(seed),
         "perturbation": env.perturbation, "instruction": instruction, "success": bool(success),
         "n_actions": int(n_actions), "failure_cause": None if success else cause,
-        "wall_time_s": round(time.perf_counter() - t0, 4), "rendered": observe,
+        "wall_time_s": round(time.perf_counter() - t0, 4),
+        "cpu_time_s": round(time.process_time() - c0, 4), "rendered": observe,
         "events": {"ik_failures": ik_failures, "dropped": sorted(set(dropped)), "wrong_object": sorted(wrong),
                    "table_contacts": monitor.table_hits, "object_contacts": monitor.object_hits},
         "perturbation_log": _jsonable(getattr(world.perturbation, "log", {}) or {}),

@@ -455,3 +455,17 @@ def _policy_inputs(policy_spec) -> dict:
         return {"checkpoint": str(p), "content_hash": man["content_hash"]}
     files = sorted(f for f in p.rglob("*") if f.is_file())[:200]
     return {"checkpoint": str(p), "content_hash": hash_obj({str(f.relative_to(p)): sha256_file(f) for f in files})}
+
+
+def evaluate_from_config(policy_spec, cfg, suite: str, out_dir: str | Path, *, tasks=None, perturbations=None,
+                         progress: bool = True, **overrides) -> dict:
+    """``evaluate`` with the settings of an ``ExperimentConfig`` (``cfg.eval`` and ``cfg.sim``). For the
+    rlbench suite the perturbations are ignored; for colosseum they default to ``cfg.eval.perturbations``."""
+    ev = cfg.eval
+    kw = dict(episodes=ev.episodes, repeats=ev.repeats, workers=ev.workers, max_actions=ev.max_actions,
+              image_size=cfg.sim.image_size, cameras=cfg.sim.cameras, render=ev.render,
+              strip_episodes=ev.strip_episodes, retries=ev.retries, start_method=ev.start_method, progress=progress)
+    kw.update(overrides)
+    tasks = tasks or ev.tasks or cfg.demos.tasks
+    perts = None if suite == "rlbench" else (perturbations or ev.perturbations)
+    return evaluate(policy_spec, suite, tasks, perts, out_dir=out_dir, **kw)
