@@ -99,3 +99,19 @@ def test_task_guided_mixup_probabilities_and_pool():
     task_guided_mixup(pool.samples[0], np.random.default_rng(0), MixupConfig(cross_task_prob=0.0, intra_task_prob=0.0),
                       lambda i: calls.append("same"), lambda i, k: calls.append("other") or [])
     assert calls == []
+
+
+def test_augment_for_training_moves_every_target_with_the_scene():
+    from tgm.augment.pipeline import augment_for_training
+    from tgm.config import AugmentConfig
+
+    rng = np.random.default_rng(5)
+    samples = [_sample(rng, "a", 30, (0.0, 0.1, 0.1)), _sample(rng, "a", 30, (0.2, -0.1, 0.05))]
+    pool = MixupPool(samples, rng)
+    cfg = AugmentConfig(mixup={"cross_task": False, "intra_task_prob": 1.0})
+    out = augment_for_training(pool, 0, cfg, rng)
+    assert out["mixup"] == "intra_task" and out["points"].shape == (60, 3)
+    # point 0 of each cloud sat on its target; after the shared SE(3) draw both still do
+    assert np.allclose(out["points"][0], out["action"][:3], atol=1e-5)
+    assert np.allclose(out["points"][30], out["extra_targets"][0], atol=1e-5)
+    assert not np.allclose(out["points"][0], samples[0]["points"][0])
