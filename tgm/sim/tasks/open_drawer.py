@@ -18,8 +18,10 @@ OPEN_THRESHOLD = 0.10
 PULL = 0.14
 
 
-def sample_cabinet_pose(rng):
-    return (float(rng.uniform(0.30, 0.34)), float(rng.uniform(-0.12, 0.12))), float(rng.uniform(-0.3, 0.3))
+def sample_cabinet_pose(rng, scale: float = 1.0):
+    """Back-wall position and yaw; a bigger cabinet moves back so its pulled-out bottom drawer stays reachable."""
+    x = float(rng.uniform(0.30, 0.34)) + au.section_depth(0) * (scale - 1.0)
+    return (x, float(rng.uniform(-0.12, 0.12))), float(rng.uniform(-0.3, 0.3))
 
 
 def pull_actions(task, world, body, scale, drawer, pull=PULL):
@@ -49,7 +51,7 @@ class OpenDrawer(Task):
 
     def build(self, world, rng, variation):
         self.drawer = int(variation)
-        (x, y), yaw = sample_cabinet_pose(rng)
+        (x, y), yaw = sample_cabinet_pose(rng, world._role_scale("manipulated"))
         color = COLORS[COLOR_NAMES[rng.integers(len(COLOR_NAMES))]]
         self.cabinet, self.art = au.build_cabinet(world, "cabinet", (x, y, 0.0), yaw, color, role="manipulated")
 

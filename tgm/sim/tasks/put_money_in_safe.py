@@ -1,0 +1,114 @@
+"""put_money_in_safe: put the bundle of money on the named shelf (bottom / middle / top) of a safe.
+
+The safe is a static box with an open front and three shelves; the money is a flat box on the table. The
+expert grasps the money near one end, carries it in front of the named shelf aligned with the safe's axis,
+slides it in (ignore_collisions), lets go, and pushes it further in with closed fingers: the hand itself
+never enters the shelf (it is 21 cm wide). Success: the money's centre lies inside the named shelf's
+region and nothing is grasped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from tgm.sim.colors import COLOR_NAMES, COLORS
+from tgm.sim.tasks import _articulated_util as au
+from tgm.sim.tasks.base import Task
+
+SAFE_D, SAFE_W = 0.22, 0.22
+PLINTH = 0.02
+SLOT = 0.07
+SHELF_T = 0.01
+WALL = 0.01
+MONEY_HALF = (0.09, 0.028, 0.012)
+GRIP_FROM_END = 0.015
+SHELVES = ("bottom", "middle", "top")
+
+
+def _fold(a: float) -> float:
+    return float((a + np.pi / 2) % np.pi - np.pi / 2)
+
+
+class PutMoneyInSafe(Task):
+    name = "put_money_in_safe"
+    n_variations = 3
+
+    def instructions(self, variation: int) -> list[str]:
+        s = SHELVES[variation]
+        return [f"put the money away in the safe on the {s} shelf",
+                f"leave the money on the {s} shelf on the safe", f"place the stack of money on the {s} shelf of the safe",
+                f"slide the money onto the {s} shelf inside the safe"]
+
+    def build(self, world, rng, variation):
+        self.shelf = int(variation)
+        side = 1 if rng.random() < 0.5 else -1
+        sx, sy = rng.uniform(0.22, 0.27), side * rng.uniform(0.06, 0.13)
+        syaw = float(rng.uniform(-0.3, 0.3)) - side * 0.15
+        top = PLINTH + 3 * SLOT
+        hz = top / 2
+        parts = [((SAFE_D / 2, SAFE_W / 2, PLINTH / 2), (0, 0, PLINTH / 2)),
+                 ((SAFE_D / 2, SAFE_W / 2, SHELF_T / 2), (0, 0, top - SHELF_T / 2)),
+                 ((SAFE_D / 2, WALL / 2, hz), (0, SAFE_W / 2 - WALL / 2, hz)),
+                 ((SAFE_D / 2, WALL / 2, hz), (0, -SAFE_W / 2 + WALL / 2, hz)),
+                 ((WALL / 2, SAFE_W / 2, hz), (SAFE_D / 2 - WALL / 2, 0, hz))]
+        for k in (1, 2):
+            parts.append(((SAFE_D / 2, SAFE_W / 2, SHELF_T / 2), (0, 0, PLINTH + k * SLOT - SHELF_T / 2)))
+        names = list(COLOR_NAMES)
+        c_safe = names.pop(int(rng.integers(len(names))))
+        c_money = names[int(rng.integers(len(names)))]
+        self.safe = world.add_compound("safe", parts, (sx, sy, 0.0), COLORS[c_safe], mass=0.0,
+                                       orientation=pb.getQuaternionFromEuler([0, 0, syaw]), role="receiver")
+        mx, my = rng.uniform(-0.06, 0.12), -side * rng.uniform(0.1, 0.2)
+        myaw = float(rng.uniform(-0.6, 0.6))
+        self.money = world.add_box("money", MONEY_HALF, (mx, my, MONEY_HALF[2]), COLORS[c_money], mass=0.02,
+                                   orientation=pb.getQuaternionFromEuler([0, 0, myaw]), role="manipulated")
+
+    def _floor(self, k: int) -> float:
+        return PLINTH + k * SLOT
+
+    def expert(self, world):
+        s = self.safe.size[0]
+        body = self.safe.body
+        hl, _, hh = self.money.size
+        g = GRIP_FROM_END
+        pos, quat = world.pose("money")
+        alpha = pb.getEulerFromQuaternion(list(quat))[2]
+        e_g = np.array([np.cos(alpha), np.sin(alpha), 0.0])
+        yaw_g = _fold(alpha)
+        psi = au.yaw_of(world, body)
+        cands = [psi + k * np.pi for k in (-2, -1, 0, 1, 2)]
+        yaw_i = min(cands, key=lambda y: abs(y - yaw_g))
+        if abs(yaw_i) > np.pi / 2 + 0.35:            # keep the wrist inside its range
+            yaw_i = min(cands, key=lambda y: abs(y))
+        d = yaw_i - yaw_g
+        e_i = np.array([np.cos(d) * e_g[0] - np.sin(d) * e_g[1], np.sin(d) * e_g[0] + np.cos(d) * e_g[1], 0])
+        a_s = np.array([np.cos(psi), np.sin(psi), 0.0])
+        sign = -1.0 if np.dot(e_i, a_s) > 0 else 1.0
+        gz = max(hh, 0.013)
+        grasp = pos + sign * (hl - g) * e_g
+        grasp[2] = gz
+        yield self.act(grasp, yaw_g, open_=False)
+        # in the safe's frame: front plane at xf, money height on the named shelf
+        xf = -SAFE_D / 2 * s
+        z = self._floor(self.shelf) * s + hh + 0.015 + (gz - hh)
+        x_in = min(xf - 0.040, (SAFE_D / 2 - WALL) * s - 0.008 - (2 * hl - g))   # hand outside, money off the back
+
+        def at(x):
+            return au.to_world(world, body, (x, 0.0, z))
+
+        yield self.act(at(xf - 0.015 - (2 * hl - g)), yaw_i, open_=False)
+        yield self.act(at(x_in), yaw_i, open_=True, ignore_collisions=True)
+        yield self.act(at(x_in - g - 0.026), yaw_i, open_=False, ignore_collisions=True)
+        back = (SAFE_D / 2 - WALL) * s
+        yield self.act(at(max(x_in - g - 0.01, min(xf - 0.040, back - 0.017 - 2 * hl))), yaw_i, open_=False,
+                       ignore_collisions=True)
+        yield self.act(at(xf - 0.09) + np.array([0, 0, 0.06]), yaw_i, open_=True, ignore_collisions=True)
+
+    def success(self, world):
+        s = self.safe.size[0]
+        p = au.to_local(world, self.safe.body, world.pose("money")[0]) / s
+        z0 = self._floor(self.shelf)
+        inside = (-SAFE_D / 2 + 0.01 < p[0] < SAFE_D / 2 and abs(p[1]) < SAFE_W / 2 - WALL
+                  and z0 < p[2] < z0 + SLOT - SHELF_T)
+        return bool(inside) and not world.grasped_objects()
