@@ -22,6 +22,7 @@ N_TARGETS = 4
 PUSH_Z = 0.02                # grasp-frame height while pushing (fingertips ~1.1 cm below it)
 FINGER_HALF = 0.015          # half extent of the closed fingers along the push direction
 PRE_PUSH_GAP = 0.035         # free space between the fingers and the block before the push
+SLIDE_ALLOWANCE = 0.02      # the block slides on by about this much after the fingers stop
 
 
 class SlideBlockToColorTarget(Task):
@@ -93,7 +94,7 @@ class SlideBlockToColorTarget(Task):
         z = max(PUSH_Z, 0.011 + 0.004)
         back = half + FINGER_HALF + PRE_PUSH_GAP
         start = bpos[:2] - u * back
-        end = goal[:2] - u * (half + FINGER_HALF)
+        end = goal[:2] - u * (half + FINGER_HALF + SLIDE_ALLOWANCE)
         yield self.act((*start, z), yaw, open_=False)
         yield self.act((*end, z), yaw, open_=False, ignore_collisions=True)
         yield self.act((*end, z + 0.1), yaw, open_=False)
