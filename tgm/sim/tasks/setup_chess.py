@@ -1,7 +1,7 @@
 """setup_chess: put the named dark chess pieces back on their marked start squares (the low-contrast case).
 
-A checkerboard (a light base box plus the 32 dark squares as one thin static compound) lies on one side of
-the table; dark pieces of three kinds (pawn: a low cylinder, rook: a "castle" of stacked boxes, king: a tall
+A checkerboard (a light static box carrying the collision, plus the 32 dark squares as two visual-only
+bodies: PyBullet's shape arrays hold at most 16 shapes) lies on one side of the table; dark pieces of three kinds (pawn: a low cylinder, rook: a "castle" of stacked boxes, king: a tall
 box with a cross on top) stand off the board on the other side. The variation names a piece kind and a count
 (1 or 2); that many start squares are marked with a thin coloured tile. For a count of 2 both pieces are of
 the named kind, so either piece may go to either marked square (the multi-target case); one piece of another
@@ -10,7 +10,8 @@ holds a piece of the named kind standing upright inside it, and nothing is grasp
 
 Roles: the pieces are ``manipulated``; the board, its dark squares and the markers are the ``receiver``.
 Sizes under RO-SIZE come from the board's own scale (read back from ``Obj.scale``), so squares, markers and
-the success regions scale together; the expert reads every size from the scene.
+the success regions scale together; the expert reads every size from the scene. Pieces are light and have
+a high torsional friction, so that a tall piece grasped at its middle does not pivot between the finger pads.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ SQUARE_HALF = 0.015            # 3 cm squares: a 24 cm board
 BOARD_HALF_Z = 0.005
 N_SQ = 8
 PIECE_COLOR = "black"
+PIECE_MASS = 0.02
+PIECE_SPINNING_FRICTION = 1.0
 LIGHT_SQUARES = ("white", "silver", "yellow", "orange", "cyan", "lime")
 DARK_SQUARES = ("gray", "olive", "teal", "maroon", "green", "navy", "purple")
 MARKER_COLORS = ("red", "lime", "azure", "magenta", "yellow", "cyan", "orange", "rose")
@@ -38,13 +41,13 @@ def _piece_parts(kind: str):
     if kind == "rook":
         return [((0.012, 0.012, 0.015), (0, 0, -0.004)), ((0.0145, 0.0145, 0.005), (0, 0, 0.016))]
     if kind == "king":
-        return [((0.011, 0.011, 0.024), (0, 0, 0.0)), ((0.003, 0.009, 0.003), (0, 0, 0.027)),
-                ((0.003, 0.003, 0.008), (0, 0, 0.029))]
+        return [((0.012, 0.012, 0.021), (0, 0, 0.0)), ((0.003, 0.009, 0.003), (0, 0, 0.024)),
+                ((0.003, 0.003, 0.008), (0, 0, 0.026))]
     raise ValueError(kind)
 
 
 # height of the body origin above the surface it stands on (before scaling)
-_BASE_OFFSET = {"pawn": 0.016, "rook": 0.019, "king": 0.024}
+_BASE_OFFSET = {"pawn": 0.016, "rook": 0.019, "king": 0.021}
 
 
 class SetupChess(Task):
@@ -71,7 +74,7 @@ class SetupChess(Task):
     def build(self, world, rng, variation):
         self.kind, self.count = self._decode(variation)
         side = 1.0 if rng.random() < 0.5 else -1.0
-        board_c = np.array([rng.uniform(0.07, 0.11), side * rng.uniform(0.1, 0.12)])
+        board_c = np.array([rng.uniform(0.07, 0.11), side * rng.uniform(0.12, 0.14)])
         self.board_yaw = float(rng.uniform(-0.25, 0.25))
         bq = pb.getQuaternionFromEuler([0, 0, self.board_yaw])
         light = COLORS[LIGHT_SQUARES[rng.integers(len(LIGHT_SQUARES))]]
@@ -117,8 +120,7 @@ class SetupChess(Task):
         kinds = [self.kind] * self.count + [others[rng.integers(len(others))]]
         if self.count == 1:
             kinds.append([k for k in others if k != kinds[-1]][0])
-        spots = self.sample_positions(rng, len(kinds), 0.09, x_range=(-0.1, 0.24),
-                                      y_range=sorted((-side * 0.07, -side * 0.26)))
+        spots = self._piece_spots(rng, len(kinds), board_c, half_board * s, side)
         self.targets, self.pieces = [], []
         for k, (kind, p) in enumerate(zip(kinds, spots)):
             name = f"{kind}_{k}"
@@ -127,6 +129,22 @@ class SetupChess(Task):
             self.pieces.append(name)
             if kind == self.kind:
                 self.targets.append(name)
+
+    def _piece_spots(self, rng, n, board_c, half_board, side):
+        """Off-board spots at least 9 cm from the board's rim (an open finger reaches 7 cm from the grasp
+        centre) and 9.5 cm from each other."""
+        c, s = np.cos(self.board_yaw), np.sin(self.board_yaw)
+        out = []
+        for _ in range(4000):
+            p = np.array([rng.uniform(-0.08, 0.25), -side * rng.uniform(-0.02, 0.27)])
+            d = p - board_c
+            u, v = abs(c * d[0] + s * d[1]), abs(-s * d[0] + c * d[1])
+            gap = np.hypot(max(u - half_board, 0.0), max(v - half_board, 0.0))
+            if gap >= 0.09 and all(np.linalg.norm(p - q) >= 0.095 for q in out):
+                out.append(p)
+                if len(out) == n:
+                    return out
+        raise RuntimeError("could not place the chess pieces")
 
     def _sq_offset(self, i: int) -> float:
         return (2 * i - (N_SQ - 1)) * self.sq_half
@@ -140,15 +158,19 @@ class SetupChess(Task):
         q = pb.getQuaternionFromEuler([0, 0, yaw])
         color = COLORS[PIECE_COLOR]
         if kind == "pawn":
-            world.add_cylinder(name, 0.012, 0.016, (*xy, 0.016), color, mass=0.04, orientation=q,
+            world.add_cylinder(name, 0.012, 0.016, (*xy, 0.016), color, mass=PIECE_MASS, orientation=q,
                                role="manipulated", friction=1.0)
         else:
-            world.add_compound(name, _piece_parts(kind), (*xy, _BASE_OFFSET[kind]), color, mass=0.04,
+            world.add_compound(name, _piece_parts(kind), (*xy, _BASE_OFFSET[kind]), color, mass=PIECE_MASS,
                                orientation=q, role="manipulated", friction=1.0)
             obj = world.objects[name]
             if obj.scale != 1.0:   # add_compound scales about the origin: lift the base back onto the table
                 pb.resetBasePositionAndOrientation(obj.body, (*xy, _BASE_OFFSET[kind] * obj.scale), q,
                                                    physicsClientId=world.c)
+        # torsional friction at the finger pads keeps a tall piece from pivoting about the closing axis
+        # (PyBullet multiplies the two bodies' coefficients; the fingers have 0.003)
+        pb.changeDynamics(world.objects[name].body, -1, spinningFriction=PIECE_SPINNING_FRICTION,
+                          physicsClientId=world.c)
 
     def _base_offset(self, world, name) -> float:
         obj = world.objects[name]
@@ -165,11 +187,13 @@ class SetupChess(Task):
             pos, quat = world.pose(name)
             yaw = self.grasp_yaw(quat)
             off = self._base_offset(world, name)
-            grasp_z = max(pos[2] - off + min(off, 0.02 * world.objects[name].scale), 0.014)
+            # grasp at the body origin (the middle of the piece's main body): a low grasp lets tall pieces tip
+            grasp_z = max(pos[2], 0.014)
             yield self.act((pos[0], pos[1], grasp_z), yaw, open_=False)
-            # the grasp frame sits (grasp_z - piece base) above the piece's base: keep it so on the board
+            # the grasp frame sits (grasp_z - piece base) above the piece's base: keep it so on the board,
+            # the base released just above the marker's top
             above_base = grasp_z - (pos[2] - off)
-            yield self.act((mpos[0], mpos[1], self.board_top + 0.0026 + above_base + 0.004), yaw, open_=True)
+            yield self.act((mpos[0], mpos[1], self.board_top + 0.0012 + above_base + 0.003), yaw, open_=True)
         yield self.act((mpos[0], mpos[1], self.board_top + 0.12), 0.0, open_=True)
 
     # --- success -----------------------------------------------------------------------------------------
@@ -184,7 +208,8 @@ class SetupChess(Task):
                 p, q = world.pose(n)
                 d = p[:2] - mpos[:2]
                 u, v = c * d[0] + s * d[1], -s * d[0] + c * d[1]
-                upright = abs(pb.getEulerFromQuaternion(q)[0]) < 0.3 and abs(pb.getEulerFromQuaternion(q)[1]) < 0.3
+                roll, pitch, _ = pb.getEulerFromQuaternion(q)
+                upright = abs(roll) < 0.3 and abs(pitch) < 0.3
                 on_board = abs(p[2] - self._base_offset(world, n) - self.board_top) < 0.01
                 if abs(u) < self.sq_half and abs(v) < self.sq_half and upright and on_board:
                     ok = True
