@@ -97,7 +97,10 @@ class PutMoneyInSafe(Task):
         def at(x):
             return au.to_world(world, body, (x, 0.0, z))
 
-        yield self.act(at(xf - 0.015 - (2 * hl - g)), yaw_i, open_=False)
+        pre = at(xf - 0.015 - (2 * hl - g))
+        # above the pre-insert point first (higher than the safe: the money sticks out 15 cm ahead)
+        yield self.act((pre[0], pre[1], (PLINTH + 3 * SLOT) * s + 0.04), yaw_i, open_=False)
+        yield self.act(pre, yaw_i, open_=False, ignore_collisions=True)
         yield self.act(at(x_in), yaw_i, open_=True, ignore_collisions=True)
         yield self.act(at(x_in - g - 0.026), yaw_i, open_=False, ignore_collisions=True)
         back = (SAFE_D / 2 - WALL) * s
