@@ -175,7 +175,7 @@ class Tracker:
     >>> t.log_metric_series(rid, "loss", [(0, 1.2), (10, 0.8)]); t.end(rid)
     """
 
-    def __init__(self, uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT):
+    def __init__(self, uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT, create: bool = True):
         from mlflow import MlflowClient
 
         self.uri = resolve_tracking_uri(uri)
@@ -184,7 +184,13 @@ class Tracker:
             db.parent.mkdir(parents=True, exist_ok=True)
         self.client = _retry(MlflowClient, tracking_uri=self.uri, registry_uri=self.uri)
         self.experiment_name = experiment
-        self.experiment_id = self.ensure_experiment(experiment)
+        if create:
+            self.experiment_id = self.ensure_experiment(experiment)
+        else:
+            exp = _retry(self.client.get_experiment_by_name, experiment)
+            if exp is None:
+                raise LookupError(f"no MLflow experiment {experiment!r} in {self.uri}")
+            self.experiment_id = exp.experiment_id
 
     @classmethod
     def from_config(cls, cfg) -> "Tracker":

@@ -1,0 +1,73 @@
+"""Compile a study's tables and plots from MLflow alone.
+
+    python -m reports.compile --experiment tgm --out reports/out [--tracking-uri URI] [--parent RUN_ID]
+
+Deleting the output and compiling again gives byte-identical files (no timestamps, sorted inputs, fixed
+plotting style, PNGs without software/date metadata).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from reports import plots, tables
+from reports.study import Study, load_study
+
+
+def write_study(study: Study, out_dir: str | Path) -> dict[str, Path]:
+    out = Path(out_dir)
+    (out / "tables").mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+    md_all = [f"# Report: {study.parent_name or study.parent_id} (experiment {study.experiment})", "",
+              f"Study run: `{study.parent_id}`. Variants: {', '.join(tables.ordered_variants(study.variants)) or '—'}.",
+              ""]
+    if study.failed:
+        md_all += [f"Unfinished runs (their cells are marked {tables.MISSING}): "
+                   + ", ".join(f"`{n}`" for n in study.failed), ""]
+    for t in tables.build_tables(study):
+        for ext, render in (("md", tables.to_markdown), ("tex", tables.to_latex), ("csv", tables.to_csv)):
+            p = out / "tables" / f"{t.key}.{ext}"
+            p.write_text(render(t), encoding="utf-8")
+            written[f"tables/{t.key}.{ext}"] = p
+        md_all.append(tables.to_markdown(t))
+    figs = plots.write_plots(study, out / "figures")
+    for name, p in figs.items():
+        written[f"figures/{name}"] = p
+    md_all += ["## Figures", ""] + [f"![{n}](figures/{n})" for n in sorted(figs)]
+    p = out / "report.md"
+    p.write_text("\n".join(md_all) + "\n", encoding="utf-8")
+    written["report.md"] = p
+    return dict(sorted(written.items()))
+
+
+def compile_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
+                   parent_run_id: str | None = None, log_to_parent: bool = False) -> dict[str, Path]:
+    """Read the study (latest parent run of ``experiment`` unless ``parent_run_id``) from MLflow and write
+    tables (md, tex, csv), figures (png) and ``report.md`` under ``out_dir``. Returns {relative name: path}.
+    ``log_to_parent`` also logs the output folder to the parent run under ``report/``."""
+    study = load_study(experiment, tracking_uri, parent_run_id)
+    written = write_study(study, out_dir)
+    if log_to_parent:
+        from tgm.track import Tracker
+
+        Tracker(tracking_uri, experiment, create=False).log_artifact(study.parent_id, out_dir, "report")
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--experiment", default="tgm")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--tracking-uri", default=None)
+    ap.add_argument("--parent", default=None, help="parent (study) run id; default: the latest")
+    ap.add_argument("--log-to-parent", action="store_true")
+    a = ap.parse_args(argv)
+    written = compile_report(a.experiment, a.out, a.tracking_uri, a.parent, a.log_to_parent)
+    print(json.dumps({k: str(v) for k, v in written.items()}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,163 @@
+"""PNG figures of a study, with deterministic bytes: Agg backend, fixed size, dpi and style, and no
+``Software``/date metadata in the PNG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from reports.study import Study  # noqa: E402
+from reports.tables import SETTINGS, _avg_curve, ordered_variants  # noqa: E402
+
+DPI = 100
+_RC = {"figure.dpi": DPI, "savefig.dpi": DPI, "font.size": 9, "axes.grid": True, "grid.alpha": 0.3,
+       "svg.hashsalt": "tgm", "path.simplify": False}
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, format="png", dpi=DPI, metadata={"Software": None})
+    plt.close(fig)
+    return path
+
+
+def _no_data(ax, what: str) -> None:
+    ax.text(0.5, 0.5, f"no {what} in this study", ha="center", va="center", transform=ax.transAxes)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def training_curves(study: Study, path: Path) -> Path:
+    with plt.rc_context(_RC):
+        fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+        variants = ordered_variants(list(study.trains))
+        for v in variants:
+            tr = study.trains[v]
+            if tr.loss:
+                a.plot(*zip(*tr.loss), label=v, lw=1.2)
+            curve = _avg_curve(tr)
+            if curve:
+                b.plot(*zip(*curve), label=v, lw=1.2, marker="o", ms=3)
+        for ax, what, ylabel in ((a, "loss", "training loss"), (b, "train_success", "train success (%)")):
+            if not ax.lines:
+                _no_data(ax, what)
+            else:
+                ax.set_xlabel("step")
+                ax.set_ylabel(ylabel)
+                ax.legend(fontsize=7)
+        a.set_title("Training loss per variant")
+        b.set_title("Task-averaged training success")
+        fig.tight_layout()
+        return _save(fig, path)
+
+
+def _grouped_bars(ax, groups: list[str], series: dict[str, list], ylabel: str) -> None:
+    n = max(1, len(series))
+    width = 0.8 / n
+    for i, (name, cells) in enumerate(series.items()):
+        xs = [g + (i - (n - 1) / 2) * width for g in range(len(groups))]
+        means = [c.mean if c else 0.0 for c in cells]
+        errs = [(c.std or 0.0) if c else 0.0 for c in cells]
+        ax.bar(xs, means, width, yerr=errs, capsize=2, label=name, error_kw={"lw": 0.8})
+        for x, c in zip(xs, cells):
+            if c is None:
+                ax.text(x, 1, "—", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(len(groups)))
+    ax.set_xticklabels(groups, rotation=30, ha="right")
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncol=min(n, 3))
+
+
+def task_bars(study: Study, path: Path) -> Path:
+    evals = {e.variant: e for e in study.evals if (e.suite, e.setting, e.split) == ("rlbench", "none", "test")}
+    tasks = sorted({t for e in evals.values() for t in e.tasks})
+    with plt.rc_context(_RC):
+        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(tasks) + 2), 4))
+        if tasks:
+            series = {v: [evals[v].tasks.get(t) if v in evals else None for t in tasks]
+                      for v in ordered_variants(study.variants + list(evals))}
+            _grouped_bars(ax, tasks, series, "success (%)")
+        else:
+            _no_data(ax, "RLBench-style evaluations")
+        ax.set_title("Success per task (mean ± std over repeats)")
+        fig.tight_layout()
+        return _save(fig, path)
+
+
+def setting_bars(study: Study, path: Path) -> Path:
+    evals = [e for e in study.evals if e.suite == "colosseum" and e.split == "test"]
+    present = {e.setting for e in evals}
+    settings = [s for s in SETTINGS if s in present] + sorted(present - set(SETTINGS))
+    with plt.rc_context(_RC):
+        fig, ax = plt.subplots(figsize=(max(6, 1.0 * len(settings) + 2), 4))
+        if settings:
+            series = {}
+            for v in ordered_variants(study.variants + [e.variant for e in evals]):
+                series[v] = [(study.eval(v, "colosseum", s).average() if study.eval(v, "colosseum", s) else None)
+                             for s in settings]
+            _grouped_bars(ax, [SETTINGS.get(s, s) for s in settings], series, "success (%)")
+        else:
+            _no_data(ax, "COLOSSEUM-style evaluations")
+        ax.set_title("Success per perturbation setting (task average)")
+        fig.tight_layout()
+        return _save(fig, path)
+
+
+def replay_size(study: Study, path: Path) -> Path:
+    strategies = sorted(study.replays)
+    with plt.rc_context(_RC):
+        fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
+        if strategies:
+            mb = [study.replays[s].metrics.get("bytes", 0.0) / 2 ** 20 for s in strategies]
+            a.bar(strategies, mb, color=["#888888", "#1f77b4"][: len(strategies)] * len(strategies))
+            a.set_ylabel("replay size (MB)")
+            kf = [study.replays[s].metrics.get("samples/keyframe", 0.0) for s in strategies]
+            da = [study.replays[s].metrics.get("samples/demo_aug", 0.0) for s in strategies]
+            b.bar(strategies, kf, label="keyframe")
+            b.bar(strategies, da, bottom=kf, label="demo_aug")
+            b.set_ylabel("samples")
+            b.legend(fontsize=7)
+        else:
+            _no_data(a, "replay runs")
+            _no_data(b, "replay runs")
+        a.set_title("Replay buffer size")
+        b.set_title("Samples per kind")
+        fig.tight_layout()
+        return _save(fig, path)
+
+
+def temporal_histogram(study: Study, path: Path) -> Path:
+    strategies = [s for s in sorted(study.replays) if study.replays[s].temporal_histogram]
+    with plt.rc_context(_RC):
+        fig, ax = plt.subplots(figsize=(7, 3.6))
+        if strategies:
+            n = len(strategies)
+            for i, s in enumerate(strategies):
+                h = study.replays[s].temporal_histogram
+                keys = sorted(h, key=lambda k: (float(k) if k.lstrip("-").replace(".", "", 1).isdigit() else 1e9, k))
+                xs = [j + (i - (n - 1) / 2) * 0.8 / n for j in range(len(keys))]
+                ax.bar(xs, [h[k] for k in keys], 0.8 / n, label=s)
+                ax.set_xticks(range(len(keys)))
+                ax.set_xticklabels(keys)
+            ax.set_xlabel("keyframe position")
+            ax.set_ylabel("samples")
+            ax.legend(fontsize=7)
+        else:
+            _no_data(ax, "temporal histograms")
+        ax.set_title("Samples per keyframe position")
+        fig.tight_layout()
+        return _save(fig, path)
+
+
+ALL_PLOTS = {"training_curves.png": training_curves, "rlbench_tasks.png": task_bars,
+             "colosseum_settings.png": setting_bars, "replay_size.png": replay_size,
+             "temporal_histogram.png": temporal_histogram}
+
+
+def write_plots(study: Study, out_dir: Path) -> dict[str, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return {name: fn(study, out_dir / name) for name, fn in ALL_PLOTS.items()}

@@ -1,0 +1,508 @@
+"""The paper's tables, compiled from MLflow alone, in Markdown, LaTeX (booktabs) and CSV.
+
+NAMING CONTRACT (what every stage must log so that ``reports`` can read it)
+===========================================================================
+All success figures are PERCENT (0-100). All runs of one study live in one experiment; the ablation flow's
+parent run has tag ``stage=study``; every stage run is a descendant through tag ``mlflow.parentRunId``
+(``tgm.track.Tracker.start_child`` sets both). Only FINISHED runs are read; when one stage instance has several
+runs (a retry), the latest finished one wins. A variant with runs but no finished result shows "—" (missing).
+
+evaluate runs   tags:    stage=evaluate, variant=<full|wo_ctm|...>, suite=<rlbench|colosseum>,
+                         setting=<none|mo_color|ro_color|...|all_factors> (``none`` = unperturbed),
+                         split=<test|train> (test = held-out seeds; train = training seeds)
+                metrics: success/<task>/repeat_<r>   one value per repeat r = 0, 1, ...  (preferred), or
+                         success_mean/<task>, success_std/<task> [, success_n/<task>], or success/<task>
+                run name: evaluate/<variant>/<suite>/<setting>[/<split>]
+train runs      tags:    stage=train, variant, [strategy=<conventional|optimized>]; tag or param hardware
+                         (e.g. "1xCPU (2 cores)"); run name train/<variant>
+                metrics: loss (by step), train_success/<task> (percent, by step), elapsed_s (wall seconds
+                         since the start of training, by step, at least where train_success is logged),
+                         wall_time_s (total), success_avg (mean test success, used to pick the champion)
+replay runs     tags:    stage=replay, strategy=<conventional|optimized>; run name replay/<strategy>
+                metrics: bytes, samples, samples/keyframe, samples/demo_aug,
+                         cleaning/<remedy>/num_changed (+ any cleaning/<remedy>/<count>), remedy in
+                         motion_saliency | ik_retreat | via_points | curvature_peaks | clearance_offset
+                artifact temporal_histogram.json: {"<keyframe position>": <sample count>, ...}
+remedy effect   optional: evaluate runs of variant wo_<remedy> (rlbench, none, test) give the measured
+                success change full - wo_<remedy>.
+
+Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III),
+sampling_replay + sampling_training (sampling efficiency), cleaning_remedies. Published rows (from
+``reference/``) are a separate block labelled "published (RLBench/CoppeliaSim)" and never mix with ours.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from reports.study import Cell, Study, average_cells
+
+MISSING = "—"
+PUBLISHED_LABEL = "published (RLBench/CoppeliaSim)"
+MEASURED_LABEL = "measured (this project, PyBullet suite)"
+VARIANT_ORDER = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")
+REMEDIES = ("motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset")
+DARK_TASKS = ("stack_cups", "setup_chess")
+CIB_VARIANTS = ("full", "wo_cib", "depth_branch")
+# COLOSSEUM settings in the paper's column order; ``none`` is the unperturbed "RLBench" column.
+SETTINGS = {
+    "all_factors": "All Perturbations", "mo_color": "MO-COLOR", "ro_color": "RO-COLOR",
+    "mo_texture": "MO-TEXTURE", "ro_texture": "RO-TEXTURE", "mo_size": "MO-SIZE", "ro_size": "RO-SIZE",
+    "light_color": "Light Color", "table_color": "Table Color", "table_texture": "Table Texture",
+    "distractor": "Distractor", "background_texture": "Background Texture", "none": "RLBench",
+    "camera_pose": "Camera Pose",
+}
+REMEDY_CLAIMS = {
+    "motion_saliency": "motion_saliency_filter_simple_tasks", "ik_retreat": "ik_retreat_open_drawer",
+    "via_points": "via_point_keyframes_empty_dishwasher", "curvature_peaks": "curvature_peak_keyframes_wipe_desk",
+    "clearance_offset": "clearance_offset_hockey",
+}
+_PACKAGED_REFERENCE = Path(__file__).resolve().parent / "reference"
+_SHARED_REFERENCE = Path(__file__).resolve().parent.parent.parent / "shared" / "reference"
+
+
+# ------------------------------------------------------------------------------------------ reference data
+def reference_dir() -> Path:
+    """``$TGM_REFERENCE_DIR``, else ``../shared/reference`` beside the repository, else the packaged copy."""
+    env = os.environ.get("TGM_REFERENCE_DIR")
+    if env:
+        return Path(env)
+    if (_SHARED_REFERENCE / "rlbench_published.csv").exists():
+        return _SHARED_REFERENCE
+    return _PACKAGED_REFERENCE
+
+
+def read_reference(name: str) -> list[dict[str, str]]:
+    path = reference_dir() / name
+    if not path.exists():
+        path = _PACKAGED_REFERENCE / name
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _num(s: str | None) -> float | None:
+    return float(s) if s not in (None, "", "-") else None
+
+
+def _pub_cell(row: dict) -> Cell:
+    return Cell(float(row["success_mean"]), _num(row.get("success_std")))
+
+
+def _models_in_order(rows: list[dict], key: str = "model") -> list[str]:
+    seen: list[str] = []
+    for r in rows:
+        if r[key] not in seen:
+            seen.append(r[key])
+    return seen
+
+
+# ------------------------------------------------------------------------------------------ table model
+@dataclass
+class Column:
+    name: str
+    best: str | None = "max"        # "max", "min" or None (not ranked, never bold)
+    group: str | None = None        # a spanning header over consecutive columns (LaTeX \cmidrule, Markdown prefix)
+
+
+@dataclass
+class Block:
+    label: str
+    rows: list[tuple[str, list]]     # (row label, cells: Cell | float | int | str | None)
+
+
+@dataclass
+class Table:
+    key: str
+    title: str
+    caption: str
+    row_header: str
+    columns: list[Column]
+    blocks: list[Block] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def bold_mask(self, block: Block) -> list[list[bool]]:
+        """Best in each rankable column within one block (ties all bold; published blocks ranked apart)."""
+        mask = [[False] * len(self.columns) for _ in block.rows]
+        for j, col in enumerate(self.columns):
+            if col.best is None:
+                continue
+            vals = [(i, _value(cells[j])) for i, (_, cells) in enumerate(block.rows)]
+            vals = [(i, v) for i, v in vals if v is not None]
+            if len(vals) < 2:
+                continue
+            target = max(v for _, v in vals) if col.best == "max" else min(v for _, v in vals)
+            for i, v in vals:
+                if abs(v - target) < 1e-9:
+                    mask[i][j] = True
+        return mask
+
+
+def _value(c) -> float | None:
+    if isinstance(c, Cell):
+        return c.mean
+    if isinstance(c, (int, float)) and not isinstance(c, bool):
+        return float(c)
+    return None
+
+
+def fmt(c, latex: bool = False) -> str:
+    if c is None:
+        return "--" if latex else MISSING
+    if isinstance(c, Cell):
+        if c.std is None:
+            return f"{c.mean:.1f}"
+        return f"{c.mean:.1f} $\\pm$ {c.std:.1f}" if latex else f"{c.mean:.1f} ± {c.std:.1f}"
+    if isinstance(c, float):
+        return f"{c:.2f}" if abs(c) < 10 else f"{c:.1f}"
+    if isinstance(c, int):
+        return f"{c:,}".replace(",", "{,}") if latex else f"{c:,}"
+    return _latex_escape(str(c)) if latex else str(c)
+
+
+def _latex_escape(s: str) -> str:
+    for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
+                 ("$", r"\$"), ("—", "--"), ("±", r"$\pm$"), ("→", r"$\rightarrow$"), ("Δ", r"$\Delta$")):
+        s = s.replace(a, b)
+    return s
+
+
+def _col_headers(t: Table) -> list[str]:
+    return [f"{c.group} {c.name}" if c.group else c.name for c in t.columns]
+
+
+def to_markdown(t: Table) -> str:
+    out = [f"### {t.title}", "", t.caption, ""]
+    for block in t.blocks:
+        out += [f"**{block.label}**", ""]
+        out.append("| " + " | ".join([t.row_header] + _col_headers(t)) + " |")
+        out.append("|" + "|".join([":---"] + ["---:"] * len(t.columns)) + "|")
+        for (label, cells), bold in zip(block.rows, t.bold_mask(block)):
+            txt = [f"**{fmt(c)}**" if b else fmt(c) for c, b in zip(cells, bold)]
+            out.append("| " + " | ".join([label] + txt) + " |")
+        out.append("")
+    out += [f"- {n}" for n in t.notes]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def to_latex(t: Table) -> str:
+    ncol = len(t.columns) + 1
+    lines = [r"\begin{table*}[t]", r"\centering", r"\small", f"\\caption{{{_latex_escape(t.caption)}}}",
+             f"\\label{{tab:{t.key}}}", r"\resizebox{\textwidth}{!}{%",
+             r"\begin{tabular}{l" + "c" * len(t.columns) + "}", r"\toprule"]
+    if any(c.group for c in t.columns):
+        top, rules, j = [""], [], 0
+        while j < len(t.columns):
+            g, k = t.columns[j].group, j
+            while k < len(t.columns) and t.columns[k].group == g:
+                k += 1
+            top.append(f"\\multicolumn{{{k - j}}}{{c}}{{{_latex_escape(g)}}}" if g else "")
+            if g:
+                rules.append(f"\\cmidrule(lr){{{j + 2}-{k + 1}}}")
+            else:
+                top += [""] * (k - j - 1)
+            j = k
+        lines.append(" & ".join(top) + r" \\")
+        lines.append(" ".join(rules))
+    lines.append(" & ".join([_latex_escape(t.row_header)] + [_latex_escape(c.name) for c in t.columns]) + r" \\")
+    lines.append(r"\midrule")
+    for bi, block in enumerate(t.blocks):
+        if bi:
+            lines.append(r"\midrule")
+        lines.append(f"\\multicolumn{{{ncol}}}{{l}}{{\\textit{{{_latex_escape(block.label)}}}}} \\\\")
+        for (label, cells), bold in zip(block.rows, t.bold_mask(block)):
+            txt = [f"\\textbf{{{fmt(c, True)}}}" if b else fmt(c, True) for c, b in zip(cells, bold)]
+            lines.append(" & ".join([_latex_escape(label)] + txt) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}}"]
+    if t.notes:
+        lines.append(r"\par\smallskip\footnotesize " + " ".join(_latex_escape(n) for n in t.notes))
+    lines.append(r"\end{table*}")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(t: Table) -> str:
+    """Long format: one line per cell, with ``source`` (measured or published), the bold flag and the shown text."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["table", "source", "row", "column", "mean", "std", "n", "best", "text"])
+    for block in t.blocks:
+        for (label, cells), bold in zip(block.rows, t.bold_mask(block)):
+            for col, c, b in zip(_col_headers(t), cells, bold):
+                if isinstance(c, Cell):
+                    mean, std, n = f"{c.mean:.4f}", "" if c.std is None else f"{c.std:.4f}", c.n
+                elif _value(c) is not None:
+                    mean, std, n = f"{_value(c):.4f}", "", ""
+                else:
+                    mean, std, n = "", "", ""
+                w.writerow([t.key, block.label, label, col, mean, std, n, int(b), fmt(c)])
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------------------------------ helpers
+def ordered_variants(names) -> list[str]:
+    names = list(dict.fromkeys(names))
+    return [v for v in VARIANT_ORDER if v in names] + sorted(v for v in names if v not in VARIANT_ORDER)
+
+
+def fmt_duration(s: float | None) -> str | None:
+    if s is None:
+        return None
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.1f} min"
+    return f"{s / 3600:.1f} h"
+
+
+def fmt_bytes(b: float | None) -> str | None:
+    if b is None:
+        return None
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):          # decimal units
+        if b >= scale:
+            return f"{b / scale:.2f} {unit}"
+    return f"{b:.0f} B"
+
+
+def _rank(values: dict[str, float | None]) -> dict[str, float]:
+    """Rank 1 = best (highest); ties share the average rank; missing values are not ranked."""
+    have = sorted(((v, k) for k, v in values.items() if v is not None), key=lambda x: -x[0])
+    ranks: dict[str, float] = {}
+    i = 0
+    while i < len(have):
+        j = i
+        while j + 1 < len(have) and abs(have[j + 1][0] - have[i][0]) < 1e-9:
+            j += 1
+        for k in range(i, j + 1):
+            ranks[have[k][1]] = (i + j) / 2 + 1
+        i = j + 1
+    return ranks
+
+
+# ------------------------------------------------------------------------------------------ Table I
+def table1_rlbench(study: Study) -> Table:
+    evals = {e.variant: e for e in study.evals if (e.suite, e.setting, e.split) == ("rlbench", "none", "test")}
+    tasks = sorted({t for e in evals.values() for t in e.tasks})
+    cols = [Column("Avg. success"), Column("Training hardware", None), Column("Wall time", None)]
+    cols += [Column(t) for t in tasks]
+    rows = []
+    for v in ordered_variants(study.variants + list(evals)):
+        e, tr = evals.get(v), study.trains.get(v)
+        cells = [e.tasks.get(t) if e else None for t in tasks]
+        rows.append((v, [average_cells(cells) if tasks else None, tr.hardware if tr else None,
+                         fmt_duration(tr.wall_time_s) if tr else None] + cells))
+    pub = read_reference("rlbench_published.csv")
+    hw = {r["model"]: r["reported_hardware"] for r in read_reference("training_hardware_published.csv")}
+    prow = []
+    for model in _models_in_order(pub):
+        by_task = {r["task"]: _pub_cell(r) for r in pub if r["model"] == model}
+        h = hw.get(model)
+        prow.append((model, [by_task.get("AVERAGE"), None if h in (None, "-") else h, None]
+                     + [by_task.get(t) for t in tasks]))
+    return Table("table1_rlbench", "Table I: multi-task success on the RLBench-style suite",
+                 "Success rate (%) per task, mean ± std over evaluation repeats; best of each block in bold. "
+                 "Published rows were measured on RLBench in CoppeliaSim, ours on this project's PyBullet "
+                 "suite: compare within a block, not across.",
+                 "Model", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
+                 notes=["Published Avg. success is the paper's average over its 18 RLBench tasks.",
+                        f"{MISSING}: no finished run (failed or not run)."])
+
+
+# ------------------------------------------------------------------------------------------ Table II
+def table2_colosseum(study: Study) -> Table:
+    evals = [e for e in study.evals if e.suite == "colosseum" and e.split == "test"]
+    present = {e.setting for e in evals}
+    settings = [s for s in SETTINGS if s in present] + sorted(present - set(SETTINGS))
+    variants = ordered_variants(study.variants + [e.variant for e in evals])
+    grid = {v: {s: (study.eval(v, "colosseum", s).average() if study.eval(v, "colosseum", s) else None)
+                for s in settings} for v in variants}
+    ranks = {s: _rank({v: (grid[v][s].mean if grid[v][s] else None) for v in variants}) for s in settings}
+    cols = [Column("Average"), Column("Avg. rank", "min")] + [Column(SETTINGS.get(s, s)) for s in settings]
+    rows = []
+    for v in variants:
+        cells = [grid[v][s] for s in settings]
+        avg = Cell(sum(c.mean for c in cells) / len(cells)) if cells and all(cells) else None
+        rk = [ranks[s][v] for s in settings if v in ranks[s]]
+        rows.append((v, [avg, sum(rk) / len(rk) if rk and len(rk) == len(settings) else None] + cells))
+    pub = read_reference("colosseum_published.csv")
+    prow = []
+    for model in _models_in_order(pub):
+        d = {r["setting"]: _pub_cell(r) for r in pub if r["model"] == model}
+        rank = d.get("AVG_RANK")
+        prow.append((model, [d.get("AVERAGE"), rank.mean if rank else None]
+                     + [d.get(SETTINGS.get(s, s)) for s in settings]))
+    return Table("table2_colosseum", "Table II: generalisation under COLOSSEUM-style perturbations",
+                 "Success rate (%) per perturbation setting (task average, mean ± std over repeats), their "
+                 "average and the average rank across settings (lower is better); best of each block in bold.",
+                 "Model", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
+                 notes=["RLBench column = the unperturbed setting (none).",
+                        "Published Average and Avg. rank are the paper's, over its 14 settings and 6 models.",
+                        f"{MISSING}: no finished run."])
+
+
+# ------------------------------------------------------------------------------------------ Table III
+def table3_color_inversion(study: Study) -> Table:
+    cols = [Column(t, group=split.capitalize()) for split in ("train", "test") for t in DARK_TASKS]
+    rows = []
+    for v in ordered_variants(list(CIB_VARIANTS)):
+        cells = []
+        for split in ("train", "test"):
+            e = study.eval(v, "rlbench", "none", split)
+            cells += [e.tasks.get(t) if e else None for t in DARK_TASKS]
+        rows.append((v, cells))
+    pub = read_reference("color_inversion_published.csv")
+    prow = []
+    for model in _models_in_order(pub, "variant"):
+        d = {(r["split"], r["task"]): _pub_cell(r) for r in pub if r["variant"] == model}
+        prow.append((model, [d.get((s, t)) for s in ("train", "test") for t in DARK_TASKS]))
+    return Table("table3_color_inversion", "Table III: colour inversion branch on dark-object tasks",
+                 "Success rate (%) on training seeds (Train) and held-out seeds (Test): full model (colour "
+                 "inversion branch) vs without it (wo_cib) vs a depth branch in its place.",
+                 "Variant", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
+                 notes=["Published: 'Ours' = TGM-VLA, 'w/o CIB' = without the colour inversion branch."])
+
+
+# ------------------------------------------------------------------------------------------ sampling
+def _claims() -> dict[str, dict]:
+    return {r["claim"]: r for r in read_reference("headline_claims.csv")}
+
+
+def sampling_replay(study: Study) -> Table:
+    cols = [Column("Size", None), Column("Samples", None), Column("Keyframe samples", None),
+            Column("Demo-aug samples", None), Column("Size vs conventional", None)]
+    strategies = [s for s in ("conventional", "optimized") if s in study.replays] + \
+        sorted(s for s in study.replays if s not in ("conventional", "optimized"))
+    for s in ("conventional", "optimized"):
+        if s not in strategies:
+            strategies.append(s)
+    conv = study.replays.get("conventional")
+    conv_b = conv.metrics.get("bytes") if conv else None
+    rows = []
+    for s in strategies:
+        r = study.replays.get(s)
+        m = r.metrics if r else {}
+        b = m.get("bytes")
+        ratio = f"{100 * b / conv_b:.0f}%" if b is not None and conv_b else None
+        rows.append((s, [fmt_bytes(b), _int(m.get("samples")), _int(m.get("samples/keyframe")),
+                         _int(m.get("samples/demo_aug")), ratio]))
+    c = _claims().get("replay_buffer_storage")
+    prow = []
+    if c:
+        prow = [("conventional", [f"{c['baseline']} {c['unit']}", None, None, None, "100%"]),
+                ("optimized (TGM-VLA)", [f"{c['tgm_vla']} {c['unit']}", None, None, None,
+                                         f"{100 * float(c['tgm_vla']) / float(c['baseline']):.0f}%"])]
+    return Table("sampling_replay", "Sampling efficiency: replay buffer",
+                 "Replay buffer size and sample counts, conventional (every N-th frame, keyframes duplicated) vs "
+                 "optimized (no duplicated keyframes, cyclic alternation) sampling.",
+                 "Strategy", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)])
+
+
+def _int(v: float | None) -> int | None:
+    return None if v is None else int(round(v))
+
+
+def _avg_curve(tr) -> list[tuple[int, float]]:
+    """Mean train success over tasks, at the steps where every task was logged."""
+    if tr is None or not tr.train_success:
+        return []
+    curves = [dict(c) for c in tr.train_success.values()]
+    steps = sorted(set.intersection(*(set(c) for c in curves)))
+    return [(s, sum(c[s] for c in curves) / len(curves)) for s in steps]
+
+
+def _elapsed_at(tr, step: int, last_step: int) -> float | None:
+    if tr.elapsed:
+        pts = tr.elapsed
+        for (s0, t0), (s1, t1) in zip(pts, pts[1:]):
+            if s0 <= step <= s1:
+                return t0 + (t1 - t0) * (step - s0) / max(1, s1 - s0)
+        if step <= pts[0][0]:
+            return pts[0][1] * step / max(1, pts[0][0])
+        return pts[-1][1]
+    if tr.wall_time_s is not None and last_step > 0:
+        return tr.wall_time_s * step / last_step
+    return None
+
+
+def time_to_reach(tr, target: float | None) -> float | None:
+    curve = _avg_curve(tr)
+    if target is None or not curve:
+        return None
+    for step, v in curve:
+        if v >= target - 1e-9:
+            return _elapsed_at(tr, step, curve[-1][0])
+    return None
+
+
+def sampling_training(study: Study) -> Table:
+    base_curve = _avg_curve(study.trains.get("baseline"))
+    target = base_curve[-1][1] if base_curve else None
+    cols = [Column("Replay", None), Column("Training wall time", None), Column("Final train success"),
+            Column("Time to baseline's final success", None)]
+    rows = []
+    for v in ordered_variants(study.variants + list(study.trains)):
+        tr = study.trains.get(v)
+        curve = _avg_curve(tr)
+        strategy = (tr.strategy if tr and tr.strategy else ("conventional" if v == "baseline" else "optimized"))
+        reached = time_to_reach(tr, target) if tr else None
+        reach_txt = fmt_duration(reached) if reached is not None else (
+            "not reached" if tr and curve and target is not None else None)
+        rows.append((v, [strategy, fmt_duration(tr.wall_time_s) if tr else None,
+                         Cell(curve[-1][1]) if curve else None, reach_txt]))
+    c = _claims().get("training_time")
+    prow = []
+    if c:
+        prow = [("baseline (conventional)", ["conventional", f"{c['baseline']} {c['unit']}", None, None]),
+                ("TGM-VLA (optimized)", ["optimized", f"{c['tgm_vla']} {c['unit']}", None, None])]
+    note = (f"Baseline's final train success: {target:.1f}%." if target is not None
+            else "Baseline's final train success: not available.")
+    return Table("sampling_training", "Sampling efficiency: training time",
+                 "Training wall time per variant and the wall time each variant needed to reach the baseline's "
+                 "final training success (task-averaged train_success curve).",
+                 "Variant", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)], notes=[note])
+
+
+# ------------------------------------------------------------------------------------------ cleaning
+def cleaning_remedies(study: Study) -> Table:
+    found = {k.split("/")[1] for r in study.replays.values() for k in r.metrics if k.startswith("cleaning/")}
+    remedies = [r for r in REMEDIES] + sorted(found - set(REMEDIES))
+    cols = [Column("Changed (conventional)", None), Column("Changed (optimized)", None),
+            Column("Other counts (optimized)", None), Column("Measured Δ success (full − wo_remedy)", None),
+            Column("Published effect", None)]
+    full = study.eval("full", "rlbench", "none", "test")
+    full_avg = full.average() if full else None
+    claims = _claims()
+    rows = []
+    for rem in remedies:
+        cells = []
+        for s in ("conventional", "optimized"):
+            r = study.replays.get(s)
+            cells.append(_int(r.metrics.get(f"cleaning/{rem}/num_changed")) if r else None)
+        opt = study.replays.get("optimized")
+        other = []
+        if opt:
+            for k, v in opt.metrics.items():
+                if k.startswith(f"cleaning/{rem}/") and not k.endswith("/num_changed"):
+                    other.append(f"{k.split('/', 2)[2]}={v:g}")
+        cells.append(", ".join(other) or None)
+        wo = study.eval(f"wo_{rem}", "rlbench", "none", "test")
+        wo_avg = wo.average() if wo else None
+        cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
+        c = claims.get(REMEDY_CLAIMS.get(rem, ""))
+        cells.append(f"{c['baseline']} → {c['tgm_vla']} ({c['unit']})" if c else None)
+        rows.append((rem, cells))
+    return Table("cleaning_remedies", "Data cleaning remedies and their effect",
+                 "What each cleaning remedy changed in the replay buffers (our counts), the measured success change "
+                 "when it is switched off (where a wo_<remedy> variant was evaluated), and the paper's reported "
+                 "effect (published, RLBench/CoppeliaSim).",
+                 "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)])
+
+
+ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, sampling_replay, sampling_training,
+              cleaning_remedies)
+
+
+def build_tables(study: Study) -> list[Table]:
+    return [f(study) for f in ALL_TABLES]
