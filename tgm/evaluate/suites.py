@@ -355,6 +355,8 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
 
         load_policy(policy_spec, **(policy_kwargs or {}))
     policy_label = str(policy_spec) if isinstance(policy_spec, (str, Path)) else type(policy_spec).__name__
+    if isinstance(policy_spec, (str, Path)) and Path(policy_spec).is_dir():
+        policy_label = str(Path(policy_spec).resolve())
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
