@@ -201,6 +201,59 @@ def replay_compare(a: Path = typer.Argument(...), b: Path = typer.Argument(...),
     typer.echo(f"histograms: {res['png']}")
 
 
+@app.command()
+def train(
+    variant: str = typer.Option("full", "--variant", help="full | wo_ctm | wo_itm | wo_cib | depth_branch | baseline"),
+    preset: str = typer.Option("quick", "--preset"),
+    replay: Path = typer.Option(..., "--replay", help="replay folder (tgm replay build)"),
+    out: Path = typer.Option(..., "--out", help="run folder: checkpoints, policy/, manifest.json"),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. train.steps=500"),
+):
+    """Train one variant (progress bar with ETA; resumes from the last checkpoint in OUT)."""
+    from tgm.config import ConfigError, load_config
+    from tgm.train.loop import TrainingDiverged, train_policy
+
+    try:
+        cfg = load_config(preset, variant, overrides or [])
+    except ConfigError as e:
+        _fail(str(e))
+    if not (replay / "manifest.json").exists():
+        _fail(f"{replay} is not a replay folder (no manifest.json); build one with `tgm replay build`")
+    try:
+        manifest = train_policy(cfg, replay, out)
+    except TrainingDiverged as e:
+        _fail(str(e), 1)
+    _print_json({k: v for k, v in manifest.items() if k not in ("history",)})
+
+
+@app.command("eval")
+def eval_cmd(
+    policy: str = typer.Option(..., "--policy", help="CHECKPOINT folder | oracle | random"),
+    suite: str = typer.Option("rlbench", "--suite", help="rlbench | colosseum"),
+    tasks: Optional[List[str]] = typer.Option(None, "--tasks"),
+    perturbations: Optional[List[str]] = typer.Option(None, "--perturbations", help="colosseum settings"),
+    episodes: int = typer.Option(25, "--episodes"),
+    repeats: int = typer.Option(4, "--repeats"),
+    workers: int = typer.Option(2, "--workers"),
+    out: Path = typer.Option(..., "--out"),
+    strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
+):
+    """Closed-loop evaluation: per-episode records (JSON lines) + summary JSON; resumable."""
+    from tgm.evaluate.suites import EvaluationError, evaluate
+    from tgm.evaluate.policies import PolicyLoadError
+    from tgm.sim.perturb import UnknownPerturbationError
+    from tgm.sim.tasks import UnknownTaskError
+
+    if suite not in ("rlbench", "colosseum"):
+        _fail(f"unknown suite {suite!r}; valid: rlbench, colosseum")
+    try:
+        summary = evaluate(policy, suite, _split(tasks) or None, _split(perturbations) or None, episodes=episodes,
+                           repeats=repeats, workers=workers, out_dir=out, strip_episodes=_split(strips))
+    except (EvaluationError, PolicyLoadError, UnknownTaskError, UnknownPerturbationError, ValueError) as e:
+        _fail(str(e))
+    _print_json(summary)
+
+
 def main() -> None:  # pragma: no cover
     app()
 

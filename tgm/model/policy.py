@@ -127,3 +127,68 @@ class TGMPolicyNet(nn.Module):
 
 def _probabilities(logits: torch.Tensor) -> torch.Tensor:
     return F.softmax(logits.flatten(2), dim=-1).view_as(logits)
+
+
+class CheckpointPolicy:
+    """A trained TGM-VLA network behind the evaluator's Policy protocol: observation -> fused point cloud
+    (the same fusion, crop and subsampling as the replay) -> two-stage prediction -> Action."""
+
+    needs_observation = True
+    name = "tgm"
+
+    def __init__(self, net: TGMPolicyNet, embeddings: dict, max_points: int = 8192, text_encoder=None,
+                 seed: int = 0):
+        self.net = net.eval()
+        self.embeddings = {k: np.asarray(v, np.float32) for k, v in embeddings.items()}
+        self.max_points = max_points
+        self.text_encoder = text_encoder
+        self.seed = seed
+        self._step = 0
+
+    def reset(self, env_info: dict) -> None:
+        self._episode_seed = int(env_info.get("seed") or 0)
+        self._step = 0
+
+    def embed(self, instruction: str) -> np.ndarray:
+        if instruction not in self.embeddings:
+            if self.text_encoder is None:
+                from tgm.model.encoders import build_text_encoder
+
+                self.text_encoder = build_text_encoder(self.net.cfg)
+            self.embeddings[instruction] = self.text_encoder.encode([instruction])[0].cpu().numpy()
+        return self.embeddings[instruction]
+
+    def act(self, observation: dict, instruction: str):
+        from tgm.data.pointcloud import fuse_cameras, subsample
+        from tgm.model.action import Action
+
+        xyz, rgb = fuse_cameras(observation["rgb"], observation["depth"], observation["intrinsics"],
+                                observation["extrinsics"])
+        rng = np.random.default_rng([self.seed, self._episode_seed, self._step])
+        xyz, rgb = subsample(xyz, rgb, self.max_points, rng)
+        self._step += 1
+        return Action.from_array(self.net.predict(xyz, rgb, self.embed(instruction)))
+
+
+def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPolicy:
+    """Load a policy folder written by training (``model.safetensors`` + ``policy.json``; never unpickles).
+    A training run folder (with ``policy/`` inside) is accepted too."""
+    import json
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    from tgm.config import ModelConfig
+
+    path = Path(path)
+    if (path / "policy").is_dir():
+        path = path / "policy"
+    meta_path, weights = path / "policy.json", path / "model.safetensors"
+    if not meta_path.exists() or not weights.exists():
+        raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json and model.safetensors)")
+    meta = json.loads(meta_path.read_text())
+    cfg = ModelConfig.model_validate(meta["config"]["model"])
+    net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
+    net.load_state_dict(load_file(str(weights)))
+    mp = max_points or meta["config"].get("replay", {}).get("max_points", 8192)
+    return CheckpointPolicy(net, meta["embeddings"], max_points=mp)

@@ -1,0 +1,227 @@
+"""The training stage: the TGM-VLA network trained on a replay folder.
+
+Optimized replays are consumed through the cyclic alternating sampler (keyframe and demo-augmentation pools in
+turn, Sec. III-A); conventional replays through the uniform sampler (the baseline). Each step's randomness
+(mixup partners, SE(3) draw, stage-2 crop noise) is a pure function of (seed, step), and the sampler's state is
+checkpointed, so a run killed at any point and resumed from its last checkpoint ends with the same weights as
+an uninterrupted run of the same seed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tgm.io import atomic_write_json, hash_obj, read_manifest, write_manifest
+
+
+class TrainingDiverged(RuntimeError):
+    """Loss or gradients became NaN/inf or exploded; the last good checkpoint is kept."""
+
+
+def lr_lambda(warmup: int, total: int):
+    def f(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / max(1, warmup)
+        progress = (step - warmup) / max(1, total - warmup)
+        return 0.5 * (1 + math.cos(math.pi * min(1.0, progress)))
+    return f
+
+
+def _select_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def load_samples(buffer) -> list[dict]:
+    """All replay samples in memory as training samples (points, rgb, instruction, action, task, ...)."""
+    from tgm.model.batch import make_sample
+
+    out = []
+    for i in range(len(buffer)):
+        s = buffer[i]
+        out.append(make_sample(s["points"], s["rgb"], s["instruction"], s["action"], s["task"],
+                               kind=s["kind"], episode=s["episode"], frame=s["frame"]))
+    return out
+
+
+def _optimizer(net, cfg):
+    if cfg.optimizer == "lamb":
+        # LAMB is not in torch; AdamW with layer-wise trust ratio would be hand-written. Say so instead.
+        raise ValueError("optimizer 'lamb' is not available in this build; use 'adamw'")
+    decay, no_decay = [], []
+    for n, p in net.named_parameters():
+        (no_decay if p.ndim <= 1 or n.endswith(".bias") else decay).append(p)
+    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
+                              {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+
+
+def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_step: int | None = None,
+                 success_check=None) -> dict:
+    """Train ``cfg`` (an ExperimentConfig) on ``replay_dir``; write checkpoints and a manifest to ``out_dir``.
+
+    ``stop_after_step`` ends the run early (as if killed) after that step's checkpoint logic, for tests.
+    ``success_check(net, step) -> {task: rate}`` is called every ``train.success_check_every`` steps.
+    """
+    from tqdm import tqdm
+
+    from tgm.augment.mixup import MixupPool
+    from tgm.augment.pipeline import augment_for_training
+    from tgm.data.replay import ReplayBuffer
+    from tgm.model.batch import collate
+    from tgm.model.encoders import build_text_encoder
+    from tgm.model.policy import TGMPolicyNet
+    from tgm.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+
+    tc = cfg.train
+    torch.set_num_threads(max(1, tc.threads))
+    out_dir = Path(out_dir)
+    ckpt_dir = out_dir / "checkpoints"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    done = read_manifest(out_dir)
+    config_dict = cfg.model_dump(mode="json")
+    replay_manifest = read_manifest(replay_dir)
+    if replay_manifest is None:
+        raise FileNotFoundError(f"{replay_dir} is not a replay folder (no manifest.json)")
+    key = hash_obj({"config": config_dict, "replay": replay_manifest.get("content_hash")})
+    if done and done.get("key") == key and done.get("complete"):
+        return done
+    device = _select_device(tc.device)
+    torch.manual_seed(tc.seed)
+    t_start = time.perf_counter()
+
+    buffer = ReplayBuffer(replay_dir)
+    samples = load_samples(buffer)
+    if not samples:
+        raise ValueError(f"replay {replay_dir} holds no samples")
+    text_encoder = build_text_encoder(cfg.model, cache_path=out_dir / "text_cache.safetensors")
+    instructions = sorted({s["instruction"] for s in samples})
+    emb = text_encoder.encode(instructions)
+    embedding = {t: emb[i].cpu().numpy().astype(np.float32) for i, t in enumerate(instructions)}
+    for s in samples:
+        s["embedding"] = embedding[s["instruction"]]
+
+    net = TGMPolicyNet(cfg.model, text_dim=emb.shape[1]).to(device)
+    opt = _optimizer(net, tc)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
+    sampler = buffer.sampler(tc.batch_size, seed=tc.seed)
+    start, history, running, wall_before = 0, [], {}, 0.0
+    last = latest_checkpoint(ckpt_dir)
+    if last is not None:
+        meta = load_checkpoint(last, net, opt)
+        extra = meta.get("extra", {})
+        if extra.get("key") == key:
+            start = int(meta["step"])
+            sampler.load_state_dict(extra["sampler"])
+            sched.load_state_dict(extra["scheduler"])
+            history = extra.get("history", [])
+            running = dict(meta.get("metrics", {}))
+            wall_before = float(extra.get("wall_s", 0.0))
+        else:  # a checkpoint of another config: start afresh
+            net = TGMPolicyNet(cfg.model, text_dim=emb.shape[1]).to(device)
+            opt = _optimizer(net, tc)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
+    pool = MixupPool(samples, np.random.default_rng(tc.seed))
+    use_amp = device.type == "cuda"
+    bar = tqdm(total=tc.steps, initial=start, desc=f"train {cfg.variant}", unit="step", disable=not progress,
+               dynamic_ncols=True)
+    bad_steps, first_loss, step = 0, None, start
+    success_curve = [h for h in history if "success" in h]
+
+    def checkpoint(step_done: int) -> None:
+        save_checkpoint(ckpt_dir, step_done, net, config_dict, opt, metrics=running,
+                        extra={"key": key, "sampler": sampler.state_dict(), "scheduler": sched.state_dict(),
+                               "history": history, "wall_s": wall_before + time.perf_counter() - t_start})
+        for old in sorted(ckpt_dir.glob("step_*.safetensors"))[:-2]:   # keep the last two
+            old.unlink(missing_ok=True)
+            old.with_suffix(".json").unlink(missing_ok=True)
+
+    try:
+        for step in range(start, tc.steps):
+            idx = sampler.next_batch()
+            rng = np.random.default_rng([tc.seed, step])
+            pool.rng = rng
+            batch_samples = [augment_for_training(pool, int(i), cfg.augment, rng) for i in idx]
+            batch = collate(batch_samples)
+            batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+            gen = torch.Generator().manual_seed(tc.seed * 1_000_003 + step)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
+                loss, metrics = net.loss(batch, generator=gen)
+            opt.zero_grad(set_to_none=True)
+            if not torch.isfinite(loss):
+                bad_steps += 1
+            else:
+                loss.backward()
+                gnorm = torch.nn.utils.clip_grad_norm_(net.parameters(), tc.grad_clip)
+                if not torch.isfinite(gnorm):
+                    bad_steps += 1
+                    opt.zero_grad(set_to_none=True)
+                else:
+                    bad_steps = 0
+                    opt.step()
+            sched.step()
+            lv = float(loss.detach())
+            first_loss = lv if first_loss is None and math.isfinite(lv) else first_loss
+            if bad_steps >= 3 or (first_loss is not None and math.isfinite(lv) and lv > 1e3 * max(first_loss, 1.0)):
+                raise TrainingDiverged(
+                    f"training {cfg.variant} diverged at step {step} (loss {lv:.3g}); last good checkpoint kept in "
+                    f"{ckpt_dir}. Try a lower train.lr (now {tc.lr}) or a smaller train.grad_clip.")
+            for k, v in metrics.items():
+                running[k] = 0.9 * running.get(k, v) + 0.1 * v
+            if step % 10 == 0 or step == tc.steps - 1:
+                history.append({"step": step, "lr": sched.get_last_lr()[0], **{k: round(v, 5) for k, v in metrics.items()}})
+            bar.set_postfix(loss=f"{running.get('loss', lv):.3f}", err_cm=f"{100 * running.get('stage1_error_m', 0):.1f}")
+            bar.update(1)
+            step_done = step + 1
+            if success_check is not None and tc.success_check_every and step_done % tc.success_check_every == 0:
+                rates = success_check(net, step_done)
+                history.append({"step": step_done, "success": rates})
+                success_curve.append(history[-1])
+            if step_done % tc.checkpoint_every == 0 or step_done == tc.steps:
+                checkpoint(step_done)
+            if stop_after_step is not None and step_done >= stop_after_step:
+                bar.close()
+                return {"complete": False, "step": step_done}
+    finally:
+        bar.close()
+    final = out_dir / "policy"
+    save_policy(final, net, cfg, embedding)
+    wall = time.perf_counter() - t_start
+    manifest = {
+        "stage": "train", "variant": cfg.variant, "preset": cfg.preset, "key": key, "complete": True,
+        "steps": tc.steps, "resumed_from_step": start, "policy": str(final), "replay": str(replay_dir),
+        "replay_content_hash": replay_manifest.get("content_hash"), "replay_strategy": buffer.strategy,
+        "num_samples": len(samples), "wall_time_s": round(wall + wall_before, 2),
+        "samples_per_s": round((tc.steps - start) * tc.batch_size / max(wall, 1e-9), 2),
+        "final_metrics": {k: round(v, 5) for k, v in running.items()}, "history": history,
+        "success_curve": success_curve, "device": str(device), "parameters": sum(p.numel() for p in net.parameters()),
+    }
+    write_manifest(out_dir, manifest)
+    return manifest
+
+
+def save_policy(directory, net, cfg, embedding: dict) -> Path:
+    """The deployable policy: ``model.safetensors`` + ``policy.json`` (config and the instruction embeddings
+    seen in training, so evaluation needs the text encoder only for new instructions)."""
+    from safetensors.torch import save
+
+    from tgm.io import atomic_write_bytes
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+    atomic_write_bytes(directory / "model.safetensors", save(state))
+    atomic_write_json(directory / "policy.json", {
+        "format": 1, "config": cfg.model_dump(mode="json"), "text_dim": int(next(iter(embedding.values())).shape[0]),
+        "embeddings": {k: v.tolist() for k, v in embedding.items()}})
+    return directory
+
+
+def read_history(manifest_path) -> list[dict]:
+    return json.loads(Path(manifest_path).read_text()).get("history", [])
