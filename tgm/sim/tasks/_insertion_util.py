@@ -74,9 +74,10 @@ def add_parts(world: World, name: str, parts: list[tuple], position, color, mass
     for link in links:
         pb.changeDynamics(body, link, lateralFriction=friction, spinningFriction=0.002, rollingFriction=0.0001,
                           physicsClientId=c)
-    obj = Obj(name, body, "compound", tuple(size) if size else (s,), tuple(color), role, links=links, scale=s,
-              semantic_color=semantic_color)
-    return world._register(obj)
+    obj = world.register(name, body, "compound", tuple(size) if size else (s,), color, role=role, links=links,
+                         semantic_color=semantic_color)
+    obj.scale = s
+    return obj
 
 
 def plate_with_holes(outer_half: tuple[float, float], holes: list[list[tuple]]) -> list[tuple]:
