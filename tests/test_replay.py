@@ -241,5 +241,68 @@ def test_optimized_storage_fraction_on_long_episodes(tmp_path):
     mc = build_replay(tmp_path / "d", ReplayConfig(strategy="conventional", clean=False, **cfg), tmp_path / "c")
     mo = build_replay(tmp_path / "d", ReplayConfig(strategy="optimized", clean=True, **cfg), tmp_path / "o")
     assert mc["num_samples"] == 2 * sum(2 * (j + 1) for j in range(10))          # (L/N) K (K+1) / 2 per episode
-    ratio = mo["bytes_observations"] / mc["bytes_observations"]
-    assert ratio < 0.2, ratio
+    ratio = mo["bytes_observations"] / mc["bytes_observations"]     # conventional: per-camera images
+    assert ratio < 0.05, ratio
+    # sampling alone (the same compact layout for both): the de-duplication's share
+    mcc = build_replay(tmp_path / "d", ReplayConfig(strategy="conventional", clean=False,
+                                                    observation_layout="compact", **cfg), tmp_path / "cc")
+    sampling = mo["bytes_observations"] / mcc["bytes_observations"]
+    assert sampling < 0.2, sampling
+    assert mcc["num_samples"] == mc["num_samples"] and mcc["bytes_on_disk"] < mc["bytes_on_disk"]
+
+
+def test_layouts_resolve_and_readers_agree(demos, tmp_path):
+    """per_camera_images and compact layouts of the same samples read back as the same sample dicts."""
+    from tgm.data.replay import resolve_layout
+
+    root, eps = demos
+    assert resolve_layout(CONV) == "per_camera_images" and resolve_layout(OPT) == "compact"
+    bufs, ms = {}, {}
+    for lay in ("per_camera_images", "compact"):
+        for strat in ("conventional", "optimized"):
+            cfg = (CONV if strat == "conventional" else OPT).model_copy(update={"observation_layout": lay})
+            ms[strat, lay] = build_replay(root, cfg, tmp_path / f"{strat}_{lay}")
+            bufs[strat, lay] = ReplayBuffer(tmp_path / f"{strat}_{lay}")
+            assert bufs[strat, lay].layout == lay and ms[strat, lay]["storage"]["observation_layout"] == lay
+            assert ms[strat, lay]["storage"]["compressed"] is False
+    c, h, w = eps[0].depth.shape[1:]
+    for strat in ("conventional", "optimized"):
+        a, b = bufs[strat, "per_camera_images"], bufs[strat, "compact"]
+        assert len(a) == len(b)
+        np.testing.assert_array_equal(a.columns["obs_index"], b.columns["obs_index"])
+        for i in range(len(a)):
+            sa, sb = a[i], b[i]
+            assert sa.keys() == sb.keys()
+            np.testing.assert_array_equal(sa["rgb"], sb["rgb"])                 # same pixels, same order
+            np.testing.assert_allclose(sa["points"], sb["points"], atol=2e-5)   # int16 quantisation only
+            for k in sa:
+                if k not in ("points", "rgb"):
+                    np.testing.assert_array_equal(np.asarray(sa[k]), np.asarray(sb[k]))
+        img = a.camera_images(0)
+        assert img["rgb"].shape == (c, 3, h, w) and img["rgb"].dtype == np.uint8
+        assert img["pcd"].shape == (c, 3, h, w) and img["pcd"].dtype == np.float32
+        s0 = a[0]
+        ep = next(e for e in eps if f"{e.task}_seed{e.seed:07d}.npz" == s0["episode"])
+        np.testing.assert_array_equal(img["rgb"].transpose(0, 2, 3, 1), ep.rgb[s0["frame"]])
+        np.testing.assert_array_equal(img["low_dim"][1:8], ep.gripper_pose[s0["frame"]])
+        with pytest.raises(ValueError, match="not per-camera images"):
+            b.camera_images(0)
+    # bytes: the per-camera layout is the bigger one; the computed other-layout bytes match the measured ones
+    for strat in ("conventional", "optimized"):
+        mi, mc_ = ms[strat, "per_camera_images"], ms[strat, "compact"]
+        assert mi["bytes_on_disk"] > mc_["bytes_on_disk"]
+        for m in (mi, mc_):
+            est = m["storage"]["observation_data_bytes_by_layout"]
+            other = mc_ if m is mi else mi
+            lay = other["storage"]["observation_layout"]
+            assert est[lay] == other["storage"]["observation_data_bytes_by_layout"][lay]
+            own = m["storage"]["observation_data_bytes_by_layout"][m["storage"]["observation_layout"]]
+            assert 0.9 * m["bytes_observations"] < own <= m["bytes_observations"]
+    conv_img = ms["conventional", "per_camera_images"]["bytes_on_disk"]
+    conv_cmp = ms["conventional", "compact"]["bytes_on_disk"]
+    opt_cmp = ms["optimized", "compact"]["bytes_on_disk"]
+    assert opt_cmp / conv_img < opt_cmp / conv_cmp < 1        # overall = sampling-only x layout
+    # pickled per-camera buffers read the same
+    import pickle
+    clone = pickle.loads(pickle.dumps(bufs["optimized", "per_camera_images"]))
+    np.testing.assert_array_equal(clone[2]["points"], bufs["optimized", "per_camera_images"][2]["points"])

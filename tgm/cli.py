@@ -145,6 +145,11 @@ def replay_build(
         "via_points, curvature_peaks, clearance_offset); default: all for optimized, none for conventional"),
     preset: str = typer.Option("quick", "--preset"),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. replay.demo_aug_every=5"),
+    checkers: Optional[str] = typer.Option(None, "--checkers", help="physics checkers for the IK-retreat and "
+                                           "via-point remedies: sim (rebuild each episode's PyBullet scene) or "
+                                           "none; default: the config's replay.checkers"),
+    layout: Optional[str] = typer.Option(None, "--layout", help="observation layout: auto, per_camera_images, "
+                                         "compact (default: the config's, auto)"),
 ):
     """Build a replay from demos and print its JSON summary (bytes, counts per kind/task, temporal histogram)."""
     from tgm.config import ConfigError, load_config
@@ -153,8 +158,12 @@ def replay_build(
 
     if strategy not in ("conventional", "optimized"):
         _fail(f"unknown strategy {strategy!r}; valid: conventional, optimized")
+    if checkers is not None and checkers not in ("sim", "none"):
+        _fail(f"unknown checkers {checkers!r}; valid: sim, none")
+    extra = [f"replay.checkers={checkers}"] if checkers else []
+    extra += [f"replay.observation_layout={layout}"] if layout else []
     try:
-        cfg = load_config(preset, "full", [f"replay.strategy={strategy}", *(overrides or [])]).replay
+        cfg = load_config(preset, "full", [f"replay.strategy={strategy}", *extra, *(overrides or [])]).replay
         cfg = _apply_clean(cfg, _split(clean), strategy)
     except ConfigError as e:
         _fail(str(e))
@@ -252,6 +261,73 @@ def eval_cmd(
     except (EvaluationError, PolicyLoadError, UnknownTaskError, UnknownPerturbationError, ValueError) as e:
         _fail(str(e))
     _print_json(summary)
+
+
+@app.command()
+def ablate(
+    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper"),
+    variants: Optional[List[str]] = typer.Option(None, "--variants", help="default: all six"),
+    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the preset's tasks"),
+    seed: Optional[int] = typer.Option(None, "--seed", help="first training seed of the demos"),
+    runner: str = typer.Option("local", "--runner", help="local | dask-local | dask://HOST:PORT"),
+    refresh: Optional[List[str]] = typer.Option(None, "--refresh", help="stages to recompute"),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="MLflow store (default: project SQLite)"),
+    experiment: Optional[str] = typer.Option(None, "--experiment", help="default: tgm-<preset>"),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override for every variant"),
+):
+    """Run the whole study as a Prefect flow: demos, replays, training of every variant, both evaluation
+    suites, and the paper's tables compiled from MLflow. Reruns reuse every finished stage."""
+    from flows.common import use_embedded_prefect
+
+    use_embedded_prefect()
+    from flows.ablation import AblationParameterError, plan, run_ablation
+
+    try:
+        plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides)
+    except AblationParameterError as e:
+        _fail(str(e))
+    try:
+        res = run_ablation(preset, _split(variants) or None, _split(tasks) or None, seed, tracking_uri, experiment,
+                           runner, _split(refresh) or None, overrides)
+    except (AblationParameterError, ValueError) as e:
+        _fail(str(e))
+    _print_json(res)
+    if res["failures"]:
+        raise typer.Exit(1)
+
+
+@app.command()
+def report(
+    experiment: str = typer.Option("tgm-quick", "--experiment"),
+    out: Path = typer.Option(..., "--out"),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    parent_run: Optional[str] = typer.Option(None, "--parent-run", help="default: the latest ablation run"),
+):
+    """Regenerate every table and plot from the tracking store (deterministic: same runs, same files)."""
+    from reports.compile import compile_report
+
+    try:
+        written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run)
+    except LookupError as e:
+        _fail(str(e))
+    _print_json({k: str(v) for k, v in written.items()})
+
+
+@app.command()
+def ui(experiment: str = typer.Option("tgm-quick", "--experiment"),
+       tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+       port: int = typer.Option(5000, "--port"), host: str = typer.Option("127.0.0.1", "--host")):
+    """Start the MLflow UI on the project's store and print the URL of the study's runs (Ctrl-C stops it)."""
+    from tgm.track.ui import start_ui, stop_ui
+
+    proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment)
+    typer.echo(url)
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop_ui(proc)
 
 
 def main() -> None:  # pragma: no cover

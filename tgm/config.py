@@ -107,6 +107,15 @@ class ReplayConfig(Strict):
     seed: int = 0                     # point subsets and sampler streams
     chunk_size: int = 256             # observations per chunk file
     xyz_encoding: Literal["int16", "float16"] = "int16"   # int16: quantised over the scene bounds (~14 um)
+    # How observations are stored. per_camera_images: for every stored observation and every camera the RGB
+    # image uint8 [3,H,W] and the world-xyz point-cloud image float32 [3,H,W] (uncropped), plus low-dim state,
+    # uncompressed (YARR's UniformReplayBuffer, PerAct / RVT-2: what the paper's 411 GB measures); compact: the
+    # fused cloud cropped to the scene bounds and subsampled, int16/uint8. auto: per_camera_images for the
+    # conventional strategy, compact for the optimized one. Readers return the same sample dict for both.
+    observation_layout: Literal["auto", "per_camera_images", "compact"] = "auto"
+    # Physics checkers for the IK-retreat and via-point remedies when build_replay gets none: "sim" rebuilds
+    # each episode's PyBullet scene (tgm.sim.checks.scene_checkers); "none" skips those two remedies.
+    checkers: Literal["none", "sim"] = "none"
 
 
 class RenderConfig(Strict):

@@ -1,19 +1,35 @@
 """Replay store: build a replay folder from a demo store (conventional or optimized) and read it back.
 
 Layout of a replay folder (every file written atomically; the folder itself is built under a temporary name
-and renamed into place, so a half-built replay never shows up under ``out_dir``)::
+and renamed into place, so a half-built replay never shows up under ``out_dir``). Observations are stored in
+one of two layouts (``ReplayConfig.observation_layout``; ``auto`` = per_camera_images for the conventional
+strategy, compact for the optimized one), all chunks uncompressed, memory-mappable ``.npy``:
 
-    obs/obs_00000.xyz.npy   int16 [M, 3] (quantised over SCENE_BOUNDS) or float16  - memory-mappable
+``compact`` (the fused cloud, cropped to the scene bounds and subsampled once, at build time)::
+
+    obs/obs_00000.xyz.npy   int16 [M, 3] (quantised over SCENE_BOUNDS) or float16
     obs/obs_00000.rgb.npy   uint8 [M, 3]
     obs/obs_00000.off.npy   int64 [n + 1] point offsets of the chunk's n observations
+
+``per_camera_images`` (what YARR's UniformReplayBuffer keeps for PerAct / RVT-2: per observation and camera the
+RGB image and the uncropped world-xyz point-cloud image, plus the low-dim state; no compression)::
+
+    obs/img_00000.rgb.npy   uint8   [n, C, 3, H, W]
+    obs/img_00000.pcd.npy   float32 [n, C, 3, H, W] world xyz of every pixel (NaN where the depth is invalid)
+    obs/img_00000.low.npy   float32 [n, D] gripper open, gripper pose (7), joint positions
+    obs/index.npy           int32   [num_observations, 2] (episode index, frame) of each observation
+
+and for both::
+
     samples.npz             per-sample columns (obs index, action, kind, task, episode, frame, ...)
-    tables.json             string tables (tasks, episodes, instructions) and the encoding
+    tables.json             string tables (tasks, episodes, instructions), the layout and the encoding
     manifest.json           tgm.io.write_manifest: bytes, counts, temporal histogram, cleaning reports, hashes
 
 Conventional replays write one observation per sample (copies included: what the usual replay buffers store,
 what the paper's 411 GB measures); optimized replays write each (episode, frame) observation once and samples
-reference it. Point clouds are the four cameras fused and cropped to the scene bounds, then a seeded random
-subset of ``max_points`` (seeded by (cfg.seed, episode file, frame), so copies are identical).
+reference it. The reader returns the same sample dict for both layouts: the four cameras fused and cropped to
+the scene bounds, then a seeded random subset of ``max_points`` (seeded by (cfg.seed, episode file, frame), so
+copies are identical); the per-camera layout does the cropping and subsampling at read time.
 """
 
 from __future__ import annotations
@@ -33,13 +49,15 @@ import numpy as np
 from tgm.config import ReplayConfig
 from tgm.data.cleaning import Checkers, KeyframePlan, clean_keyframes, motion_saliency_filter
 from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
-from tgm.data.pointcloud import SCENE_BOUNDS, fuse_cameras, subsample
+from tgm.data.pointcloud import SCENE_BOUNDS, crop_mask, depth_to_points, fuse_cameras, subsample
 from tgm.data.sampling import (DEMO_AUG, KEYFRAME, KINDS, CyclicAlternatingSampler, UniformSampler,
                                conventional_count, conventional_samples, optimized_count, optimized_samples)
 from tgm.io import atomic_write_bytes, atomic_write_json, hash_obj, sha256_file, write_manifest
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: observation layouts (per_camera_images | compact)
 HIST_BINS = 10  # normalised temporal histogram: target position / number of keyframes, in tenths
+LAYOUTS = ("per_camera_images", "compact")
+NPY_HEADER_BYTES = 128  # np.save header of a small-shape array (used only for the unwritten-layout estimate)
 
 
 class ReplayBuildError(RuntimeError):
@@ -117,6 +135,48 @@ class _ChunkWriter:
         self._xyz, self._rgb = [], []
 
 
+class _ImageChunkWriter:
+    """Per-camera images (YARR-style): rgb uint8 [C,3,H,W], point-cloud image float32 [C,3,H,W], low-dim."""
+
+    def __init__(self, folder: Path, chunk_size: int):
+        self.folder, self.chunk_size = folder, int(chunk_size)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.count, self.chunks = 0, 0
+        self._rgb, self._pcd, self._low, self.index = [], [], [], []
+        self.shape: tuple | None = None
+
+    def add(self, rgb: np.ndarray, pcd: np.ndarray, low: np.ndarray, episode: int, frame: int,
+            episode_name: str = "") -> int:
+        if self.shape is None:
+            self.shape = (tuple(rgb.shape), int(low.shape[0]))
+        elif (tuple(rgb.shape), int(low.shape[0])) != self.shape:
+            raise CorruptEpisodeError(f"episode {episode_name}: camera images {rgb.shape} / low-dim "
+                                      f"{low.shape} differ from the replay's {self.shape}")
+        self._rgb.append(rgb)
+        self._pcd.append(pcd)
+        self._low.append(low)
+        self.index.append((episode, frame))
+        self.count += 1
+        if len(self._rgb) >= self.chunk_size:
+            self.flush()
+        return self.count - 1
+
+    def flush(self) -> None:
+        if not self._rgb:
+            return
+        stem = self.folder / f"img_{self.chunks:05d}"
+        atomic_write_bytes(f"{stem}.rgb.npy", _npy_bytes(np.stack(self._rgb).astype(np.uint8)))
+        atomic_write_bytes(f"{stem}.pcd.npy", _npy_bytes(np.stack(self._pcd).astype(np.float32)))
+        atomic_write_bytes(f"{stem}.low.npy", _npy_bytes(np.stack(self._low).astype(np.float32)))
+        self.chunks += 1
+        self._rgb, self._pcd, self._low = [], [], []
+
+    def close(self) -> None:
+        self.flush()
+        atomic_write_bytes(self.folder / "index.npy",
+                           _npy_bytes(np.asarray(self.index, np.int32).reshape(-1, 2)))
+
+
 # ---------------------------------------------------------------------------------------------------- build
 
 
@@ -130,6 +190,40 @@ def observation_cloud(ep, frame: int, max_points: int, seed: int, episode_name: 
     xyz, rgb = fuse_cameras(ep.rgb[frame], ep.depth[frame], ep.intrinsics, ep.extrinsics[frame], SCENE_BOUNDS)
     rng = np.random.default_rng([int(seed), _episode_seed(episode_name), int(frame)])
     return subsample(xyz, rgb, max_points, rng)
+
+
+def resolve_layout(cfg: ReplayConfig) -> str:
+    """The observation layout a config asks for (``auto``: per_camera_images for conventional, else compact)."""
+    layout = getattr(cfg, "observation_layout", "auto")
+    if layout == "auto":
+        return "per_camera_images" if cfg.strategy == "conventional" else "compact"
+    return layout
+
+
+def camera_images(ep, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The per-camera observation of one frame as YARR stores it: rgb uint8 [C,3,H,W], point-cloud image
+    float32 [C,3,H,W] (world xyz per pixel, uncropped; NaN where the depth is invalid) and the low-dim state
+    float32 [1 + 7 + J] (gripper open, gripper pose, joint positions)."""
+    rgb = np.asarray(ep.rgb[frame])                       # [C, H, W, 3]
+    depth = np.asarray(ep.depth[frame])                   # [C, H, W]
+    c, h, w = depth.shape
+    pcd = np.stack([depth_to_points(depth[i], ep.intrinsics[i], ep.extrinsics[frame][i]).reshape(h, w, 3)
+                    for i in range(c)])                   # [C, H, W, 3]
+    low = np.concatenate([[ep.gripper_open[frame]], ep.gripper_pose[frame],
+                          np.asarray(ep.joint_positions[frame]).reshape(-1)]).astype(np.float32)
+    return (np.ascontiguousarray(rgb.transpose(0, 3, 1, 2)), np.ascontiguousarray(pcd.transpose(0, 3, 1, 2)),
+            low)
+
+
+def cloud_from_images(rgb_chw: np.ndarray, pcd_chw: np.ndarray, max_points: int, seed: int, episode_name: str,
+                      frame: int, bounds=SCENE_BOUNDS) -> tuple[np.ndarray, np.ndarray]:
+    """Fuse per-camera images into the sample's cloud exactly as ``observation_cloud`` does from the depth:
+    camera order then row-major pixels, cropped to ``bounds``, the same seeded subset."""
+    xyz = np.asarray(pcd_chw, np.float32).transpose(0, 2, 3, 1).reshape(-1, 3)
+    col = np.asarray(rgb_chw, np.uint8).transpose(0, 2, 3, 1).reshape(-1, 3)
+    m = crop_mask(xyz, bounds)
+    rng = np.random.default_rng([int(seed), _episode_seed(episode_name), int(frame)])
+    return subsample(xyz[m], col[m], max_points, rng)
 
 
 def _check_episode(ep, name: str) -> None:
@@ -217,10 +311,28 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
             raise CorruptEpisodeError(f"episode file missing: {demos_dir / e['file']} (listed in "
                                       f"{store.index_path})")
     conventional = cfg.strategy == "conventional"
+    layout = resolve_layout(cfg)
+    images = layout == "per_camera_images"
+    if checkers is None and getattr(cfg, "checkers", "none") == "sim":
+        checkers = "sim"
+    if isinstance(checkers, str):
+        if checkers == "sim":
+            from tgm.sim.checks import scene_checkers
+            checkers = scene_checkers
+        elif checkers == "none":
+            checkers = None
+        else:
+            raise ValueError(f"checkers={checkers!r}: valid strings are 'sim' and 'none'")
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".building", dir=out_dir.parent))
     try:
-        writer = _ChunkWriter(tmp / "obs", cfg.chunk_size, cfg.xyz_encoding)
+        if images:
+            writer = _ImageChunkWriter(tmp / "obs", cfg.chunk_size)
+        else:
+            writer = _ChunkWriter(tmp / "obs", cfg.chunk_size, cfg.xyz_encoding)
+        # data bytes of the written observations in each layout (the unwritten one computed, not written)
+        xyz_item = 2  # int16 or float16
+        layout_bytes = {"per_camera_images": 0, "compact": 0}
         cols: dict[str, list] = {k: [] for k in ("obs_index", "action", "kind", "task", "episode", "frame",
                                                  "target_pos", "num_targets", "gripper_pose", "gripper_open",
                                                  "instruction", "variation")}
@@ -265,14 +377,28 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
             for s in samples:
                 if s.frame not in clouds:
                     t0 = time.perf_counter()
-                    clouds[s.frame] = observation_cloud(ep, s.frame, cfg.max_points, cfg.seed, name)
+                    if images:
+                        rgb_i, pcd_i, low_i = camera_images(ep, s.frame)
+                        n_pts = min(int(crop_mask(pcd_i.transpose(0, 2, 3, 1).reshape(-1, 3)).sum()),
+                                    cfg.max_points if cfg.max_points > 0 else 1 << 62)
+                        clouds[s.frame] = ((rgb_i, pcd_i, low_i, e_idx, s.frame, name),
+                                           (rgb_i.nbytes + pcd_i.nbytes + low_i.nbytes + 8, n_pts * (3 * xyz_item + 3)
+                                            + 8))
+                    else:
+                        cloud = observation_cloud(ep, s.frame, cfg.max_points, cfg.seed, name)
+                        c_, h_, w_ = ep.depth.shape[1:]
+                        low_n = 1 + 7 + int(np.asarray(ep.joint_positions).reshape(ep.num_frames, -1).shape[1])
+                        clouds[s.frame] = (cloud, (c_ * h_ * w_ * (3 + 12) + 4 * low_n + 8,
+                                                   cloud[0].shape[0] * (3 * xyz_item + 3) + 8))
                     t_clouds += time.perf_counter() - t0
-                if conventional:
-                    oi = writer.add(*clouds[s.frame])
-                elif s.frame in obs_of_frame:
-                    oi = obs_of_frame[s.frame]
+                payload, (b_img, b_cmp) = clouds[s.frame]
+                if conventional or s.frame not in obs_of_frame:
+                    oi = writer.add(*payload)
+                    obs_of_frame[s.frame] = oi
+                    layout_bytes["per_camera_images"] += b_img
+                    layout_bytes["compact"] += b_cmp
                 else:
-                    oi = obs_of_frame[s.frame] = writer.add(*clouds[s.frame])
+                    oi = obs_of_frame[s.frame]
                 cols["obs_index"].append(oi)
                 cols["action"].append(plan.actions[s.target])
                 cols["kind"].append(KINDS.index(s.kind))
@@ -286,7 +412,13 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
                 cols["instruction"].append(instructions.index(ep.instruction))
                 cols["variation"].append(int(ep.variation))
             del ep, clouds
-        writer.flush()
+        if images:
+            writer.close()
+            image_shape = list(writer.shape[0]) if writer.shape else None
+            low_dim = writer.shape[1] if writer.shape else None
+        else:
+            writer.flush()
+            image_shape = low_dim = None
         arrays = {
             "obs_index": np.asarray(cols["obs_index"], np.int64),
             "action": np.asarray(cols["action"], np.float32).reshape(-1, 8),
@@ -305,11 +437,31 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
         tables = {"format_version": FORMAT_VERSION, "strategy": cfg.strategy, "kinds": list(KINDS),
                   "tasks": tasks, "episodes": episodes, "instructions": instructions,
                   "xyz_encoding": cfg.xyz_encoding, "bounds": list(SCENE_BOUNDS), "chunk_size": cfg.chunk_size,
-                  "num_observations": writer.count, "num_chunks": writer.chunks}
+                  "num_observations": writer.count, "num_chunks": writer.chunks,
+                  "observation_layout": layout, "image_shape": image_shape, "low_dim": low_dim,
+                  "max_points": cfg.max_points, "seed": cfg.seed}
         atomic_write_json(tmp / "tables.json", tables)
         nbytes, files = _dir_bytes(tmp)
         manifest = _manifest(cfg, demos_dir, store, entries, arrays, tables, cleaning_agg, plans, expected,
                              nbytes, files, checkers)
+        manifest["storage"] = {
+            "observation_layout": layout,
+            "compressed": False,
+            "note": ("uncompressed memory-mappable .npy chunks; per_camera_images = for every stored observation "
+                     "and camera the RGB image uint8 [3,H,W] and the uncropped world-xyz point-cloud image "
+                     "float32 [3,H,W] plus low-dim state, as YARR's UniformReplayBuffer keeps them for PerAct / "
+                     "RVT-2 (no compression there either); compact = the fused cloud cropped to the scene bounds "
+                     "and subsampled to max_points, xyz int16/float16 + rgb uint8"),
+            "image_shape_per_camera_chw": None if image_shape is None else [image_shape[1], image_shape[2],
+                                                                            image_shape[3]],
+            "cameras": None if image_shape is None else image_shape[0],
+            "observations_written": int(writer.count),
+            "unique_observation_frames": int(np.unique(arrays["episode"].astype(np.int64) * (1 << 32)
+                                                       + arrays["frame"]).size),
+            # data bytes (no file headers) this replay's written observations take in each layout: the
+            # written one equals bytes_observations up to headers; the other one is computed, not written
+            "observation_data_bytes_by_layout": {k: int(v) for k, v in layout_bytes.items()},
+        }
         manifest["build_seconds"] = round(time.perf_counter() - t_start, 3)
         manifest["cloud_seconds"] = round(t_clouds, 3)
         write_manifest(tmp, manifest)
@@ -409,12 +561,20 @@ class ReplayBuffer:
         self.encoding = self.tables["xyz_encoding"]
         self.bounds = tuple(self.tables["bounds"])
         self.chunk_size = int(self.tables["chunk_size"])
+        self.layout = self.tables.get("observation_layout", "compact")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"{self.root}: unknown observation layout {self.layout!r}")
+        cfg = self.manifest.get("config", {})
+        self.max_points = int(self.tables.get("max_points", cfg.get("max_points", 0)))
+        self.seed = int(self.tables.get("seed", cfg.get("seed", 0)))
         self.max_open_chunks = max_open_chunks
         self._chunks: OrderedDict = OrderedDict()
+        self._obs_index = None
 
     def __getstate__(self):  # picklable for DataLoader workers: memory maps reopen lazily
         d = dict(self.__dict__)
         d["_chunks"] = OrderedDict()
+        d["_obs_index"] = None
         return d
 
     def __len__(self) -> int:
@@ -424,18 +584,40 @@ class ReplayBuffer:
         if c in self._chunks:
             self._chunks.move_to_end(c)
             return self._chunks[c]
-        stem = self.root / "obs" / f"obs_{c:05d}"
-        arrs = tuple(np.load(f"{stem}.{part}.npy", mmap_mode="r", allow_pickle=False) for part in ("xyz", "rgb", "off"))
+        if self.layout == "compact":
+            stem, parts = self.root / "obs" / f"obs_{c:05d}", ("xyz", "rgb", "off")
+        else:
+            stem, parts = self.root / "obs" / f"img_{c:05d}", ("rgb", "pcd", "low")
+        arrs = tuple(np.load(f"{stem}.{part}.npy", mmap_mode="r", allow_pickle=False) for part in parts)
         self._chunks[c] = arrs
         while len(self._chunks) > self.max_open_chunks:
             self._chunks.popitem(last=False)
         return arrs
 
-    def observation(self, obs_index: int) -> tuple[np.ndarray, np.ndarray]:
+    def camera_images(self, obs_index: int) -> dict:
+        """The stored per-camera images of an observation (per_camera_images layout only): rgb uint8
+        [C,3,H,W], pcd float32 [C,3,H,W] (world xyz per pixel, uncropped), low_dim float32 [D]."""
+        if self.layout != "per_camera_images":
+            raise ValueError(f"{self.root} stores {self.layout} observations, not per-camera images")
         c, r = divmod(int(obs_index), self.chunk_size)
-        xyz, rgb, off = self._chunk(c)
-        lo, hi = int(off[r]), int(off[r + 1])
-        return decode_xyz(np.asarray(xyz[lo:hi]), self.encoding, self.bounds), np.array(rgb[lo:hi], np.uint8)
+        rgb, pcd, low = self._chunk(c)
+        return {"rgb": np.array(rgb[r], np.uint8), "pcd": np.array(pcd[r], np.float32),
+                "low_dim": np.array(low[r], np.float32)}
+
+    def observation(self, obs_index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The sample's point cloud ``(xyz float32 [N,3], rgb uint8 [N,3])``, cropped to the scene bounds and
+        subsampled, whatever the layout (the per-camera layout crops and subsamples here, at read time)."""
+        c, r = divmod(int(obs_index), self.chunk_size)
+        if self.layout == "compact":
+            xyz, rgb, off = self._chunk(c)
+            lo, hi = int(off[r]), int(off[r + 1])
+            return decode_xyz(np.asarray(xyz[lo:hi]), self.encoding, self.bounds), np.array(rgb[lo:hi], np.uint8)
+        if self._obs_index is None:
+            self._obs_index = np.load(self.root / "obs" / "index.npy", allow_pickle=False)
+        e, frame = (int(v) for v in self._obs_index[int(obs_index)])
+        rgb, pcd, _ = self._chunk(c)
+        return cloud_from_images(rgb[r], pcd[r], self.max_points, self.seed, self.tables["episodes"][e], frame,
+                                 self.bounds)
 
     def __getitem__(self, i: int) -> dict:
         n = len(self)
@@ -506,6 +688,9 @@ def replay_summary(manifest: dict) -> dict:
             "counts_per_kind", "counts_per_task", "temporal_histogram", "build_seconds", "content_hash")
     out = {k: manifest.get(k) for k in keys if k in manifest}
     out["cleaning"] = {r: v["num_changed"] for r, v in manifest.get("cleaning", {}).get("remedies", {}).items()}
+    if "storage" in manifest:
+        out["observation_layout"] = manifest["storage"]["observation_layout"]
+        out["observation_data_bytes_by_layout"] = manifest["storage"]["observation_data_bytes_by_layout"]
     return out
 
 
@@ -520,9 +705,16 @@ def compare_replays(a, b, png_path=None) -> dict:
         ratio = (vb / va) if isinstance(va, (int, float)) and isinstance(vb, (int, float)) and va else None
         return {"metric": metric, "a": va, "b": vb, "b_over_a": None if ratio is None else round(ratio, 4)}
 
+    sa, sb = ma.get("storage", {}), mb.get("storage", {})
     rows = [row("strategy", ma["strategy"], mb["strategy"]),
+            row("observation_layout", sa.get("observation_layout", "compact"), sb.get("observation_layout",
+                                                                                       "compact")),
             row("bytes_on_disk", ma["bytes_on_disk"], mb["bytes_on_disk"]),
             row("num_samples", ma["num_samples"], mb["num_samples"]),
+            *[row(f"observation_data_bytes[{lay}]", sa["observation_data_bytes_by_layout"][lay],
+                  sb["observation_data_bytes_by_layout"][lay])
+              for lay in LAYOUTS if sa.get("observation_data_bytes_by_layout") and
+              sb.get("observation_data_bytes_by_layout")],
             row("num_observations", ma["num_observations"], mb["num_observations"]),
             row("num_unique_pairs", ma["num_unique_pairs"], mb["num_unique_pairs"]),
             row("duplicate_samples", ma["num_samples"] - ma["num_unique_pairs"],
@@ -586,4 +778,5 @@ def _plot_histograms(ma: dict, mb: dict, png: Path, label_a: str, label_b: str) 
 
 
 __all__ = ["build_replay", "compare_replays", "replay_summary", "format_table", "ReplayBuffer", "ReplayBuildError",
-           "observation_cloud", "encode_xyz", "decode_xyz"]
+           "observation_cloud", "camera_images", "cloud_from_images", "resolve_layout", "LAYOUTS", "encode_xyz",
+           "decode_xyz"]
