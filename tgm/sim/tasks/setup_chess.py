@@ -63,11 +63,11 @@ class SetupChess(Task):
         if n == 1:
             return [f"put the {kind} back on its marked start square",
                     f"set up the chess board: move the {kind} to the marked square",
-                    f"place the dark {kind} on the highlighted square of the board",
+                    f"place the {kind} piece on the highlighted square of the board",
                     f"return the {kind} to its starting square on the chess board"]
         return [f"put the two {kind}s back on their marked start squares",
                 f"set up the chess board: move both {kind}s to the marked squares",
-                f"place the two dark {kind}s on the highlighted squares of the board",
+                f"place the two {kind} pieces on the highlighted squares of the board",
                 f"return both {kind}s to their starting squares on the chess board"]
 
     # --- scene -------------------------------------------------------------------------------------------
