@@ -56,12 +56,18 @@ def test_oracle_high_on_other_available_tasks(tmp_path, task):
 
 
 def test_random_low_and_failure_causes(tmp_path):
-    s = evaluate("random", "colosseum", ["stack_blocks"], ["none", "table_color"], episodes=3, repeats=1,
-                 workers=0, out_dir=tmp_path, progress=False)
+    # reachable random poses run to the action limit (kept short here); unconstrained ones end in IK failures
+    s = evaluate("random", "colosseum", ["stack_blocks"], ["none", "table_color"], episodes=2, repeats=1,
+                 workers=0, out_dir=tmp_path / "a", progress=False, max_actions=6)
     assert s["overall"]["mean"] <= 25.0
-    recs = _lines(tmp_path / "episodes.jsonl")
-    causes = {r["failure_cause"] for r in recs if not r["success"]}
-    assert causes <= {"ik_failure", "collision", "timeout", "wrong_object", "dropped"}
+    recs = _lines(tmp_path / "a" / "episodes.jsonl")
+    assert {r["failure_cause"] for r in recs} <= {"collision", "timeout", "wrong_object", "dropped"}
+    assert all(r["n_actions"] == 6 for r in recs)
+    s = evaluate("random", "rlbench", ["stack_blocks"], None, episodes=3, repeats=1, workers=0,
+                 out_dir=tmp_path / "b", progress=False, policy_kwargs={"reachable_only": False})
+    assert s["overall"]["mean"] <= 25.0
+    recs = _lines(tmp_path / "b" / "episodes.jsonl")
+    assert {r["failure_cause"] for r in recs} <= {"ik_failure", "collision", "timeout", "wrong_object", "dropped"}
     assert all(0 < r["n_actions"] <= 25 for r in recs)
 
 
@@ -191,7 +197,8 @@ def test_average_rank_with_ties():
 
 def test_resume_after_interruption_records_each_episode_once(tmp_path):
     kw = dict(policy_spec="random", suite="colosseum", tasks=["stack_blocks"], perturbations=["none", "distractor"],
-              episodes=2, repeats=2, workers=0, out_dir=tmp_path, progress=False)
+              episodes=2, repeats=2, workers=0, out_dir=tmp_path, progress=False,
+              policy_kwargs={"reachable_only": False})
     first = evaluate(**kw, limit=4)                                   # interrupted after 4 episodes
     assert first["recorded_episodes"] == 4 and not first["complete"]
     path = tmp_path / "episodes.jsonl"
@@ -214,7 +221,7 @@ def test_resume_after_interruption_records_each_episode_once(tmp_path):
 
 class _RaisingPolicy(RandomPolicy):
     def __init__(self, bad_seed):
-        super().__init__()
+        super().__init__(reachable_only=False)
         self.bad_seed = bad_seed
         self.calls = Counter()
 
@@ -249,7 +256,7 @@ def test_worker_process_death_in_pool(tmp_path, monkeypatch):
 
         class Faulty(RandomPolicy):
             def __init__(self, exit_seed, raise_seed):
-                super().__init__()
+                super().__init__(reachable_only=False)
                 self.exit_seed, self.raise_seed = exit_seed, raise_seed
 
             def reset(self, env_info):

@@ -83,25 +83,33 @@ class OraclePolicy:
 class RandomPolicy:
     """Uniformly random keyframes: positions in the tabletop workspace (objects live in x [-0.15, 0.3],
     y [-0.3, 0.3]; heights up to 0.3 m), a random yaw of a top-down gripper (or a uniformly random
-    orientation), a random gripper state; collisions are not ignored. Seeded per episode (reproducible)."""
+    orientation), a random gripper state; collisions are not ignored. With ``reachable_only`` (default) a pose
+    is re-drawn (up to 50 times) until IK reaches it, so episodes run on to the action limit instead of ending
+    at the first unreachable pose. Seeded per (task, seed): reproducible, and different across tasks."""
 
     needs_observation = False
     name = "random"
     LOW = (-0.15, -0.3, 0.0)
     HIGH = (0.3, 0.3, 0.3)
 
-    def __init__(self, seed: int = 0, orientation: str = "down"):
+    def __init__(self, seed: int = 0, orientation: str = "down", reachable_only: bool = True):
         if orientation not in ("down", "uniform"):
             raise ValueError("orientation must be 'down' or 'uniform'")
         self.base_seed = seed
         self.orientation = orientation
+        self.reachable_only = reachable_only
         self.rng = np.random.default_rng(seed)
+        self._env = None
 
     def reset(self, env_info: dict) -> None:
-        self.rng = np.random.default_rng([self.base_seed, int(env_info.get("seed") or 0)])
+        import zlib
 
-    def act(self, observation: dict, instruction: str) -> Action:
-        from tgm.model.action import quat_to_euler
+        task = zlib.crc32(str(env_info.get("task", "")).encode())
+        self.rng = np.random.default_rng([self.base_seed, task, int(env_info.get("seed") or 0)])
+        self._env = env_info.get("env")
+
+    def _draw(self):
+        from tgm.model.action import euler_to_quat, quat_to_euler
         from tgm.sim.world import down_quat
 
         pos = self.rng.uniform(self.LOW, self.HIGH)
@@ -110,6 +118,15 @@ class RandomPolicy:
         else:
             q = self.rng.normal(size=4)
             euler = quat_to_euler(q / np.linalg.norm(q))
+        return pos, euler, euler_to_quat(euler)
+
+    def act(self, observation: dict, instruction: str) -> Action:
+        pos, euler, quat = self._draw()
+        if self.reachable_only and self._env is not None:
+            for _ in range(50):
+                if self._env.world.reachable(pos, quat):
+                    break
+                pos, euler, quat = self._draw()
         return Action(tuple(float(v) for v in pos), tuple(float(v) for v in euler), bool(self.rng.random() < 0.5),
                       False)
 

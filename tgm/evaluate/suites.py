@@ -360,7 +360,8 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    run_info = {"policy": policy_label, "suite": suite, "max_actions": max_actions, "image_size": image_size,
+    run_info = {"policy": policy_label, "policy_kwargs": json.loads(json.dumps(policy_kwargs or {}, default=str)),
+                "suite": suite, "max_actions": max_actions, "image_size": image_size,
                 "cameras": list(cameras) if cameras else None}
     run_path = out / "run.json"
     if run_path.exists():
