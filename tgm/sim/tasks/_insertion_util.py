@@ -177,3 +177,21 @@ def heading_to_act_yaw(heading: float) -> float:
     h1 = gripper_heading(down_quat(0.5))
     sign = 1.0 if abs(wrap(h1 - h0 - 0.5)) < 1e-6 else -1.0
     return wrap(sign * (heading - h0))
+
+
+def reserve_footprint(world: World, obj: Obj, spacing: float = 0.08) -> None:
+    """Keep COLOSSEUM's distractors off a large body. tgm.sim.perturb places distractors at least 0.12 m from
+    every registered object's *origin*, which leaves the far parts of a big body (a sorter, a peg base, a grill)
+    open to a distractor dropped onto or into it. This registers shapeless, invisible marker bodies (role
+    ``static``: never grasped, never recoloured) on a grid over the body's footprint so the sampler avoids it."""
+    links = obj.links
+    lo = np.min([pb.getAABB(obj.body, link, physicsClientId=world.c)[0] for link in links], axis=0)
+    hi = np.max([pb.getAABB(obj.body, link, physicsClientId=world.c)[1] for link in links], axis=0)
+    nx = max(2, int(np.ceil((hi[0] - lo[0]) / spacing)) + 1)
+    ny = max(2, int(np.ceil((hi[1] - lo[1]) / spacing)) + 1)
+    k = 0
+    for x in np.linspace(lo[0], hi[0], nx):
+        for y in np.linspace(lo[1], hi[1], ny):
+            body = pb.createMultiBody(0.0, -1, -1, [float(x), float(y), 0.0], physicsClientId=world.c)
+            world.register(f"{obj.name}_footprint_{k}", body, "marker", (0.0,), (0.0, 0.0, 0.0), role="static")
+            k += 1

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset, role_scale,
-                                           rot2, yaw_of)
+from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset,
+                                           reserve_footprint, role_scale, rot2, yaw_of)
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import down_quat
 
@@ -63,6 +63,7 @@ class InsertOntoSquarePeg(Task):
                               base_color, mass=0.0, yaw=byaw, role="receiver", scale=rs,
                               size=tuple(h * rs for h in BASE_HALF))
         self.base_yaw = byaw
+        reserve_footprint(world, self.base)
         base_top = 2 * BASE_HALF[2] * rs
         self.pegs = {}
         for k, c in enumerate(peg_colors):

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import add_parts, fold_gripper_yaw, gripper_target, held_offset, role_scale, yaw_of
+from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset,
+                                           reserve_footprint, role_scale, yaw_of)
 from tgm.sim.tasks.base import Task
 
 GRILL_HALF = (0.075, 0.1, 0.03)      # the grill's body (a box standing on the table)
@@ -71,6 +72,7 @@ class MeatOffGrill(Task):
         self.grill = add_parts(world, "grill", parts, (gp[0], gp[1], 0.0), GRILL_BODY_COLOR, mass=0.0, yaw=gyaw,
                                role="receiver", scale=rs, colors=colors,
                                size=tuple(h * rs for h in GRILL_HALF))
+        reserve_footprint(world, self.grill)
         grate_top = (2 * GRILL_HALF[2] + 2 * BAR_HALF) * rs
         plate_color = COLOR_NAMES[int(rng.integers(len(COLOR_NAMES)))]
         self.plate = world.add_cylinder("plate", PLATE_R, PLATE_HH, (pp[0], pp[1], PLATE_HH), COLORS[plate_color],

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset, plate_with_holes,
-                                           role_scale, rot2, wrap, yaw_of)
+from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset,
+                                           plate_with_holes, reserve_footprint, role_scale, rot2, wrap, yaw_of)
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import down_quat
 
@@ -90,6 +90,7 @@ class PlaceShapeInShapeSorter(Task):
         self.sorter = add_parts(world, "shape_sorter", parts, (sx, sy, 0.0), COLORS[color], mass=0.0,
                                 yaw=self.sorter_yaw, role="receiver", scale=1.0, size=(hx, hy, height))
         self.sorter.scale = rs
+        reserve_footprint(world, self.sorter)
         # --- the shapes on the table, clear of the sorter
         present = [self.target] + [n for n in rng.permutation(SHAPE_NAMES) if n != self.target][: count - 1]
         colors = rng.choice(len(COLOR_NAMES), size=len(present), replace=False)
