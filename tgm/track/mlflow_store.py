@@ -38,6 +38,9 @@ STAGES = ("demos", "replay", "train", "evaluate", "report")
 PARENT_STAGE = "study"
 PARENT_TAG = "mlflow.parentRunId"
 REDACTED = "[redacted]"
+# MLflow 3's UI opens experiments without this tag on its GenAI "Overview" page (traces), not the runs table
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+EXPERIMENT_KIND = "custom_model_development"
 
 # MLflow limits (mlflow.utils.validation): param values 6000 chars, keys 250, tag values 8000;
 # log_batch: 1000 metrics, 100 params, 100 tags per call.
@@ -204,11 +207,14 @@ class Tracker:
         if exp is not None:
             if exp.lifecycle_stage == "deleted":
                 _retry(self.client.restore_experiment, exp.experiment_id)
+            if EXPERIMENT_KIND_TAG not in exp.tags:
+                _retry(self.client.set_experiment_tag, exp.experiment_id, EXPERIMENT_KIND_TAG, EXPERIMENT_KIND)
             return exp.experiment_id
         root = artifact_root_for(self.uri)
         location = f"{root}/{name}" if root else None
         try:
-            return _retry(self.client.create_experiment, name, artifact_location=location)
+            return _retry(self.client.create_experiment, name, artifact_location=location,
+                          tags={EXPERIMENT_KIND_TAG: EXPERIMENT_KIND})
         except Exception:
             exp = _retry(self.client.get_experiment_by_name, name)   # another process won the race
             if exp is None:

@@ -31,14 +31,22 @@ def _mlflow_cmd() -> list[str]:
 
 
 def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None = 5000,
-             experiment: str = DEFAULT_EXPERIMENT, timeout_s: float = 90.0, log_file: str | Path | None = None):
+             experiment: str = DEFAULT_EXPERIMENT, parent_run_id: str | None = None, timeout_s: float = 90.0,
+             log_file: str | Path | None = None):
     """Start ``mlflow ui`` on ``uri`` (default: the project's store), wait until it answers, and return
-    ``(process, url)`` where ``url`` is the study's runs page ``http://HOST:PORT/#/experiments/<id>``.
+    ``(process, url)``. ``url`` is the experiment's runs table ``http://HOST:PORT/#/experiments/<id>/runs``
+    (MLflow 3.18 opens a bare ``#/experiments/<id>`` on its GenAI trace "Overview", and the runs table folds
+    child runs under their parent); with ``parent_run_id`` (a run id, or ``"latest"`` for the latest study) it
+    is that study run's page, ``#/experiments/<id>/runs/<parent>``, which lists every stage run by name.
     ``port=None`` or 0 picks a free port. Stop it with :func:`stop_ui`."""
     from tgm.track.mlflow_store import Tracker
 
     uri = resolve_tracking_uri(uri)
-    exp_id = Tracker(uri, experiment).experiment_id     # also creates the schema/experiment if new
+    tracker = Tracker(uri, experiment)                   # also creates the schema/experiment if new
+    exp_id = tracker.experiment_id
+    if parent_run_id == "latest":
+        latest = tracker.latest_parent()
+        parent_run_id = latest.info.run_id if latest else None
     port = port or free_port(host)
     cmd = _mlflow_cmd() + ["ui", "--workers", "1", "--host", host, "--port", str(port),
                            "--backend-store-uri", uri]
@@ -63,7 +71,8 @@ def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None =
             stop_ui(proc)
             raise TimeoutError(f"mlflow ui did not answer on {base} within {timeout_s:.0f} s")
         time.sleep(0.3)
-    return proc, f"{base}/#/experiments/{exp_id}"
+    url = f"{base}/#/experiments/{exp_id}/runs"
+    return proc, (f"{url}/{parent_run_id}" if parent_run_id else url)
 
 
 def stop_ui(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
