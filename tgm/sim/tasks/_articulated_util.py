@@ -171,7 +171,8 @@ def build_cabinet(world, name: str, position, yaw: float, color, role: str, draw
             ((FIN[0] / 2, FIN[1] / 2, FIN[2] / 2), (-FACE_PROUD - FIN[0] / 2, 0, 0.004)),            # fin
         ]
         links.append(LinkSpec(parts, (g["x_front"], 0.0, g["zc"]), pb.JOINT_PRISMATIC, axis=(-1, 0, 0),
-                              limits=(0.0, PULL_LIMIT), mass=0.3, friction_force=drawer_friction))
+                              limits=(0.0, PULL_LIMIT), mass=0.3, friction_force=drawer_friction,
+                              color=tuple(0.7 * v + 0.1 for v in color)))   # drawers a shade darker
     obj, art = build_articulated(world, name, base, links, position, yaw, color, role)
     return obj, art
 

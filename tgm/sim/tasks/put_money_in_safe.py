@@ -21,7 +21,7 @@ PLINTH = 0.02
 SLOT = 0.07
 SHELF_T = 0.01
 WALL = 0.01
-MONEY_HALF = (0.09, 0.028, 0.012)
+MONEY_HALF = (0.09, 0.028, 0.01)     # thickness is not scaled by MO-SIZE (it must fit the shelf)
 GRIP_FROM_END = 0.015
 SHELVES = ("bottom", "middle", "top")
 
@@ -43,7 +43,9 @@ class PutMoneyInSafe(Task):
     def build(self, world, rng, variation):
         self.shelf = int(variation)
         side = 1 if rng.random() < 0.5 else -1
-        sx, sy = rng.uniform(0.22, 0.27), side * rng.uniform(0.06, 0.13)
+        sx, sy = rng.uniform(0.22, 0.27), side * rng.uniform(0.08, 0.14)
+        # bigger safes / longer money move back so the pre-insert pose in front of the safe stays reachable
+        sx += SAFE_D / 2 * (world._role_scale("receiver") - 1) + MONEY_HALF[0] * (world._role_scale("manipulated") - 1)
         syaw = float(rng.uniform(-0.3, 0.3)) - side * 0.15
         top = PLINTH + 3 * SLOT
         hz = top / 2
@@ -59,10 +61,27 @@ class PutMoneyInSafe(Task):
         c_money = names[int(rng.integers(len(names)))]
         self.safe = world.add_compound("safe", parts, (sx, sy, 0.0), COLORS[c_safe], mass=0.0,
                                        orientation=pb.getQuaternionFromEuler([0, 0, syaw]), role="receiver")
-        mx, my = rng.uniform(-0.06, 0.12), -side * rng.uniform(0.1, 0.2)
-        myaw = float(rng.uniform(-0.6, 0.6))
-        self.money = world.add_box("money", MONEY_HALF, (mx, my, MONEY_HALF[2]), COLORS[c_money], mass=0.02,
-                                   orientation=pb.getQuaternionFromEuler([0, 0, myaw]), role="manipulated")
+        ms = world._role_scale("manipulated")
+        sr = world._role_scale("receiver")
+        # the hand is 21 cm wide across the money: keep both ends of the money clear of the safe's footprint
+        c, sn = np.cos(syaw), np.sin(syaw)
+        for _ in range(200):
+            mx, my = rng.uniform(0.0, 0.13), -side * rng.uniform(0.1, 0.26)
+            myaw = float(rng.uniform(-0.6, 0.6))
+            ends = [np.array([mx, my]) + k * MONEY_HALF[0] * ms * np.array([np.cos(myaw), np.sin(myaw)])
+                    for k in (-1, 1)]
+            gaps = []
+            for e in ends:
+                dx, dy = e[0] - sx, e[1] - sy
+                lx, ly = c * dx + sn * dy, -sn * dx + c * dy
+                gaps.append(np.hypot(max(abs(lx) - SAFE_D / 2 * sr, 0), max(abs(ly) - SAFE_W / 2 * sr, 0)))
+            if min(gaps) > 0.13:
+                break
+        half = (MONEY_HALF[0] * ms, MONEY_HALF[1] * ms, MONEY_HALF[2])
+        self.money = world.add_box("money", half, (mx, my, half[2]), COLORS[c_money], mass=0.02,
+                                   orientation=pb.getQuaternionFromEuler([0, 0, myaw]), role="manipulated",
+                                   scalable=False)
+        self.money.scale = ms
 
     def _floor(self, k: int) -> float:
         return PLINTH + k * SLOT
@@ -91,7 +110,8 @@ class PutMoneyInSafe(Task):
         yield self.act(grasp, yaw_g, open_=False)
         # in the safe's frame: front plane at xf, money height on the named shelf
         xf = -SAFE_D / 2 * s
-        z = self._floor(self.shelf) * s + hh + 0.015 + (gz - hh)
+        clear = (SLOT - SHELF_T) * s - 2 * hh                     # free height above the money in the shelf
+        z = self._floor(self.shelf) * s + hh + min(0.015, 0.45 * clear) + (gz - hh)
         x_in = min(xf - 0.040, (SAFE_D / 2 - WALL) * s - 0.008 - (2 * hl - g))   # hand outside, money off the back
 
         def at(x):
