@@ -83,6 +83,7 @@ def build_articulated(world, name: str, base_parts: list, links: list[LinkSpec],
                                  physicsClientId=c)
     obj = world.register(name, body, "multibody", (s,), color, role=role, links=[-1, *range(n)],
                          semantic_color=semantic_color)
+    obj.scale = s
     return obj, Articulated(body, s, n)
 
 
