@@ -15,6 +15,16 @@ def make_template(dirpath: Path) -> Path:
     return dirpath / "mlflow.db"
 
 
+_TEMPLATE: list[Path] = []
+
+
+def template_db(tmp_path_factory) -> Path:
+    """One schema per test session, shared by every module."""
+    if not _TEMPLATE:
+        _TEMPLATE.append(make_template(tmp_path_factory.mktemp("mlflow_template")))
+    return _TEMPLATE[0]
+
+
 def fresh_store(template_db: Path, dest: Path) -> str:
     dest.mkdir(parents=True, exist_ok=True)
     shutil.copy2(template_db, dest / "mlflow.db")

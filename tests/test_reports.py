@@ -11,7 +11,7 @@ import shutil
 
 import pytest
 
-from mlflow_helpers import fresh_store, make_template
+from mlflow_helpers import fresh_store, template_db
 from reports import compile_report, load_study
 from reports.tables import MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
 from tgm.track import Tracker
@@ -83,7 +83,7 @@ def build_study(uri: str) -> tuple[str, str]:
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     base = tmp_path_factory.mktemp("reports")
-    uri = fresh_store(make_template(base / "template"), base / "store")
+    uri = fresh_store(template_db(tmp_path_factory), base / "store")
     parent, old = build_study(uri)
     return uri, parent, old, base
 
@@ -176,3 +176,12 @@ def test_report_logged_to_parent(study):
     names = {a.path for a in t.client.list_artifacts(parent, "report")}
     assert "report/report.md" in names and "report/tables" in names
     assert json.dumps(sorted(names))
+
+
+def test_command_line(study, capsys):
+    from reports.compile import main
+
+    uri, parent, _, base = study
+    assert main(["--experiment", EXP, "--out", str(base / "cli"), "--tracking-uri", uri]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert "tables/table2_colosseum.tex" in printed and (base / "cli" / "report.md").exists()

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from mlflow_helpers import fresh_store, make_template
+from mlflow_helpers import fresh_store
+from mlflow_helpers import template_db as _template_db
 from tgm.track import Tracker, clean_params, flatten, is_secret_key
-from tgm.track.mlflow_store import MAX_PARAM_VAL, resolve_tracking_uri
+from tgm.track.mlflow_store import MAX_PARAM_VAL, environment_params, redact_value, resolve_tracking_uri
 
 pytestmark = pytest.mark.integration
 
@@ -21,7 +22,7 @@ N_PROC, N_THREADS, N_RUNS, N_STEPS = 3, 3, 4, 25
 
 @pytest.fixture(scope="session")
 def template_db(tmp_path_factory):
-    return make_template(tmp_path_factory.mktemp("mlflow_template"))
+    return _template_db(tmp_path_factory)
 
 
 @pytest.fixture
@@ -39,6 +40,17 @@ def test_secret_keys_and_flatten():
     assert len(p["x"]) == MAX_PARAM_VAL and "truncated 10000 chars" in p["x"]
     assert p["auth.password"] == "[redacted]" and "hunter2" not in json.dumps(p)
     assert p["l"] == '[1, "a"]'
+    assert redact_value("https://bob:pw@host:5000/x") == "https://[redacted]@host:5000/x"
+    assert clean_params({"tracking": {"uri": "http://u:p@h"}})["tracking.uri"] == "http://[redacted]@h"
+
+
+def test_environment_params_redact(monkeypatch):
+    monkeypatch.setenv("MLFLOW_TRACKING_TOKEN", "tok")
+    monkeypatch.setenv("TGM_HOME", "/somewhere")
+    monkeypatch.setenv("PREFECT_API_KEY", "pk")
+    env = environment_params()
+    assert env["env.MLFLOW_TRACKING_TOKEN"] == "[redacted]" and env["env.PREFECT_API_KEY"] == "[redacted]"
+    assert env["env.TGM_HOME"] == "/somewhere" and "env.python" in env
 
 
 def test_uri_resolution(monkeypatch, tmp_path):
@@ -103,6 +115,7 @@ def test_parent_child_config_and_artifacts(store, tmp_path):
     with tracker.child(parent, "train", "train/full", tags={"variant": "full"}) as rid:
         tracker.log_config(rid, {"train": {"steps": 3}, "tracking": {"token": "s3cr3t"}})
         tracker.set_lineage(rid, input_hashes={"replay": "abc"}, flow_run_id="f1", variant="full", stage="train")
+        tracker.log_environment(rid)
         f = tmp_path / "manifest.json"
         f.write_text("{}")
         tracker.log_artifact(rid, f, "manifests")
@@ -113,6 +126,7 @@ def test_parent_child_config_and_artifacts(store, tmp_path):
     assert run.info.status == "FINISHED" and run.data.tags["mlflow.parentRunId"] == parent
     assert run.data.tags["input_hash/replay"] == "abc" and run.data.tags["stage"] == "train"
     assert run.data.params["tracking.token"] == "[redacted]"
+    assert run.data.tags["hardware"].startswith(("CPU (", "1x", "2x", "4x", "8x")) and "env.python" in run.data.params
     assert tracker.client.get_run(rid2).info.status == "FAILED"
     arts = {a.path for a in tracker.client.list_artifacts(rid)} | \
         {a.path for a in tracker.client.list_artifacts(rid, "manifests")}

@@ -10,7 +10,7 @@ import urllib.request
 
 import pytest
 
-from mlflow_helpers import fresh_store, make_template
+from mlflow_helpers import fresh_store, template_db
 from tgm.track import Tracker, start_ui, stop_ui
 
 pytestmark = pytest.mark.integration
@@ -21,7 +21,7 @@ VARIANTS = ("full", "wo_ctm", "baseline")
 @pytest.fixture(scope="module")
 def ui(tmp_path_factory):
     base = tmp_path_factory.mktemp("ui")
-    uri = fresh_store(make_template(base / "template"), base / "store")
+    uri = fresh_store(template_db(tmp_path_factory), base / "store")
     t = Tracker(uri, EXP)
     parent = t.start_parent("ablation-ui")
     for v in VARIANTS:

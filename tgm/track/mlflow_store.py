@@ -125,7 +125,7 @@ def clean_params(params: Mapping[str, Any]) -> dict[str, str]:
     out = {}
     for k, v in flatten(params).items():
         key = _truncate(str(k), MAX_KEY)
-        out[key] = REDACTED if is_secret_key(k) else _truncate(_to_str(v), MAX_PARAM_VAL)
+        out[key] = REDACTED if is_secret_key(k) else _truncate(redact_value(_to_str(v)), MAX_PARAM_VAL)
     return out
 
 
@@ -134,8 +134,61 @@ def clean_tags(tags: Mapping[str, Any] | None) -> dict[str, str]:
     for k, v in (tags or {}).items():
         if v is None:
             continue
-        out[_truncate(str(k), MAX_KEY)] = REDACTED if is_secret_key(k) else _truncate(_to_str(v), MAX_TAG_VAL)
+        out[_truncate(str(k), MAX_KEY)] = (REDACTED if is_secret_key(k)
+                                           else _truncate(redact_value(_to_str(v)), MAX_TAG_VAL))
     return out
+
+
+_URL_USERINFO = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.-]*://)[^/@\s]+@")
+
+
+def redact_value(v: str) -> str:
+    """Credentials embedded in URLs (``https://user:pass@host``) are removed from any logged value."""
+    return _URL_USERINFO.sub(lambda m: m["scheme"] + REDACTED + "@", v)
+
+
+ENV_PREFIXES = ("TGM_", "MLFLOW_", "PREFECT_", "OMP_", "MKL_", "CUDA_VISIBLE_DEVICES", "TORCH_")
+
+
+def environment_params() -> dict[str, str]:
+    """Python/platform facts and the run-relevant environment variables, secrets redacted."""
+    import platform
+
+    out = {"env.python": platform.python_version(), "env.platform": platform.platform(),
+           "env.cpu_count": str(os.cpu_count())}
+    for k in sorted(os.environ):
+        if k.startswith(ENV_PREFIXES):
+            out[f"env.{k}"] = REDACTED if is_secret_key(k) else redact_value(os.environ[k])
+    return out
+
+
+def hardware_description() -> str:
+    """E.g. ``1xNVIDIA H100 80GB HBM3 + 16 CPU cores`` or ``CPU (2 cores)``; torch is consulted only if the
+    process already imported it."""
+    import sys
+
+    cores = os.cpu_count() or 1
+    torch = sys.modules.get("torch")
+    try:
+        if torch is not None and torch.cuda.is_available():
+            n = torch.cuda.device_count()
+            return f"{n}x{torch.cuda.get_device_name(0)} + {cores} CPU cores"
+    except Exception:  # noqa: BLE001
+        pass
+    return f"CPU ({cores} cores)"
+
+
+def _prefect_flow_run_id() -> str | None:
+    import sys
+
+    if "prefect" not in sys.modules:
+        return None
+    try:
+        from prefect.runtime import flow_run
+
+        return str(flow_run.id) if flow_run.id else None
+    except Exception:  # noqa: BLE001
+        return None
 
 
 def git_commit(cwd: Path | None = None) -> str | None:
@@ -301,12 +354,21 @@ class Tracker:
 
     def set_lineage(self, run_id: str, *, input_hashes: Mapping[str, str] | None = None,
                     flow_run_id: str | None = None, variant: str | None = None, stage: str | None = None) -> None:
-        """The standard lineage tags: ``git_commit``, ``input_hash/<name>``, ``prefect_flow_run_id``, ..."""
-        tags: dict[str, Any] = {"git_commit": git_commit(), "prefect_flow_run_id": flow_run_id,
+        """The standard lineage tags: ``git_commit``, ``input_hash/<name>``, ``prefect_flow_run_id`` (taken from
+        ``prefect.runtime`` when not given and Prefect is running), ``variant``, ``stage``."""
+        tags: dict[str, Any] = {"git_commit": git_commit(),
+                                "prefect_flow_run_id": flow_run_id or _prefect_flow_run_id(),
                                 "variant": variant, "stage": stage}
         for k, v in (input_hashes or {}).items():
             tags[f"input_hash/{k}"] = v
         self.set_tags(run_id, tags)
+
+    def log_environment(self, run_id: str, hardware: bool = True) -> None:
+        """``env.*`` params (Python, platform, TGM_/MLFLOW_/PREFECT_/... variables, secrets redacted) and, for
+        train runs, the ``hardware`` tag the reports show."""
+        self.log_params(run_id, environment_params())
+        if hardware:
+            self.set_tags(run_id, {"hardware": hardware_description()})
 
     def log_artifact(self, run_id: str, path: str | Path, artifact_path: str | None = None) -> None:
         p = Path(path)
