@@ -1,0 +1,203 @@
+"""The ablation flow: the whole DAG of the study, and the per-stage flows a researcher can run alone.
+
+    demos ──► replay[conventional | optimized] ──► train[variant] ──► evaluate[variant x suite] ──► report
+
+One demo set feeds the conventional replay (for ``baseline``) and the optimized replay (every other variant);
+all variants train in parallel on a bounded pool; every trained variant is evaluated on the RLBench-style and
+COLOSSEUM-style suites; ``report`` compiles the tables from MLflow. A failed variant does not stop the others:
+its cells are marked missing in the report.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from flows.common import content_key, cores, make_task_runner, project_home, stage_dir, use_embedded_prefect
+
+use_embedded_prefect()
+
+from prefect import flow, get_run_logger  # noqa: E402
+from prefect.artifacts import create_markdown_artifact  # noqa: E402
+from prefect.runtime import flow_run  # noqa: E402
+
+from flows.tasks import demos_task, evaluate_task, replay_task, report_task, train_task  # noqa: E402
+
+STAGES = ("demos", "replay", "train", "evaluate", "report")
+
+
+class AblationParameterError(ValueError):
+    pass
+
+
+def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None) -> dict:
+    """Validate every parameter and build each variant's config before any work starts."""
+    from tgm.config import VARIANTS, ConfigError, load_config
+    from tgm.sim.tasks import UnknownTaskError, check_tasks
+
+    variants = list(variants or VARIANTS)
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        raise AblationParameterError(f"unknown variant(s) {unknown}; valid variants: {list(VARIANTS)}")
+    extra = list(overrides or [])
+    try:
+        if tasks:
+            check_tasks(tasks)
+            extra.append(f"demos.tasks={list(tasks)}")
+        if seeds is not None:
+            extra.append(f"demos.seed={int(seeds)}")
+        cfgs = {v: load_config(preset, v, extra) for v in variants}
+    except (ConfigError, UnknownTaskError) as e:
+        raise AblationParameterError(str(e)) from None
+    return cfgs
+
+
+def _flow_run_id() -> str | None:
+    try:
+        return str(flow_run.id) if flow_run.id else None
+    except Exception:  # noqa: BLE001
+        return None
+
+
+@flow(name="ablation", log_prints=True)
+def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: list[str] | None = None,
+             seeds: int | None = None, tracking_uri: str | None = None, experiment: str | None = None,
+             runner: str = "local", refresh: list[str] | None = None, overrides: list[str] | None = None,
+             work_dir: str | None = None) -> dict:
+    """Run (or resume) the study. ``refresh``: stages to recompute (demos, replay, train, evaluate)."""
+    from tgm.track import Tracker
+    from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
+
+    log = get_run_logger()
+    t0 = time.perf_counter()
+    cfgs = plan(preset, variants, tasks, seeds, overrides)
+    refresh = set(refresh or [])
+    bad = refresh - set(STAGES)
+    if bad:
+        raise AblationParameterError(f"unknown stage(s) to refresh {sorted(bad)}; valid: {list(STAGES)}")
+    work = Path(work_dir) if work_dir else project_home() / "work"
+    any_cfg = next(iter(cfgs.values()))
+    experiment = experiment or f"tgm-{preset}"
+    tracker = Tracker(tracking_uri or any_cfg.tracking.uri, experiment)
+    fid = _flow_run_id()
+    parent = tracker.start_parent(f"ablation/{preset}", params={"preset": preset, "variants": list(cfgs),
+                                                                "tasks": any_cfg.demos.tasks},
+                                  tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner})
+    isolate = runner == "local"
+
+    def opts(t, stage):
+        return t.with_options(refresh_cache=True) if stage in refresh else t
+
+    def forced(path: Path, stage: str) -> None:
+        if stage in refresh and (path / "manifest.json").exists():
+            (path / "manifest.json").unlink()
+
+    # demos: one set for every variant
+    dj = any_cfg.model_dump(mode="json")
+    demos_key = content_key("demos", demos=dj["demos"], sim=dj["sim"])
+    demos_dir = stage_dir(work, "demos", preset, demos_key)
+    forced(demos_dir, "demos")
+    dm = opts(demos_task, "demos")(demos_key, {"demos": dj["demos"], "sim": dj["sim"]}, str(demos_dir), isolate)
+    log_demos(tracker, parent, dm, demos_key, fid)
+
+    # replays: the strategies the variants need
+    replay_futs, replay_keys, replay_dirs = {}, {}, {}
+    for v, cfg in cfgs.items():
+        rc = cfg.replay.model_dump(mode="json")
+        rk = content_key("replay", replay=rc, demos=dm["content_hash"])
+        if rk in replay_futs:
+            replay_keys[v] = rk
+            continue
+        replay_keys[v] = rk
+        rdir = stage_dir(work, "replay", cfg.replay.strategy, rk)
+        forced(rdir, "replay")
+        replay_dirs[rk] = rdir
+        replay_futs[rk] = opts(replay_task, "replay").submit(rk, rc, str(demos_dir), str(rdir), isolate)
+    replay_manifests = {}
+    for rk, fut in replay_futs.items():
+        replay_manifests[rk] = fut.result()
+        log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid)
+
+    # training: every variant in parallel (bounded pool)
+    train_futs, train_keys = {}, {}
+    for v, cfg in cfgs.items():
+        cj = cfg.model_dump(mode="json")
+        tk = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
+                         replay=replay_keys[v])
+        train_keys[v] = tk
+        tdir = stage_dir(work, "train", v, tk)
+        forced(tdir, "train")
+        train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
+                                                         isolate)
+    # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
+    eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
+    eval_futs, results, failures = {}, {}, {}
+    train_runs = {}
+    for v, fut in train_futs.items():
+        fut.wait()
+        if not fut.state.is_completed():
+            failures[v] = f"train failed: {fut.state.message}"
+            log.error(f"variant {v} failed in training; its cells will be marked missing ({fut.state.message})")
+            continue
+        tm = fut.result()
+        cj = cfgs[v].model_dump(mode="json")
+        train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid)
+        for suite in cfgs[v].eval.suites:
+            ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
+            edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
+            forced(edir, "evaluate")
+            eval_futs[(v, suite)] = (ek, edir, opts(evaluate_task, "evaluate").submit(
+                ek, cj, tm["policy"], suite, str(edir), eval_workers, isolate))
+    success = {}
+    for (v, suite), (ek, edir, fut) in eval_futs.items():
+        fut.wait()
+        if not fut.state.is_completed():
+            failures[f"{v}/{suite}"] = f"evaluate failed: {fut.state.message}"
+            log.error(f"evaluation {v}/{suite} failed; its cells will be marked missing")
+            continue
+        fut.result()
+        res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid)
+        if suite == "rlbench":
+            success[v] = res["success_avg"]
+            tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
+    if "full" in success:
+        try:
+            tracker.set_champion(variant="full")
+        except LookupError:
+            pass
+    report_dir = Path(work) / "reports" / experiment
+    written = report_task(experiment, str(report_dir), tracker.uri, parent)
+    tracker.log_artifact(parent, report_dir, "report")
+    md = report_dir / "report.md"
+    if md.exists():
+        create_markdown_artifact(md.read_text()[:200_000], key=f"tgm-report-{preset}".replace("_", "-"),
+                                 description=f"TGM-VLA ablation ({preset})")
+    wall = time.perf_counter() - t0
+    tracker.log_metrics(parent, {"wall_time_s": wall, **{f"success_avg/{v}": s for v, s in success.items()
+                                                          if s is not None}})
+    tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
+    tracker.end(parent, "FINISHED" if not failures else "FAILED" if len(failures) >= len(cfgs) else "FINISHED")
+    print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
+          f"({wall:.0f} s)")
+    return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
+            "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
+            "tracking_uri": tracker.uri}
+
+
+def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, tracking_uri=None, experiment=None,
+                 runner: str = "local", refresh=None, overrides=None, work_dir=None) -> dict:
+    """Validate, then run the flow on the chosen task runner (the CLI's ``tgm ablate``)."""
+    cfgs = plan(preset, variants, tasks, seeds, overrides)     # fail before any work (and before Prefect starts)
+    task_runner = make_task_runner(runner, max_workers=len(cfgs))
+    return ablation.with_options(task_runner=task_runner)(
+        preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
+        experiment=experiment, runner=runner, refresh=refresh, overrides=overrides, work_dir=work_dir)
+
+
+@flow(name="report", log_prints=True)
+def report(experiment: str = "tgm-quick", out_dir: str | None = None, tracking_uri: str | None = None,
+           parent_run_id: str | None = None) -> dict:
+    """Regenerate every table and plot of a study from the tracking store alone."""
+    out = out_dir or str(project_home() / "work" / "reports" / experiment)
+    written = report_task(experiment, out, tracking_uri, parent_run_id)
+    return {k: str(v) for k, v in written.items()}

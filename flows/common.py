@@ -1,0 +1,117 @@
+"""What every flow shares: the project's embedded defaults, content keys, stage folders, task runners, and
+running a stage in its own process.
+
+Flows only orchestrate: the stages are plain functions in ``tgm/`` (``generate_demos``, ``build_replay``,
+``train_policy``, ``evaluate``, ``compile_report``). A stage's output folder is named by its *content key*
+(the hash of its config section, its inputs' content hashes and the source of the code it runs), so a rerun with
+the same inputs and code finds the finished folder (its manifest) and a changed variant gets a new folder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+# The code each stage runs: a change in these files invalidates that stage's cache (and everything after it).
+STAGE_CODE = {
+    "demos": ["tgm/sim", "tgm/data/episodes.py", "tgm/data/demos.py", "tgm/model/action.py"],
+    "replay": ["tgm/data", "tgm/sim/checks.py"],
+    "train": ["tgm/model", "tgm/augment", "tgm/train", "tgm/data/replay.py", "tgm/data/sampling.py"],
+    "evaluate": ["tgm/evaluate", "tgm/sim", "tgm/model", "tgm/data/pointcloud.py"],
+}
+
+
+def project_home() -> Path:
+    """Where the embedded defaults live: ``$TGM_HOME`` or ``<repo>/.tgm``."""
+    return Path(os.environ.get("TGM_HOME") or PROJECT_ROOT / ".tgm")
+
+
+def use_embedded_prefect() -> None:
+    """Prefect's ephemeral server and result storage under the project's folder, unless the user points
+    Prefect elsewhere (``PREFECT_API_URL`` / ``PREFECT_HOME`` already set). Call before importing prefect."""
+    home = project_home()
+    (home / "prefect" / "storage").mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault("PREFECT_HOME", str(home / "prefect"))
+    os.environ.setdefault("PREFECT_LOCAL_STORAGE_PATH", str(home / "prefect" / "storage"))
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "300")
+    os.environ.setdefault("PREFECT_LOGGING_LEVEL", "WARNING")
+    os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+    os.environ.setdefault("DO_NOT_TRACK", "1")
+
+
+def code_hash(stage: str) -> str:
+    h = hashlib.sha256()
+    for rel in STAGE_CODE[stage]:
+        p = PROJECT_ROOT / rel
+        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.exists() else [])
+        for f in files:
+            h.update(str(f.relative_to(PROJECT_ROOT)).encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
+def content_key(stage: str, **parts) -> str:
+    from tgm.io import hash_obj
+
+    return hash_obj({"stage": stage, "code": code_hash(stage), **parts})
+
+
+def stage_dir(work: Path, stage: str, name: str, key: str) -> Path:
+    return Path(work) / stage / f"{name}-{key}"
+
+
+def cores() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+def make_task_runner(spec: str | None, max_workers: int):
+    """``local`` (default): a bounded thread pool, never more workers than cores (each heavy stage runs in
+    its own process); ``dask-local``: a local Dask cluster; ``dask://HOST:PORT``: an existing Dask scheduler."""
+    spec = spec or "local"
+    if spec == "local":
+        from prefect.task_runners import ThreadPoolTaskRunner
+
+        return ThreadPoolTaskRunner(max_workers=max(1, min(max_workers, cores())))
+    if spec == "dask-local" or spec.startswith("dask://") or spec.startswith("tcp://"):
+        try:
+            from prefect_dask import DaskTaskRunner
+        except ImportError as e:  # pragma: no cover - the dask extra is installed by install.sh
+            raise ValueError("the Dask runners need the 'dask' extra: pip install -e '.[dask]'") from e
+        if spec == "dask-local":
+            return DaskTaskRunner(cluster_kwargs={"n_workers": max(1, min(max_workers, cores())),
+                                                  "threads_per_worker": 1, "processes": False,
+                                                  "dashboard_address": None})
+        return DaskTaskRunner(address="tcp://" + spec.split("://", 1)[1])
+    raise ValueError(f"unknown runner {spec!r}; valid: local, dask-local, dask://HOST:PORT")
+
+
+def run_isolated(fn_path: str, *args, isolate: bool = True, **kwargs):
+    """Run ``module:function`` in a fresh process (torch at one thread, a simulator crash cannot take the flow
+    down, and stages really run in parallel on separate cores); ``isolate=False`` runs it here."""
+    import importlib
+
+    if not isolate:
+        mod, _, name = fn_path.partition(":")
+        return getattr(importlib.import_module(mod), name)(*args, **kwargs)
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
+        return ex.submit(_call, fn_path, args, kwargs).result()
+
+
+def _call(fn_path: str, args, kwargs):
+    import importlib
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+    mod, _, name = fn_path.partition(":")
+    return getattr(importlib.import_module(mod), name)(*args, **kwargs)

@@ -1,0 +1,117 @@
+"""Stage manifests -> MLflow child runs, following the naming contract in ``reports/tables.py``.
+
+The flows call these after each stage (fresh or cached), so every ablation flow run's parent run holds a
+complete set of child runs and the tables compile from MLflow alone.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from tgm.track.mlflow_store import Tracker
+
+HARDWARE_CPU = "1xCPU core"
+
+
+def _common_tags(stage: str, key: str, flow_run_id: str | None, cached: bool, **extra) -> dict:
+    return {"content_key": key, "prefect_flow_run_id": flow_run_id, "cached": str(bool(cached)).lower(),
+            "stage": stage, **extra}
+
+
+def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=None, cached=False) -> str:
+    with tr.child(parent, "demos", "demos", params={k: manifest[k] for k in ("tasks", "episodes_per_task", "seed",
+                                                                              "image_size")},
+                  tags=_common_tags("demos", key, flow_run_id, cached)) as rid:
+        tr.set_lineage(rid, input_hashes={"demos": manifest.get("content_hash", "")}, flow_run_id=flow_run_id,
+                       stage="demos")
+        tr.log_metrics(rid, {"bytes": manifest.get("bytes", 0), "wall_time_s": manifest.get("wall_time_s", 0.0),
+                             **{f"episodes/{t}": n for t, n in manifest.get("episodes", {}).items()},
+                             **{f"failed_discarded/{t}": n for t, n in manifest.get("failed_discarded", {}).items()},
+                             **{f"keyframe_agreement/{k}": v
+                                for k, v in manifest.get("heuristic_keyframe_agreement", {}).items()}})
+        tr.log_dict(rid, manifest, "manifest.json")
+    return rid
+
+
+def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: str, flow_run_id=None,
+               cached=False) -> str:
+    strategy = manifest["strategy"]
+    with tr.child(parent, "replay", f"replay/{strategy}", tags=_common_tags("replay", key, flow_run_id, cached,
+                                                                               strategy=strategy)) as rid:
+        tr.log_config(rid, manifest.get("config", {}))
+        tr.set_lineage(rid, input_hashes={"demos": demos_hash}, flow_run_id=flow_run_id, stage="replay")
+        kinds = manifest.get("counts_per_kind", {})
+        metrics = {"bytes": manifest.get("bytes_on_disk", 0), "samples": manifest.get("num_samples", 0),
+                   "build_seconds": manifest.get("build_seconds", 0.0),
+                   **{f"samples/{k}": v for k, v in kinds.items()}}
+        for remedy, rep in manifest.get("cleaning", {}).get("remedies", {}).items():
+            metrics[f"cleaning/{remedy}/num_changed"] = rep.get("num_changed", 0)
+        tr.log_metrics(rid, metrics)
+        hist = manifest.get("temporal_histogram", [])
+        tr.log_dict(rid, {str(i): int(v) for i, v in enumerate(hist)}, "temporal_histogram.json")
+        tr.log_dict(rid, manifest, "manifest.json")
+    return rid
+
+
+def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str, replay_key: str,
+              flow_run_id=None, cached=False, register: bool = True) -> str:
+    variant = manifest["variant"]
+    with tr.child(parent, "train", f"train/{variant}",
+                  tags=_common_tags("train", key, flow_run_id, cached, variant=variant,
+                                    strategy=manifest.get("replay_strategy"),
+                                    hardware=f"{HARDWARE_CPU}" if manifest.get("device") == "cpu"
+                                    else manifest.get("device"))) as rid:
+        tr.log_config(rid, cfg_dict)
+        tr.set_lineage(rid, input_hashes={"replay": replay_key}, flow_run_id=flow_run_id, variant=variant,
+                       stage="train")
+        hist = manifest.get("history", [])
+        for name in ("loss", "loss_heatmap1", "stage1_error_m", "rotation_acc"):
+            pts = [(h["step"], h[name]) for h in hist if name in h]
+            if pts:
+                tr.log_metric_series(rid, name, pts)
+        wall, steps = manifest.get("wall_time_s", 0.0), max(1, manifest.get("steps", 1))
+        for h in manifest.get("success_curve", []):
+            for task, rate in h["success"].items():
+                tr.log_metrics(rid, {f"train_success/{task}": 100.0 * rate,
+                                     "elapsed_s": wall * h["step"] / steps}, step=h["step"])
+        tr.log_metrics(rid, {"wall_time_s": wall, "samples_per_s": manifest.get("samples_per_s", 0.0),
+                             "parameters": manifest.get("parameters", 0)})
+        tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, "manifest.json")
+        if register and manifest.get("policy") and Path(manifest["policy"]).is_dir():
+            try:
+                tr.register_policy(rid, manifest["policy"], tags={"variant": variant})
+            except Exception as e:  # noqa: BLE001 - the registry is a convenience, never a reason to fail
+                tr.set_tags(rid, {"model_registry_error": str(e)[:250]})
+    return rid
+
+
+def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, suite: str, key: str,
+                 train_run: str | None = None, flow_run_id=None, cached=False, split: str = "test") -> dict:
+    """One child run per (suite, setting): success per task and repeat (percent, as ``success_by_repeat``
+    gives it), episode records attached."""
+    from tgm.evaluate.stats import success_by_repeat
+
+    eval_dir = Path(eval_dir)
+    records = [json.loads(line) for line in (eval_dir / "episodes.jsonl").read_text().splitlines() if line.strip()]
+    table = success_by_repeat(records, by=("task", "setting"))
+    runs, averages = {}, []
+    for setting, sub in table.groupby("setting"):
+        name = f"evaluate/{variant}/{suite}/{setting}" + ("" if split == "test" else f"/{split}")
+        with tr.child(parent, "evaluate", name,
+                      tags=_common_tags("evaluate", key, flow_run_id, cached, variant=variant, suite=suite,
+                                        setting=setting, split=split, train_run=train_run)) as rid:
+            metrics = {}
+            for _, row in sub.iterrows():
+                metrics[f"success/{row['task']}/repeat_{int(row['repeat'])}"] = float(row["success"])
+            means = sub.groupby("task")["success"].mean()
+            metrics["success_avg"] = float(means.mean())
+            averages.append(metrics["success_avg"])
+            tr.log_metrics(rid, metrics)
+            srec = [r for r in records if r.get("setting") == setting]
+            tr.log_dict(rid, srec, "episodes.json")
+            runs[setting] = rid
+    summary = eval_dir / "summary.json"
+    if summary.exists() and runs:
+        tr.log_artifact(next(iter(runs.values())), summary)
+    return {"runs": runs, "success_avg": sum(averages) / len(averages) if averages else None}
