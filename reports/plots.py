@@ -8,6 +8,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
+import matplotlib.colors  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 
 from reports.study import Study  # noqa: E402
@@ -16,6 +17,13 @@ from reports.tables import SETTINGS, _avg_curve, ordered_variants  # noqa: E402
 DPI = 100
 _RC = {"figure.dpi": DPI, "savefig.dpi": DPI, "font.size": 9, "axes.grid": True, "grid.alpha": 0.3,
        "svg.hashsalt": "tgm", "path.simplify": False}
+
+
+def variant_colors(study: Study) -> dict[str, str]:
+    """One colour per variant for every figure of a report (tab10 in the tables' variant order)."""
+    names = ordered_variants(study.variants + list(study.trains) + [e.variant for e in study.evals])
+    cycle = plt.get_cmap("tab10").colors
+    return {v: matplotlib.colors.to_hex(cycle[i % len(cycle)]) for i, v in enumerate(names)}
 
 
 def _save(fig, path: Path) -> Path:
@@ -34,13 +42,14 @@ def training_curves(study: Study, path: Path) -> Path:
     with plt.rc_context(_RC):
         fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
         variants = ordered_variants(list(study.trains))
+        colors = variant_colors(study)
         for v in variants:
             tr = study.trains[v]
             if tr.loss:
-                a.plot(*zip(*tr.loss), label=v, lw=1.2)
+                a.plot(*zip(*tr.loss), label=v, lw=1.2, color=colors[v])
             curve = _avg_curve(tr)
             if curve:
-                b.plot(*zip(*curve), label=v, lw=1.2, marker="o", ms=3)
+                b.plot(*zip(*curve), label=v, lw=1.2, marker="o", ms=3, color=colors[v])
         for ax, what, ylabel in ((a, "loss", "training loss"), (b, "train_success", "train success (%)")):
             if not ax.lines:
                 _no_data(ax, what)
@@ -54,14 +63,14 @@ def training_curves(study: Study, path: Path) -> Path:
         return _save(fig, path)
 
 
-def _grouped_bars(ax, groups: list[str], series: dict[str, list], ylabel: str) -> None:
+def _grouped_bars(ax, groups: list[str], series: dict[str, list], ylabel: str, colors: dict[str, str]) -> None:
     n = max(1, len(series))
     width = 0.8 / n
     for i, (name, cells) in enumerate(series.items()):
         xs = [g + (i - (n - 1) / 2) * width for g in range(len(groups))]
         means = [c.mean if c else 0.0 for c in cells]
         errs = [(c.std or 0.0) if c else 0.0 for c in cells]
-        ax.bar(xs, means, width, yerr=errs, capsize=2, label=name, error_kw={"lw": 0.8})
+        ax.bar(xs, means, width, yerr=errs, capsize=2, label=name, error_kw={"lw": 0.8}, color=colors.get(name))
         for x, c in zip(xs, cells):
             if c is None:
                 ax.text(x, 1, "—", ha="center", va="bottom", fontsize=7)
@@ -80,7 +89,7 @@ def task_bars(study: Study, path: Path) -> Path:
         if tasks:
             series = {v: [evals[v].tasks.get(t) if v in evals else None for t in tasks]
                       for v in ordered_variants(study.variants + list(evals))}
-            _grouped_bars(ax, tasks, series, "success (%)")
+            _grouped_bars(ax, tasks, series, "success (%)", variant_colors(study))
         else:
             _no_data(ax, "RLBench-style evaluations")
         ax.set_title("Success per task (mean ± std over repeats)")
@@ -96,10 +105,13 @@ def setting_bars(study: Study, path: Path) -> Path:
         fig, ax = plt.subplots(figsize=(max(6, 1.0 * len(settings) + 2), 4))
         if settings:
             series = {}
+            evaluated = {e.variant for e in study.evals}
             for v in ordered_variants(study.variants + [e.variant for e in evals]):
+                if v in evaluated and v not in {e.variant for e in evals}:
+                    continue                  # evaluated, just not on this suite: leave it out of the plot
                 series[v] = [(study.eval(v, "colosseum", s).average() if study.eval(v, "colosseum", s) else None)
                              for s in settings]
-            _grouped_bars(ax, [SETTINGS.get(s, s) for s in settings], series, "success (%)")
+            _grouped_bars(ax, [SETTINGS.get(s, s) for s in settings], series, "success (%)", variant_colors(study))
         else:
             _no_data(ax, "COLOSSEUM-style evaluations")
         ax.set_title("Success per perturbation setting (task average)")

@@ -491,13 +491,21 @@ def cleaning_remedies(study: Study) -> Table:
         wo_avg = wo.average() if wo else None
         cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
         c = claims.get(REMEDY_CLAIMS.get(rem, ""))
-        cells.append(f"{c['baseline']} → {c['tgm_vla']} ({c['unit']})" if c else None)
+        cells.append(_claim_text(c) if c else None)
         rows.append((rem, cells))
     return Table("cleaning_remedies", "Data cleaning remedies and their effect",
                  "What each cleaning remedy changed in the replay buffers (our counts), the measured success change "
                  "when it is switched off (where a wo_<remedy> variant was evaluated), and the paper's reported "
                  "effect (published, RLBench/CoppeliaSim).",
                  "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)])
+
+
+def _claim_text(c: dict) -> str:
+    unit = c["unit"]
+    if unit.startswith("percent success"):
+        rest = unit[len("percent success"):].strip()
+        return f"{c['baseline']}% → {c['tgm_vla']}%" + (f" {rest}" if rest else "")
+    return f"{c['baseline']} → {c['tgm_vla']} ({unit})"
 
 
 ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, sampling_replay, sampling_training,

@@ -156,7 +156,7 @@ def test_other_tables(study):
     assert "| full | optimized | 90 s | **80.0** | 60 s |" in tr
     assert "| baseline | conventional | 3.0 min | 50.0 | 3.0 min |" in tr
     cl = (out / "tables/cleaning_remedies.md").read_text()
-    assert "| motion_saliency | 0 | 12 | dropped=12 | +8.0 pts | 60 → 100" in cl
+    assert "| motion_saliency | 0 | 12 | dropped=12 | +8.0 pts | 60% → 100% (put item in drawer) |" in cl
     assert f"| via_points | {MISSING} | {MISSING} |" in cl
 
 
