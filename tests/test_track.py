@@ -116,6 +116,10 @@ def test_parent_child_config_and_artifacts(store, tmp_path):
         tracker.log_config(rid, {"train": {"steps": 3}, "tracking": {"token": "s3cr3t"}})
         tracker.set_lineage(rid, input_hashes={"replay": "abc"}, flow_run_id="f1", variant="full", stage="train")
         tracker.log_environment(rid)
+        import time as _time
+
+        with tracker.system_metrics(rid, interval_s=0.5):
+            _time.sleep(1.5)
         f = tmp_path / "manifest.json"
         f.write_text("{}")
         tracker.log_artifact(rid, f, "manifests")
@@ -126,6 +130,8 @@ def test_parent_child_config_and_artifacts(store, tmp_path):
     assert run.info.status == "FINISHED" and run.data.tags["mlflow.parentRunId"] == parent
     assert run.data.tags["input_hash/replay"] == "abc" and run.data.tags["stage"] == "train"
     assert run.data.params["tracking.token"] == "[redacted]"
+    assert {"system/process_rss_mb", "system/process_cpu_percent", "system/cpu_utilization_percentage"} <= \
+        set(run.data.metrics)
     assert run.data.tags["hardware"].startswith(("CPU (", "1x", "2x", "4x", "8x")) and "env.python" in run.data.params
     assert tracker.client.get_run(rid2).info.status == "FAILED"
     arts = {a.path for a in tracker.client.list_artifacts(rid)} | \
