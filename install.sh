@@ -16,6 +16,11 @@ fi
 extras="dask"
 if [ "${1:-}" = "--dev" ]; then
   extras="dev,dask"
+  # the UI end-to-end test drives a real headless Chromium (Debian's package; no browser download)
+  if ! command -v chromium >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
+    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+      || echo "warning: could not install chromium; the browser test will be skipped" >&2
+  fi
 fi
 python -m pip install -q -e ".[${extras}]"
 echo "tgm installed in $(pwd)/.venv"

@@ -30,8 +30,9 @@ class AblationParameterError(ValueError):
     pass
 
 
-def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None) -> dict:
-    """Validate every parameter and build each variant's config before any work starts."""
+def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None, variant_overrides=None) -> dict:
+    """Validate every parameter and build each variant's config before any work starts.
+    ``overrides`` apply to every variant, ``variant_overrides`` ({variant: [key=value, ...]}) to one."""
     from tgm.config import VARIANTS, ConfigError, load_config
     from tgm.sim.tasks import UnknownTaskError, check_tasks
 
@@ -46,7 +47,11 @@ def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None) -> 
             extra.append(f"demos.tasks={list(tasks)}")
         if seeds is not None:
             extra.append(f"demos.seed={int(seeds)}")
-        cfgs = {v: load_config(preset, v, extra) for v in variants}
+        vo = dict(variant_overrides or {})
+        stray = sorted(set(vo) - set(variants))
+        if stray:
+            raise AblationParameterError(f"overrides for variant(s) {stray} that are not in this study {variants}")
+        cfgs = {v: load_config(preset, v, extra + list(vo.get(v, []))) for v in variants}
     except (ConfigError, UnknownTaskError) as e:
         raise AblationParameterError(str(e)) from None
     return cfgs
@@ -63,14 +68,15 @@ def _flow_run_id() -> str | None:
 def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: list[str] | None = None,
              seeds: int | None = None, tracking_uri: str | None = None, experiment: str | None = None,
              runner: str = "local", refresh: list[str] | None = None, overrides: list[str] | None = None,
-             work_dir: str | None = None) -> dict:
+             variant_overrides: dict[str, list[str]] | None = None, work_dir: str | None = None) -> dict:
     """Run (or resume) the study. ``refresh``: stages to recompute (demos, replay, train, evaluate)."""
     from tgm.track import Tracker
     from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
 
     log = get_run_logger()
-    t0 = time.perf_counter()
-    cfgs = plan(preset, variants, tasks, seeds, overrides)
+    t0, t_wall0 = time.perf_counter(), time.time()
+    intervals: list[list[float]] = []   # when stages ran, for the orchestration-overhead figure
+    cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)
     refresh = set(refresh or [])
     bad = refresh - set(STAGES)
     if bad:
@@ -88,16 +94,22 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     def opts(t, stage):
         return t.with_options(refresh_cache=True) if stage in refresh else t
 
-    def forced(path: Path, stage: str) -> None:
+    stages: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
+
+    def forced(path: Path, stage: str, name: str, key: str) -> None:
+        from flows.tasks import _done
+
         if stage in refresh and (path / "manifest.json").exists():
             (path / "manifest.json").unlink()
+        stages[name] = "cached" if _done(path, key) is not None else "ran"
 
     # demos: one set for every variant
     dj = any_cfg.model_dump(mode="json")
     demos_key = content_key("demos", demos=dj["demos"], sim=dj["sim"])
     demos_dir = stage_dir(work, "demos", preset, demos_key)
-    forced(demos_dir, "demos")
+    forced(demos_dir, "demos", "demos", demos_key)
     dm = opts(demos_task, "demos")(demos_key, {"demos": dj["demos"], "sim": dj["sim"]}, str(demos_dir), isolate)
+    intervals.append(dm.get("stage_interval", [0, 0]))
     log_demos(tracker, parent, dm, demos_key, fid)
 
     # replays: the strategies the variants need
@@ -110,12 +122,13 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             continue
         replay_keys[v] = rk
         rdir = stage_dir(work, "replay", cfg.replay.strategy, rk)
-        forced(rdir, "replay")
+        forced(rdir, "replay", f"replay/{cfg.replay.strategy}", rk)
         replay_dirs[rk] = rdir
         replay_futs[rk] = opts(replay_task, "replay").submit(rk, rc, str(demos_dir), str(rdir), isolate)
     replay_manifests = {}
     for rk, fut in replay_futs.items():
         replay_manifests[rk] = fut.result()
+        intervals.append(replay_manifests[rk].get("stage_interval", [0, 0]))
         log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid)
 
     # training: every variant in parallel (bounded pool)
@@ -126,7 +139,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                          replay=replay_keys[v])
         train_keys[v] = tk
         tdir = stage_dir(work, "train", v, tk)
-        forced(tdir, "train")
+        forced(tdir, "train", f"train/{v}", tk)
         train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
                                                          isolate)
     # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
@@ -140,12 +153,13 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             log.error(f"variant {v} failed in training; its cells will be marked missing ({fut.state.message})")
             continue
         tm = fut.result()
+        intervals.append(tm.get("stage_interval", [0, 0]))
         cj = cfgs[v].model_dump(mode="json")
         train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid)
         for suite in cfgs[v].eval.suites:
             ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
             edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
-            forced(edir, "evaluate")
+            forced(edir, "evaluate", f"evaluate/{v}/{suite}", ek)
             eval_futs[(v, suite)] = (ek, edir, opts(evaluate_task, "evaluate").submit(
                 ek, cj, tm["policy"], suite, str(edir), eval_workers, isolate))
     success = {}
@@ -155,7 +169,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             failures[f"{v}/{suite}"] = f"evaluate failed: {fut.state.message}"
             log.error(f"evaluation {v}/{suite} failed; its cells will be marked missing")
             continue
-        fut.result()
+        intervals.append(fut.result().get("stage_interval", [0, 0]))
         res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid)
         if suite == "rlbench":
             success[v] = res["success_avg"]
@@ -166,32 +180,49 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         except LookupError:
             pass
     report_dir = Path(work) / "reports" / experiment
+    t_report = time.time()
     written = report_task(experiment, str(report_dir), tracker.uri, parent)
+    intervals.append([t_report, time.time()])
     tracker.log_artifact(parent, report_dir, "report")
     md = report_dir / "report.md"
     if md.exists():
         create_markdown_artifact(md.read_text()[:200_000], key=f"tgm-report-{preset}".replace("_", "-"),
                                  description=f"TGM-VLA ablation ({preset})")
     wall = time.perf_counter() - t0
-    tracker.log_metrics(parent, {"wall_time_s": wall, **{f"success_avg/{v}": s for v, s in success.items()
+    stage_s = _union_seconds(intervals, t_wall0)
+    overhead = {"stage_time_s": stage_s, "orchestration_share": max(0.0, 1 - stage_s / wall) if wall else 0.0}
+    tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{f"success_avg/{v}": s for v, s in success.items()
                                                           if s is not None}})
     tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
     tracker.end(parent, "FINISHED" if not failures else "FAILED" if len(failures) >= len(cfgs) else "FINISHED")
     print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
           f"({wall:.0f} s)")
     return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
+            "stages": stages, **overhead,
             "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
             "tracking_uri": tracker.uri}
 
 
+def _union_seconds(intervals, since: float) -> float:
+    """Seconds of wall clock (after ``since``) during which at least one stage was running."""
+    spans = sorted((max(a, since), b) for a, b in intervals if b > since)
+    total, end = 0.0, since
+    for a, b in spans:
+        if b > end:
+            total += b - max(a, end)
+            end = b
+    return total
+
+
 def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, tracking_uri=None, experiment=None,
-                 runner: str = "local", refresh=None, overrides=None, work_dir=None) -> dict:
+                 runner: str = "local", refresh=None, overrides=None, variant_overrides=None, work_dir=None) -> dict:
     """Validate, then run the flow on the chosen task runner (the CLI's ``tgm ablate``)."""
-    cfgs = plan(preset, variants, tasks, seeds, overrides)     # fail before any work (and before Prefect starts)
+    cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before any work
     task_runner = make_task_runner(runner, max_workers=len(cfgs))
     return ablation.with_options(task_runner=task_runner)(
         preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
-        experiment=experiment, runner=runner, refresh=refresh, overrides=overrides, work_dir=work_dir)
+        experiment=experiment, runner=runner, refresh=refresh, overrides=overrides,
+        variant_overrides=variant_overrides, work_dir=work_dir)
 
 
 @flow(name="report", log_prints=True)

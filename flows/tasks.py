@@ -4,6 +4,7 @@ crashes are retried."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from prefect import task
@@ -25,10 +26,13 @@ def _done(out_dir: Path, key: str) -> dict | None:
     return None
 
 
-def _stamp(out_dir: Path, manifest: dict, key: str) -> dict:
+def _stamp(out_dir: Path, manifest: dict, key: str, started: float) -> dict:
+    """Mark the folder as finished for ``key``, with the wall-clock interval the stage ran in."""
+    import time
+
     from tgm.io import write_manifest
 
-    manifest = {**manifest, "flow_key": key}
+    manifest = {**manifest, "flow_key": key, "stage_interval": [started, time.time()]}
     write_manifest(out_dir, manifest)
     return manifest
 
@@ -42,12 +46,13 @@ def demos_task(key: str, cfg_json: dict, out_dir: str, isolate: bool = True) -> 
     out = Path(out_dir)
     if (m := _done(out, key)) is not None:
         return m
+    started = time.time()
     d, sim = cfg_json["demos"], cfg_json["sim"]
     m = run_isolated("tgm.data.demos:generate_demos", d["tasks"], d["episodes_per_task"], out_dir, seed=d["seed"],
                      workers=d["workers"], image_size=sim["image_size"], progress=True, isolate=isolate)
     if m["incomplete"]:
         raise RuntimeError(f"demos incomplete (expert failures): {m['incomplete']}")
-    return _stamp(out, m, key)
+    return _stamp(out, m, key, started)
 
 
 @task(name="replay", **STAGE_TASK)
@@ -57,9 +62,10 @@ def replay_task(key: str, replay_cfg_json: dict, demos_dir: str, out_dir: str, i
     out = Path(out_dir)
     if (m := _done(out, key)) is not None:
         return m
+    started = time.time()
     cfg = ReplayConfig.model_validate(replay_cfg_json)
     m = run_isolated("tgm.data.replay:build_replay", demos_dir, cfg, out_dir, isolate=isolate)
-    return _stamp(out, m, key)
+    return _stamp(out, m, key, started)
 
 
 @task(name="train", **STAGE_TASK)
@@ -69,9 +75,10 @@ def train_task(key: str, cfg_json: dict, replay_dir: str, out_dir: str, isolate:
     out = Path(out_dir)
     if (m := _done(out, key)) is not None:
         return m
+    started = time.time()
     cfg = validate_config(cfg_json)
     m = run_isolated("tgm.train.loop:train_policy", cfg, replay_dir, out_dir, progress=True, isolate=isolate)
-    return _stamp(out, m, key)
+    return _stamp(out, m, key, started)
 
 
 @task(name="evaluate", **STAGE_TASK)
@@ -82,12 +89,13 @@ def evaluate_task(key: str, cfg_json: dict, policy_dir: str, suite: str, out_dir
     out = Path(out_dir)
     if (m := _done(out, key)) is not None:
         return m
+    started = time.time()
     cfg = validate_config(cfg_json)
     m = run_isolated("tgm.evaluate.suites:evaluate_from_config", policy_dir, cfg, suite, out_dir,
                      workers=workers, progress=True, isolate=isolate)
     from tgm.io import read_manifest
 
-    return _stamp(out, {**(read_manifest(out) or {}), "summary": m, "complete": True}, key)
+    return _stamp(out, {**(read_manifest(out) or {}), "summary": m, "complete": True}, key, started)
 
 
 @task(name="report", cache_policy=NO_CACHE, retries=0)

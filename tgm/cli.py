@@ -274,6 +274,9 @@ def ablate(
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="MLflow store (default: project SQLite)"),
     experiment: Optional[str] = typer.Option(None, "--experiment", help="default: tgm-<preset>"),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override for every variant"),
+    variant_set: Optional[List[str]] = typer.Option(None, "--set-variant",
+                                                    help="override for one variant: VARIANT:key=value"),
+    work_dir: Optional[Path] = typer.Option(None, "--work-dir", help="stage outputs (default: .tgm/work)"),
 ):
     """Run the whole study as a Prefect flow: demos, replays, training of every variant, both evaluation
     suites, and the paper's tables compiled from MLflow. Reruns reuse every finished stage."""
@@ -282,13 +285,19 @@ def ablate(
     use_embedded_prefect()
     from flows.ablation import AblationParameterError, plan, run_ablation
 
+    vo: dict[str, list[str]] = {}
+    for item in variant_set or []:
+        v, sep, kv = item.partition(":")
+        if not sep or "=" not in kv:
+            _fail(f"--set-variant {item!r} must look like VARIANT:section.key=value")
+        vo.setdefault(v, []).append(kv)
     try:
-        plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides)
+        plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides, vo)
     except AblationParameterError as e:
         _fail(str(e))
     try:
         res = run_ablation(preset, _split(variants) or None, _split(tasks) or None, seed, tracking_uri, experiment,
-                           runner, _split(refresh) or None, overrides)
+                           runner, _split(refresh) or None, overrides, vo, str(work_dir) if work_dir else None)
     except (AblationParameterError, ValueError) as e:
         _fail(str(e))
     _print_json(res)

@@ -1,0 +1,133 @@
+"""The ablation DAG end to end with real Prefect (ephemeral server in a temp home) and a real SQLite MLflow
+store: completes, logs every stage, is cached on rerun, retrains only a changed variant, resumes after a kill,
+runs on a real local Dask cluster, and rejects bad parameters before any work starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parent.parent
+# the smallest study that still exercises every stage: two variants (both replay strategies), both suites
+SMOKE = ["--preset", "smoke", "--variants", "full,baseline", "--set", "demos.episodes_per_task=3",
+         "--set", "train.steps=12", "--set", "train.checkpoint_every=4", "--set", "train.warmup_steps=2",
+         "--set", "eval.episodes=2", "--set", "eval.repeats=1", "--set", "eval.workers=1"]
+
+
+def _env(home: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
+    env.update(TGM_HOME=str(home), TGM_CACHE=str(home / "cache"), PYTHONUNBUFFERED="1")
+    return env
+
+
+def _tgm(home: Path, *args, timeout=900, check=True) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(home),
+                          capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"tgm ablate failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}")
+    out = proc.stdout
+    return json.loads(out[out.index("{"):]) if "{" in out else {"returncode": proc.returncode, "stderr": proc.stderr}
+
+
+def _runs(home: Path, experiment: str, parent: str) -> dict[str, object]:
+    from mlflow import MlflowClient
+
+    c = MlflowClient(tracking_uri=f"sqlite:///{home / 'mlflow.db'}")
+    exp = c.get_experiment_by_name(experiment)
+    runs = c.search_runs([exp.experiment_id], f"tags.`mlflow.parentRunId` = '{parent}'", max_results=500)
+    return {r.info.run_name: r for r in runs}
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    home = tmp_path_factory.mktemp("tgm_home")
+    first = _tgm(home, *SMOKE)
+    return home, first
+
+
+def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
+    home, res = study
+    assert res["failures"] == {}
+    assert set(res["stages"].values()) == {"ran"}
+    runs = _runs(home, res["experiment"], res["parent_run_id"])
+    for name in ("demos", "replay/conventional", "replay/optimized", "train/full", "train/baseline",
+                 "evaluate/full/rlbench/none", "evaluate/baseline/rlbench/none",
+                 "evaluate/full/colosseum/distractor", "evaluate/baseline/colosseum/distractor"):
+        assert name in runs, f"missing MLflow run {name}; have {sorted(runs)}"
+        assert runs[name].info.status == "FINISHED"
+    train = runs["train/full"]
+    assert train.data.tags["variant"] == "full" and train.data.tags["git_commit"]
+    assert "loss" in train.data.metrics and "model.color_stream" in train.data.params
+    assert any(k.startswith("success/stack_blocks/repeat_0") for k in runs["evaluate/full/rlbench/none"].data.metrics)
+    report = Path(res["report_dir"])
+    for f in ("tables/table1_rlbench.md", "tables/table2_colosseum.tex", "tables/sampling_replay.csv"):
+        assert (report / f).exists(), f
+    assert "full" in (report / "tables/table1_rlbench.md").read_text()
+
+
+def test_rerun_with_same_inputs_is_fully_cached(study):
+    home, first = study
+    t0 = time.perf_counter()
+    again = _tgm(home, *SMOKE)
+    assert set(again["stages"].values()) == {"cached"}, again["stages"]
+    assert again["parent_run_id"] != first["parent_run_id"]
+    assert again["success"] == first["success"]
+    # the new parent run holds a complete set of child runs, so the report compiles from it alone
+    assert "train/full" in _runs(home, again["experiment"], again["parent_run_id"])
+    assert time.perf_counter() - t0 < 300
+
+
+def test_changing_one_variant_retrains_and_reevaluates_only_it(study):
+    home, _ = study
+    res = _tgm(home, *SMOKE, "--set-variant", "baseline:train.lr=0.0005")
+    assert res["stages"]["train/baseline"] == "ran"
+    assert res["stages"]["evaluate/baseline/rlbench"] == "ran"
+    assert res["stages"]["train/full"] == "cached"
+    assert res["stages"]["evaluate/full/rlbench"] == "cached"
+    assert res["stages"]["demos"] == "cached" and res["stages"]["replay/optimized"] == "cached"
+
+
+def test_killed_ablation_resumes_training_from_its_checkpoint(study):
+    home, _ = study
+    args = [*SMOKE, "--variants", "full", "--set", "train.steps=40", "--set", "train.checkpoint_every=5"]
+    proc = subprocess.Popen([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(home),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 600
+    ckpts = []
+    while time.time() < deadline and not ckpts:
+        ckpts = [p for p in (home / "work" / "train").glob("full-*/checkpoints/step_*.json")
+                 if json.loads(p.read_text())["step"] >= 5]
+        time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert ckpts, "training never wrote a checkpoint"
+    res = _tgm(home, *args)
+    assert res["stages"]["demos"] == "cached" and res["stages"]["train/full"] == "ran"
+    manifests = [json.loads(p.read_text()) for p in (home / "work" / "train").glob("full-*/manifest.json")]
+    resumed = [m for m in manifests if m.get("steps") == 40]
+    assert resumed and resumed[0]["resumed_from_step"] >= 5
+
+
+def test_dask_local_runner_completes_the_study(study):
+    home, first = study
+    res = _tgm(home, *SMOKE, "--runner", "dask-local")
+    assert res["failures"] == {} and res["success"] == first["success"]
+
+
+def test_bad_parameters_fail_before_any_work(tmp_path):
+    for args, msg in ((["--variants", "fulll"], "unknown variant"), (["--preset", "quik"], "unknown preset"),
+                      (["--tasks", "stack_blokcs"], "unknown task"), (["--set", "train.stepz=3"], "stepz")):
+        proc = subprocess.run([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(tmp_path),
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, proc.stderr
+        assert msg in proc.stderr
+    assert not (tmp_path / "work").exists()
