@@ -24,6 +24,8 @@ from prefect.runtime import flow_run  # noqa: E402
 from flows.tasks import demos_task, evaluate_task, replay_task, report_task, train_task  # noqa: E402
 
 STAGES = ("demos", "replay", "train", "evaluate", "report")
+DARK_TASKS = ("stack_cups", "setup_chess")          # Table III: the low-contrast tasks
+CIB_VARIANTS = ("full", "wo_cib", "depth_branch")   # Table III: colour inversion vs none vs depth branch
 
 
 class AblationParameterError(ValueError):
@@ -160,18 +162,26 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
             edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
             forced(edir, "evaluate", f"evaluate/{v}/{suite}", ek)
-            eval_futs[(v, suite)] = (ek, edir, opts(evaluate_task, "evaluate").submit(
+            eval_futs[(v, suite, "test")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
                 ek, cj, tm["policy"], suite, str(edir), eval_workers, isolate))
+        dark = [t for t in cfgs[v].demos.tasks if t in DARK_TASKS]
+        if v in CIB_VARIANTS and dark:   # Table III also reports success on the training seeds
+            ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite="rlbench", split="train", tasks=dark,
+                             train=train_keys[v])
+            edir = stage_dir(work, "evaluate", f"{v}-rlbench-train", ek)
+            forced(edir, "evaluate", f"evaluate/{v}/rlbench/train", ek)
+            eval_futs[(v, "rlbench", "train")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
+                ek, cj, tm["policy"], "rlbench", str(edir), eval_workers, isolate, "train", dark))
     success = {}
-    for (v, suite), (ek, edir, fut) in eval_futs.items():
+    for (v, suite, split), (ek, edir, fut) in eval_futs.items():
         fut.wait()
         if not fut.state.is_completed():
-            failures[f"{v}/{suite}"] = f"evaluate failed: {fut.state.message}"
-            log.error(f"evaluation {v}/{suite} failed; its cells will be marked missing")
+            failures[f"{v}/{suite}/{split}"] = f"evaluate failed: {fut.state.message}"
+            log.error(f"evaluation {v}/{suite}/{split} failed; its cells will be marked missing")
             continue
         intervals.append(fut.result().get("stage_interval", [0, 0]))
-        res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid)
-        if suite == "rlbench":
+        res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split)
+        if suite == "rlbench" and split == "test":
             success[v] = res["success_avg"]
             tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
     if "full" in success:

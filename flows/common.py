@@ -25,8 +25,10 @@ STAGE_CODE = {
 
 
 def project_home() -> Path:
-    """Where the embedded defaults live: ``$TGM_HOME`` or ``<repo>/.tgm``."""
-    return Path(os.environ.get("TGM_HOME") or PROJECT_ROOT / ".tgm")
+    """Where the embedded defaults live (``tgm.io.state_dir``: ``$TGM_HOME/.tgm`` or ``<repo>/.tgm``)."""
+    from tgm.io import state_dir
+
+    return state_dir()
 
 
 def use_embedded_prefect() -> None:

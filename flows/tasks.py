@@ -83,7 +83,7 @@ def train_task(key: str, cfg_json: dict, replay_dir: str, out_dir: str, isolate:
 
 @task(name="evaluate", **STAGE_TASK)
 def evaluate_task(key: str, cfg_json: dict, policy_dir: str, suite: str, out_dir: str, workers: int,
-                  isolate: bool = True) -> dict:
+                  isolate: bool = True, split: str = "test", tasks: list[str] | None = None) -> dict:
     from tgm.config import validate_config
 
     out = Path(out_dir)
@@ -91,8 +91,8 @@ def evaluate_task(key: str, cfg_json: dict, policy_dir: str, suite: str, out_dir
         return m
     started = time.time()
     cfg = validate_config(cfg_json)
-    m = run_isolated("tgm.evaluate.suites:evaluate_from_config", policy_dir, cfg, suite, out_dir,
-                     workers=workers, progress=True, isolate=isolate)
+    m = run_isolated("tgm.evaluate.suites:evaluate_from_config", policy_dir, cfg, suite, out_dir, tasks=tasks,
+                     workers=workers, progress=True, split=split, train_first_seed=cfg.demos.seed, isolate=isolate)
     from tgm.io import read_manifest
 
     return _stamp(out, {**(read_manifest(out) or {}), "summary": m, "complete": True}, key, started)

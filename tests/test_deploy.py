@@ -73,7 +73,7 @@ def test_prefect_deploy_and_deployment_run_against_a_real_server(tmp_path):
         assert "Completed" in out, out[-3000:]
         from mlflow import MlflowClient
 
-        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'home' / 'mlflow.db'}")
+        client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'home' / '.tgm' / 'mlflow.db'}")
         exp = client.get_experiment_by_name("tgm-deploy-test")
         names = {r.info.run_name for r in client.search_runs([exp.experiment_id], max_results=100)}
         assert {"ablation/smoke", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= names

@@ -41,7 +41,7 @@ def _tgm(home: Path, *args, timeout=900, check=True) -> dict:
 def _runs(home: Path, experiment: str, parent: str) -> dict[str, object]:
     from mlflow import MlflowClient
 
-    c = MlflowClient(tracking_uri=f"sqlite:///{home / 'mlflow.db'}")
+    c = MlflowClient(tracking_uri=f"sqlite:///{home / '.tgm' / 'mlflow.db'}")
     exp = c.get_experiment_by_name(experiment)
     runs = c.search_runs([exp.experiment_id], f"tags.`mlflow.parentRunId` = '{parent}'", max_results=500)
     return {r.info.run_name: r for r in runs}
@@ -104,7 +104,7 @@ def test_killed_ablation_resumes_training_from_its_checkpoint(study):
     deadline = time.time() + 600
     ckpts = []
     while time.time() < deadline and not ckpts:
-        ckpts = [p for p in (home / "work" / "train").glob("full-*/checkpoints/step_*.json")
+        ckpts = [p for p in (home / ".tgm" / "work" / "train").glob("full-*/checkpoints/step_*.json")
                  if json.loads(p.read_text())["step"] >= 5]
         time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGKILL)
@@ -112,7 +112,7 @@ def test_killed_ablation_resumes_training_from_its_checkpoint(study):
     assert ckpts, "training never wrote a checkpoint"
     res = _tgm(home, *args)
     assert res["stages"]["demos"] == "cached" and res["stages"]["train/full"] == "ran"
-    manifests = [json.loads(p.read_text()) for p in (home / "work" / "train").glob("full-*/manifest.json")]
+    manifests = [json.loads(p.read_text()) for p in (home / ".tgm" / "work" / "train").glob("full-*/manifest.json")]
     resumed = [m for m in manifests if m.get("steps") == 40]
     assert resumed and resumed[0]["resumed_from_step"] >= 5
 
@@ -130,4 +130,4 @@ def test_bad_parameters_fail_before_any_work(tmp_path):
                               capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2, proc.stderr
         assert msg in proc.stderr
-    assert not (tmp_path / "work").exists()
+    assert not (tmp_path / ".tgm" / "work").exists()

@@ -329,7 +329,7 @@ def ui(experiment: str = typer.Option("tgm-quick", "--experiment"),
     """Start the MLflow UI on the project's store and print the URL of the study's runs (Ctrl-C stops it)."""
     from tgm.track.ui import start_ui, stop_ui
 
-    proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment)
+    proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment, parent_run_id="latest")
     typer.echo(url)
     try:
         proc.wait()

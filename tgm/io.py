@@ -78,3 +78,11 @@ def read_manifest(out_dir: str | Path) -> dict | None:
     if not path.exists():
         return None
     return json.loads(path.read_text())
+
+
+def state_dir() -> Path:
+    """Where the embedded defaults live (MLflow's SQLite store, Prefect's home, stage outputs):
+    ``$TGM_HOME/.tgm`` when TGM_HOME is set, else ``<repository>/.tgm``."""
+    root = os.environ.get("TGM_HOME")
+    base = Path(root).expanduser().resolve() if root else Path(__file__).resolve().parent.parent
+    return base / ".tgm"

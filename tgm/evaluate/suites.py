@@ -64,9 +64,14 @@ def resolve_settings(suite: str, perturbations=None) -> list[str]:
     return out
 
 
-def plan_episodes(suite: str, tasks, settings, episodes: int, repeats: int) -> tuple[list[dict], list[dict]]:
-    """(episode specs, skipped (task, setting) pairs with reasons)."""
-    from tgm.sim.seeds import test_seed
+def plan_episodes(suite: str, tasks, settings, episodes: int, repeats: int, split: str = "test",
+                  train_first_seed: int = 0) -> tuple[list[dict], list[dict]]:
+    """(episode specs, skipped (task, setting) pairs with reasons). ``split="test"`` draws held-out seeds;
+    ``split="train"`` replays the training seeds (those the demos were generated from, from ``train_first_seed``)."""
+    from tgm.sim.seeds import test_seed, train_seeds
+
+    if split not in ("test", "train"):
+        raise EvaluationError(f"unknown split {split!r}; valid: test, train")
     from tgm.sim.tasks import get_task
 
     specs, skipped = [], []
@@ -78,8 +83,10 @@ def plan_episodes(suite: str, tasks, settings, episodes: int, repeats: int) -> t
                 continue
             for r in range(repeats):
                 for e in range(episodes):
+                    seed = (test_seed(r, e) if split == "test"
+                            else train_seeds(train_first_seed + r * episodes + e, 1)[0])
                     specs.append({"suite": suite, "task": task, "setting": setting, "repeat": r, "episode": e,
-                                  "seed": test_seed(r, e)})
+                                  "seed": seed, "split": split})
     return specs, skipped
 
 
@@ -205,7 +212,7 @@ def _drop_env(task: str, setting: str) -> None:
 
 def _run_spec(spec: dict, strip_path: str | None = None) -> dict:
     """Run one planned episode (in a worker); never raises for an episode's own failure."""
-    meta = {k: spec[k] for k in ("suite", "task", "setting", "repeat", "episode", "seed")}
+    meta = {k: spec[k] for k in ("suite", "task", "setting", "repeat", "episode", "seed", "split") if k in spec}
     meta["worker_pid"] = os.getpid()
     errors = []
     t0 = time.perf_counter()
@@ -317,7 +324,8 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
              repeats: int = 4, workers: int = 2, out_dir: str | Path = "eval", *, max_actions: int = 25,
              image_size: int = 128, cameras=None, render: str = "auto", strip_episodes=(), retries: int = 1,
              start_method: str = "spawn", progress: bool = True, limit: int | None = None,
-             policy_kwargs: dict | None = None, ddof: int = 1, extra_manifest: dict | None = None) -> dict:
+             policy_kwargs: dict | None = None, ddof: int = 1, extra_manifest: dict | None = None,
+             split: str = "test", train_first_seed: int = 0) -> dict:
     """Run (or resume) an evaluation and return its summary dict.
 
     ``policy_spec``: 'oracle' | 'random' | a checkpoint directory | 'module:factory' (see ``load_policy``);
@@ -361,7 +369,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     run_info = {"policy": policy_label, "policy_kwargs": json.loads(json.dumps(policy_kwargs or {}, default=str)),
-                "suite": suite, "max_actions": max_actions, "image_size": image_size,
+                "suite": suite, "split": split, "max_actions": max_actions, "image_size": image_size,
                 "cameras": list(cameras) if cameras else None}
     run_path = out / "run.json"
     if run_path.exists():
@@ -373,7 +381,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     else:
         atomic_write_json(run_path, run_info)
 
-    specs, skipped = plan_episodes(suite, tasks, settings, episodes, repeats)
+    specs, skipped = plan_episodes(suite, tasks, settings, episodes, repeats, split, train_first_seed)
     log = RecordLog(out / "episodes.jsonl")
     existing = log.load(repair=True)
     done = {record_key(r) for r in existing}

@@ -63,7 +63,9 @@ def project_home() -> Path:
 
 
 def default_tracking_uri(home: Path | None = None) -> str:
-    db = (home or project_home()) / ".tgm" / "mlflow.db"
+    from tgm.io import state_dir
+
+    db = (home / ".tgm" if home else state_dir()) / "mlflow.db"
     return f"sqlite:///{db}"
 
 
