@@ -47,8 +47,21 @@ def load_samples(buffer) -> list[dict]:
     for i in range(len(buffer)):
         s = buffer[i]
         out.append(make_sample(s["points"], s["rgb"], s["instruction"], s["action"], s["task"],
-                               kind=s["kind"], episode=s["episode"], frame=s["frame"]))
+                               kind=s["kind"], episode=s["episode"], frame=s["frame"],
+                               variation=s.get("variation", 0)))
     return out
+
+
+def training_episodes(samples: list[dict]) -> dict[str, list[dict]]:
+    """task -> [{seed, variation}] of the demos behind the replay (seeds parsed from episode file names)."""
+    import re
+
+    out: dict[str, dict] = {}
+    for s in samples:
+        m = re.search(r"seed(\d+)", str(s["episode"]))
+        if m:
+            out.setdefault(s["task"], {})[int(m.group(1))] = int(s.get("variation", 0))
+    return {t: [{"seed": k, "variation": v} for k, v in sorted(d.items())] for t, d in out.items()}
 
 
 def _optimizer(net, cfg):
@@ -62,12 +75,68 @@ def _optimizer(net, cfg):
                               {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
 
 
+class ClosedLoopCheck:
+    """The short in-training success check (Sec. III-A's stepwise diagnostic): a few episodes per task on
+    training seeds (the demos' seeds), run in this process with the live network. Returns per-task and
+    per-variation success rates, which feed the Scenario A/B/C diagnosis."""
+
+    def __init__(self, cfg, episodes_by_task: dict[str, list[dict]], embeddings: dict):
+        self.cfg = cfg
+        self.episodes = episodes_by_task      # task -> [{seed, variation}] of the training demos
+        self.embeddings = embeddings
+        self.envs: dict = {}
+
+    def __call__(self, net, step: int) -> dict:
+        from tgm.evaluate.rollout import run_episode
+        from tgm.model.policy import CheckpointPolicy
+        from tgm.sim.env import TgmEnv
+
+        policy = CheckpointPolicy(net, self.embeddings, max_points=self.cfg.replay.max_points)
+        n = self.cfg.train.success_check_episodes
+        rates, per_variation = {}, {}
+        was_training = net.training
+        net.eval()
+        try:
+            for task, eps in sorted(self.episodes.items()):
+                env = self.envs.get(task)
+                if env is None:
+                    env = self.envs[task] = TgmEnv(task, image_size=self.cfg.sim.image_size,
+                                                   cameras=self.cfg.sim.cameras)
+                picked = eps[(step // max(1, self.cfg.train.success_check_every)) % max(1, len(eps))::][:n] or eps[:n]
+                wins = []
+                for e in picked:
+                    rec = run_episode(env, policy, int(e["seed"]), max_actions=self.cfg.eval.max_actions)
+                    wins.append(bool(rec["success"]))
+                    per_variation.setdefault(task, {}).setdefault(str(e["variation"]), []).append(wins[-1])
+                rates[task] = float(np.mean(wins)) if wins else 0.0
+        finally:
+            net.train(was_training)
+        return {"tasks": rates, "variations": {t: {v: float(np.mean(w)) for v, w in d.items()}
+                                               for t, d in per_variation.items()}}
+
+
+def _diagnosis(success_curve: list[dict]) -> dict:
+    from dataclasses import asdict
+
+    from tgm.train.diagnostics import diagnose
+
+    curves, variations = {}, {}
+    for h in success_curve:
+        for t, r in h["success"]["tasks"].items():
+            curves.setdefault(t, []).append(r)
+        for t, d in h["success"].get("variations", {}).items():
+            for v, r in d.items():
+                variations.setdefault(t, {}).setdefault(v, []).append(r)
+    return {t: asdict(d) for t, d in diagnose(curves, variations).items()} if curves else {}
+
+
 def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_step: int | None = None,
                  success_check=None) -> dict:
     """Train ``cfg`` (an ExperimentConfig) on ``replay_dir``; write checkpoints and a manifest to ``out_dir``.
 
     ``stop_after_step`` ends the run early (as if killed) after that step's checkpoint logic, for tests.
-    ``success_check(net, step) -> {task: rate}`` is called every ``train.success_check_every`` steps.
+    ``success_check(net, step) -> {"tasks": {task: rate}, "variations": ...}`` is called every
+    ``train.success_check_every`` steps (default: a ``ClosedLoopCheck`` on the demos' training seeds).
     """
     from tqdm import tqdm
 
@@ -128,6 +197,8 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             opt = _optimizer(net, tc)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
     pool = MixupPool(samples, np.random.default_rng(tc.seed))
+    if success_check is None and tc.success_check_every:
+        success_check = ClosedLoopCheck(cfg, training_episodes(samples), embedding)
     use_amp = device.type == "cuda"
     bar = tqdm(total=tc.steps, initial=start, desc=f"train {cfg.variant}", unit="step", disable=not progress,
                dynamic_ncols=True)
@@ -200,7 +271,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
         "num_samples": len(samples), "wall_time_s": round(wall + wall_before, 2),
         "samples_per_s": round((tc.steps - start) * tc.batch_size / max(wall, 1e-9), 2),
         "final_metrics": {k: round(v, 5) for k, v in running.items()}, "history": history,
-        "success_curve": success_curve, "device": str(device), "parameters": sum(p.numel() for p in net.parameters()),
+        "success_curve": success_curve, "diagnosis": _diagnosis(success_curve), "device": str(device), "parameters": sum(p.numel() for p in net.parameters()),
     }
     write_manifest(out_dir, manifest)
     return manifest

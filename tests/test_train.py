@@ -1,0 +1,96 @@
+"""The training stage: exact resume, the divergence guard, checkpoints that never unpickle, and the in-training
+closed-loop check that feeds the Scenario A/B/C diagnosis."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from tgm.config import load_config
+from tgm.data.demos import generate_demos
+from tgm.data.replay import build_replay
+from tgm.train.loop import TrainingDiverged, train_policy
+
+pytestmark = pytest.mark.integration
+TINY = ["train.batch_size=2", "train.warmup_steps=1", "replay.max_points=1024", "sim.image_size=48"]
+
+
+@pytest.fixture(scope="module")
+def replay_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    generate_demos(["stack_blocks"], 2, root / "demos", workers=1, image_size=48, progress=False)
+    cfg = load_config("smoke", "full", TINY)
+    build_replay(root / "demos", cfg.replay, root / "replay")
+    return root / "replay"
+
+
+def _weights(run_dir):
+    return load_file(str(run_dir / "policy" / "model.safetensors"))
+
+
+def test_killed_run_resumes_and_ends_with_the_same_weights(replay_dir, tmp_path):
+    cfg = load_config("smoke", "full", [*TINY, "train.steps=6", "train.checkpoint_every=3"])
+    whole = train_policy(cfg, replay_dir, tmp_path / "whole", progress=False)
+    part = train_policy(cfg, replay_dir, tmp_path / "split", progress=False, stop_after_step=3)
+    assert part == {"complete": False, "step": 3}
+    assert not (tmp_path / "split" / "policy").exists()
+    resumed = train_policy(cfg, replay_dir, tmp_path / "split", progress=False)
+    assert resumed["resumed_from_step"] == 3 and whole["resumed_from_step"] == 0
+    a, b = _weights(tmp_path / "whole"), _weights(tmp_path / "split")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    # a finished run is not redone
+    again = train_policy(cfg, replay_dir, tmp_path / "whole", progress=False)
+    assert again["wall_time_s"] == whole["wall_time_s"]
+
+
+def test_divergence_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(replay_dir, tmp_path,
+                                                                                   monkeypatch):
+    from tgm.model.policy import TGMPolicyNet
+
+    real = TGMPolicyNet.loss
+    calls = {"n": 0}
+
+    def poisoned(self, batch, generator=None):
+        loss, metrics = real(self, batch, generator)
+        calls["n"] += 1
+        return (loss * float("nan") if calls["n"] > 2 else loss), metrics
+
+    monkeypatch.setattr(TGMPolicyNet, "loss", poisoned)
+    cfg = load_config("smoke", "full", [*TINY, "train.steps=10", "train.checkpoint_every=2"])
+    with pytest.raises(TrainingDiverged, match="diverged at step .* last good checkpoint"):
+        train_policy(cfg, replay_dir, tmp_path / "run", progress=False)
+    latest = json.loads((tmp_path / "run" / "checkpoints" / "latest.json").read_text())
+    assert latest["step"] == 2
+
+
+def test_in_training_success_check_feeds_the_diagnosis(replay_dir, tmp_path):
+    cfg = load_config("smoke", "full", [*TINY, "train.steps=4", "train.checkpoint_every=4",
+                                        "train.success_check_every=2", "train.success_check_episodes=1",
+                                        "eval.max_actions=3"])
+    m = train_policy(cfg, replay_dir, tmp_path / "run", progress=False)
+    assert [h["step"] for h in m["success_curve"]] == [2, 4]
+    rates = m["success_curve"][0]["success"]["tasks"]
+    assert set(rates) == {"stack_blocks"} and 0.0 <= rates["stack_blocks"] <= 1.0
+    assert m["diagnosis"]["stack_blocks"]["scenario"] in ("insufficient_data", "healthy", "A", "B", "C")
+
+
+def test_policy_folder_is_safetensors_and_json_only(replay_dir, tmp_path):
+    cfg = load_config("smoke", "full", [*TINY, "train.steps=2", "train.checkpoint_every=2"])
+    train_policy(cfg, replay_dir, tmp_path / "run", progress=False)
+    files = sorted(p.name for p in (tmp_path / "run" / "policy").iterdir())
+    assert files == ["model.safetensors", "policy.json"]
+    from tgm.model.policy import load_checkpoint_policy
+
+    pol = load_checkpoint_policy(tmp_path / "run")
+    obs = {"rgb": np.zeros((4, 48, 48, 3), np.uint8), "depth": np.ones((4, 48, 48), np.float32),
+           "intrinsics": np.tile(np.eye(3, dtype=np.float32), (4, 1, 1)),
+           "extrinsics": np.tile(np.eye(4, dtype=np.float32), (4, 1, 1))}
+    pol.reset({"seed": 1})
+    a = pol.act(obs, "stack 2 red blocks")
+    assert len(a.to_array()) == 8
