@@ -254,8 +254,8 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
                 rates = success_check(net, step_done)
                 history.append({"step": step_done, "success": rates})
                 success_curve.append(history[-1])
-            if step_done % tc.checkpoint_every == 0 or step_done == tc.steps:
-                checkpoint(step_done)
+            if (step_done % tc.checkpoint_every == 0 or step_done == tc.steps) and bad_steps == 0:
+                checkpoint(step_done)   # never checkpoint in the middle of a run of bad steps
             if stop_after_step is not None and step_done >= stop_after_step:
                 bar.close()
                 return {"complete": False, "step": step_done}
