@@ -142,17 +142,23 @@ class PerturbationState:
             self._add_distractors(world, rng, palette)
 
     def _add_distractors(self, world, rng, palette) -> None:
-        existing = []
+        # keep clear of every object's footprint (its bounding box over all links), not only of its centre:
+        # large receivers (a grill, a sorter, a cabinet) would otherwise get distractors on top of them
+        boxes = []
         for o in world.objects.values():
-            p, _ = world.pose(o.body)
-            existing.append(p[:2])
-        existing.append(np.array([-0.2, 0.0]))  # keep the space in front of the robot free
+            n = pb.getNumJoints(o.body, physicsClientId=world.c)
+            for link in range(-1, n):
+                lo, hi = pb.getAABB(o.body, link, physicsClientId=world.c)
+                boxes.append((np.asarray(lo[:2]) - 0.06, np.asarray(hi[:2]) + 0.06))
+        existing = [np.array([-0.2, 0.0])]  # keep the space in front of the robot free
         placed = 0
         for _ in range(400):
             if placed == N_DISTRACTORS:
                 break
             p = np.array([rng.uniform(-0.12, 0.28), rng.uniform(-0.3, 0.3)])
-            if any(np.linalg.norm(p - q) < 0.12 for q in existing):
+            if any(np.all(p >= lo) and np.all(p <= hi) for lo, hi in boxes):
+                continue
+            if any(np.linalg.norm(p - q) < 0.1 for q in existing):
                 continue
             c = COLORS[palette[int(rng.integers(len(palette)))]]
             size = rng.uniform(0.015, 0.03)

@@ -122,6 +122,8 @@ class World:
                      orientation=(0, 0, 0, 1), role: str | None = None, friction: float = 1.0,
                      scalable: bool = True, semantic_color: bool = False) -> Obj:
         """A rigid body made of boxes: ``parts`` = [(half_extents, offset), ...] (scaled together)."""
+        if not 1 <= len(parts) <= 16:   # PyBullet's shape arrays crash the process beyond 16 shapes
+            raise ValueError(f"add_compound takes 1 to 16 boxes, got {len(parts)}; split {name!r} into bodies")
         s = self._role_scale(role) if scalable else 1.0
         halves = [[h * s for h in p[0]] for p in parts]
         offsets = [[o * s for o in p[1]] for p in parts]
