@@ -1,0 +1,87 @@
+"""The `tgm` command: demos generate / verify / show, replay build / compare, and clear errors for bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def tgm(*args, check=True):
+    p = subprocess.run([sys.executable, "-m", "tgm.cli", *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=600, env={**os.environ, "TGM_CACHE": os.environ.get("TGM_CACHE", "/tmp/tgm_cache")})
+    if check and p.returncode != 0:
+        raise AssertionError(f"tgm {' '.join(args)} -> {p.returncode}\n{p.stdout[-2000:]}\n{p.stderr[-3000:]}")
+    return p
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "demos"
+    tgm("demos", "generate", "--tasks", "stack_blocks", "--episodes", "3", "--workers", "2", "--image-size", "48",
+        "--out", str(out))
+    return out
+
+
+def test_generate_writes_an_index_and_reports_keyframe_agreement(store):
+    index = json.loads((store / "index.json").read_text())
+    assert len(index["episodes"]) == 3
+    manifest = json.loads((store / "manifest.json").read_text())
+    assert manifest["episodes"] == {"stack_blocks": 3}
+    assert 0.0 <= manifest["heuristic_keyframe_agreement"]["f1"] <= 1.0
+
+
+def test_rerun_skips_valid_episodes(store):
+    before = {p.name: p.stat().st_mtime_ns for p in store.glob("*.npz")}
+    p = tgm("demos", "generate", "--tasks", "stack_blocks", "--episodes", "3", "--image-size", "48",
+            "--out", str(store))
+    assert json.loads(p.stdout)["new_episodes"] == 0
+    assert {p.name: p.stat().st_mtime_ns for p in store.glob("*.npz")} == before
+
+
+def test_verify_names_a_truncated_episode_and_the_rest_stays_usable(store, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(store, copy)
+    victim = sorted(copy.glob("*.npz"))[0]
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    p = tgm("demos", "verify", str(copy), check=False)
+    assert p.returncode == 1 and victim.name in p.stdout
+    p = tgm("demos", "show", str(copy), "--episode", "1", "--out", str(tmp_path / "sheet.png"))
+    assert (tmp_path / "sheet.png").stat().st_size > 1000
+    # the replay builder names the corrupt file instead of failing obscurely
+    p = tgm("replay", "build", "--demos", str(copy), "--strategy", "optimized", "--out", str(tmp_path / "r"),
+            check=False)
+    assert p.returncode == 2 and victim.name in p.stderr
+
+
+def test_replay_build_and_compare(store, tmp_path):
+    a = tgm("replay", "build", "--demos", str(store), "--strategy", "conventional", "--out", str(tmp_path / "a"))
+    b = tgm("replay", "build", "--demos", str(store), "--strategy", "optimized", "--out", str(tmp_path / "b"))
+    sa, sb = json.loads(a.stdout), json.loads(b.stdout)
+    assert sb["bytes_on_disk"] < sa["bytes_on_disk"] and sb["num_samples"] <= sa["num_samples"]
+    p = tgm("replay", "compare", str(tmp_path / "a"), str(tmp_path / "b"))
+    assert "bytes_on_disk" in p.stdout and (tmp_path / "b" / "temporal_histograms.png").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["demos", "generate", "--tasks", "stack_blokcs", "--out", "/tmp/x"], "valid tasks"),
+    (["demos", "generate", "--perturbation", "mo_colour", "--out", "/tmp/x"], "valid: "),
+    (["demos", "generate", "--preset", "quik", "--out", "/tmp/x"], "valid presets"),
+    (["replay", "build", "--demos", "/nonexistent", "--out", "/tmp/x"], "/nonexistent"),
+    (["replay", "build", "--demos", "/tmp", "--strategy", "fancy", "--out", "/tmp/x"], "valid: conventional"),
+    (["train", "--replay", "/nonexistent", "--out", "/tmp/x"], "not a replay folder"),
+    (["train", "--variant", "fulll", "--replay", "/tmp", "--out", "/tmp/x"], "valid variants"),
+    (["eval", "--policy", "oracle", "--suite", "rlbenchh", "--out", "/tmp/x"], "valid: rlbench"),
+])
+def test_bad_input_is_a_clear_error(args, message):
+    p = tgm(*args, check=False)
+    assert p.returncode == 2, p.stderr
+    assert message in p.stderr
