@@ -87,7 +87,11 @@ def save_episode(ep: Episode, path: str | Path) -> int:
     arrays["depth"] = arrays["depth"].astype(np.float16, copy=False)
     arrays["header"] = np.frombuffer(json.dumps(ep.header()).encode(), dtype=np.uint8)
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    # np.savez_compressed's format with a faster deflate level (3: ~40% less time than 6, ~10% more bytes)
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=3) as zf:
+        for name, arr in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.ascontiguousarray(arr), allow_pickle=False)
     data = buf.getvalue()
     atomic_write_bytes(path, data)
     return len(data)
