@@ -119,9 +119,8 @@ class PerturbationState:
             self.log["table_texture"] = True
         if "background_texture" in self.active:
             tex = pb.loadTexture(texture_path(int(rng.integers(1 << 30))), physicsClientId=world.c)
-            for b in [world.floor, *world.walls]:
-                pb.changeVisualShape(b, -1, textureUniqueId=tex, rgbaColor=[*rng.uniform(0.3, 1.0, 3), 1],
-                                     physicsClientId=world.c)
+            pb.changeVisualShape(world.floor, -1, textureUniqueId=tex, rgbaColor=[*rng.uniform(0.3, 1.0, 3), 1],
+                                 physicsClientId=world.c)
             self.log["background_texture"] = True
         if "light_color" in self.active:
             world.light_color = rng.uniform(*LIGHT_RGB, size=3)

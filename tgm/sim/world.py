@@ -70,9 +70,12 @@ class World:
         self.camera_poses = {n: cams.CameraPose(*map(np.asarray, p[:3]), p[3])
                              for n, p in cams.STATIC_CAMERAS.items()}
         self.light_color = None
-        # A floor and no walls: large surfaces close to a camera are what TinyRenderer spends its time on.
-        self.floor = self._static_box((1.6, 1.6, 0.01), (0.1, 0, FLOOR_Z - 0.01), (0.35, 0.35, 0.38))
-        self.walls: list[int] = []
+        # The room (a floor below the table) is built only when the Background Texture factor needs something
+        # to texture: it lies outside the scene bounds, so no point cloud ever contains it, and large surfaces
+        # are what TinyRenderer spends its time on (~40% of a frame).
+        self.floor = None
+        if perturbation is not None and "background_texture" in perturbation.active:
+            self.floor = self._static_box((1.6, 1.6, 0.01), (0.1, 0, FLOOR_Z - 0.01), (0.35, 0.35, 0.38))
         self.table = self._static_box(TABLE_HALF, (0.05, 0.0, -TABLE_HALF[2]), TABLE_COLOR, friction=0.8)
         self.robot = Panda(self.c, self.ik_iterations)
         self._step_count = 0
