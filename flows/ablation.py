@@ -91,126 +91,127 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     parent = tracker.start_parent(f"ablation/{preset}", params={"preset": preset, "variants": list(cfgs),
                                                                 "tasks": any_cfg.demos.tasks},
                                   tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner})
-    isolate = runner == "local"
+    with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
+        isolate = runner == "local"
 
-    def opts(t, stage):
-        return t.with_options(refresh_cache=True) if stage in refresh else t
+        def opts(t, stage):
+            return t.with_options(refresh_cache=True) if stage in refresh else t
 
-    stages: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
+        stages: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
 
-    def forced(path: Path, stage: str, name: str, key: str) -> None:
-        from flows.tasks import _done
+        def forced(path: Path, stage: str, name: str, key: str) -> None:
+            from flows.tasks import _done
 
-        if stage in refresh and (path / "manifest.json").exists():
-            (path / "manifest.json").unlink()
-        stages[name] = "cached" if _done(path, key) is not None else "ran"
+            if stage in refresh and (path / "manifest.json").exists():
+                (path / "manifest.json").unlink()
+            stages[name] = "cached" if _done(path, key) is not None else "ran"
 
-    # demos: one set for every variant
-    dj = any_cfg.model_dump(mode="json")
-    demos_key = content_key("demos", demos=dj["demos"], sim=dj["sim"])
-    demos_dir = stage_dir(work, "demos", preset, demos_key)
-    forced(demos_dir, "demos", "demos", demos_key)
-    dm = opts(demos_task, "demos")(demos_key, {"demos": dj["demos"], "sim": dj["sim"]}, str(demos_dir), isolate)
-    intervals.append(dm.get("stage_interval", [0, 0]))
-    log_demos(tracker, parent, dm, demos_key, fid)
+        # demos: one set for every variant
+        dj = any_cfg.model_dump(mode="json")
+        demos_key = content_key("demos", demos=dj["demos"], sim=dj["sim"])
+        demos_dir = stage_dir(work, "demos", preset, demos_key)
+        forced(demos_dir, "demos", "demos", demos_key)
+        dm = opts(demos_task, "demos")(demos_key, {"demos": dj["demos"], "sim": dj["sim"]}, str(demos_dir), isolate)
+        intervals.append(dm.get("stage_interval", [0, 0]))
+        log_demos(tracker, parent, dm, demos_key, fid)
 
-    # replays: the strategies the variants need
-    replay_futs, replay_keys, replay_dirs = {}, {}, {}
-    for v, cfg in cfgs.items():
-        rc = cfg.replay.model_dump(mode="json")
-        rk = content_key("replay", replay=rc, demos=dm["content_hash"])
-        if rk in replay_futs:
+        # replays: the strategies the variants need
+        replay_futs, replay_keys, replay_dirs = {}, {}, {}
+        for v, cfg in cfgs.items():
+            rc = cfg.replay.model_dump(mode="json")
+            rk = content_key("replay", replay=rc, demos=dm["content_hash"])
+            if rk in replay_futs:
+                replay_keys[v] = rk
+                continue
             replay_keys[v] = rk
-            continue
-        replay_keys[v] = rk
-        rdir = stage_dir(work, "replay", cfg.replay.strategy, rk)
-        forced(rdir, "replay", f"replay/{cfg.replay.strategy}", rk)
-        replay_dirs[rk] = rdir
-        replay_futs[rk] = opts(replay_task, "replay").submit(rk, rc, str(demos_dir), str(rdir), isolate)
-    replay_manifests = {}
-    for rk, fut in replay_futs.items():
-        replay_manifests[rk] = fut.result()
-        intervals.append(replay_manifests[rk].get("stage_interval", [0, 0]))
-        log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid)
+            rdir = stage_dir(work, "replay", cfg.replay.strategy, rk)
+            forced(rdir, "replay", f"replay/{cfg.replay.strategy}", rk)
+            replay_dirs[rk] = rdir
+            replay_futs[rk] = opts(replay_task, "replay").submit(rk, rc, str(demos_dir), str(rdir), isolate)
+        replay_manifests = {}
+        for rk, fut in replay_futs.items():
+            replay_manifests[rk] = fut.result()
+            intervals.append(replay_manifests[rk].get("stage_interval", [0, 0]))
+            log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid)
 
-    # training: every variant in parallel (bounded pool)
-    train_futs, train_keys = {}, {}
-    for v, cfg in cfgs.items():
-        cj = cfg.model_dump(mode="json")
-        tk = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
-                         replay=replay_keys[v])
-        train_keys[v] = tk
-        tdir = stage_dir(work, "train", v, tk)
-        forced(tdir, "train", f"train/{v}", tk)
-        train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
-                                                         isolate)
-    # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
-    eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
-    eval_futs, results, failures = {}, {}, {}
-    train_runs = {}
-    for v, fut in train_futs.items():
-        fut.wait()
-        if not fut.state.is_completed():
-            failures[v] = f"train failed: {fut.state.message}"
-            log.error(f"variant {v} failed in training; its cells will be marked missing ({fut.state.message})")
-            continue
-        tm = fut.result()
-        intervals.append(tm.get("stage_interval", [0, 0]))
-        cj = cfgs[v].model_dump(mode="json")
-        train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid)
-        for suite in cfgs[v].eval.suites:
-            ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
-            edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
-            forced(edir, "evaluate", f"evaluate/{v}/{suite}", ek)
-            eval_futs[(v, suite, "test")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
-                ek, cj, tm["policy"], suite, str(edir), eval_workers, isolate))
-        dark = [t for t in cfgs[v].demos.tasks if t in DARK_TASKS]
-        if v in CIB_VARIANTS and dark:   # Table III also reports success on the training seeds
-            ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite="rlbench", split="train", tasks=dark,
-                             train=train_keys[v])
-            edir = stage_dir(work, "evaluate", f"{v}-rlbench-train", ek)
-            forced(edir, "evaluate", f"evaluate/{v}/rlbench/train", ek)
-            eval_futs[(v, "rlbench", "train")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
-                ek, cj, tm["policy"], "rlbench", str(edir), eval_workers, isolate, "train", dark))
-    success = {}
-    for (v, suite, split), (ek, edir, fut) in eval_futs.items():
-        fut.wait()
-        if not fut.state.is_completed():
-            failures[f"{v}/{suite}/{split}"] = f"evaluate failed: {fut.state.message}"
-            log.error(f"evaluation {v}/{suite}/{split} failed; its cells will be marked missing")
-            continue
-        intervals.append(fut.result().get("stage_interval", [0, 0]))
-        res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split)
-        if suite == "rlbench" and split == "test":
-            success[v] = res["success_avg"]
-            tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
-    if "full" in success:
-        try:
-            tracker.set_champion(variant="full")
-        except LookupError:
-            pass
-    report_dir = Path(work) / "reports" / experiment
-    t_report = time.time()
-    written = report_task(experiment, str(report_dir), tracker.uri, parent)
-    intervals.append([t_report, time.time()])
-    tracker.log_artifact(parent, report_dir, "report")
-    md = report_dir / "report.md"
-    if md.exists():
-        create_markdown_artifact(md.read_text()[:200_000], key=f"tgm-report-{preset}".replace("_", "-"),
-                                 description=f"TGM-VLA ablation ({preset})")
-    wall = time.perf_counter() - t0
-    stage_s = _union_seconds(intervals, t_wall0)
-    overhead = {"stage_time_s": stage_s, "orchestration_share": max(0.0, 1 - stage_s / wall) if wall else 0.0}
-    tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{f"success_avg/{v}": s for v, s in success.items()
-                                                          if s is not None}})
-    tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
-    tracker.end(parent, "FINISHED" if not failures else "FAILED" if len(failures) >= len(cfgs) else "FINISHED")
-    print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
-          f"({wall:.0f} s)")
-    return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
-            "stages": stages, **overhead,
-            "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
-            "tracking_uri": tracker.uri}
+        # training: every variant in parallel (bounded pool)
+        train_futs, train_keys = {}, {}
+        for v, cfg in cfgs.items():
+            cj = cfg.model_dump(mode="json")
+            tk = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
+                             replay=replay_keys[v])
+            train_keys[v] = tk
+            tdir = stage_dir(work, "train", v, tk)
+            forced(tdir, "train", f"train/{v}", tk)
+            train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
+                                                             isolate)
+        # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
+        eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
+        eval_futs, results, failures = {}, {}, {}
+        train_runs = {}
+        for v, fut in train_futs.items():
+            fut.wait()
+            if not fut.state.is_completed():
+                failures[v] = f"train failed: {fut.state.message}"
+                log.error(f"variant {v} failed in training; its cells will be marked missing ({fut.state.message})")
+                continue
+            tm = fut.result()
+            intervals.append(tm.get("stage_interval", [0, 0]))
+            cj = cfgs[v].model_dump(mode="json")
+            train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid)
+            for suite in cfgs[v].eval.suites:
+                ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
+                edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
+                forced(edir, "evaluate", f"evaluate/{v}/{suite}", ek)
+                eval_futs[(v, suite, "test")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
+                    ek, cj, tm["policy"], suite, str(edir), eval_workers, isolate))
+            dark = [t for t in cfgs[v].demos.tasks if t in DARK_TASKS]
+            if v in CIB_VARIANTS and dark:   # Table III also reports success on the training seeds
+                ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite="rlbench", split="train", tasks=dark,
+                                 train=train_keys[v])
+                edir = stage_dir(work, "evaluate", f"{v}-rlbench-train", ek)
+                forced(edir, "evaluate", f"evaluate/{v}/rlbench/train", ek)
+                eval_futs[(v, "rlbench", "train")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
+                    ek, cj, tm["policy"], "rlbench", str(edir), eval_workers, isolate, "train", dark))
+        success = {}
+        for (v, suite, split), (ek, edir, fut) in eval_futs.items():
+            fut.wait()
+            if not fut.state.is_completed():
+                failures[f"{v}/{suite}/{split}"] = f"evaluate failed: {fut.state.message}"
+                log.error(f"evaluation {v}/{suite}/{split} failed; its cells will be marked missing")
+                continue
+            intervals.append(fut.result().get("stage_interval", [0, 0]))
+            res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split)
+            if suite == "rlbench" and split == "test":
+                success[v] = res["success_avg"]
+                tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
+        if "full" in success:
+            try:
+                tracker.set_champion(variant="full")
+            except LookupError:
+                pass
+        report_dir = Path(work) / "reports" / experiment
+        t_report = time.time()
+        written = report_task(experiment, str(report_dir), tracker.uri, parent)
+        intervals.append([t_report, time.time()])
+        tracker.log_artifact(parent, report_dir, "report")
+        md = report_dir / "report.md"
+        if md.exists():
+            create_markdown_artifact(md.read_text()[:200_000], key=f"tgm-report-{preset}".replace("_", "-"),
+                                     description=f"TGM-VLA ablation ({preset})")
+        wall = time.perf_counter() - t0
+        stage_s = _union_seconds(intervals, t_wall0)
+        overhead = {"stage_time_s": stage_s, "orchestration_share": max(0.0, 1 - stage_s / wall) if wall else 0.0}
+        tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{f"success_avg/{v}": s for v, s in success.items()
+                                                              if s is not None}})
+        tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
+        tracker.end(parent, "FINISHED" if not failures else "FAILED" if len(failures) >= len(cfgs) else "FINISHED")
+        print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
+              f"({wall:.0f} s)")
+        return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
+                "stages": stages, **overhead,
+                "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
+                "tracking_uri": tracker.uri}
 
 
 def _union_seconds(intervals, since: float) -> float:

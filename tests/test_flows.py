@@ -99,22 +99,24 @@ def test_changing_one_variant_retrains_and_reevaluates_only_it(study):
 def test_killed_ablation_resumes_training_from_its_checkpoint(study):
     home, _ = study
     args = [*SMOKE, "--variants", "full", "--set", "train.steps=40", "--set", "train.checkpoint_every=5"]
+    before = set((home / ".tgm" / "work" / "train").glob("full-*"))
     proc = subprocess.Popen([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(home),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 600
     ckpts = []
     while time.time() < deadline and not ckpts:
-        ckpts = [p for p in (home / ".tgm" / "work" / "train").glob("full-*/checkpoints/step_*.json")
-                 if json.loads(p.read_text())["step"] >= 5]
+        ckpts = [p for d in set((home / ".tgm" / "work" / "train").glob("full-*")) - before
+                 for p in d.glob("checkpoints/step_*.json") if json.loads(p.read_text())["step"] >= 5]
         time.sleep(0.5)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert ckpts, "training never wrote a checkpoint"
     res = _tgm(home, *args)
     assert res["stages"]["demos"] == "cached" and res["stages"]["train/full"] == "ran"
-    manifests = [json.loads(p.read_text()) for p in (home / ".tgm" / "work" / "train").glob("full-*/manifest.json")]
-    resumed = [m for m in manifests if m.get("steps") == 40]
-    assert resumed and resumed[0]["resumed_from_step"] >= 5
+    new_dirs = set((home / ".tgm" / "work" / "train").glob("full-*")) - before
+    assert len(new_dirs) == 1
+    manifest = json.loads((new_dirs.pop() / "manifest.json").read_text())
+    assert manifest["steps"] == 40 and manifest["resumed_from_step"] >= 5
 
 
 def test_dask_local_runner_completes_the_study(study):
