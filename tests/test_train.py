@@ -94,3 +94,19 @@ def test_policy_folder_is_safetensors_and_json_only(replay_dir, tmp_path):
     pol.reset({"seed": 1})
     a = pol.act(obs, "stack 2 red blocks")
     assert len(a.to_array()) == 8
+
+
+def test_lamb_minimises_a_quadratic_and_checkpoints_like_adamw():
+    from tgm.train.optim import Lamb
+
+    torch.manual_seed(0)
+    w = torch.nn.Parameter(torch.randn(16) * 3)
+    opt = Lamb([w], lr=0.05)
+    start = float((w ** 2).sum())
+    for _ in range(200):
+        opt.zero_grad()
+        (w ** 2).sum().backward()
+        opt.step()
+    assert float((w ** 2).sum()) < 0.05 * start
+    state = opt.state_dict()
+    assert state["state"][0]["exp_avg"].shape == (16,)

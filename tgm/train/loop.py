@@ -65,14 +65,14 @@ def training_episodes(samples: list[dict]) -> dict[str, list[dict]]:
 
 
 def _optimizer(net, cfg):
-    if cfg.optimizer == "lamb":
-        # LAMB is not in torch; AdamW with layer-wise trust ratio would be hand-written. Say so instead.
-        raise ValueError("optimizer 'lamb' is not available in this build; use 'adamw'")
+    """AdamW or LAMB; no weight decay on biases and norm parameters."""
+    from tgm.train.optim import Lamb
+
     decay, no_decay = [], []
     for n, p in net.named_parameters():
         (no_decay if p.ndim <= 1 or n.endswith(".bias") else decay).append(p)
-    return torch.optim.AdamW([{"params": decay, "weight_decay": cfg.weight_decay},
-                              {"params": no_decay, "weight_decay": 0.0}], lr=cfg.lr)
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return Lamb(groups, lr=cfg.lr) if cfg.optimizer == "lamb" else torch.optim.AdamW(groups, lr=cfg.lr)
 
 
 class ClosedLoopCheck:
