@@ -113,7 +113,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         forced(demos_dir, "demos", "demos", demos_key)
         dm = opts(demos_task, "demos")(demos_key, {"demos": dj["demos"], "sim": dj["sim"]}, str(demos_dir), isolate)
         intervals.append(dm.get("stage_interval", [0, 0]))
-        log_demos(tracker, parent, dm, demos_key, fid)
+        log_demos(tracker, parent, dm, demos_key, fid, cached=stages["demos"] == "cached")
 
         # replays: the strategies the variants need
         replay_futs, replay_keys, replay_dirs = {}, {}, {}
@@ -132,7 +132,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         for rk, fut in replay_futs.items():
             replay_manifests[rk] = fut.result()
             intervals.append(replay_manifests[rk].get("stage_interval", [0, 0]))
-            log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid)
+            log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid,
+                       cached=stages[f"replay/{replay_manifests[rk]['strategy']}"] == "cached")
 
         # training: every variant in parallel (bounded pool)
         train_futs, train_keys = {}, {}
@@ -158,7 +159,9 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             tm = fut.result()
             intervals.append(tm.get("stage_interval", [0, 0]))
             cj = cfgs[v].model_dump(mode="json")
-            train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid)
+            fresh = stages[f"train/{v}"] == "ran"   # a cached policy is registered already: don't add versions
+            train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid,
+                                      cached=not fresh, register=fresh)
             for suite in cfgs[v].eval.suites:
                 ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
                 edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
@@ -181,7 +184,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                 log.error(f"evaluation {v}/{suite}/{split} failed; its cells will be marked missing")
                 continue
             intervals.append(fut.result().get("stage_interval", [0, 0]))
-            res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split)
+            res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split,
+                               cached=stages[f"evaluate/{v}/{suite}" + ("" if split == "test" else "/train")] == "cached")
             if suite == "rlbench" and split == "test":
                 success[v] = res["success_avg"]
                 tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
