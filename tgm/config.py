@@ -119,7 +119,9 @@ class ReplayConfig(Strict):
 
 
 class RenderConfig(Strict):
-    image_size: int = 64
+    # stage 1: the 0.9 m scene cube over 48 px (19 mm pixels; stage 2 refines). 48 rather than 64 px: with the
+    # stride-2 stem 64 px costs ~1.8x the step time on a CPU core for no gain measured in a 2-minute budget
+    image_size: int = 48
     views: list[str] = ["top", "front", "side"]
     stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels; 64 px cost 40% more CPU time per step
     stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
@@ -130,6 +132,9 @@ class RenderConfig(Strict):
 class ModelConfig(Strict):
     render: RenderConfig = RenderConfig()
     color_stream: Literal["invert", "depth", "none"] = "invert"   # second stream: CIB, depth branch, or none
+    # where the two colour streams meet: after the shared stem (the streams encoded apart by the stem's shared
+    # weights, then one encoder pass on the fused map) or at every encoder scale (twice the encoder's cost)
+    stream_fusion: Literal["stem", "all_scales"] = "stem"
     coarse_to_fine: bool = True
     vision_encoder: Literal["scratch", "sam2"] = "scratch"
     sam2_checkpoint: str | None = None
@@ -139,7 +144,14 @@ class ModelConfig(Strict):
     sam2_config: str = "configs/sam2.1/sam2.1_hiera_t.yaml"
     text_dim: int = 384               # 384 for all-MiniLM-L6-v2; CLIP ViT-B-32 gives 512
     language_tokens: int = 4          # the instruction embedding is projected to this many transformer tokens
-    widths: list[int] = [16, 32, 64, 128]
+    # encoder widths per scale (strides stem_stride * 1, 2, 4); the transformer runs on the last width. Three
+    # scales of 16/32/64: ~0.8 M parameters (both stages), ~40 samples/s on one CPU core at 48/32 px;
+    # [32, 64, 128] learned slightly faster per step but ran at 18 samples/s (measured in issue 5's note)
+    widths: list[int] = [16, 32, 64]
+    # stride of the scratch encoder's first block (SAM2: always 1): 2 runs no convolution at full view
+    # resolution (the heatmap is pixel-shuffled back to it): 2x the training throughput of stride 1 on a CPU.
+    # The lowest feature map is image_size / (stem_stride * 2^(len(widths) - 1)): 6x6 tokens per view at 48 px
+    stem_stride: Literal[1, 2] = 2
     transformer_layers: int = 2
     transformer_heads: int = 4
 

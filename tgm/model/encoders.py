@@ -72,18 +72,20 @@ class ConvBlock(nn.Module):
 
 class VisionEncoder(nn.Module):
     """Interface: ``forward(images [n, C, S, S], cond [n, cond_dim] | None) -> [f1, f2, f4, f8]`` feature maps at
-    strides 1, 2, 4, 8 with ``widths`` channels."""
+    strides s, 2s, 4s, 8s (s = ``stem_stride``, 1 or 2) with ``widths`` channels."""
 
     widths: list[int]
+    stem_stride: int = 1
 
 
 class ScratchEncoder(VisionEncoder):
     """The default: a UNet down-path trained from scratch, shared by the views and by the two colour streams."""
 
-    def __init__(self, in_channels: int, widths: Sequence[int], cond_dim: int | None = None):
+    def __init__(self, in_channels: int, widths: Sequence[int], cond_dim: int | None = None, stem_stride: int = 1):
         super().__init__()
         self.widths = list(widths)
-        strides = [1] + [2] * (len(widths) - 1)
+        self.stem_stride = int(stem_stride)
+        strides = [self.stem_stride] + [2] * (len(widths) - 1)
         chans = [in_channels] + self.widths
         self.blocks = nn.ModuleList(ConvBlock(chans[i], chans[i + 1], strides[i], cond_dim)
                                     for i in range(len(widths)))
@@ -144,7 +146,7 @@ class SAM2Encoder(VisionEncoder):
 
 def build_vision_encoder(cfg, in_channels: int, cond_dim: int | None) -> VisionEncoder:
     if cfg.vision_encoder == "scratch":
-        return ScratchEncoder(in_channels, cfg.widths, cond_dim)
+        return ScratchEncoder(in_channels, cfg.widths, cond_dim, cfg.stem_stride)
     if cfg.vision_encoder == "sam2":
         return SAM2Encoder(cfg.sam2_checkpoint, in_channels, cfg.widths, cfg.sam2_config)
     raise ValueError(f"unknown vision encoder {cfg.vision_encoder!r}")
@@ -191,22 +193,41 @@ class StreamFusion(nn.Module):
 
 
 class ColorInversionBranch(nn.Module):
-    """Encodes every stream with the one shared encoder (one batched call) and fuses the features."""
+    """Encodes every stream with the one shared encoder and fuses the features.
 
-    def __init__(self, encoder: VisionEncoder, color_stream: str):
+    ``fusion="stem"`` (the default): the encoder's first block (the stem, shared weights) runs on each stream
+    separately, the two stems' features are fused (concat + 1x1 conv), and the rest of the encoder runs once on
+    the fused map. The streams are still encoded apart (never stacked as input channels of one convolution), but
+    only the stem's cost is paid twice: on a 2-core CPU this is what makes the two-stream model trainable in
+    minutes. ``fusion="all_scales"``: the whole encoder runs on each stream and the features are fused at every
+    scale (twice the encoder cost). Encoders without a separable stem (SAM2) always use ``all_scales``.
+    """
+
+    def __init__(self, encoder: VisionEncoder, color_stream: str, fusion: str = "stem"):
         super().__init__()
         self.encoder = encoder
         self.color_stream = color_stream
         self.n_streams = 1 if color_stream == "none" else 2
-        self.fusion = StreamFusion(encoder.widths, self.n_streams)
+        self.fusion_mode = fusion if isinstance(encoder, ScratchEncoder) else "all_scales"
+        widths = encoder.widths[:1] if self.fusion_mode == "stem" else encoder.widths
+        self.fusion = StreamFusion(widths, self.n_streams)
 
     def forward(self, views: RenderedViews, cond: torch.Tensor | None) -> list[torch.Tensor]:
         streams = color_streams(views, self.color_stream)
         n = streams[0].shape[0]
         x = torch.cat(streams, dim=0)                           # shared weights: one pass over both streams
-        c = None if cond is None else cond.repeat(len(streams), 1)
+        k = len(streams)
+        c = None if cond is None else cond.repeat(k, 1)
+        if self.fusion_mode == "stem":
+            stem = self.encoder.blocks[0](x, c)
+            h = self.fusion([[stem[i * n:(i + 1) * n]] for i in range(k)])[0]
+            feats = [h]
+            for block in self.encoder.blocks[1:]:
+                h = block(h, cond)
+                feats.append(h)
+            return feats
         feats = self.encoder(x, c)
-        per_stream = [[f[i * n:(i + 1) * n] for f in feats] for i in range(len(streams))]
+        per_stream = [[f[i * n:(i + 1) * n] for f in feats] for i in range(k)]
         return self.fusion(per_stream)
 
 

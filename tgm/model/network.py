@@ -62,14 +62,18 @@ class StageNet(nn.Module):
         widths = list(cfg.widths)
         self.cfg = cfg
         self.image_size = image_size
-        if image_size % (1 << (len(widths) - 1)):
-            raise ValueError(f"image size {image_size} must be divisible by {1 << (len(widths) - 1)}")
+        # the stem stride applies to the scratch encoder; SAM2's maps are resized to strides 1, 2, 4, ...
+        stem = int(cfg.stem_stride) if cfg.vision_encoder == "scratch" else 1
+        self.stem_stride = stem
+        if image_size % (stem << (len(widths) - 1)):
+            raise ValueError(f"image size {image_size} must be divisible by {stem << (len(widths) - 1)} "
+                             f"(stem stride {stem} x 2^(len(widths) - 1))")
         cond = widths[-1]
         self.cond = nn.Sequential(nn.Linear(text_dim, cond), nn.GELU(), nn.Linear(cond, cond))
         self.lang_tokens = nn.Linear(text_dim, cfg.language_tokens * widths[-1])
         encoder = build_vision_encoder(cfg, STREAM_CHANNELS, cond)
-        self.branch = ColorInversionBranch(encoder, cfg.color_stream)
-        low = image_size >> (len(widths) - 1)
+        self.branch = ColorInversionBranch(encoder, cfg.color_stream, cfg.stream_fusion)
+        low = image_size // (stem << (len(widths) - 1))
         self.transformer = MultiViewTransformer(widths[-1], cfg.transformer_heads, cfg.transformer_layers,
                                                 low * low, cfg.language_tokens)
         # the upsampling head: UNet decoder with skip connections from the fused encoder features
@@ -77,7 +81,9 @@ class StageNet(nn.Module):
         self.lateral = nn.ModuleList(nn.Conv2d(widths[i + 1], widths[i], 1)
                                      for i in reversed(range(len(widths) - 1)))
         self.up = nn.ModuleList(ConvBlock(widths[i], widths[i], 1, cond) for i in reversed(range(len(widths) - 1)))
-        self.heatmap = nn.Conv2d(widths[0], 1, 1)
+        # the heatmap at full view resolution: a 1x1 conv to stem^2 channels, then pixel shuffle (sub-pixel
+        # logits learned from the stem-resolution features; no convolution runs at full resolution)
+        self.heatmap = nn.Conv2d(widths[0], stem * stem, 1)
         feat = N_VIEWS * (widths[0] + widths[-1])
         self.action_mlp = nn.Sequential(nn.Linear(feat + cond, 256), nn.GELU(),
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
@@ -98,7 +104,10 @@ class StageNet(nn.Module):
         for lateral, block, skip in zip(self.lateral, self.up, reversed(feats[:-1])):
             x = F.interpolate(lateral(x), scale_factor=2, mode="bilinear", align_corners=False)
             x = block(x + skip, cond_v)
-        logits = self.heatmap(x).reshape(b, N_VIEWS, self.image_size, self.image_size)
+        logits = self.heatmap(x)
+        if self.stem_stride > 1:
+            logits = F.pixel_shuffle(logits, self.stem_stride)
+        logits = logits.reshape(b, N_VIEWS, self.image_size, self.image_size)
         return {"heatmap_logits": logits, "features": x, "pooled": pooled, "cond": cond}
 
     def action_logits(self, out: dict, location: torch.Tensor, bounds: torch.Tensor) -> dict:

@@ -1,0 +1,156 @@
+"""Training throughput: samples per second and peak memory of the training step, per preset's model config.
+
+    python benchmarks/train_throughput.py [--presets quick standard] [--steps 20] [--warmup 3] [--device cpu]
+                                          [--replay R] [--threads 1]
+
+Prints ONE JSON line. Each (preset, device) is measured in its own spawned process, so its peak resident memory
+(``resource.getrusage(RUSAGE_SELF).ru_maxrss`` of that process: the model, the optimizer, the samples in memory
+and the autograd graph; on a GPU also ``torch.cuda.max_memory_allocated``) is its own. A step is the whole
+training step of ``tgm.train.loop``: cyclic sampler, task-guided mixup + SE(3) per sample, collate, both stages'
+rendering, forward, backward, AdamW. Samples come from ``--replay`` when given, otherwise from synthetic clouds
+of ``replay.max_points`` points in two instructions (so cross-task mixup has partners). Other jobs may share the
+machine: the 1-minute load average is reported with every figure, and the step's CPU time besides its wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def _synthetic_samples(n: int, points: int, seed: int = 0) -> list[dict]:
+    import numpy as np
+
+    from tgm.model.batch import make_sample
+    from tgm.model.render import SCENE_BOUNDS
+
+    rng = np.random.default_rng(seed)
+    lo, hi = np.array(SCENE_BOUNDS[:3]), np.array(SCENE_BOUNDS[3:])
+    out = []
+    for i in range(n):
+        pts = rng.uniform(lo, hi, (points, 3)).astype(np.float32)
+        pts[: points // 2, 2] = rng.uniform(0.0, 0.01, points // 2)          # half the points on the table
+        rgb = rng.integers(0, 256, (points, 3), dtype=np.uint8)
+        target = rng.uniform([-0.2, -0.3, 0.0], [0.4, 0.3, 0.3])
+        action = np.r_[target, rng.uniform(-3.1, 3.1, 3), float(i % 2), 0.0].astype(np.float32)
+        s = make_sample(pts, rgb, f"instruction {i % 2}", action, f"task{i % 2}", kind="keyframe",
+                        episode=i // 4, frame=i % 4)
+        s["embedding"] = rng.standard_normal(384).astype(np.float32)
+        out.append(s)
+    return out
+
+
+def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | None, threads: int, q) -> None:
+    import numpy as np
+    import torch
+
+    from tgm.augment.mixup import MixupPool
+    from tgm.augment.pipeline import augment_for_training
+    from tgm.config import load_config
+    from tgm.model.batch import collate
+    from tgm.model.policy import TGMPolicyNet
+    from tgm.train.loop import _optimizer
+
+    torch.set_num_threads(threads)
+    cfg = load_config(preset, "full")
+    bs = cfg.train.batch_size
+    if replay:
+        from tgm.data.replay import ReplayBuffer
+        from tgm.train.loop import load_samples
+
+        buf = ReplayBuffer(replay)
+        samples = load_samples(buf)
+        rng0 = np.random.default_rng(0)
+        emb = {t: rng0.standard_normal(384).astype(np.float32) for t in sorted({s["instruction"] for s in samples})}
+        for s in samples:
+            s["embedding"] = emb[s["instruction"]]
+        order = buf.sampler(bs, seed=0)
+        next_batch = order.next_batch
+    else:
+        samples = _synthetic_samples(64, cfg.replay.max_points)
+        rs = np.random.default_rng(1)
+        next_batch = lambda: rs.integers(0, len(samples), bs)  # noqa: E731
+    dev = torch.device(device)
+    net = TGMPolicyNet(cfg.model, text_dim=384).to(dev)
+    opt = _optimizer(net, cfg.train)
+    pool = MixupPool(samples, np.random.default_rng(0))
+    use_amp = dev.type == "cuda"
+
+    def step(i: int) -> None:
+        rng = np.random.default_rng([0, i])
+        pool.rng = rng
+        batch = collate([augment_for_training(pool, int(j), cfg.augment, rng) for j in next_batch()])
+        batch = {k: (v.to(dev) if torch.is_tensor(v) else v) for k, v in batch.items()}
+        with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=use_amp):
+            loss, _ = net.loss(batch)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.train.grad_clip)
+        opt.step()
+
+    for i in range(warmup):
+        step(i)
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+    t0, c0 = time.perf_counter(), time.process_time()
+    for i in range(warmup, warmup + steps):
+        step(i)
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    r = cfg.model.render
+    out = {"preset": preset, "device": device, "threads": threads, "batch_size": bs, "steps": steps,
+           "image_size": r.image_size, "stage2_image_size": r.stage2_image_size, "widths": cfg.model.widths,
+           "stem_stride": cfg.model.stem_stride, "max_points": cfg.replay.max_points,
+           "parameters": sum(p.numel() for p in net.parameters()),
+           "samples": "replay" if replay else "synthetic",
+           "samples_per_s": round(steps * bs / wall, 2), "step_s": round(wall / steps, 4),
+           "step_cpu_s": round(cpu / steps, 4),
+           "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+           "load_avg_1m": round(os.getloadavg()[0], 2)}
+    if dev.type == "cuda":
+        out["peak_cuda_mib"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
+        out["gpu"] = torch.cuda.get_device_name()
+    q.put(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--presets", nargs="+", default=["quick", "standard"])
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--device", nargs="+", default=None, help="default: cpu, plus cuda where available")
+    ap.add_argument("--replay", default=None, help="a replay folder (default: synthetic clouds)")
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args()
+    devices = a.device
+    if devices is None:
+        import torch
+
+        devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    ctx = mp.get_context("spawn")
+    results = []
+    for preset in a.presets:
+        for device in devices:
+            q = ctx.Queue()
+            p = ctx.Process(target=_measure, args=(preset, device, a.steps, a.warmup, a.replay, a.threads, q))
+            p.start()
+            try:
+                results.append(q.get(timeout=3600))
+            except Exception as e:  # noqa: BLE001
+                results.append({"preset": preset, "device": device, "error": f"{type(e).__name__}: {e}"})
+            p.join()
+    print(json.dumps({"benchmark": "train_throughput", "results": results}))
+
+
+if __name__ == "__main__":
+    main()
