@@ -86,3 +86,27 @@ def state_dir() -> Path:
     root = os.environ.get("TGM_HOME")
     base = Path(root).expanduser().resolve() if root else Path(__file__).resolve().parent.parent
     return base / ".tgm"
+
+
+def cache_dir(*parts: str) -> Path:
+    """A folder for derived files (the low-poly robot URDF, procedural textures): ``$TGM_CACHE`` or the
+    system temp folder."""
+    root = Path(os.environ.get("TGM_CACHE") or Path(tempfile.gettempdir()) / "tgm_cache")
+    path = root.joinpath(*parts)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def jsonable(obj):
+    """Numpy scalars and arrays, tuples and sets -> plain JSON types (recursively)."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return obj.item()
+    return obj

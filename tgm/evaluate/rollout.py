@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tgm.io import jsonable
 from tgm.model.action import Action
 
 FAILURE_CAUSES = ("ik_failure", "wrong_object", "dropped", "collision", "timeout", "sim_crash")
@@ -203,7 +204,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         "cpu_time_s": round(time.process_time() - c0, 4), "rendered": observe,
         "events": {"ik_failures": ik_failures, "dropped": sorted(set(dropped)), "wrong_object": sorted(wrong),
                    "table_contacts": monitor.table_hits, "object_contacts": monitor.object_hits},
-        "perturbation_log": _jsonable(getattr(world.perturbation, "log", {}) or {}),
+        "perturbation_log": jsonable(getattr(world.perturbation, "log", {}) or {}),
     }
     if want_frames:
         status = "success" if success else f"failed: {cause}"
@@ -218,15 +219,3 @@ def crash_record(task: str, seed: int, perturbation: str | None, error: str, met
     return {**(meta or {}), "task": task, "variation": None, "seed": int(seed), "perturbation": perturbation,
             "instruction": None, "success": False, "n_actions": 0, "failure_cause": "sim_crash",
             "wall_time_s": round(wall_time_s, 4), "rendered": None, "events": {}, "error": error[-2000:]}
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, set)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    return obj

@@ -29,7 +29,7 @@ from typing import NamedTuple, Sequence
 import torch
 
 # A 0.9 m cube in metres; table top at z = 0 (the scene frame of tgm.sim).
-SCENE_BOUNDS = (-0.35, -0.45, -0.02, 0.55, 0.45, 0.88)
+from tgm.data.pointcloud import SCENE_BOUNDS  # noqa: E402 - the one definition (numpy side, no torch)
 VIEWS = ("top", "front", "side")
 
 # For each view: (axis for u, flip u?), (axis for v, flip v?), (axis for depth, flip depth?). "flip" means 1 - n.

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from tgm.data.episodes import Episode
+from tgm.io import jsonable
 from tgm.sim.env import TgmEnv
 
 FRAME_KEYS = ("rgb", "depth", "extrinsics", "gripper_pose", "gripper_open", "joint_positions",
@@ -65,22 +66,10 @@ def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episod
         joint_velocities=stack["joint_velocities"].astype(np.float32), ignore_collisions=ignore,
         keyframes=kf, keyframe_actions=acts[: len(kf)], perturbation=env.perturbation,
         instructions=list(info["instructions"]), control_hz=float(world.control_hz),
-        meta={"failure": failure, "perturbation_log": _jsonable(getattr(world.perturbation, "log", {}))},
+        meta={"failure": failure, "perturbation_log": jsonable(getattr(world.perturbation, "log", {}))},
     )
     stats = {"seconds": time.perf_counter() - t0, "frames": T, "keyframes": len(kf), "failure": failure}
     return ep, stats
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple, set)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return obj
 
 
 def check_expert(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[bool, str | None]:

@@ -9,14 +9,12 @@ the instruction relies on; textures modulate brightness only, so a red block sta
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pybullet as pb
 
+from tgm.io import atomic_write_bytes, cache_dir
 from tgm.sim.colors import COLOR_NAMES, COLORS
 
 FACTORS = {
@@ -52,9 +50,7 @@ def texture_path(seed: int) -> str:
     so it modulates an object's colour rather than replacing it."""
     import cv2
 
-    cache = Path(os.environ.get("TGM_CACHE", Path(tempfile.gettempdir()) / "tgm_cache")) / "textures"
-    cache.mkdir(parents=True, exist_ok=True)
-    path = cache / f"tex_{seed % 64:02d}.png"
+    path = cache_dir("textures") / f"tex_{seed % 64:02d}.png"
     if path.exists():
         return str(path)
     rng = np.random.default_rng(seed % 64)
@@ -72,9 +68,7 @@ def texture_path(seed: int) -> str:
         mask = cv2.resize(rng.random((8, 8)), (n, n), interpolation=cv2.INTER_LINEAR)
     tint = rng.uniform(0.75, 1.0, size=3)
     img = (0.45 + 0.55 * mask)[..., None] * tint
-    tmp = path.with_suffix(f".{os.getpid()}.png")
-    cv2.imwrite(str(tmp), (img * 255).astype(np.uint8))
-    os.replace(tmp, path)
+    atomic_write_bytes(path, cv2.imencode(".png", (img * 255).astype(np.uint8))[1].tobytes())
     return str(path)
 
 

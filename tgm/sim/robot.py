@@ -8,15 +8,15 @@ mimic tag is ignored by PyBullet).
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pybullet as pb
 import pybullet_data
+
+from tgm.io import atomic_write_text, cache_dir
 
 ARM_JOINTS = list(range(7))
 FINGER_JOINTS = [9, 10]
@@ -37,16 +37,12 @@ _LINK_COLORS = {  # white arm, dark joints, grey hand: roughly the real robot's 
 def low_poly_urdf() -> str:
     """A copy of pybullet_data's panda.urdf whose visual meshes are its collision meshes (absolute paths)."""
     src_dir = Path(pybullet_data.getDataPath()) / "franka_panda"
-    cache = Path(os.environ.get("TGM_CACHE", Path(tempfile.gettempdir()) / "tgm_cache"))
-    cache.mkdir(parents=True, exist_ok=True)
-    out = cache / "panda_lowpoly.urdf"
+    out = cache_dir() / "panda_lowpoly.urdf"
     if not out.exists():
         text = (src_dir / "panda.urdf").read_text()
         text = text.replace("meshes/visual/", "meshes/collision/")
         text = re.sub(r'package://meshes/', (src_dir / "meshes").as_posix() + "/", text)
-        tmp = out.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_text(text)
-        os.replace(tmp, out)
+        atomic_write_text(out, text)
     return str(out)
 
 
