@@ -189,9 +189,14 @@ def reserve_footprint(world: World, obj: Obj, spacing: float = 0.08) -> None:
     hi = np.max([pb.getAABB(obj.body, link, physicsClientId=world.c)[1] for link in links], axis=0)
     nx = max(2, int(np.ceil((hi[0] - lo[0]) / spacing)) + 1)
     ny = max(2, int(np.ceil((hi[1] - lo[1]) / spacing)) + 1)
-    k = 0
-    for x in np.linspace(lo[0], hi[0], nx):
-        for y in np.linspace(lo[1], hi[1], ny):
-            body = pb.createMultiBody(0.0, -1, -1, [float(x), float(y), 0.0], physicsClientId=world.c)
-            world.register(f"{obj.name}_footprint_{k}", body, "marker", (0.0,), (0.0, 0.0, 0.0), role="static")
-            k += 1
+    reserve_points(world, f"{obj.name}_footprint",
+                   [(x, y) for x in np.linspace(lo[0], hi[0], nx) for y in np.linspace(lo[1], hi[1], ny)])
+
+
+def reserve_points(world: World, prefix: str, points) -> None:
+    """Register shapeless, invisible marker bodies (role ``static``) at the table points ``points`` [(x, y)]:
+    tgm.sim.perturb keeps its distractors clear of every registered body's box (by 0.06 m), so a grid of
+    markers spaced under 0.12 m keeps distractors off the area it covers (e.g. the path an expert sweeps)."""
+    for k, (x, y) in enumerate(points):
+        body = pb.createMultiBody(0.0, -1, -1, [float(x), float(y), 0.0], physicsClientId=world.c)
+        world.register(f"{prefix}_{k}", body, "marker", (0.0,), (0.0, 0.0, 0.0), role="static")

@@ -40,7 +40,16 @@ class PutItemInDrawer(Task):
                                                   role="receiver")
         s = self.art.scale
         top_z = (au.PLINTH + 3 * au.CAB_H + au.WALL / 2) * s
-        local = np.array([-au.CAB_D / 2 * s + rng.uniform(-0.02, 0.02), rng.uniform(-0.04, 0.04), top_z])
+        lx = -au.CAB_D / 2 * s + rng.uniform(-0.02, 0.02)
+        # A bigger cabinet stands further back (sample_cabinet_pose keeps its pulled-out bottom drawer in
+        # reach) and taller, so the middle of its top can lie beyond the arm's reach for a top-down grasp
+        # (x ~ 0.30 m at 0.30 m height). Past scale 1, move the item forward by what the back moved (less the
+        # larger half-depth) plus 4 cm per unit of scale for the lost reach at the greater height; always keep
+        # the item's footprint (any yaw it gets) on the top, off its front edge and back wall.
+        lx -= (au.section_depth(0) - au.CAB_D / 2 + 0.04) * max(s - 1.0, 0.0)
+        foot = ITEM_HALF * world._role_scale("manipulated") * (np.cos(0.5) + np.sin(0.5)) + 0.006
+        lx = float(np.clip(lx, -au.CAB_D * s + foot, -au.WALL * s - foot))
+        local = np.array([lx, rng.uniform(-0.04, 0.04), top_z])
         p = au.to_world(world, self.cabinet.body, local)
         iyaw = yaw + float(rng.uniform(-0.5, 0.5))
         self.item = world.add_box("item", (ITEM_HALF,) * 3, (p[0], p[1], top_z + ITEM_HALF), COLORS[c_item],

@@ -14,6 +14,7 @@ import pybullet as pb
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks import _articulated_util as au
+from tgm.sim.tasks._insertion_util import reserve_points
 from tgm.sim.tasks.base import Task
 
 SAFE_D, SAFE_W = 0.22, 0.22
@@ -28,6 +29,11 @@ SHELVES = ("bottom", "middle", "top")
 
 def _fold(a: float) -> float:
     return float((a + np.pi / 2) % np.pi - np.pi / 2)
+
+
+def _pre_insert_x(safe_scale: float, money_half_len: float) -> float:
+    """The grasp point's x (safe frame) before the slide-in: the money's far end just outside the front."""
+    return -SAFE_D / 2 * safe_scale - 0.015 - (2 * money_half_len - GRIP_FROM_END)
 
 
 class PutMoneyInSafe(Task):
@@ -82,6 +88,16 @@ class PutMoneyInSafe(Task):
                                    orientation=pb.getQuaternionFromEuler([0, 0, myaw]), role="manipulated",
                                    scalable=False)
         self.money.scale = ms
+        # The money is lowered to its shelf's height in front of the safe and slid in: on the bottom shelf it
+        # sweeps the table there, 20 cm of it ahead of the fingers. Keep COLOSSEUM's distractors out of that
+        # corridor (from behind the fingers to the front plane, the money's width plus the fingers), or the
+        # money lands on one, tilts and jams against the shelf.
+        x0, x1 = _pre_insert_x(sr, half[0]) - 0.03, -SAFE_D / 2 * sr
+        wy = half[1] + 0.012
+        n = int(np.ceil((x1 - x0) / 0.06)) + 1
+        reserve_points(world, "safe_corridor",
+                       [au.to_world(world, self.safe.body, (x, y, 0.0))[:2]
+                        for x in np.linspace(x0, x1, n) for y in (-wy, 0.0, wy)])
 
     def _floor(self, k: int) -> float:
         return PLINTH + k * SLOT
@@ -117,7 +133,7 @@ class PutMoneyInSafe(Task):
         def at(x):
             return au.to_world(world, body, (x, 0.0, z))
 
-        pre = at(xf - 0.015 - (2 * hl - g))
+        pre = at(_pre_insert_x(s, hl))
         # above the pre-insert point first (higher than the safe: the money sticks out 15 cm ahead)
         yield self.act((pre[0], pre[1], (PLINTH + 3 * SLOT) * s + 0.04), yaw_i, open_=False)
         yield self.act(pre, yaw_i, open_=False, ignore_collisions=True)
