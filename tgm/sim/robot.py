@@ -126,6 +126,17 @@ class Panda:
 
         return float(np.linalg.norm(p - np.asarray(position))), quat_angle(o, quaternion)
 
+    def ik_from_rest_ok(self, position, quaternion, tol_m: float = 0.01) -> bool:
+        """Whether IK started from the rest pose reaches the target (the arm's state is restored after)."""
+        saved = [pb.getJointState(self.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
+        for j, v in zip(ARM_JOINTS, REST_POSE):
+            pb.resetJointState(self.id, j, v, physicsClientId=self.c)
+        q = self.ik(position, quaternion)
+        err, ang = self.ik_error(q, position, quaternion)
+        for j, (v, dv) in zip(ARM_JOINTS, saved):
+            pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
+        return err <= tol_m and ang <= 0.1
+
     def hold(self, q) -> None:
         pb.setJointMotorControlArray(self.id, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=list(q),
                                      forces=self.max_force, positionGains=[0.3] * 7, velocityGains=[1.0] * 7,

@@ -231,7 +231,10 @@ class World:
             return False
         q = self.robot.ik(position, quaternion)
         err, ang = self.robot.ik_error(q, position, quaternion)
-        return err <= tol_m and ang <= 0.1
+        if err <= tol_m and ang <= 0.1:
+            return True
+        # PyBullet's IK is local: a pose far from the current configuration may need another starting point
+        return self.robot.ik_from_rest_ok(position, quaternion, tol_m)
 
     def move_to(self, position, quaternion, ignore_collisions: bool, speed_m_s: float = 0.5) -> MotionResult:
         if not self.reachable(position, quaternion):
