@@ -24,15 +24,16 @@ def sample_cabinet_pose(rng, scale: float = 1.0):
     return (x, float(rng.uniform(-0.12, 0.12))), float(rng.uniform(-0.3, 0.3))
 
 
-def pull_actions(task, world, body, scale, drawer, pull=PULL):
-    """Grasp drawer ``drawer``'s fin, pull it ``pull`` metres, release; then lift clear."""
+def pull_actions(task, world, body, scale, drawer, pull=PULL, retreat=0.03):
+    """Grasp drawer ``drawer``'s fin, pull it ``pull`` metres, release; then lift clear (``retreat`` metres
+    further along the opening direction)."""
     yaw = au.yaw_of(world, body)
     axis = np.array([-np.cos(yaw), -np.sin(yaw), 0.0])          # the drawer's opening direction
     grasp = au.cabinet_fin_grasp(world, body, scale, drawer)
     yield task.act(grasp, yaw, open_=False)
     end = grasp + axis * pull
     yield task.act(end, yaw, open_=True, ignore_collisions=True)
-    yield task.act(end + axis * 0.03 + np.array([0, 0, 0.1]), yaw, open_=True)
+    yield task.act(end + axis * retreat + np.array([0, 0, 0.1]), yaw, open_=True)
 
 
 class OpenDrawer(Task):

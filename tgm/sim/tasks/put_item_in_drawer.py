@@ -58,7 +58,9 @@ class PutItemInDrawer(Task):
 
     def expert(self, world):
         body, s = self.cabinet.body, self.art.scale
-        yield from pull_actions(self, world, body, s, self.drawer, pull=PULL)
+        # lift straight off the fin: the bottom drawer pulled out of a near cabinet ends ~0.28 m from the robot's
+        # base, and another 3 cm towards it (open_drawer's retreat) is out of the arm's reach 10 cm up
+        yield from pull_actions(self, world, body, s, self.drawer, pull=PULL, retreat=0.0)
         pos, quat = world.pose("item")
         yield self.act(pos, self.grasp_yaw(quat), open_=False)
         # drop point: the middle of the drawer's exposed interior, a little above its floor
