@@ -115,6 +115,8 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
            "samples": "replay" if replay else "synthetic",
            "samples_per_s": round(steps * bs / wall, 2), "step_s": round(wall / steps, 4),
            "step_cpu_s": round(cpu / steps, 4),
+           # what the step's CPU time allows with a core to itself (meaningful for threads=1 on the CPU)
+           "cpu_bound_samples_per_s": round(steps * bs / max(cpu, 1e-9), 2),
            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
            "load_avg_1m": round(os.getloadavg()[0], 2)}
     if dev.type == "cuda":

@@ -154,6 +154,11 @@ class ModelConfig(Strict):
     stem_stride: Literal[1, 2] = 2
     transformer_layers: int = 2
     transformer_heads: int = 4
+    # low-dim state input (RVT / RVT-2's proprioception), added to the language conditioning (FiLM) and to the
+    # language tokens: "gripper" = gripper open; "gripper_step" also the keyframe step (one-hot), which fits the
+    # training keyframes better but breaks closed-loop retries (after a failed grasp the step runs past the
+    # demos' lengths: 5% vs 20% success on quick in issue 5's note); "none" = point cloud and language only
+    proprio: Literal["none", "gripper", "gripper_step"] = "gripper"
 
 
 class MixupConfig(Strict):

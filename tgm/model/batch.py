@@ -9,6 +9,8 @@ A ``Sample`` is a plain dict (so replay files, mixup and augmentation stay numpy
     task         str
     extra_targets float32 [K, 3]  optional: further valid target positions (intra-task mixup, Eq. 1)
     embedding    float32 [D]      optional: the instruction's text embedding, if already computed
+    gripper_open float            optional: the gripper state at the observation (1 open), proprioception
+    step         int              optional: the index of the keyframe being predicted (actions taken so far)
 
 ``collate`` packs a list of samples with different N into one batch: packed points with a batch index (what the
 renderer takes), the text embeddings, and the targets (positions for the heatmaps, rotation bins, gripper and
@@ -33,6 +35,22 @@ def make_sample(points, rgb, instruction: str, action, task: str = "", **extra) 
          "task": str(task)}
     s.update(extra)
     return s
+
+
+PROPRIO_STEPS = 8                 # keyframe index one-hot, the last slot for "this many or more"
+PROPRIO_DIM = 1 + PROPRIO_STEPS
+
+
+def proprio_features(gripper_open, step) -> np.ndarray:
+    """Low-dim state as RVT / RVT-2 feed it: gripper open (1 / 0) and the time step (here the number of keyframe
+    actions taken so far, one-hot, clipped) -> float32 [PROPRIO_DIM]. Invariant under the SE(3) augmentation.
+    ``None`` for either part gives zeros there (unknown)."""
+    f = np.zeros(PROPRIO_DIM, np.float32)
+    if gripper_open is not None:
+        f[0] = 1.0 if float(gripper_open) > 0.5 else 0.0
+    if step is not None:
+        f[1 + min(max(int(step), 0), PROPRIO_STEPS - 1)] = 1.0
+    return f
 
 
 def target_positions(sample: Sample) -> np.ndarray:
@@ -68,7 +86,9 @@ def collate(samples: Sequence[Sample], text_encoder=None) -> dict:
         target_points[i, :len(t)] = t
         target_mask[i, :len(t)] = True
     rotation_bins = np.stack([encode_rotation(a[3:6]) for a in actions])
+    proprio = np.stack([proprio_features(s.get("gripper_open"), s.get("step")) for s in samples])
     return {
+        "proprio": torch.from_numpy(proprio),
         "points": points, "rgb": rgb, "batch_index": batch_index, "batch_size": len(samples),
         "text": text, "action": torch.from_numpy(actions),
         "target_points": torch.from_numpy(target_points), "target_mask": torch.from_numpy(target_mask),

@@ -14,6 +14,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from tgm.model.action import ROTATION_BINS
+from tgm.model.batch import PROPRIO_DIM
 from tgm.model.encoders import STREAM_CHANNELS, ColorInversionBranch, ConvBlock, build_vision_encoder
 from tgm.model.render import RenderedViews, world_to_pixel
 
@@ -71,6 +72,11 @@ class StageNet(nn.Module):
         cond = widths[-1]
         self.cond = nn.Sequential(nn.Linear(text_dim, cond), nn.GELU(), nn.Linear(cond, cond))
         self.lang_tokens = nn.Linear(text_dim, cfg.language_tokens * widths[-1])
+        # proprioception features used (tgm.model.batch.proprio_features: gripper open first, then the step)
+        self.proprio_dim = {"none": 0, "gripper": 1, "gripper_step": PROPRIO_DIM}[cfg.proprio]
+        if self.proprio_dim:
+            self.proprio_cond = nn.Linear(self.proprio_dim, cond)
+            self.proprio_tokens = nn.Linear(self.proprio_dim, widths[-1])
         encoder = build_vision_encoder(cfg, STREAM_CHANNELS, cond)
         self.branch = ColorInversionBranch(encoder, cfg.color_stream, cfg.stream_fusion)
         low = image_size // (stem << (len(widths) - 1))
@@ -88,16 +94,23 @@ class StageNet(nn.Module):
         self.action_mlp = nn.Sequential(nn.Linear(feat + cond, 256), nn.GELU(),
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
 
-    def forward(self, views: RenderedViews, text: torch.Tensor) -> dict:
+    def forward(self, views: RenderedViews, text: torch.Tensor, proprio: torch.Tensor | None = None) -> dict:
         b = text.shape[0]
         widths = list(self.cfg.widths)
         cond = self.cond(text)                                                  # [B, C]
+        if self.proprio_dim:
+            if proprio is None:                                                 # unknown state: zeros
+                proprio = text.new_zeros(b, PROPRIO_DIM)
+            proprio = proprio[:, :self.proprio_dim]
+            cond = cond + self.proprio_cond(proprio)
         cond_v = cond.repeat_interleave(N_VIEWS, dim=0)                          # [B*V, C]
         feats = self.branch(views, cond_v)                                       # per scale [B*V, w, s, s]
         low = feats[-1]
         s = low.shape[-1]
         tokens = low.reshape(b, N_VIEWS, widths[-1], s * s).transpose(2, 3)
         lang = self.lang_tokens(text).reshape(b, self.cfg.language_tokens, widths[-1])
+        if self.proprio_dim:
+            lang = lang + self.proprio_tokens(proprio).unsqueeze(1)
         tokens = self.transformer(tokens, lang)
         x = tokens.transpose(2, 3).reshape(b * N_VIEWS, widths[-1], s, s)
         pooled = x.amax(dim=(-1, -2)).reshape(b, N_VIEWS * widths[-1])

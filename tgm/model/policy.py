@@ -48,7 +48,7 @@ class TGMPolicyNet(nn.Module):
 
     def _stage(self, net: StageNet, batch: dict, bounds: torch.Tensor):
         views = self.render(batch, bounds, net.image_size)
-        return net(views, batch["text"]), views.bounds
+        return net(views, batch["text"], batch.get("proprio")), views.bounds
 
     # ------------------------------------------------------------------------------------------- training
     def loss(self, batch: dict, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
@@ -109,12 +109,16 @@ class TGMPolicyNet(nn.Module):
                           act["collision"].argmax(-1, keepdim=True).float()], dim=1)
 
     @torch.no_grad()
-    def predict(self, points, rgb, instruction_embedding) -> np.ndarray:
-        """One observation: points [N, 3], rgb [N, 3] uint8, embedding [D] -> action array [8] (float32)."""
+    def predict(self, points, rgb, instruction_embedding, gripper_open=None, step=None) -> np.ndarray:
+        """One observation: points [N, 3], rgb [N, 3] uint8, embedding [D] (and the proprioception: gripper open,
+        keyframe actions taken so far; None = unknown) -> action array [8] (float32)."""
+        from tgm.model.batch import proprio_features
+
         pts = torch.as_tensor(np.asarray(points, np.float32))
         batch = {"points": pts, "rgb": torch.as_tensor(np.asarray(rgb, np.uint8)),
                  "batch_index": torch.zeros(len(pts), dtype=torch.int64), "batch_size": 1,
-                 "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32)).reshape(1, -1)}
+                 "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32)).reshape(1, -1),
+                 "proprio": torch.from_numpy(proprio_features(gripper_open, step)).reshape(1, -1)}
         was_training = self.training
         self.eval()
         try:
@@ -166,8 +170,10 @@ class CheckpointPolicy:
                                 observation["extrinsics"])
         rng = np.random.default_rng([self.seed, self._episode_seed, self._step])
         xyz, rgb = subsample(xyz, rgb, self.max_points, rng)
+        step = self._step
         self._step += 1
-        return Action.from_array(self.net.predict(xyz, rgb, self.embed(instruction)))
+        return Action.from_array(self.net.predict(xyz, rgb, self.embed(instruction),
+                                                  gripper_open=observation.get("gripper_open"), step=step))
 
 
 def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPolicy:
@@ -187,7 +193,13 @@ def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPol
     if not meta_path.exists() or not weights.exists():
         raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json and model.safetensors)")
     meta = json.loads(meta_path.read_text())
-    cfg = ModelConfig.model_validate(meta["config"]["model"])
+    model_cfg = dict(meta["config"]["model"])
+    model_cfg.setdefault("proprio", "none")          # policies saved before the proprioception input
+    if isinstance(model_cfg["proprio"], bool):         # ... and its first, boolean form (gripper and step)
+        model_cfg["proprio"] = "gripper_step" if model_cfg["proprio"] else "none"
+    model_cfg.setdefault("stem_stride", 1)           # ... before the stride-2 stem
+    model_cfg.setdefault("stream_fusion", "all_scales")   # ... and before the fusion after the stem
+    cfg = ModelConfig.model_validate(model_cfg)
     net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
     net.load_state_dict(load_file(str(weights)))
     mp = max_points or meta["config"].get("replay", {}).get("max_points", 8192)
