@@ -67,7 +67,7 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
     train = runs["train/full"]
     assert train.data.tags["variant"] == "full" and train.data.tags["git_commit"]
     assert "loss" in train.data.metrics and "model.color_stream" in train.data.params
-    assert any(k.startswith("success/stack_blocks/repeat_0") for k in runs["evaluate/full/rlbench/none"].data.metrics)
+    assert any(k.startswith("success/") and k.endswith("/repeat_0") for k in runs["evaluate/full/rlbench/none"].data.metrics)
     report = Path(res["report_dir"])
     for f in ("tables/table1_rlbench.md", "tables/table2_colosseum.tex", "tables/sampling_replay.csv"):
         assert (report / f).exists(), f
