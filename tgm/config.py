@@ -119,8 +119,8 @@ class ReplayConfig(Strict):
 
 
 class RenderConfig(Strict):
-    # stage 1: the 0.9 m scene cube over 48 px (19 mm pixels; stage 2 refines). 48 rather than 64 px: with the
-    # stride-2 stem 64 px costs ~1.8x the step time on a CPU core for no gain measured in a 2-minute budget
+    # stage 1: the 0.9 m scene cube over 48 px (19 mm pixels; stage 2 refines). 48 px with three scales trained
+    # at twice the samples/s of 64 px with four (40 vs 20 on one loaded core); 64 px was not evaluated closed loop
     image_size: int = 48
     views: list[str] = ["top", "front", "side"]
     stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels; 64 px cost 40% more CPU time per step
