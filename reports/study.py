@@ -73,6 +73,9 @@ class Study:
         for e in self.evals:
             if (e.variant, e.suite, e.setting, e.split) == (variant, suite, setting, split):
                 return e
+        if suite == "colosseum" and setting == "none":
+            # COLOSSEUM's unperturbed "RLBench" column is the RLBench-style suite's run (the same protocol)
+            return self.eval(variant, "rlbench", "none", split)
         return None
 
 

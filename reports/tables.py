@@ -314,6 +314,8 @@ def table1_rlbench(study: Study) -> Table:
 def table2_colosseum(study: Study) -> Table:
     evals = [e for e in study.evals if e.suite == "colosseum" and e.split == "test"]
     present = {e.setting for e in evals}
+    if evals and any(e.suite == "rlbench" and e.setting == "none" for e in study.evals):
+        present.add("none")   # the RLBench column (see Study.eval)
     settings = [s for s in SETTINGS if s in present] + sorted(present - set(SETTINGS))
     variants = ordered_variants(study.variants + [e.variant for e in evals])
     grid = {v: {s: (study.eval(v, "colosseum", s).average() if study.eval(v, "colosseum", s) else None)
