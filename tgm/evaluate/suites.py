@@ -284,7 +284,13 @@ def _run_pool(todo, strip_for, log, bar, init_args, on_record, workers: int, sta
                     else:
                         break
                     alone = not inflight and (spec.get("_suspect", False) or workers == 1)
-                    inflight[pool.submit(_run_spec, _clean_spec(spec), strip_for(spec))] = (spec, alone)
+                    try:
+                        fut = pool.submit(_run_spec, _clean_spec(spec), strip_for(spec))
+                    except BrokenProcessPool:   # a worker died since the last wait: the in-flight futures say who
+                        (suspects if spec.get("_suspect") else queue).append(spec)
+                        broken = True
+                        break
+                    inflight[fut] = (spec, alone)
                 if not inflight:
                     break
                 done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
