@@ -193,13 +193,7 @@ def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPol
     if not meta_path.exists() or not weights.exists():
         raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json and model.safetensors)")
     meta = json.loads(meta_path.read_text())
-    model_cfg = dict(meta["config"]["model"])
-    model_cfg.setdefault("proprio", "none")          # policies saved before the proprioception input
-    if isinstance(model_cfg["proprio"], bool):         # ... and its first, boolean form (gripper and step)
-        model_cfg["proprio"] = "gripper_step" if model_cfg["proprio"] else "none"
-    model_cfg.setdefault("stem_stride", 1)           # ... before the stride-2 stem
-    model_cfg.setdefault("stream_fusion", "all_scales")   # ... and before the fusion after the stem
-    cfg = ModelConfig.model_validate(model_cfg)
+    cfg = ModelConfig.model_validate(meta["config"]["model"])
     net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
     net.load_state_dict(load_file(str(weights)))
     mp = max_points or meta["config"].get("replay", {}).get("max_points", 8192)
