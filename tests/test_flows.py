@@ -20,7 +20,9 @@ ROOT = Path(__file__).resolve().parent.parent
 # the smallest study that still exercises every stage: two variants (both replay strategies), both suites
 SMOKE = ["--preset", "smoke", "--variants", "full,baseline", "--set", "demos.episodes_per_task=3",
          "--set", "train.steps=12", "--set", "train.checkpoint_every=4", "--set", "train.warmup_steps=2",
-         "--set", "eval.episodes=2", "--set", "eval.repeats=1", "--set", "eval.workers=1"]
+         "--set", "eval.episodes=2", "--set", "eval.repeats=1", "--set", "eval.workers=1",
+         "--set", "train.success_check_every=6", "--set", "train.success_check_episodes=1",
+         "--set", "eval.max_actions=5"]
 
 
 def _env(home: Path) -> dict:
@@ -67,6 +69,8 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
     train = runs["train/full"]
     assert train.data.tags["variant"] == "full" and train.data.tags["git_commit"]
     assert "loss" in train.data.metrics and "model.color_stream" in train.data.params
+    assert any(k.startswith("train_success/") for k in train.data.metrics)    # the in-training check
+    assert any(k.startswith("diagnosis/") for k in train.data.tags)           # and its Scenario A/B/C
     assert any(k.startswith("success/") and k.endswith("/repeat_0") for k in runs["evaluate/full/rlbench/none"].data.metrics)
     report = Path(res["report_dir"])
     for f in ("tables/table1_rlbench.md", "tables/table2_colosseum.tex", "tables/sampling_replay.csv"):

@@ -72,9 +72,13 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
                 tr.log_metric_series(rid, name, pts)
         wall, steps = manifest.get("wall_time_s", 0.0), max(1, manifest.get("steps", 1))
         for h in manifest.get("success_curve", []):
-            for task, rate in h["success"].items():
+            for task, rate in h["success"]["tasks"].items():
                 tr.log_metrics(rid, {f"train_success/{task}": 100.0 * rate,
                                      "elapsed_s": wall * h["step"] / steps}, step=h["step"])
+        diagnosis = manifest.get("diagnosis") or {}
+        if diagnosis:   # Scenario A/B/C per task (Sec. III-A), with its evidence as an artifact
+            tr.set_tags(rid, {f"diagnosis/{t}": d["scenario"] for t, d in diagnosis.items()})
+            tr.log_dict(rid, diagnosis, "diagnosis.json")
         tr.log_metrics(rid, {"wall_time_s": wall, "samples_per_s": manifest.get("samples_per_s", 0.0),
                              "parameters": manifest.get("parameters", 0)})
         tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, "manifest.json")
