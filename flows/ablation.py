@@ -148,7 +148,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                                                              isolate)
         # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
         eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
-        eval_futs, results, failures = {}, {}, {}
+        eval_futs, failures = {}, {}
         train_runs = {}
         for v, fut in train_futs.items():
             fut.wait()

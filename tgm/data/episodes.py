@@ -174,9 +174,6 @@ class EpisodeStore:
                and (not successful_only or e.get("success"))]
         return sorted(out, key=lambda e: (e["task"], e.get("perturbation") or "", e["seed"]))
 
-    def paths(self, task: str | None = None) -> list[Path]:
-        return [self.root / e["file"] for e in self.entries(task)]
-
     def load(self, entry_or_name, frames: bool = True) -> Episode:
         name = entry_or_name["file"] if isinstance(entry_or_name, dict) else entry_or_name
         return load_episode(self.root / name, frames=frames)

@@ -21,12 +21,9 @@ from tgm.io import atomic_write_text, cache_dir
 ARM_JOINTS = list(range(7))
 FINGER_JOINTS = [9, 10]
 GRASP_LINK = 11          # panda_grasptarget, between the fingertips
-HAND_LINK = 8
 REST_POSE = [0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785]
 FINGER_OPEN = 0.04
 ROBOT_BASE = (-0.45, 0.0, 0.0)
-# The grasp frame's z axis is the approach direction; "pointing down" is a rotation of pi about x.
-DOWN_EULER = (np.pi, 0.0, 0.0)
 
 _LINK_COLORS = {  # white arm, dark joints, grey hand: roughly the real robot's look
     **{i: (0.92, 0.92, 0.92, 1) for i in range(-1, 7)}, 7: (0.25, 0.25, 0.25, 1), 8: (0.6, 0.6, 0.6, 1),

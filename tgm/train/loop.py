@@ -9,7 +9,6 @@ an uninterrupted run of the same seed.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -293,7 +292,3 @@ def save_policy(directory, net, cfg, embedding: dict) -> Path:
         "format": 1, "config": cfg.model_dump(mode="json"), "text_dim": int(next(iter(embedding.values())).shape[0]),
         "embeddings": {k: v.tolist() for k, v in embedding.items()}})
     return directory
-
-
-def read_history(manifest_path) -> list[dict]:
-    return json.loads(Path(manifest_path).read_text()).get("history", [])
