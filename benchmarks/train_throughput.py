@@ -26,7 +26,16 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def _synthetic_samples(n: int, points: int, seed: int = 0) -> list[dict]:
+def _text_features(rng, tokens: int):
+    """Stand-in instruction features [1 + tokens, 384]: a pooled row and ten real token rows, the rest padding."""
+    import numpy as np
+
+    f = np.zeros((1 + tokens, 384), np.float32)
+    f[:1 + min(tokens, 10)] = rng.standard_normal((1 + min(tokens, 10), 384))
+    return f
+
+
+def _synthetic_samples(n: int, points: int, tokens: int, seed: int = 0) -> list[dict]:
     import numpy as np
 
     from tgm.model.batch import make_sample
@@ -43,7 +52,7 @@ def _synthetic_samples(n: int, points: int, seed: int = 0) -> list[dict]:
         action = np.r_[target, rng.uniform(-3.1, 3.1, 3), float(i % 2), 0.0].astype(np.float32)
         s = make_sample(pts, rgb, f"instruction {i % 2}", action, f"task{i % 2}", kind="keyframe",
                         episode=i // 4, frame=i % 4)
-        s["embedding"] = rng.standard_normal(384).astype(np.float32)
+        s["embedding"] = _text_features(rng, tokens)
         out.append(s)
     return out
 
@@ -69,13 +78,13 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
         buf = ReplayBuffer(replay)
         samples = load_samples(buf)
         rng0 = np.random.default_rng(0)
-        emb = {t: rng0.standard_normal(384).astype(np.float32) for t in sorted({s["instruction"] for s in samples})}
+        emb = {t: _text_features(rng0, cfg.model.text_tokens) for t in sorted({s["instruction"] for s in samples})}
         for s in samples:
             s["embedding"] = emb[s["instruction"]]
         order = buf.sampler(bs, seed=0)
         next_batch = order.next_batch
     else:
-        samples = _synthetic_samples(64, cfg.replay.max_points)
+        samples = _synthetic_samples(64, cfg.replay.max_points, cfg.model.text_tokens)
         rs = np.random.default_rng(1)
         next_batch = lambda: rs.integers(0, len(samples), bs)  # noqa: E731
     dev = torch.device(device)

@@ -12,11 +12,11 @@ from tgm.model.render import SCENE_BOUNDS, gaussian_heatmaps
 torch.set_num_threads(1)
 
 
-def _sample(rng, instruction, n, target, euler=(0.0, 0.0, 0.0)):
+def _sample(rng, instruction, n, target, euler=(0.0, 0.0, 0.0), task="t", **extra):
     pts = rng.uniform(SCENE_BOUNDS[:3], SCENE_BOUNDS[3:], (n, 3)).astype(np.float32)
     pts[0] = target  # one point exactly at the target
-    return make_sample(pts, rng.integers(0, 256, (n, 3)), instruction, [*target, *euler, 1, 0], "t",
-                       embedding=np.zeros(4, np.float32))
+    return make_sample(pts, rng.integers(0, 256, (n, 3)), instruction, [*target, *euler, 1, 0], task,
+                       embedding=np.zeros(4, np.float32), **extra)
 
 
 def test_se3_moves_points_and_target_together():
@@ -81,7 +81,7 @@ def test_cross_task_mixup_keeps_only_the_first_target():
 
 def test_task_guided_mixup_probabilities_and_pool():
     rng = np.random.default_rng(4)
-    pool = MixupPool([_sample(rng, ins, 20, (0.0, 0.0, 0.1)) for ins in ["a", "a", "b", "c"]], rng)
+    pool = MixupPool([_sample(rng, ins, 20, (0.0, 0.0, 0.1), task=ins) for ins in ["a", "a", "b", "c"]], rng)
     kinds = [pool.mix(0, MixupConfig()).get("mixup") for _ in range(2000)]
     frac_cross = kinds.count("cross_task") / len(kinds)
     frac_intra = kinds.count("intra_task") / len(kinds)
@@ -99,6 +99,30 @@ def test_task_guided_mixup_probabilities_and_pool():
     task_guided_mixup(pool.samples[0], np.random.default_rng(0), MixupConfig(cross_task_prob=0.0, intra_task_prob=0.0),
                       lambda i: calls.append("same"), lambda i, k: calls.append("other") or [])
     assert calls == []
+
+
+def test_mixup_partners_respect_tasks_goals_and_steps():
+    rng = np.random.default_rng(6)
+    # task A: two paraphrases of variation 0 at steps 0 and 1, one sample of variation 1; task B: one sample
+    spec = [("A", 0, "put it left", 0), ("A", 0, "place it on the left", 0), ("A", 0, "put it left", 1),
+            ("A", 1, "put it right", 0), ("B", 0, "open it", 0)]
+    samples = [_sample(rng, ins, 10, (0.0, 0.0, 0.1), task=t, variation=v, step=k) for t, v, ins, k in spec]
+    pool = MixupPool(samples, rng)
+    for _ in range(50):
+        # intra-task: same task and variation (a paraphrase counts), the same step first; never itself
+        p = pool.same_instruction(samples[0], exclude=0)
+        assert p is samples[1]
+        p = pool.same_instruction(samples[2], exclude=2)
+        assert p["task"] == "A" and p["variation"] == 0 and p is not samples[2]
+        # cross-task: only other tasks, never another variation or paraphrase of the same task
+        assert [o["task"] for o in pool.other_instructions(samples[0], 3)] == ["B"]
+    assert pool.same_instruction(samples[3], exclude=3) is None
+    m = intra_task_mixup(samples[0], samples[1])        # paraphrases of one goal mix
+    assert m["extra_targets"].shape == (1, 3)
+    with pytest.raises(ValueError):
+        intra_task_mixup(samples[0], samples[3])         # another variation does not
+    single = MixupPool([s for s in samples if s["task"] == "A"], rng)
+    assert single.mix(0, MixupConfig(cross_task_prob=1.0)).get("mixup") is None   # one task: no distractors
 
 
 def test_augment_for_training_moves_every_target_with_the_scene():

@@ -25,6 +25,27 @@ def test_minilm_offline_embeddings_and_disk_cache(tmp_path):
     assert enc2._model is None and torch.allclose(e2[0], e[0])
 
 
+@pytest.mark.integration
+def test_minilm_token_features_tell_one_word_apart(tmp_path):
+    from tgm.model.encoders import instruction_features
+
+    enc = build_text_encoder(ModelConfig(), cache_path=tmp_path / "text.safetensors")
+    texts = ["open the top drawer", "open the bottom drawer"]
+    f = instruction_features(enc, texts, 8)
+    assert f.shape == (2, 9, 384)
+    assert torch.allclose(f[:, 0], enc.encode(texts))                     # row 0: the pooled embedding
+    rows = f[:, 1:].abs().sum(-1) > 0                                        # [CLS] open the top drawer [SEP]
+    assert rows.sum(1).tolist() == [6, 6] and not rows[:, 6:].any()          # then zero padding
+    # the word that differs has its own, clearly different, token feature; the shared words stay close
+    cos = torch.nn.functional.cosine_similarity(f[0, 1:7], f[1, 1:7], dim=-1)
+    assert cos[3] < cos[[1, 2, 4]].min() - 0.1, cos
+    assert instruction_features(enc, texts, 2).shape == (2, 3, 384)          # truncation
+    assert instruction_features(enc, texts, 0).shape == (2, 1, 384)
+    # cached: a fresh encoder answers from disk without loading the model
+    enc2 = MiniLMTextEncoder(cache_path=tmp_path / "text.safetensors")
+    assert torch.allclose(instruction_features(enc2, texts, 8), f) and enc2._model is None
+
+
 def test_scratch_encoder_scales_and_film():
     enc = ScratchEncoder(8, [8, 16, 32], cond_dim=4)
     x = torch.randn(2, 8, 16, 16)

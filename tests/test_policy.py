@@ -12,6 +12,8 @@ from tgm.model.policy import TGMPolicyNet
 from tgm.model.render import render_views
 
 torch.set_num_threads(1)
+# instruction features as the policy takes them: the pooled row, then token rows (all padding here)
+EMB = np.zeros((1 + ModelConfig().text_tokens, 384), np.float32)
 
 
 def _scene(rng, target, n_table=3000, n_cube=400):
@@ -42,21 +44,21 @@ def test_color_streams_and_loss_for_every_variant(stream):
         occ = views.occupancy[0].bool().expand(-1, 3, -1, -1)
         assert torch.allclose(streams[1][:, :3][occ], 1 - streams[0][:, :3][occ])
     net = TGMPolicyNet(_tiny(color_stream=stream, coarse_to_fine=(stream != "none")))
-    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0], embedding=np.zeros(384, np.float32))
+    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0], embedding=EMB)
     loss, metrics = net.loss(collate([s, s]))
     assert loss.ndim == 0 and torch.isfinite(loss) and "loss_rotation" in metrics
     loss.backward()
-    a = net.predict(pts, rgb, np.zeros(384, np.float32))
+    a = net.predict(pts, rgb, EMB)
     assert a.shape == (ACTION_DIM,) and a.dtype == np.float32
 
 
 def test_multi_peak_targets_in_the_loss():
     rng = np.random.default_rng(1)
     pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 300, 50)
-    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0], embedding=np.zeros(384, np.float32),
+    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0], embedding=EMB,
                     extra_targets=np.array([[-0.1, 0.2, 0.04]], np.float32))
     batch = collate([s, make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0],
-                                    embedding=np.zeros(384, np.float32))])
+                                    embedding=EMB)])
     assert batch["target_points"].shape == (2, 2, 3) and batch["target_mask"].tolist() == [[True, True],
                                                                                            [True, False]]
     loss, _ = TGMPolicyNet(_tiny()).loss(batch)
@@ -68,7 +70,7 @@ def test_net_fits_one_synthetic_sample():
     rng = np.random.default_rng(0)
     target = np.array([0.15, -0.1, 0.04], np.float32)
     pts, rgb = _scene(rng, target)
-    emb = rng.normal(size=384).astype(np.float32)
+    emb = rng.normal(size=(1 + 4, 384)).astype(np.float32)
     s = make_sample(pts, rgb, "pick the red cube", [*target, 0.0, 0.0, 0.5, 0.0, 0.0], embedding=emb)
     torch.manual_seed(0)
     net = TGMPolicyNet(ModelConfig())

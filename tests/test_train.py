@@ -84,7 +84,7 @@ def test_policy_folder_is_safetensors_and_json_only(replay_dir, tmp_path):
     cfg = load_config("smoke", "full", [*TINY, "train.steps=2", "train.checkpoint_every=2"])
     train_policy(cfg, replay_dir, tmp_path / "run", progress=False)
     files = sorted(p.name for p in (tmp_path / "run" / "policy").iterdir())
-    assert files == ["model.safetensors", "policy.json"]
+    assert files == ["model.safetensors", "policy.json", "text.safetensors"]
     from tgm.model.policy import load_checkpoint_policy
 
     pol = load_checkpoint_policy(tmp_path / "run")

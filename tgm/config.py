@@ -143,7 +143,11 @@ class ModelConfig(Strict):
     clip_model: str = "ViT-B-32"
     sam2_config: str = "configs/sam2.1/sam2.1_hiera_t.yaml"
     text_dim: int = 384               # 384 for all-MiniLM-L6-v2; CLIP ViT-B-32 gives 512
-    language_tokens: int = 4          # the instruction embedding is projected to this many transformer tokens
+    language_tokens: int = 4          # the pooled instruction embedding is projected to this many transformer tokens
+    # per-token features of the instruction (the text encoder's word pieces, truncated to this many) as further
+    # language tokens of the transformer and an attention-pooled FiLM condition (RVT feeds CLIP's tokens); 0: the
+    # pooled sentence embedding only (it barely tells "top drawer" from "bottom drawer", see encoders.py)
+    text_tokens: int = 24
     # encoder widths per scale (strides stem_stride * 1, 2, 4); the transformer runs on the last width. Three
     # scales of 16/32/64: ~0.8 M parameters (both stages), ~40 samples/s on one CPU core at 48/32 px;
     # [32, 64, 128] learned slightly faster per step but ran at 18 samples/s (measured in issue 5's note)

@@ -36,8 +36,8 @@ def _targets(s: Sample) -> np.ndarray:
 
 
 def intra_task_mixup(first: Sample, second: Sample) -> Sample:
-    """Eq. 1: P~ = Concat(P1, P2), H~ = H1 + H2, for two samples with the same instruction."""
-    if first["instruction"] != second["instruction"]:
+    """Eq. 1: P~ = Concat(P1, P2), H~ = H1 + H2, for two samples with the same instruction (``goal_key``)."""
+    if goal_key(first) != goal_key(second):
         raise ValueError("intra-task mixup needs two samples that share an instruction")
     points, rgb = _concat([first, second])
     out = dict(first)
@@ -59,49 +59,74 @@ def cross_task_mixup(samples: Sequence[Sample]) -> Sample:
 
 
 def task_guided_mixup(sample: Sample, rng: np.random.Generator, cfg,
-                      same_instruction: Callable[[str], Sample | None],
-                      other_instructions: Callable[[str, int], Sequence[Sample]]) -> Sample:
+                      same_instruction: Callable[[Sample], Sample | None],
+                      other_instructions: Callable[[Sample, int], Sequence[Sample]]) -> Sample:
     """Apply at most one mixup to ``sample`` as ``cfg`` (a ``MixupConfig``) says.
 
-    ``same_instruction(instruction)`` returns another sample with that instruction (or None);
-    ``other_instructions(instruction, k)`` returns up to k samples with instructions different from it (and from
-    each other, if the pool allows). Either mixup is skipped when the pool cannot supply partners.
+    ``same_instruction(sample)`` returns another sample with the same instruction (or None);
+    ``other_instructions(sample, k)`` returns up to k samples of other tasks (distinct from each other, if the
+    pool allows). Either mixup is skipped when the pool cannot supply partners.
     """
     if cfg.cross_task and rng.random() < cfg.cross_task_prob:
-        partners = list(other_instructions(sample["instruction"], cfg.cross_task_m - 1))
+        partners = list(other_instructions(sample, cfg.cross_task_m - 1))
         if partners:
             return cross_task_mixup([sample, *partners])
         return sample
     if cfg.intra_task and rng.random() < cfg.intra_task_prob:
-        partner = same_instruction(sample["instruction"])
+        partner = same_instruction(sample)
         if partner is not None:
             return intra_task_mixup(sample, partner)
     return sample
 
 
+def goal_key(s: Sample) -> tuple:
+    """What an instruction asks for: (task, variation) when the sample knows them (paraphrases of one variation
+    ask for the same thing), else the instruction text."""
+    if "variation" in s and s.get("task"):
+        return (s["task"], int(s["variation"]))
+    return ("", s["instruction"])
+
+
 class MixupPool:
-    """Partner lookup over an in-memory list of samples, grouped by instruction (what ``task_guided_mixup``
-    needs); ``index`` of the sample being mixed is excluded from intra-task partners."""
+    """Partner lookup over an in-memory list of samples (what ``task_guided_mixup`` needs).
+
+    Intra-task partners share the sample's goal (``goal_key``: same task and variation, so the same instruction
+    up to paraphrase) and, where the pool has one, the same keyframe step, so both peaks of the target are the
+    same kind of action; the sample itself is never its own partner. Cross-task partners come from *other tasks*
+    (the paper's "distinct task instructions"): a partner of the same task but another variation or paraphrase
+    would put an equally valid object into the scene with no target on it, a contradictory label. With a
+    single task in the pool, cross-task mixup has no partners and is skipped.
+    """
 
     def __init__(self, samples: Sequence[Sample], rng: np.random.Generator):
         self.samples = list(samples)
         self.rng = rng
-        self.by_instruction: dict[str, list[int]] = {}
+        self.by_goal: dict[tuple, list[int]] = {}
+        self.by_goal_step: dict[tuple, list[int]] = {}
+        self.by_task: dict[str, list[int]] = {}
         for i, s in enumerate(self.samples):
-            self.by_instruction.setdefault(s["instruction"], []).append(i)
+            g = goal_key(s)
+            self.by_goal.setdefault(g, []).append(i)
+            self.by_goal_step.setdefault((g, s.get("step")), []).append(i)
+            self.by_task.setdefault(str(s.get("task", "")), []).append(i)
 
-    def same_instruction(self, instruction: str, exclude: int | None = None) -> Sample | None:
-        idx = [i for i in self.by_instruction.get(instruction, []) if i != exclude]
-        return self.samples[int(self.rng.choice(idx))] if idx else None
+    def same_instruction(self, sample: Sample, exclude: int | None = None) -> Sample | None:
+        g = goal_key(sample)
+        for idx in (self.by_goal_step.get((g, sample.get("step")), []), self.by_goal.get(g, [])):
+            idx = [i for i in idx if i != exclude]
+            if idx:
+                return self.samples[int(self.rng.choice(idx))]
+        return None
 
-    def other_instructions(self, instruction: str, k: int) -> list[Sample]:
-        others = [t for t in self.by_instruction if t != instruction]
+    def other_instructions(self, sample: Sample, k: int) -> list[Sample]:
+        task = str(sample.get("task", ""))
+        others = [t for t in self.by_task if t != task]
         if not others or k <= 0:
             return []
         chosen = self.rng.choice(len(others), size=min(k, len(others)), replace=False)
-        return [self.samples[int(self.rng.choice(self.by_instruction[others[int(c)]]))] for c in chosen]
+        return [self.samples[int(self.rng.choice(self.by_task[others[int(c)]]))] for c in chosen]
 
     def mix(self, index: int, cfg) -> Sample:
         s = self.samples[index]
-        return task_guided_mixup(s, self.rng, cfg, lambda ins: self.same_instruction(ins, exclude=index),
+        return task_guided_mixup(s, self.rng, cfg, lambda smp: self.same_instruction(smp, exclude=index),
                                  self.other_instructions)

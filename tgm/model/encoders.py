@@ -235,11 +235,26 @@ class ColorInversionBranch(nn.Module):
 
 
 class TextEncoder(Protocol):
-    """Frozen instruction encoder: ``encode(list of instructions) -> [n, dim]`` float32 (cached per text)."""
+    """Frozen instruction encoder: ``encode(texts) -> [n, dim]`` pooled sentence embeddings and
+    ``encode_tokens(texts, max_tokens) -> [n, max_tokens, dim]`` per-token features (zero rows past the end of
+    each instruction), float32, both cached per text."""
 
     dim: int
 
     def encode(self, texts: Sequence[str]) -> torch.Tensor: ...
+
+    def encode_tokens(self, texts: Sequence[str], max_tokens: int) -> torch.Tensor: ...
+
+
+def instruction_features(encoder: TextEncoder, texts: Sequence[str], max_tokens: int) -> torch.Tensor:
+    """What the policy network takes per instruction: ``[n, 1 + max_tokens, dim]``, row 0 the pooled embedding,
+    rows 1.. the token features (RVT's language tokens), zero-padded; ``max_tokens = 0`` gives the pooled row only.
+    A sentence embedding alone barely separates instructions that differ in one word ("open the top drawer" vs
+    "... bottom drawer": cosine 0.81 across variations vs 0.83 within one, all-MiniLM-L6-v2), the tokens do."""
+    pooled = encoder.encode(texts).float()[:, None]
+    if max_tokens <= 0:
+        return pooled
+    return torch.cat([pooled, encoder.encode_tokens(texts, max_tokens).float()], dim=1)
 
 
 class _CachedTextEncoder:
@@ -258,22 +273,35 @@ class _CachedTextEncoder:
         else:
             self._disk = {}
 
-    def _key(self, text: str) -> str:
-        return f"{self.name}:{hashlib.sha256(text.encode()).hexdigest()[:32]}"
+    def _key(self, text: str, kind: str = "") -> str:
+        return f"{self.name}{kind}:{hashlib.sha256(text.encode()).hexdigest()[:32]}"
+
+    def _cached(self, texts: list[str], kind: str, compute) -> list[torch.Tensor]:
+        keys = {t: self._key(t, kind) for t in texts}
+        missing = [t for t in dict.fromkeys(texts) if keys[t] not in self._mem and keys[t] not in self._disk]
+        if missing:
+            for t, e in zip(missing, compute(missing)):
+                e = e.float().cpu().contiguous().clone()
+                self._mem[keys[t]] = self._disk[keys[t]] = e
+            self._save()
+        for t in texts:
+            if keys[t] not in self._mem:
+                self._mem[keys[t]] = self._disk[keys[t]]
+        return [self._mem[keys[t]] for t in texts]
 
     def encode(self, texts: Sequence[str]) -> torch.Tensor:
         texts = list(texts)
-        missing = [t for t in dict.fromkeys(texts) if t not in self._mem and self._key(t) not in self._disk]
-        if missing:
-            emb = self._encode_uncached(missing).float().cpu()
-            for t, e in zip(missing, emb):
-                self._mem[t] = e.clone()
-                self._disk[self._key(t)] = e.clone()
-            self._save()
-        for t in texts:
-            if t not in self._mem:
-                self._mem[t] = self._disk[self._key(t)]
-        return torch.stack([self._mem[t] for t in texts]) if texts else torch.zeros(0, self.dim)
+        if not texts:
+            return torch.zeros(0, self.dim)
+        return torch.stack(self._cached(texts, "", self._encode_uncached))
+
+    def encode_tokens(self, texts: Sequence[str], max_tokens: int) -> torch.Tensor:
+        texts = list(texts)
+        out = torch.zeros(len(texts), max_tokens, self.dim)
+        for i, tok in enumerate(self._cached(texts, ":tokens", self._encode_tokens_uncached)):
+            n = min(max_tokens, tok.shape[0])
+            out[i, :n] = tok[:n]
+        return out
 
     def _save(self) -> None:
         if not self.cache_path:
@@ -285,6 +313,9 @@ class _CachedTextEncoder:
         atomic_write_bytes(self.cache_path, save({k: v.contiguous() for k, v in self._disk.items()}))
 
     def _encode_uncached(self, texts: list[str]) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _encode_tokens_uncached(self, texts: list[str]) -> list[torch.Tensor]:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -323,6 +354,11 @@ class MiniLMTextEncoder(_CachedTextEncoder):
         with torch.no_grad():
             return self._load().encode(texts, convert_to_tensor=True, normalize_embeddings=True)
 
+    def _encode_tokens_uncached(self, texts: list[str]) -> list[torch.Tensor]:
+        """The transformer's last hidden states per word piece ([CLS] ... [SEP]), one [len, 384] per text."""
+        with torch.no_grad():
+            return [t for t in self._load().encode(texts, output_value="token_embeddings", convert_to_tensor=False)]
+
 
 class CLIPTextEncoder(_CachedTextEncoder):
     """CLIP's text tower via ``open-clip-torch`` from a local checkpoint (the paper's text encoder)."""
@@ -347,6 +383,19 @@ class CLIPTextEncoder(_CachedTextEncoder):
         with torch.no_grad():
             e = self.model.encode_text(self.tokenizer(texts))
         return F.normalize(e.float(), dim=-1)
+
+    def _encode_tokens_uncached(self, texts: list[str]) -> list[torch.Tensor]:
+        """Per-token features as RVT takes them from CLIP: the text transformer's final-layer states (after
+        ln_final) projected by text_projection, up to and including the end-of-text token. Not exercised on the
+        CPU machine (no CLIP checkpoint there)."""
+        m = self.model
+        tokens = self.tokenizer(texts)
+        with torch.no_grad():
+            x = m.token_embedding(tokens) + m.positional_embedding
+            x = m.transformer(x, attn_mask=m.attn_mask)
+            x = m.ln_final(x) @ m.text_projection
+        ends = tokens.argmax(dim=-1)                      # the end-of-text token has the largest id
+        return [x[i, :int(ends[i]) + 1].float() for i in range(len(texts))]
 
 
 def build_text_encoder(cfg, cache_path: str | Path | None = None) -> TextEncoder:

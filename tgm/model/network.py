@@ -36,20 +36,25 @@ class MultiViewTransformer(nn.Module):
             nn.TransformerEncoderLayer(dim, heads, 2 * dim, dropout=0.0, activation="gelu", batch_first=True,
                                        norm_first=True) for _ in range(layers))
 
-    def forward(self, tokens: torch.Tensor, lang: torch.Tensor) -> torch.Tensor:
-        """tokens [B, V, L, D], lang [B, T, D] -> tokens [B, V, L, D]."""
+    def forward(self, tokens: torch.Tensor, lang: torch.Tensor, lang_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """tokens [B, V, L, D], lang [B, T, D] (``lang_mask`` [B, T], True = a real token) -> tokens [B, V, L, D]."""
         b, v, l, d = tokens.shape
         x = tokens + self.pos + self.view_embed
         t = lang.shape[1]
+        if lang_mask is None:
+            lang_mask = torch.ones(b, t, dtype=torch.bool, device=tokens.device)
+        pad_view = torch.cat([~lang_mask, lang_mask.new_zeros(b, l)], dim=1)            # True = ignore
+        pad_view = pad_view.repeat_interleave(v, dim=0)
+        pad_all = torch.cat([~lang_mask, lang_mask.new_zeros(b, v * l)], dim=1)
         for i, layer in enumerate(self.layers):
             if i % 2 == 0:   # within each view: fold views into the batch, each with its own copy of the language
                 seq = torch.cat([lang.unsqueeze(1).expand(b, v, t, d), x], dim=2).reshape(b * v, t + l, d)
-                out = layer(seq).reshape(b, v, t + l, d)
+                out = layer(seq, src_key_padding_mask=pad_view).reshape(b, v, t + l, d)
                 lang = out[:, :, :t].mean(dim=1)
                 x = out[:, :, t:]
             else:            # across views: one sequence of all views' tokens and the language
                 seq = torch.cat([lang, x.reshape(b, v * l, d)], dim=1)
-                out = layer(seq)
+                out = layer(seq, src_key_padding_mask=pad_all)
                 lang = out[:, :t]
                 x = out[:, t:].reshape(b, v, l, d)
         return x
@@ -72,6 +77,10 @@ class StageNet(nn.Module):
         cond = widths[-1]
         self.cond = nn.Sequential(nn.Linear(text_dim, cond), nn.GELU(), nn.Linear(cond, cond))
         self.lang_tokens = nn.Linear(text_dim, cfg.language_tokens * widths[-1])
+        if cfg.text_tokens:   # per-token features: transformer tokens + an attention-pooled FiLM condition
+            self.token_proj = nn.Sequential(nn.Linear(text_dim, widths[-1]), nn.LayerNorm(widths[-1]))
+            self.token_query = nn.Parameter(torch.zeros(widths[-1]))
+            self.token_cond = nn.Linear(widths[-1], cond)
         # proprioception features used (tgm.model.batch.proprio_features: gripper open first, then the step)
         self.proprio_dim = {"none": 0, "gripper": 1, "gripper_step": PROPRIO_DIM}[cfg.proprio]
         if self.proprio_dim:
@@ -95,9 +104,28 @@ class StageNet(nn.Module):
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
 
     def forward(self, views: RenderedViews, text: torch.Tensor, proprio: torch.Tensor | None = None) -> dict:
+        """``text``: instruction features [B, 1 + T, D] (``tgm.model.encoders.instruction_features``: pooled row,
+        then token rows, zero rows = padding) or pooled embeddings [B, D]."""
+        if text.dim() == 2:
+            text = text[:, None]
         b = text.shape[0]
         widths = list(self.cfg.widths)
-        cond = self.cond(text)                                                  # [B, C]
+        pooled = text[:, 0]
+        cond = self.cond(pooled)                                                # [B, C]
+        lang = self.lang_tokens(pooled).reshape(b, self.cfg.language_tokens, widths[-1])
+        lang_mask = None
+        if self.cfg.text_tokens:
+            raw = text[:, 1:1 + self.cfg.text_tokens]
+            if raw.shape[1] == 0:
+                raise ValueError(f"model.text_tokens={self.cfg.text_tokens} needs token features; got pooled "
+                                 "embeddings only (use tgm.model.encoders.instruction_features)")
+            mask = raw.abs().sum(-1) > 0                                        # [B, T]
+            tok = self.token_proj(raw)                                          # [B, T, W]
+            score = (tok @ self.token_query).masked_fill(~mask, float("-inf"))
+            att = torch.softmax(score, dim=1).nan_to_num(0.0)
+            cond = cond + self.token_cond((att.unsqueeze(-1) * tok).sum(1))
+            lang = torch.cat([lang, tok], dim=1)
+            lang_mask = torch.cat([mask.new_ones(b, self.cfg.language_tokens), mask], dim=1)
         if self.proprio_dim:
             if proprio is None:                                                 # unknown state: zeros
                 proprio = text.new_zeros(b, PROPRIO_DIM)
@@ -108,10 +136,9 @@ class StageNet(nn.Module):
         low = feats[-1]
         s = low.shape[-1]
         tokens = low.reshape(b, N_VIEWS, widths[-1], s * s).transpose(2, 3)
-        lang = self.lang_tokens(text).reshape(b, self.cfg.language_tokens, widths[-1])
         if self.proprio_dim:
             lang = lang + self.proprio_tokens(proprio).unsqueeze(1)
-        tokens = self.transformer(tokens, lang)
+        tokens = self.transformer(tokens, lang, lang_mask)
         x = tokens.transpose(2, 3).reshape(b * N_VIEWS, widths[-1], s, s)
         pooled = x.amax(dim=(-1, -2)).reshape(b, N_VIEWS * widths[-1])
         for lateral, block, skip in zip(self.lateral, self.up, reversed(feats[:-1])):

@@ -51,7 +51,10 @@ class TGMPolicyNet(nn.Module):
         return net(views, batch["text"], batch.get("proprio")), views.bounds
 
     # ------------------------------------------------------------------------------------------- training
-    def loss(self, batch: dict, generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+    def loss(self, batch: dict, generator: torch.Generator | None = None,
+             detailed: bool = True) -> tuple[torch.Tensor, dict]:
+        """Total loss and metrics; ``detailed=False`` skips the diagnostic metrics (stage-1 position error by
+        back-projection, accuracies), which cost a few percent of a CPU step."""
         b = batch["batch_size"]
         sigma = self.cfg.render.heatmap_sigma_px
         tp, tm = batch["target_points"], batch["target_mask"]
@@ -80,12 +83,14 @@ class TGMPolicyNet(nn.Module):
         loss_grip = F.cross_entropy(act["gripper"], batch["gripper"])
         loss_coll = F.cross_entropy(act["collision"], batch["collision"])
         total = total + loss_rot + loss_grip + loss_coll
+        metrics.update(loss=total.item(), loss_rotation=loss_rot.item(), loss_gripper=loss_grip.item(),
+                       loss_collision=loss_coll.item())
+        if not detailed:
+            return total, metrics
         with torch.no_grad():
             pos1 = back_project(F.softmax(out1["heatmap_logits"].flatten(2), -1).view_as(out1["heatmap_logits"]),
                                 bounds1)
             metrics.update(
-                loss=total.item(), loss_rotation=loss_rot.item(), loss_gripper=loss_grip.item(),
-                loss_collision=loss_coll.item(),
                 stage1_error_m=float((pos1 - target).norm(dim=1).mean()),
                 rotation_acc=float((act["rotation"].argmax(-1) == batch["rotation_bins"]).float().mean()),
                 gripper_acc=float((act["gripper"].argmax(-1) == batch["gripper"]).float().mean()))
@@ -110,14 +115,15 @@ class TGMPolicyNet(nn.Module):
 
     @torch.no_grad()
     def predict(self, points, rgb, instruction_embedding, gripper_open=None, step=None) -> np.ndarray:
-        """One observation: points [N, 3], rgb [N, 3] uint8, embedding [D] (and the proprioception: gripper open,
-        keyframe actions taken so far; None = unknown) -> action array [8] (float32)."""
+        """One observation: points [N, 3], rgb [N, 3] uint8, the instruction's features [1 + T, D] (or a pooled
+        embedding [D]) and the proprioception (gripper open, keyframe actions taken so far; None = unknown)
+        -> action array [8] (float32)."""
         from tgm.model.batch import proprio_features
 
         pts = torch.as_tensor(np.asarray(points, np.float32))
         batch = {"points": pts, "rgb": torch.as_tensor(np.asarray(rgb, np.uint8)),
                  "batch_index": torch.zeros(len(pts), dtype=torch.int64), "batch_size": 1,
-                 "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32)).reshape(1, -1),
+                 "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32))[None],
                  "proprio": torch.from_numpy(proprio_features(gripper_open, step)).reshape(1, -1)}
         was_training = self.training
         self.eval()
@@ -155,11 +161,12 @@ class CheckpointPolicy:
 
     def embed(self, instruction: str) -> np.ndarray:
         if instruction not in self.embeddings:
-            if self.text_encoder is None:
-                from tgm.model.encoders import build_text_encoder
+            from tgm.model.encoders import build_text_encoder, instruction_features
 
+            if self.text_encoder is None:
                 self.text_encoder = build_text_encoder(self.net.cfg)
-            self.embeddings[instruction] = self.text_encoder.encode([instruction])[0].cpu().numpy()
+            self.embeddings[instruction] = instruction_features(self.text_encoder, [instruction],
+                                                                self.net.cfg.text_tokens)[0].numpy()
         return self.embeddings[instruction]
 
     def act(self, observation: dict, instruction: str):
@@ -177,8 +184,8 @@ class CheckpointPolicy:
 
 
 def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPolicy:
-    """Load a policy folder written by training (``model.safetensors`` + ``policy.json``; never unpickles).
-    A training run folder (with ``policy/`` inside) is accepted too."""
+    """Load a policy folder written by training (``model.safetensors``, ``text.safetensors`` with the training
+    instructions' features, ``policy.json``; never unpickles). A training run folder (with ``policy/``) works too."""
     import json
     from pathlib import Path
 
@@ -189,12 +196,15 @@ def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPol
     path = Path(path)
     if (path / "policy").is_dir():
         path = path / "policy"
-    meta_path, weights = path / "policy.json", path / "model.safetensors"
-    if not meta_path.exists() or not weights.exists():
-        raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json and model.safetensors)")
+    meta_path, weights, text = path / "policy.json", path / "model.safetensors", path / "text.safetensors"
+    if not (meta_path.exists() and weights.exists() and text.exists()):
+        raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json, model.safetensors and "
+                                "text.safetensors)")
     meta = json.loads(meta_path.read_text())
     cfg = ModelConfig.model_validate(meta["config"]["model"])
     net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
     net.load_state_dict(load_file(str(weights)))
+    feats = load_file(str(text))["features"].float().numpy()
+    embeddings = dict(zip(meta["instructions"], feats))
     mp = max_points or meta["config"].get("replay", {}).get("max_points", 8192)
-    return CheckpointPolicy(net, meta["embeddings"], max_points=mp)
+    return CheckpointPolicy(net, embeddings, max_points=mp)

@@ -72,7 +72,10 @@ def _optimizer(net, cfg):
     for n, p in net.named_parameters():
         (no_decay if p.ndim <= 1 or n.endswith(".bias") else decay).append(p)
     groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return Lamb(groups, lr=cfg.lr) if cfg.optimizer == "lamb" else torch.optim.AdamW(groups, lr=cfg.lr)
+    if cfg.optimizer == "lamb":
+        return Lamb(groups, lr=cfg.lr)
+    # fused: one kernel over all parameters instead of a dozen small ops per tensor (~10% of a CPU step here)
+    return torch.optim.AdamW(groups, lr=cfg.lr, fused=True)
 
 
 class ClosedLoopCheck:
@@ -144,7 +147,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     from tgm.augment.pipeline import augment_for_training
     from tgm.data.replay import ReplayBuffer
     from tgm.model.batch import collate
-    from tgm.model.encoders import build_text_encoder
+    from tgm.model.encoders import build_text_encoder, instruction_features
     from tgm.model.policy import TGMPolicyNet
     from tgm.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 
@@ -171,12 +174,12 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
         raise ValueError(f"replay {replay_dir} holds no samples")
     text_encoder = build_text_encoder(cfg.model, cache_path=out_dir / "text_cache.safetensors")
     instructions = sorted({s["instruction"] for s in samples})
-    emb = text_encoder.encode(instructions)
+    emb = instruction_features(text_encoder, instructions, cfg.model.text_tokens)      # [n, 1 + T, D]
     embedding = {t: emb[i].cpu().numpy().astype(np.float32) for i, t in enumerate(instructions)}
     for s in samples:
         s["embedding"] = embedding[s["instruction"]]
 
-    net = TGMPolicyNet(cfg.model, text_dim=emb.shape[1]).to(device)
+    net = TGMPolicyNet(cfg.model, text_dim=emb.shape[-1]).to(device)
     opt = _optimizer(net, tc)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
     sampler = buffer.sampler(tc.batch_size, seed=tc.seed)
@@ -193,7 +196,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             running = dict(meta.get("metrics", {}))
             wall_before = float(extra.get("wall_s", 0.0))
         else:  # a checkpoint of another config: start afresh
-            net = TGMPolicyNet(cfg.model, text_dim=emb.shape[1]).to(device)
+            net = TGMPolicyNet(cfg.model, text_dim=emb.shape[-1]).to(device)
             opt = _optimizer(net, tc)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
     pool = MixupPool(samples, np.random.default_rng(tc.seed))
@@ -223,7 +226,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
             gen = torch.Generator().manual_seed(tc.seed * 1_000_003 + step)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
-                loss, metrics = net.loss(batch, generator=gen)
+                loss, metrics = net.loss(batch, generator=gen, detailed=step % 10 == 0 or step == tc.steps - 1)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss):
                 bad_steps += 1
@@ -278,8 +281,9 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
 
 
 def save_policy(directory, net, cfg, embedding: dict) -> Path:
-    """The deployable policy: ``model.safetensors`` + ``policy.json`` (config and the instruction embeddings
-    seen in training, so evaluation needs the text encoder only for new instructions)."""
+    """The deployable policy: ``model.safetensors``, ``text.safetensors`` (the features of the instructions seen
+    in training, [n, 1 + T, D], so evaluation needs the text encoder only for new instructions) and
+    ``policy.json`` (config, the instructions in that order)."""
     from safetensors.torch import save
 
     from tgm.io import atomic_write_bytes
@@ -288,7 +292,10 @@ def save_policy(directory, net, cfg, embedding: dict) -> Path:
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     atomic_write_bytes(directory / "model.safetensors", save(state))
+    instructions = sorted(embedding)
+    feats = torch.from_numpy(np.stack([np.asarray(embedding[t], np.float32) for t in instructions]))
+    atomic_write_bytes(directory / "text.safetensors", save({"features": feats.contiguous()}))
     atomic_write_json(directory / "policy.json", {
-        "format": 1, "config": cfg.model_dump(mode="json"), "text_dim": int(next(iter(embedding.values())).shape[0]),
-        "embeddings": {k: v.tolist() for k, v in embedding.items()}})
+        "format": 2, "config": cfg.model_dump(mode="json"), "text_dim": int(feats.shape[-1]),
+        "instructions": instructions})
     return directory
