@@ -82,7 +82,7 @@ def test_cross_task_mixup_keeps_only_the_first_target():
 def test_task_guided_mixup_probabilities_and_pool():
     rng = np.random.default_rng(4)
     pool = MixupPool([_sample(rng, ins, 20, (0.0, 0.0, 0.1), task=ins) for ins in ["a", "a", "b", "c"]], rng)
-    kinds = [pool.mix(0, MixupConfig()).get("mixup") for _ in range(2000)]
+    kinds = [pool.mix(0, MixupConfig(cross_task_prob=0.5, intra_task_prob=0.4)).get("mixup") for _ in range(2000)]
     frac_cross = kinds.count("cross_task") / len(kinds)
     frac_intra = kinds.count("intra_task") / len(kinds)
     assert frac_cross == pytest.approx(0.5, abs=0.04)

@@ -166,10 +166,13 @@ class ModelConfig(Strict):
 
 
 class MixupConfig(Strict):
+    # A public re-implementation draws cross-task with 0.5 and otherwise intra-task with 0.4: 70% of the samples
+    # mixed. At CPU budgets that slowed learning (quick, 4800 steps: 42.5% closed-loop vs 55% unmixed, issue 5's
+    # note), so 0.2 / 0.2 here (36% mixed); the paper preset restores 0.5 / 0.4.
     intra_task: bool = True
-    intra_task_prob: float = 0.4
+    intra_task_prob: float = 0.2
     cross_task: bool = True
-    cross_task_prob: float = 0.5
+    cross_task_prob: float = 0.2
     cross_task_m: int = 2
 
 
