@@ -90,3 +90,32 @@ def test_net_fits_one_synthetic_sample():
     assert np.linalg.norm(a[:3] - target) < 0.02, a
     assert a[6] == 0.0 and a[7] == 0.0                       # gripper closed, collisions respected
     assert abs(a[5] - 0.5) <= np.deg2rad(2.5) + 1e-6         # yaw within its 5-degree bin
+
+
+def test_rotation_loss_sums_axes_and_smooths_circularly():
+    from tgm.model.policy import rotation_cross_entropy
+
+    logits = torch.zeros(2, 3, 72)
+    bins = torch.tensor([[0, 10, 71], [5, 5, 5]])
+    # uniform logits: log(72) per axis, summed over the three axes
+    assert torch.isclose(rotation_cross_entropy(logits, bins), torch.tensor(3 * np.log(72.0), dtype=torch.float32), atol=1e-5)
+    # one-hot: a confident hit costs ~0, a confident miss by one bin as much as a miss by 30
+    hit = torch.full((1, 3, 72), -20.0)
+    hit[0, torch.arange(3), bins[0]] = 20.0
+    assert rotation_cross_entropy(hit, bins[:1]) < 1e-3
+    near = torch.roll(hit, 1, dims=-1)
+    far = torch.roll(hit, 30, dims=-1)
+    assert torch.isclose(rotation_cross_entropy(near, bins[:1]), rotation_cross_entropy(far, bins[:1]))
+    # smoothed: a prediction shaped like the target but one bin off costs much less than one 30 bins off, and
+    # bin 71 sits next to bin 0 (wrap-around)
+    def peaked(centres):
+        d = (torch.arange(72).view(1, 1, 72) - torch.tensor(centres).view(1, 3, 1)).abs()
+        d = torch.minimum(d, 72 - d).float()
+        return -0.5 * (d / 1.5) ** 2 * 4
+
+    best = rotation_cross_entropy(peaked([0, 10, 71]), bins[:1], 1.5)
+    one_off = rotation_cross_entropy(peaked([1, 11, 0]), bins[:1], 1.5)
+    far_off = rotation_cross_entropy(peaked([30, 40, 41]), bins[:1], 1.5)
+    assert best < one_off < 0.2 * far_off
+    wrapped = rotation_cross_entropy(peaked([71, 9, 70]), bins[:1], 1.5)   # one bin off the other way, via the wrap
+    assert torch.isclose(wrapped, one_off, rtol=1e-4)

@@ -56,8 +56,8 @@ def test_divergence_stops_with_a_clear_message_and_keeps_the_last_good_checkpoin
     real = TGMPolicyNet.loss
     calls = {"n": 0}
 
-    def poisoned(self, batch, generator=None):
-        loss, metrics = real(self, batch, generator)
+    def poisoned(self, batch, generator=None, detailed=True):
+        loss, metrics = real(self, batch, generator, detailed)
         calls["n"] += 1
         return (loss * float("nan") if calls["n"] > 2 else loss), metrics
 

@@ -163,6 +163,10 @@ class ModelConfig(Strict):
     # training keyframes better but breaks closed-loop retries (after a failed grasp the step runs past the
     # demos' lengths: 5% vs 20% success on quick in issue 5's note); "none" = point cloud and language only
     proprio: Literal["none", "gripper", "gripper_step"] = "gripper"
+    # rotation/gripper/collision head: features of a patch x patch pixel window around the location in each view
+    action_patch: int = 1
+    # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot
+    rotation_sigma_bins: float = 0.0
 
 
 class MixupConfig(Strict):

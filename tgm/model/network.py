@@ -1,10 +1,12 @@
 """One stage of the policy network: the multi-view transformer of Fig. 2 with its heatmap and action heads.
 
 views (RGB + second colour stream, each with depth/coords/occupancy) -> shared encoder + stream fusion ->
-low-resolution tokens of every view plus language tokens -> transformer layers that alternate attention within
-each view and across views (as in RVT) -> an upsampling UNet decoder with skips (FiLM-conditioned on the
-instruction) -> one heatmap per view. Rotation (72 bins x 3 axes), gripper open (2) and ignore-collisions (2)
-come from decoder features sampled at a 3D location's projection in every view plus pooled view features.
+low-resolution tokens of every view plus language tokens (the pooled instruction embedding projected to a few
+tokens, and the text encoder's per-token features, padding masked) -> transformer layers that alternate
+attention within each view and across views (as in RVT) -> an upsampling UNet decoder with skips, FiLM-conditioned
+on the instruction (pooled embedding plus an attention pool over its tokens) -> one heatmap per view. Rotation
+(72 bins x 3 axes), gripper open (2) and ignore-collisions (2) come from decoder features sampled at a 3D
+location's projection in every view plus pooled view features.
 """
 
 from __future__ import annotations
@@ -99,7 +101,10 @@ class StageNet(nn.Module):
         # the heatmap at full view resolution: a 1x1 conv to stem^2 channels, then pixel shuffle (sub-pixel
         # logits learned from the stem-resolution features; no convolution runs at full resolution)
         self.heatmap = nn.Conv2d(widths[0], stem * stem, 1)
-        feat = N_VIEWS * (widths[0] + widths[-1])
+        # the features at the location: a patch x patch window of decoder features (one feature pixel apart) per
+        # view, so the head sees the local shape (a handle's direction for the yaw), not one pixel's features only
+        self.patch = int(cfg.action_patch)
+        feat = N_VIEWS * (widths[0] * self.patch ** 2 + widths[-1])
         self.action_mlp = nn.Sequential(nn.Linear(feat + cond, 256), nn.GELU(),
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
 
@@ -155,7 +160,10 @@ class StageNet(nn.Module):
         b = location.shape[0]
         size = self.image_size
         uv = world_to_pixel(location[:, None], bounds[:, None], size)[:, 0]      # [B, V, 2] pixels
-        grid = (uv / size * 2 - 1).reshape(b * N_VIEWS, 1, 1, 2)                 # align_corners=False coords
+        step = (torch.arange(self.patch, dtype=uv.dtype, device=uv.device) - (self.patch - 1) / 2) * self.stem_stride
+        offs = torch.stack(torch.meshgrid(step, step, indexing="xy"), dim=-1).reshape(1, 1, -1, 2)  # [1, 1, P*P, 2]
+        pix = uv[:, :, None, :] + offs                                           # [B, V, P*P, 2]
+        grid = (pix / size * 2 - 1).reshape(b * N_VIEWS, 1, -1, 2)               # align_corners=False coords
         local = F.grid_sample(out["features"], grid, mode="bilinear", align_corners=False)
         local = local.reshape(b, -1)
         h = self.action_mlp(torch.cat([local, out["pooled"], out["cond"]], dim=1))

@@ -30,6 +30,22 @@ def heatmap_cross_entropy(logits: torch.Tensor, target: torch.Tensor, valid: tor
     return (ce * w).sum() / w.sum().clamp_min(1.0)
 
 
+def rotation_cross_entropy(logits: torch.Tensor, bins: torch.Tensor, sigma: float = 0.0) -> torch.Tensor:
+    """Rotation loss: logits [B, 3, K] against bins [B, 3], cross-entropy summed over the three Euler axes (as
+    RVT sums its per-axis terms) and averaged over the batch. ``sigma > 0``: the target is a wrapped Gaussian over
+    the bins (Euler angles are circular), so a prediction one bin off is nearly right rather than as wrong as
+    any other bin; ``sigma = 0`` is the one-hot target."""
+    k = logits.shape[-1]
+    logp = F.log_softmax(logits, dim=-1)
+    if sigma <= 0:
+        return -logp.gather(-1, bins.unsqueeze(-1)).squeeze(-1).sum(-1).mean()
+    d = (torch.arange(k, device=logits.device).view(1, 1, k) - bins.unsqueeze(-1)).abs()
+    d = torch.minimum(d, k - d).float()
+    target = torch.exp(-0.5 * (d / sigma) ** 2)
+    target = target / target.sum(-1, keepdim=True)
+    return -(target * logp).sum(-1).sum(-1).mean()
+
+
 class TGMPolicyNet(nn.Module):
     def __init__(self, cfg, text_dim: int | None = None, scene_bounds=SCENE_BOUNDS):
         super().__init__()
@@ -78,8 +94,7 @@ class TGMPolicyNet(nn.Module):
             act = self.stage2.action_logits(out2, target, bounds2)
         else:
             act = self.stage1.action_logits(out1, target, bounds1)
-        loss_rot = F.cross_entropy(act["rotation"].reshape(-1, act["rotation"].shape[-1]),
-                                   batch["rotation_bins"].reshape(-1))
+        loss_rot = rotation_cross_entropy(act["rotation"], batch["rotation_bins"], self.cfg.rotation_sigma_bins)
         loss_grip = F.cross_entropy(act["gripper"], batch["gripper"])
         loss_coll = F.cross_entropy(act["collision"], batch["collision"])
         total = total + loss_rot + loss_grip + loss_coll
