@@ -165,8 +165,9 @@ class ModelConfig(Strict):
     proprio: Literal["none", "gripper", "gripper_step"] = "gripper"
     # rotation/gripper/collision head: features of a patch x patch pixel window around the location in each view
     action_patch: int = 1
-    # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot
-    rotation_sigma_bins: float = 0.0
+    # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot.
+    # 1.5 bins: open_drawer yaw within 5 degrees on held-out keyframes 47% vs 8% one-hot (issue 5's note)
+    rotation_sigma_bins: float = 1.5
 
 
 class MixupConfig(Strict):
