@@ -357,7 +357,7 @@ class MiniLMTextEncoder(_CachedTextEncoder):
     def _encode_tokens_uncached(self, texts: list[str]) -> list[torch.Tensor]:
         """The transformer's last hidden states per word piece ([CLS] ... [SEP]), one [len, 384] per text."""
         with torch.no_grad():
-            return [t for t in self._load().encode(texts, output_value="token_embeddings", convert_to_tensor=False)]
+            return list(self._load().encode(texts, output_value="token_embeddings", convert_to_tensor=False))
 
 
 class CLIPTextEncoder(_CachedTextEncoder):

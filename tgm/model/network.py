@@ -110,7 +110,7 @@ class StageNet(nn.Module):
 
     def forward(self, views: RenderedViews, text: torch.Tensor, proprio: torch.Tensor | None = None) -> dict:
         """``text``: instruction features [B, 1 + T, D] (``tgm.model.encoders.instruction_features``: pooled row,
-        then token rows, zero rows = padding) or pooled embeddings [B, D]."""
+        then token rows, zero rows = padding), or pooled embeddings [B, D] for ``text_tokens = 0``."""
         if text.dim() == 2:
             text = text[:, None]
         b = text.shape[0]
