@@ -80,8 +80,17 @@ def test_replay_build_and_compare(store, tmp_path):
     (["train", "--replay", "/nonexistent", "--out", "/tmp/x"], "not a replay folder"),
     (["train", "--variant", "fulll", "--replay", "/tmp", "--out", "/tmp/x"], "valid variants"),
     (["eval", "--policy", "oracle", "--suite", "rlbenchh", "--out", "/tmp/x"], "valid: rlbench"),
+    (["eval", "--policy", "oracle", "--max-actions", "0", "--out", "/tmp/x"], "--max-actions must be at least 1"),
 ])
 def test_bad_input_is_a_clear_error(args, message):
     p = tgm(*args, check=False)
     assert p.returncode == 2, p.stderr
     assert message in p.stderr
+
+
+def test_eval_caps_the_actions_per_episode(tmp_path):
+    p = tgm("eval", "--policy", "random", "--tasks", "meat_off_grill", "--episodes", "2", "--repeats", "1",
+            "--workers", "1", "--max-actions", "2", "--out", str(tmp_path / "e"))
+    assert json.loads(p.stdout)["max_actions"] == 2
+    records = [json.loads(line) for line in (tmp_path / "e" / "episodes.jsonl").read_text().splitlines()]
+    assert len(records) == 2 and all(1 <= r["n_actions"] <= 2 for r in records)

@@ -244,6 +244,7 @@ def eval_cmd(
     episodes: int = typer.Option(25, "--episodes"),
     repeats: int = typer.Option(4, "--repeats"),
     workers: int = typer.Option(2, "--workers"),
+    max_actions: int = typer.Option(25, "--max-actions", help="keyframe actions per episode (RLBench: 25)"),
     out: Path = typer.Option(..., "--out"),
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
 ):
@@ -255,9 +256,12 @@ def eval_cmd(
 
     if suite not in ("rlbench", "colosseum"):
         _fail(f"unknown suite {suite!r}; valid: rlbench, colosseum")
+    if max_actions < 1:
+        _fail(f"--max-actions must be at least 1 (got {max_actions})")
     try:
         summary = evaluate(policy, suite, _split(tasks) or None, _split(perturbations) or None, episodes=episodes,
-                           repeats=repeats, workers=workers, out_dir=out, strip_episodes=_split(strips))
+                           repeats=repeats, workers=workers, out_dir=out, strip_episodes=_split(strips),
+                           max_actions=max_actions)
     except (EvaluationError, PolicyLoadError, UnknownTaskError, UnknownPerturbationError, ValueError) as e:
         _fail(str(e))
     _print_json(summary)
