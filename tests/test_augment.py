@@ -110,13 +110,13 @@ def test_mixup_partners_respect_tasks_goals_and_steps():
     pool = MixupPool(samples, rng)
     for _ in range(50):
         # intra-task: same task and variation (a paraphrase counts), the same step first; never itself
-        p = pool.same_instruction(samples[0], exclude=0)
+        p = pool.intra_partner(samples[0], exclude=0)
         assert p is samples[1]
-        p = pool.same_instruction(samples[2], exclude=2)
+        p = pool.intra_partner(samples[2], exclude=2)
         assert p["task"] == "A" and p["variation"] == 0 and p is not samples[2]
         # cross-task: only other tasks, never another variation or paraphrase of the same task
-        assert [o["task"] for o in pool.other_instructions(samples[0], 3)] == ["B"]
-    assert pool.same_instruction(samples[3], exclude=3) is None
+        assert [o["task"] for o in pool.cross_partners(samples[0], 3)] == ["B"]
+    assert pool.intra_partner(samples[3], exclude=3) is None
     m = intra_task_mixup(samples[0], samples[1])        # paraphrases of one goal mix
     assert m["extra_targets"].shape == (1, 3)
     with pytest.raises(ValueError):

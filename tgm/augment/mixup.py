@@ -59,21 +59,21 @@ def cross_task_mixup(samples: Sequence[Sample]) -> Sample:
 
 
 def task_guided_mixup(sample: Sample, rng: np.random.Generator, cfg,
-                      same_instruction: Callable[[Sample], Sample | None],
-                      other_instructions: Callable[[Sample, int], Sequence[Sample]]) -> Sample:
+                      intra_partner: Callable[[Sample], Sample | None],
+                      cross_partners: Callable[[Sample, int], Sequence[Sample]]) -> Sample:
     """Apply at most one mixup to ``sample`` as ``cfg`` (a ``MixupConfig``) says.
 
-    ``same_instruction(sample)`` returns another sample with the same instruction (or None);
-    ``other_instructions(sample, k)`` returns up to k samples of other tasks (distinct from each other, if the
+    ``intra_partner(sample)`` returns another sample with the same instruction (or None);
+    ``cross_partners(sample, k)`` returns up to k samples of other tasks (distinct from each other, if the
     pool allows). Either mixup is skipped when the pool cannot supply partners.
     """
     if cfg.cross_task and rng.random() < cfg.cross_task_prob:
-        partners = list(other_instructions(sample, cfg.cross_task_m - 1))
+        partners = list(cross_partners(sample, cfg.cross_task_m - 1))
         if partners:
             return cross_task_mixup([sample, *partners])
         return sample
     if cfg.intra_task and rng.random() < cfg.intra_task_prob:
-        partner = same_instruction(sample)
+        partner = intra_partner(sample)
         if partner is not None:
             return intra_task_mixup(sample, partner)
     return sample
@@ -110,7 +110,7 @@ class MixupPool:
             self.by_goal_step.setdefault((g, s.get("step")), []).append(i)
             self.by_task.setdefault(str(s.get("task", "")), []).append(i)
 
-    def same_instruction(self, sample: Sample, exclude: int | None = None) -> Sample | None:
+    def intra_partner(self, sample: Sample, exclude: int | None = None) -> Sample | None:
         g = goal_key(sample)
         for idx in (self.by_goal_step.get((g, sample.get("step")), []), self.by_goal.get(g, [])):
             idx = [i for i in idx if i != exclude]
@@ -118,7 +118,7 @@ class MixupPool:
                 return self.samples[int(self.rng.choice(idx))]
         return None
 
-    def other_instructions(self, sample: Sample, k: int) -> list[Sample]:
+    def cross_partners(self, sample: Sample, k: int) -> list[Sample]:
         task = str(sample.get("task", ""))
         others = [t for t in self.by_task if t != task]
         if not others or k <= 0:
@@ -128,5 +128,5 @@ class MixupPool:
 
     def mix(self, index: int, cfg) -> Sample:
         s = self.samples[index]
-        return task_guided_mixup(s, self.rng, cfg, lambda smp: self.same_instruction(smp, exclude=index),
-                                 self.other_instructions)
+        return task_guided_mixup(s, self.rng, cfg, lambda smp: self.intra_partner(smp, exclude=index),
+                                 self.cross_partners)

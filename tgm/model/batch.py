@@ -8,7 +8,8 @@ A ``Sample`` is a plain dict (so replay files, mixup and augmentation stay numpy
     action       float32 [8]      tgm.model.action layout: xyz, Euler xyz (rad), gripper_open, ignore_collisions
     task         str
     extra_targets float32 [K, 3]  optional: further valid target positions (intra-task mixup, Eq. 1)
-    embedding    float32 [D]      optional: the instruction's text embedding, if already computed
+    embedding    float32 [1+T, D] optional: the instruction's features (tgm.model.encoders.instruction_features:
+                                  pooled row, then token rows), if already computed
     gripper_open float            optional: the gripper state at the observation (1 open), proprioception
     step         int              optional: the index of the keyframe being predicted (actions taken so far)
 

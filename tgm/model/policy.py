@@ -131,8 +131,8 @@ class TGMPolicyNet(nn.Module):
     @torch.no_grad()
     def predict(self, points, rgb, instruction_embedding, gripper_open=None, step=None) -> np.ndarray:
         """One observation: points [N, 3], rgb [N, 3] uint8, the instruction's features [1 + T, D] (a pooled
-        embedding [D] for a model with ``text_tokens = 0``) and the proprioception (gripper open, keyframe actions taken so far; None = unknown)
-        -> action array [8] (float32)."""
+        embedding [D] for a model with ``text_tokens = 0``) and the proprioception (gripper open, keyframe actions
+        taken so far; None = unknown) -> action array [8] (float32)."""
         from tgm.model.batch import proprio_features
 
         pts = torch.as_tensor(np.asarray(points, np.float32))

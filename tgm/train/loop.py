@@ -225,8 +225,9 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             batch = collate(batch_samples)
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
             gen = torch.Generator().manual_seed(tc.seed * 1_000_003 + step)
+            logged = step % 10 == 0 or step == tc.steps - 1      # the history's steps get the detailed metrics
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_amp):
-                loss, metrics = net.loss(batch, generator=gen, detailed=step % 10 == 0 or step == tc.steps - 1)
+                loss, metrics = net.loss(batch, generator=gen, detailed=logged)
             opt.zero_grad(set_to_none=True)
             if not torch.isfinite(loss):
                 bad_steps += 1
@@ -248,7 +249,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
                     f"{ckpt_dir}. Try a lower train.lr (now {tc.lr}) or a smaller train.grad_clip.")
             for k, v in metrics.items():
                 running[k] = 0.9 * running.get(k, v) + 0.1 * v
-            if step % 10 == 0 or step == tc.steps - 1:
+            if logged:
                 history.append({"step": step, "lr": sched.get_last_lr()[0], **{k: round(v, 5) for k, v in metrics.items()}})
             bar.set_postfix(loss=f"{running.get('loss', lv):.3f}", err_cm=f"{100 * running.get('stage1_error_m', 0):.1f}")
             bar.update(1)
