@@ -145,7 +145,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             tdir = stage_dir(work, "train", v, tk)
             forced(tdir, "train", f"train/{v}", tk)
             train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
-                                                             isolate)
+                                                             isolate, str(work / "cache" / "text_features.safetensors"))
         # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
         eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
         eval_futs, failures = {}, {}
@@ -162,7 +162,9 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             fresh = stages[f"train/{v}"] == "ran"   # a cached policy is registered already: don't add versions
             train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid,
                                       cached=not fresh, register=fresh)
-            for suite in cfgs[v].eval.suites:
+            # the long COLOSSEUM evaluation first: the pool runs tasks in submission order, and a short one left
+            # for last keeps the final minutes from running on one core
+            for suite in sorted(cfgs[v].eval.suites, key=lambda s: s != "colosseum"):
                 ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
                 edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
                 forced(edir, "evaluate", f"evaluate/{v}/{suite}", ek)

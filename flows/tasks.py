@@ -69,7 +69,10 @@ def replay_task(key: str, replay_cfg_json: dict, demos_dir: str, out_dir: str, i
 
 
 @task(name="train", **STAGE_TASK)
-def train_task(key: str, cfg_json: dict, replay_dir: str, out_dir: str, isolate: bool = True) -> dict:
+def train_task(key: str, cfg_json: dict, replay_dir: str, out_dir: str, isolate: bool = True,
+               text_cache: str | None = None) -> dict:
+    """``text_cache``: an instruction-feature cache shared by the study's variants (the frozen text encoder gives
+    every variant the same features)."""
     from tgm.config import validate_config
 
     out = Path(out_dir)
@@ -77,7 +80,8 @@ def train_task(key: str, cfg_json: dict, replay_dir: str, out_dir: str, isolate:
         return m
     started = time.time()
     cfg = validate_config(cfg_json)
-    m = run_isolated("tgm.train.loop:train_policy", cfg, replay_dir, out_dir, progress=True, isolate=isolate)
+    m = run_isolated("tgm.train.loop:train_policy", cfg, replay_dir, out_dir, progress=True, isolate=isolate,
+                     text_cache=text_cache)
     return _stamp(out, m, key, started)
 
 

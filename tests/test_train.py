@@ -94,6 +94,12 @@ def test_policy_folder_is_safetensors_and_json_only(replay_dir, tmp_path):
     pol.reset({"seed": 1})
     a = pol.act(obs, "stack 2 red blocks")
     assert len(a.to_array()) == 8
+    # every instruction of the trained task travels with the policy: a test seed's paraphrase needs no encoder
+    from tgm.sim.tasks import task_instructions
+
+    assert set(task_instructions(["stack_blocks"])) <= set(pol.embeddings)
+    pol.act(obs, task_instructions(["stack_blocks"])[-1])
+    assert pol.text_encoder is None
 
 
 def test_lamb_minimises_a_quadratic_and_checkpoints_like_adamw():

@@ -134,12 +134,14 @@ def _diagnosis(success_curve: list[dict]) -> dict:
 
 
 def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_step: int | None = None,
-                 success_check=None) -> dict:
+                 success_check=None, text_cache: str | Path | None = None) -> dict:
     """Train ``cfg`` (an ExperimentConfig) on ``replay_dir``; write checkpoints and a manifest to ``out_dir``.
 
     ``stop_after_step`` ends the run early (as if killed) after that step's checkpoint logic, for tests.
     ``success_check(net, step) -> {"tasks": {task: rate}, "variations": ...}`` is called every
     ``train.success_check_every`` steps (default: a ``ClosedLoopCheck`` on the demos' training seeds).
+    ``text_cache``: the instruction-feature cache file (default ``out_dir/text_cache.safetensors``); runs that
+    share one (the variants of an ablation) encode each instruction once and skip loading the text encoder.
     """
     from tqdm import tqdm
 
@@ -149,6 +151,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     from tgm.model.batch import collate
     from tgm.model.encoders import build_text_encoder, instruction_features
     from tgm.model.policy import TGMPolicyNet
+    from tgm.sim.tasks import task_instructions
     from tgm.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 
     tc = cfg.train
@@ -172,8 +175,11 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     samples = load_samples(buffer)
     if not samples:
         raise ValueError(f"replay {replay_dir} holds no samples")
-    text_encoder = build_text_encoder(cfg.model, cache_path=out_dir / "text_cache.safetensors")
-    instructions = sorted({s["instruction"] for s in samples})
+    text_encoder = build_text_encoder(cfg.model, cache_path=text_cache or out_dir / "text_cache.safetensors")
+    # the training instructions and every other instruction of the trained tasks (the test seeds' paraphrases):
+    # the policy folder carries their features, so evaluation never loads the text encoder for these tasks
+    instructions = sorted({s["instruction"] for s in samples}
+                          | set(task_instructions(sorted({s["task"] for s in samples}))))
     emb = instruction_features(text_encoder, instructions, cfg.model.text_tokens)      # [n, 1 + T, D]
     embedding = {t: emb[i].cpu().numpy().astype(np.float32) for i, t in enumerate(instructions)}
     for s in samples:
@@ -282,8 +288,9 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
 
 
 def save_policy(directory, net, cfg, embedding: dict) -> Path:
-    """The deployable policy: ``model.safetensors``, ``text.safetensors`` (the features of the instructions seen
-    in training, [n, 1 + T, D], so evaluation needs the text encoder only for new instructions) and
+    """The deployable policy: ``model.safetensors``, ``text.safetensors`` (the features of the training instructions
+    and of every other instruction of the trained tasks, [n, 1 + T, D], so evaluation needs the text encoder only
+    for an instruction outside those tasks) and
     ``policy.json`` (config, the instructions in that order)."""
     from safetensors.torch import save
 

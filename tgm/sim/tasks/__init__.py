@@ -34,6 +34,17 @@ def get_task(name: str) -> Task:
     raise UnknownTaskError(f"module tgm.sim.tasks.{name} defines no Task named {name!r}")
 
 
+def task_instructions(names) -> list[str]:
+    """Every instruction of every variation of the named tasks (all paraphrases), sorted: the finite set a policy
+    trained on these tasks is asked at evaluation, on training and test seeds alike."""
+    out: set[str] = set()
+    for name in check_tasks(names):
+        task = get_task(name)
+        for v in range(task.n_variations):
+            out.update(task.instructions(v))
+    return sorted(out)
+
+
 def available_tasks() -> list[str]:
     """Tasks whose module exists (all of TASK_NAMES once every task is written)."""
     out = []
