@@ -49,7 +49,8 @@ def demos_task(key: str, cfg_json: dict, out_dir: str, isolate: bool = True) -> 
     started = time.time()
     d, sim = cfg_json["demos"], cfg_json["sim"]
     m = run_isolated("tgm.data.demos:generate_demos", d["tasks"], d["episodes_per_task"], out_dir, seed=d["seed"],
-                     workers=d["workers"], image_size=sim["image_size"], progress=True, isolate=isolate)
+                     workers=d["workers"], image_size=sim["image_size"], progress=True, isolate=isolate,
+                     balance_variations=d["balance_variations"])
     if m["incomplete"]:
         raise RuntimeError(f"demos incomplete (expert failures): {m['incomplete']}")
     return _stamp(out, m, key, started)

@@ -277,3 +277,15 @@ def test_worker_process_death_in_pool(tmp_path, monkeypatch):
     assert recs[2]["failure_cause"] == "sim_crash" and recs[2]["attempts"] == 2
     assert recs[0]["failure_cause"] != "sim_crash" and recs[0]["attempts"] == 1
     assert s["sim_crashes"] == 2
+
+
+def test_colosseum_episodes_override_applies_to_that_suite_only(tmp_path):
+    from tgm.config import load_config
+    from tgm.evaluate.suites import evaluate_from_config
+
+    cfg = load_config("smoke", "full", ["eval.episodes=2", "eval.colosseum_episodes=1", "eval.repeats=1",
+                                        "eval.workers=0", "eval.max_actions=2"])
+    col = evaluate_from_config("random", cfg, "colosseum", tmp_path / "col", tasks=["stack_blocks"],
+                               perturbations=["distractor"], progress=False)
+    rl = evaluate_from_config("random", cfg, "rlbench", tmp_path / "rl", tasks=["stack_blocks"], progress=False)
+    assert col["episodes"] == 1 and rl["episodes"] == 2

@@ -91,7 +91,8 @@ def demos_generate(
     try:
         manifest = generate_demos(_split(tasks) or d.tasks, episodes, out, seed=d.seed if seed is None else seed,
                                   workers=workers or d.workers, perturbation=perturbation,
-                                  image_size=image_size or cfg.sim.image_size)
+                                  image_size=image_size or cfg.sim.image_size,
+                                  balance_variations=d.balance_variations)
     except ValueError as e:
         _fail(str(e))
     _print_json(manifest)

@@ -52,6 +52,9 @@ class DemoConfig(Strict):
     seed: int = 0
     workers: int = 2
     max_attempts_factor: float = 2.0  # give up on a task after this many times the requested attempts
+    # every variation gets ceil(episodes / variations) demos at most (seeds of a full variation are skipped), as
+    # RLBench collects demos per variation; false: the first seeds whatever their variations
+    balance_variations: bool = True
 
 
 class MotionSaliencyConfig(Strict):
@@ -207,6 +210,9 @@ class TrainConfig(Strict):
 class EvalConfig(Strict):
     suites: list[Literal["rlbench", "colosseum"]] = ["rlbench", "colosseum"]
     episodes: int = 25
+    # episodes per task and setting of the COLOSSEUM-style suite; None: ``episodes``. Fewer lets a small budget
+    # spend its episodes on the RLBench-style figure, which Table I reports per task
+    colosseum_episodes: int | None = None
     repeats: int = 4
     perturbations: list[str] = ["all_factors"]
     workers: int = 2

@@ -1,7 +1,9 @@
 """The demos stage: run scripted experts in parallel worker processes and fill an EpisodeStore.
 
 Per task, the first N seeds (in seed order) on which the expert succeeds are kept; failed demos are discarded
-and counted. Results are deterministic whatever the number of workers. Each finished episode is written
+and counted. With ``balance_variations`` a seed is taken only while its variation (drawn from the seed, as the env
+does) has fewer than ceil(N / variations) demos, so every variation gets its share, as RLBench collects demos per
+variation: with random draws 40 open_drawer demos split 10 / 11 / 19 over the three drawers. Results are deterministic whatever the number of workers. Each finished episode is written
 atomically by its worker and entered into the index at once, so an interrupted run loses at most the
 episodes in flight, and a rerun skips every valid episode (and every seed already known to fail).
 """
@@ -58,9 +60,23 @@ def _keyframe_agreement(ep) -> dict:
     return {"heuristic_agreement": keyframe_agreement(ep.keyframes, found)}
 
 
+def _variation_counts(entries, task, perturbation) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for e in entries:
+        if e["task"] == task and e.get("perturbation") == perturbation:
+            out[str(e.get("variation"))] = out.get(str(e.get("variation")), 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: int(kv[0]) if kv[0].lstrip("-").isdigit() else 0))
+
+
 def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 2, perturbation: str | None = None,
-                   image_size: int = 128, max_attempts_factor: float = 2.0, progress: bool = True) -> dict:
+                   image_size: int = 128, max_attempts_factor: float = 2.0, progress: bool = True,
+                   balance_variations: bool = False) -> dict:
     """Generate ``episodes`` successful demos per task into ``out_dir``; returns the manifest."""
+    import math
+
+    from tgm.sim.env import seed_variation
+    from tgm.sim.tasks import get_task
+
     from tgm.sim.perturb import check_factor
 
     tasks = check_tasks(tasks)
@@ -81,6 +97,13 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     t0 = time.perf_counter()
     max_attempts = int(episodes * max_attempts_factor) + 5
     state = {t: {"next": seed, "attempts": 0} for t in tasks}
+    n_var = {t: get_task(t).n_variations for t in tasks}
+    quota = {t: math.ceil(episodes / n_var[t]) if balance_variations else episodes for t in tasks}
+
+    def variation_count(task, v):
+        done = sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation
+                   and e.get("variation") == v)
+        return done + sum(1 for j in pending if j[0] == task and seed_variation(task, j[1]) == v)
 
     def have(task):
         return sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation)
@@ -93,13 +116,21 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
         for t in tasks:
             need = episodes - have(t) - sum(1 for j in pending if j[0] == t)
             st = state[t]
+            skipped = 0
             while need > 0 and st["attempts"] < max_attempts:
                 s = st["next"]
                 st["next"] += 1
-                st["attempts"] += 1
                 train_seeds(s, 1)
                 if known(t, s):
+                    st["attempts"] += 1
                     continue
+                # a variation at its quota waits (bounded: a variation whose expert keeps failing cannot stall)
+                if quota[t] < episodes and skipped < 100 * n_var[t] and variation_count(t, seed_variation(t, s)) \
+                        + sum(1 for j in jobs if j[0] == t and seed_variation(t, j[1]) == seed_variation(t, s)) \
+                        >= quota[t]:
+                    skipped += 1
+                    continue
+                st["attempts"] += 1
                 jobs.append((t, s, perturbation, image_size, str(store.root)))
                 need -= 1
         return jobs
@@ -142,7 +173,9 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
         "failed_discarded": failed_per_task, "new_episodes": n_new, "new_failures": n_failed,
         "bytes": sum(e.get("bytes", 0) for e in eps.values()), "wall_time_s": round(wall, 2),
         "content_hash": store.content_hash(), "config_hash": hash_obj([tasks, episodes, seed, perturbation,
-                                                                       image_size]),
+                                                                       image_size, balance_variations]),
+        "balance_variations": balance_variations,
+        "variations": {t: _variation_counts(eps.values(), t, perturbation) for t in tasks},
         "heuristic_keyframe_agreement": _mean_agreement(eps.values()),
         "incomplete": short,
     }

@@ -477,9 +477,11 @@ def _policy_inputs(policy_spec) -> dict:
 def evaluate_from_config(policy_spec, cfg, suite: str, out_dir: str | Path, *, tasks=None, perturbations=None,
                          progress: bool = True, **overrides) -> dict:
     """``evaluate`` with the settings of an ``ExperimentConfig`` (``cfg.eval`` and ``cfg.sim``). For the
-    rlbench suite the perturbations are ignored; for colosseum they default to ``cfg.eval.perturbations``."""
+    rlbench suite the perturbations are ignored; for colosseum they default to ``cfg.eval.perturbations`` and the
+    episodes to ``cfg.eval.colosseum_episodes`` (when set)."""
     ev = cfg.eval
-    kw = dict(episodes=ev.episodes, repeats=ev.repeats, workers=ev.workers, max_actions=ev.max_actions,
+    episodes = ev.colosseum_episodes if suite == "colosseum" and ev.colosseum_episodes else ev.episodes
+    kw = dict(episodes=episodes, repeats=ev.repeats, workers=ev.workers, max_actions=ev.max_actions,
               image_size=cfg.sim.image_size, cameras=cfg.sim.cameras, render=ev.render,
               strip_episodes=ev.strip_episodes, retries=ev.retries, start_method=ev.start_method, progress=progress)
     kw.update(overrides)

@@ -42,7 +42,7 @@ class TgmEnv:
 
         self.seed = int(seed)
         rng = np.random.default_rng(self.seed)
-        self.variation = int(rng.integers(self.task.n_variations))
+        self.variation = int(rng.integers(self.task.n_variations))     # = seed_variation(task, seed)
         self.instructions = self.task.instructions(self.variation)
         self.instruction = self.instructions[int(rng.integers(len(self.instructions)))]
         pstate = perturb.sample(self.perturbation, self.seed, self.task) if self.perturbation else None
@@ -100,3 +100,13 @@ class TgmEnv:
 
     def close(self) -> None:
         self.world.close()
+
+
+def seed_variation(task, seed: int) -> int:
+    """The variation an episode on ``seed`` gets (the first draw of the seed's generator in ``reset``), without
+    building the scene. ``task``: a Task or its name."""
+    if isinstance(task, str):
+        from tgm.sim.tasks import get_task
+
+        task = get_task(task)
+    return int(np.random.default_rng(int(seed)).integers(task.n_variations))
