@@ -116,3 +116,12 @@ def test_lamb_minimises_a_quadratic_and_checkpoints_like_adamw():
     assert float((w ** 2).sum()) < 0.05 * start
     state = opt.state_dict()
     assert state["state"][0]["exp_avg"].shape == (16,)
+
+
+def test_success_check_action_cap_defaults_to_the_evaluation_one():
+    from tgm.train.loop import ClosedLoopCheck
+
+    cfg = load_config("smoke", "full", ["eval.max_actions=9"])
+    assert ClosedLoopCheck(cfg, {}, {}).max_actions == 9
+    cfg = load_config("smoke", "full", ["eval.max_actions=9", "train.success_check_max_actions=4"])
+    assert ClosedLoopCheck(cfg, {}, {}).max_actions == 4

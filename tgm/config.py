@@ -202,6 +202,7 @@ class TrainConfig(Strict):
     checkpoint_every: int = 250
     success_check_every: int = 0      # 0: no in-training closed-loop checks
     success_check_episodes: int = 2
+    success_check_max_actions: int | None = None   # actions per check episode; None: eval.max_actions
     seed: int = 0
     threads: int = 1
     device: str = "auto"

@@ -1,14 +1,17 @@
 # quick: the README's main job, minutes on a 2-core CPU, complete tables with real numbers. Scale only.
 # Three tasks with few keyframes (3 each, stack_cups 5) and no colour-named target besides stack_cups (the
 # dark-cup case; its base cup is named by one of 20 colours, which 40 demos cannot teach: 20-40% success). 40 demos
-# per task, balanced over the variations; 2100 steps at batch 4 and lr 2e-3 (~75 ms a step on one core). Issue 5's
-# note has the runs behind these choices: 1200 steps ~25%, 2400 55-67%, 3600 67%; 80 or 120 demos at 2400 steps
-# 40-53%; stage-1 views of 32 px instead of 48 (18% faster steps, 2550 steps) 41% against 58%.
+# per task, balanced over the variations; 2400 steps at batch 4 and lr 2e-3 (~65 ms a step on one core). Issue 5's
+# note has the runs behind these choices (full, 90 test episodes each, at most 25 actions): 2100 steps 57-62%,
+# 2500 steps 66%; stage-1 views of 32 px instead of 48 (18% faster steps, 2550 steps) 41%.
 demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40, workers: 2}
-# a closed-loop check on one training seed per task every 1050 steps feeds the Scenario A/B/C diagnosis and the
-# time-to-baseline column of the sampling table
-train: {steps: 2100, batch_size: 4, lr: 0.002, checkpoint_every: 700, success_check_every: 1050,
-        success_check_episodes: 1}
+# stage 2: a 0.15 m cube over 24 px (the same 6 mm pixels as the default 0.2 m over 32 px), 6% faster steps and
+# the same success at 2500 steps (66% both)
+model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15}}
+# a closed-loop check on one training seed per task every 1200 steps (at most 12 actions: a diagnostic, not the
+# evaluation) feeds the Scenario A/B/C diagnosis and the time-to-baseline column of the sampling table
+train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 1200, success_check_every: 1200,
+        success_check_episodes: 1, success_check_max_actions: 12}
 # Evaluation sized to the 15-minute budget, with RLBench's 25 keyframe actions per episode (a policy's retries
 # after a missed grasp count, as in RLBench): 4 episodes x 2 repeats per task on the RLBench-style suite (Table I),
 # 2 x 2 per task and setting on the two COLOSSEUM settings (Table II).

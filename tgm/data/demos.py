@@ -3,7 +3,8 @@
 Per task, the first N seeds (in seed order) on which the expert succeeds are kept; failed demos are discarded
 and counted. With ``balance_variations`` a seed is taken only while its variation (drawn from the seed, as the env
 does) has fewer than ceil(N / variations) demos, so every variation gets its share, as RLBench collects demos per
-variation: with random draws 40 open_drawer demos split 10 / 11 / 19 over the three drawers. Results are deterministic whatever the number of workers. Each finished episode is written
+variation (the first 40 seeds split open_drawer's three drawers 10 / 11 / 19). Results are deterministic whatever
+the number of workers. Each finished episode is written
 atomically by its worker and entered into the index at once, so an interrupted run loses at most the
 episodes in flight, and a rerun skips every valid episode (and every seed already known to fail).
 """
@@ -75,9 +76,8 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     import math
 
     from tgm.sim.env import seed_variation
-    from tgm.sim.tasks import get_task
-
     from tgm.sim.perturb import check_factor
+    from tgm.sim.tasks import get_task
 
     tasks = check_tasks(tasks)
     if perturbation:
@@ -100,10 +100,11 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     n_var = {t: get_task(t).n_variations for t in tasks}
     quota = {t: math.ceil(episodes / n_var[t]) if balance_variations else episodes for t in tasks}
 
-    def variation_count(task, v):
+    def variation_count(task, v, queued):
+        """Demos of ``task`` in variation ``v``: recorded, in flight, or queued in this batch."""
         done = sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation
                    and e.get("variation") == v)
-        return done + sum(1 for j in pending if j[0] == task and seed_variation(task, j[1]) == v)
+        return done + sum(1 for j in [*pending, *queued] if j[0] == task and seed_variation(task, j[1]) == v)
 
     def have(task):
         return sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation)
@@ -125,11 +126,11 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
                     st["attempts"] += 1
                     continue
                 # a variation at its quota waits (bounded: a variation whose expert keeps failing cannot stall)
-                if quota[t] < episodes and skipped < 100 * n_var[t] and variation_count(t, seed_variation(t, s)) \
-                        + sum(1 for j in jobs if j[0] == t and seed_variation(t, j[1]) == seed_variation(t, s)) \
-                        >= quota[t]:
-                    skipped += 1
-                    continue
+                if quota[t] < episodes and skipped < 100 * n_var[t]:
+                    v = seed_variation(t, s)
+                    if variation_count(t, v, jobs) >= quota[t]:
+                        skipped += 1
+                        continue
                 st["attempts"] += 1
                 jobs.append((t, s, perturbation, image_size, str(store.root)))
                 need -= 1

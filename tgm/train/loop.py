@@ -87,6 +87,7 @@ class ClosedLoopCheck:
         self.cfg = cfg
         self.episodes = episodes_by_task      # task -> [{seed, variation}] of the training demos
         self.embeddings = embeddings
+        self.max_actions = cfg.train.success_check_max_actions or cfg.eval.max_actions
         self.envs: dict = {}
 
     def __call__(self, net, step: int) -> dict:
@@ -108,7 +109,7 @@ class ClosedLoopCheck:
                 picked = eps[(step // max(1, self.cfg.train.success_check_every)) % max(1, len(eps))::][:n] or eps[:n]
                 wins = []
                 for e in picked:
-                    rec = run_episode(env, policy, int(e["seed"]), max_actions=self.cfg.eval.max_actions)
+                    rec = run_episode(env, policy, int(e["seed"]), max_actions=self.max_actions)
                     wins.append(bool(rec["success"]))
                     per_variation.setdefault(task, {}).setdefault(str(e["variation"]), []).append(wins[-1])
                 rates[task] = float(np.mean(wins)) if wins else 0.0
