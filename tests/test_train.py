@@ -32,8 +32,9 @@ def _weights(run_dir):
     return load_file(str(run_dir / "policy" / "model.safetensors"))
 
 
-def test_killed_run_resumes_and_ends_with_the_same_weights(replay_dir, tmp_path):
-    cfg = load_config("smoke", "full", [*TINY, "train.steps=6", "train.checkpoint_every=3"])
+@pytest.mark.parametrize("ema", [0.0, 0.5])
+def test_killed_run_resumes_and_ends_with_the_same_weights(replay_dir, tmp_path, ema):
+    cfg = load_config("smoke", "full", [*TINY, "train.steps=6", "train.checkpoint_every=3", f"train.ema_decay={ema}"])
     whole = train_policy(cfg, replay_dir, tmp_path / "whole", progress=False)
     part = train_policy(cfg, replay_dir, tmp_path / "split", progress=False, stop_after_step=3)
     assert part == {"complete": False, "step": 3}
@@ -44,6 +45,12 @@ def test_killed_run_resumes_and_ends_with_the_same_weights(replay_dir, tmp_path)
     assert a.keys() == b.keys()
     for k in a:
         assert torch.equal(a[k], b[k]), k
+    # the policy is the weight average when there is one, the last weights otherwise
+    from tgm.train.checkpoint import load_checkpoint
+
+    live = load_checkpoint(tmp_path / "whole" / "checkpoints")["model_state"]
+    same = all(torch.equal(a[k], live[k]) for k in a)
+    assert same == (ema == 0.0)
     # a finished run is not redone
     again = train_policy(cfg, replay_dir, tmp_path / "whole", progress=False)
     assert again["wall_time_s"] == whole["wall_time_s"]

@@ -203,6 +203,9 @@ class TrainConfig(Strict):
     success_check_every: int = 0      # 0: no in-training closed-loop checks
     success_check_episodes: int = 2
     success_check_max_actions: int | None = None   # actions per check episode; None: eval.max_actions
+    # > 0: the saved policy is an exponential moving average of the weights with this decay per step (0: the
+    # last weights). Checkpointed with the weights, so a resumed run ends the same.
+    ema_decay: float = 0.0
     seed: int = 0
     threads: int = 1
     device: str = "auto"

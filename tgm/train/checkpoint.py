@@ -54,11 +54,14 @@ def _optim_from_flat(tensors: dict[str, torch.Tensor], meta: dict) -> dict:
 
 def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module, config: dict,
                     optimizer: torch.optim.Optimizer | None = None, metrics: dict | None = None,
-                    extra: dict | None = None) -> Path:
-    """Write ``step_XXXXXX.safetensors`` + ``.json`` and then ``latest.json``. Returns the weights path."""
+                    extra: dict | None = None, ema: torch.nn.Module | None = None) -> Path:
+    """Write ``step_XXXXXX.safetensors`` + ``.json`` and then ``latest.json``. Returns the weights path.
+    ``ema``: a weight average of ``model`` kept beside it (``ema/`` tensors)."""
     directory = Path(directory)
     name = f"step_{step:06d}"
     tensors = {f"model/{k}": v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    if ema is not None:
+        tensors.update({f"ema/{k}": v.detach().cpu().contiguous() for k, v in ema.state_dict().items()})
     meta = {"format": FORMAT, "step": int(step), "config": config, "metrics": metrics or {}, "extra": extra or {}}
     if optimizer is not None:
         opt_tensors, meta["optim"] = _optim_to_flat(optimizer)
@@ -82,9 +85,11 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
 
 
 def load_checkpoint(path: str | Path, model: torch.nn.Module | None = None,
-                    optimizer: torch.optim.Optimizer | None = None, strict: bool = True) -> dict:
-    """Read a checkpoint (a weights path or a folder, meaning its latest). Loads the weights into ``model`` and
-    the state into ``optimizer`` when given; returns the JSON metadata plus ``"model_state"``."""
+                    optimizer: torch.optim.Optimizer | None = None, strict: bool = True,
+                    ema: torch.nn.Module | None = None) -> dict:
+    """Read a checkpoint (a weights path or a folder, meaning its latest). Loads the weights into ``model``, the
+    state into ``optimizer`` and the weight average into ``ema`` when given (a checkpoint without one gives
+    ``ema`` the model's weights); returns the JSON metadata plus ``"model_state"``."""
     path = Path(path)
     if path.is_dir():
         found = latest_checkpoint(path)
@@ -98,6 +103,9 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module | None = None,
     state = {k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")}
     if model is not None:
         model.load_state_dict(state, strict=strict)
+    if ema is not None:
+        avg = {k[len("ema/"):]: v for k, v in tensors.items() if k.startswith("ema/")}
+        ema.load_state_dict(avg or state, strict=strict)
     if optimizer is not None:
         if "optim" not in meta:
             raise ValueError(f"{path} holds no optimizer state")

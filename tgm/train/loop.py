@@ -191,9 +191,10 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
     sampler = buffer.sampler(tc.batch_size, seed=tc.seed)
     start, history, running, wall_before = 0, [], {}, 0.0
+    ema = _ema_copy(net) if tc.ema_decay > 0 else None
     last = latest_checkpoint(ckpt_dir)
     if last is not None:
-        meta = load_checkpoint(last, net, opt)
+        meta = load_checkpoint(last, net, opt, ema=ema)
         extra = meta.get("extra", {})
         if extra.get("key") == key:
             start = int(meta["step"])
@@ -206,6 +207,8 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             net = TGMPolicyNet(cfg.model, text_dim=emb.shape[-1]).to(device)
             opt = _optimizer(net, tc)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
+            ema = _ema_copy(net) if tc.ema_decay > 0 else None
+    ema_pairs = _ema_pairs(ema, net) if ema is not None else None
     pool = MixupPool(samples, np.random.default_rng(tc.seed))
     if success_check is None and tc.success_check_every:
         success_check = ClosedLoopCheck(cfg, training_episodes(samples), embedding)
@@ -216,7 +219,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     success_curve = [h for h in history if "success" in h]
 
     def checkpoint(step_done: int) -> None:
-        save_checkpoint(ckpt_dir, step_done, net, config_dict, opt, metrics=running,
+        save_checkpoint(ckpt_dir, step_done, net, config_dict, opt, metrics=running, ema=ema,
                         extra={"key": key, "sampler": sampler.state_dict(), "scheduler": sched.state_dict(),
                                "history": history, "wall_s": wall_before + time.perf_counter() - t_start})
         for old in sorted(ckpt_dir.glob("step_*.safetensors"))[:-2]:   # keep the last two
@@ -247,6 +250,8 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
                 else:
                     bad_steps = 0
                     opt.step()
+                    if ema_pairs is not None:
+                        torch._foreach_lerp_(ema_pairs[0], ema_pairs[1], 1.0 - tc.ema_decay)
             sched.step()
             lv = float(loss.detach())
             first_loss = lv if first_loss is None and math.isfinite(lv) else first_loss
@@ -273,7 +278,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     finally:
         bar.close()
     final = out_dir / "policy"
-    save_policy(final, net, cfg, embedding)
+    save_policy(final, ema if ema is not None else net, cfg, embedding)
     wall = time.perf_counter() - t_start
     manifest = {
         "stage": "train", "variant": cfg.variant, "preset": cfg.preset, "key": key, "complete": True,
@@ -286,6 +291,23 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     }
     write_manifest(out_dir, manifest)
     return manifest
+
+
+def _ema_copy(net):
+    import copy
+
+    ema = copy.deepcopy(net)
+    for p in ema.parameters():
+        p.requires_grad_(False)
+    return ema
+
+
+def _ema_pairs(ema, net) -> tuple[list, list]:
+    """(average, live) floating-point tensors of the two state dicts, in the same order; the live ones share
+    storage with the parameters and buffers, so they follow the optimizer's in-place updates."""
+    live, avg = net.state_dict(), ema.state_dict()
+    keys = [k for k, v in live.items() if v.is_floating_point()]
+    return [avg[k] for k in keys], [live[k] for k in keys]
 
 
 def save_policy(directory, net, cfg, embedding: dict) -> Path:
