@@ -137,6 +137,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
 
         # training: every variant in parallel (bounded pool)
         train_futs, train_keys = {}, {}
+        text_cache = str(work / "cache" / "text_features.safetensors")   # one per study: the text encoder is frozen
         for v, cfg in cfgs.items():
             cj = cfg.model_dump(mode="json")
             tk = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
@@ -145,7 +146,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             tdir = stage_dir(work, "train", v, tk)
             forced(tdir, "train", f"train/{v}", tk)
             train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
-                                                             isolate, str(work / "cache" / "text_features.safetensors"))
+                                                             isolate, text_cache)
         # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
         eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
         eval_futs, failures = {}, {}

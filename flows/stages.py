@@ -46,7 +46,8 @@ def train(replay_dir: str, variant: str = "full", preset: str = "quick", out_dir
     key = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
                       replay=(read_manifest(replay_dir) or {}).get("content_hash"))
     out = out_dir or str(stage_dir(project_home() / "work", "train", variant, key))
-    return train_task(key, cj, replay_dir, out, text_cache=str(project_home() / "work" / "cache" / "text_features.safetensors"))
+    text_cache = project_home() / "work" / "cache" / "text_features.safetensors"
+    return train_task(key, cj, replay_dir, out, text_cache=str(text_cache))
 
 
 @flow(name="evaluate")
