@@ -2,8 +2,9 @@
 # Three tasks with few keyframes (3 each, stack_cups 5) and no colour-named target besides stack_cups (the
 # dark-cup case; its base cup is named by one of 20 colours, which 40 demos cannot teach: 20-40% success). 40 demos
 # per task, balanced over the variations; 2400 steps at batch 4 and lr 2e-3 (~65 ms a step on one core). Issue 5's
-# note has the runs behind these choices (full, 90 test episodes each, at most 25 actions): 2100 steps 57-62%,
-# 2500 steps 66%; stage-1 views of 32 px instead of 48 (18% faster steps, 2550 steps) 41%.
+# note has the runs behind these choices (full, 90 test episodes each, at most 25 actions): 2100 steps 57-62%;
+# 2400 steps 60.0 / 53.3 / 61.1 for training seeds 0 / 1 / 2; 2500 steps 65.6 / 46.7 / 58.9; stage-1 views of
+# 32 px instead of 48 (18% faster steps, 2550 steps) 41%.
 demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40, workers: 2}
 # stage 2: a 0.15 m cube over 24 px (the same 6 mm pixels as the default 0.2 m over 32 px), 6% faster steps and
 # the same success at 2500 steps (66% both)
