@@ -13,7 +13,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from flows.common import content_key, cores, make_task_runner, project_home, stage_dir, use_embedded_prefect
+from flows.common import (content_key, cores, make_task_runner, project_home, stage_dir, text_cache_path,
+                          use_embedded_prefect)
 
 use_embedded_prefect()
 
@@ -137,7 +138,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
 
         # training: every variant in parallel (bounded pool)
         train_futs, train_keys = {}, {}
-        text_cache = str(work / "cache" / "text_features.safetensors")   # one per study: the text encoder is frozen
+        text_cache = str(text_cache_path(work))
         for v, cfg in cfgs.items():
             cj = cfg.model_dump(mode="json")
             tk = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},

@@ -65,6 +65,11 @@ def stage_dir(work: Path, stage: str, name: str, key: str) -> Path:
     return Path(work) / stage / f"{name}-{key}"
 
 
+def text_cache_path(work: Path) -> Path:
+    """The instruction-feature cache a study's training runs share (the text encoder is frozen)."""
+    return Path(work) / "cache" / "text_features.safetensors"
+
+
 def cores() -> int:
     return max(1, os.cpu_count() or 1)
 

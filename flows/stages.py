@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from flows.common import content_key, project_home, stage_dir, use_embedded_prefect
+from flows.common import content_key, project_home, stage_dir, text_cache_path, use_embedded_prefect
 
 use_embedded_prefect()
 
@@ -46,8 +46,7 @@ def train(replay_dir: str, variant: str = "full", preset: str = "quick", out_dir
     key = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
                       replay=(read_manifest(replay_dir) or {}).get("content_hash"))
     out = out_dir or str(stage_dir(project_home() / "work", "train", variant, key))
-    text_cache = project_home() / "work" / "cache" / "text_features.safetensors"
-    return train_task(key, cj, replay_dir, out, text_cache=str(text_cache))
+    return train_task(key, cj, replay_dir, out, text_cache=str(text_cache_path(project_home() / "work")))
 
 
 @flow(name="evaluate")

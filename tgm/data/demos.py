@@ -14,6 +14,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import time
+from collections import Counter
 
 from tgm.data.episodes import EpisodeStore, episode_filename, verify_episode
 from tgm.io import hash_obj, write_manifest
@@ -61,12 +62,9 @@ def _keyframe_agreement(ep) -> dict:
     return {"heuristic_agreement": keyframe_agreement(ep.keyframes, found)}
 
 
-def _variation_counts(entries, task, perturbation) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for e in entries:
-        if e["task"] == task and e.get("perturbation") == perturbation:
-            out[str(e.get("variation"))] = out.get(str(e.get("variation")), 0) + 1
-    return dict(sorted(out.items(), key=lambda kv: int(kv[0]) if kv[0].lstrip("-").isdigit() else 0))
+def _variation_counts(entries, task, perturbation) -> Counter:
+    """Recorded demos of ``task`` (under ``perturbation``) per variation."""
+    return Counter(e.get("variation") for e in entries if e["task"] == task and e.get("perturbation") == perturbation)
 
 
 def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 2, perturbation: str | None = None,
@@ -97,14 +95,8 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     t0 = time.perf_counter()
     max_attempts = int(episodes * max_attempts_factor) + 5
     state = {t: {"next": seed, "attempts": 0} for t in tasks}
-    n_var = {t: get_task(t).n_variations for t in tasks}
-    quota = {t: math.ceil(episodes / n_var[t]) if balance_variations else episodes for t in tasks}
-
-    def variation_count(task, v, queued):
-        """Demos of ``task`` in variation ``v``: recorded, in flight, or queued in this batch."""
-        done = sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation
-                   and e.get("variation") == v)
-        return done + sum(1 for j in [*pending, *queued] if j[0] == task and seed_variation(task, j[1]) == v)
+    task_objs = {t: get_task(t) for t in tasks}
+    quota = {t: math.ceil(episodes / task_objs[t].n_variations) if balance_variations else episodes for t in tasks}
 
     def have(task):
         return sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation)
@@ -117,6 +109,10 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
         for t in tasks:
             need = episodes - have(t) - sum(1 for j in pending if j[0] == t)
             st = state[t]
+            balanced = quota[t] < episodes
+            if balanced:   # demos per variation: recorded or in flight, then counting this batch's as queued
+                counts = _variation_counts(eps.values(), t, perturbation)
+                counts.update(seed_variation(task_objs[t], j[1]) for j in pending if j[0] == t)
             skipped = 0
             while need > 0 and st["attempts"] < max_attempts:
                 s = st["next"]
@@ -126,11 +122,12 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
                     st["attempts"] += 1
                     continue
                 # a variation at its quota waits (bounded: a variation whose expert keeps failing cannot stall)
-                if quota[t] < episodes and skipped < 100 * n_var[t]:
-                    v = seed_variation(t, s)
-                    if variation_count(t, v, jobs) >= quota[t]:
+                if balanced:
+                    v = seed_variation(task_objs[t], s)
+                    if counts[v] >= quota[t] and skipped < 100 * task_objs[t].n_variations:
                         skipped += 1
                         continue
+                    counts[v] += 1
                 st["attempts"] += 1
                 jobs.append((t, s, perturbation, image_size, str(store.root)))
                 need -= 1
@@ -176,7 +173,8 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
         "content_hash": store.content_hash(), "config_hash": hash_obj([tasks, episodes, seed, perturbation,
                                                                        image_size, balance_variations]),
         "balance_variations": balance_variations,
-        "variations": {t: _variation_counts(eps.values(), t, perturbation) for t in tasks},
+        "variations": {t: {str(v): n for v, n in sorted(_variation_counts(eps.values(), t, perturbation).items())}
+                       for t in tasks},
         "heuristic_keyframe_agreement": _mean_agreement(eps.values()),
         "incomplete": short,
     }

@@ -200,7 +200,8 @@ class CheckpointPolicy:
 
 def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPolicy:
     """Load a policy folder written by training (``model.safetensors``, ``text.safetensors`` with the features of
-    every instruction of the trained tasks, ``policy.json``; never unpickles). A training run folder (with ``policy/``) works too."""
+    every instruction of the trained tasks, ``policy.json``; never unpickles). A training run folder (with
+    ``policy/``) works too."""
     import json
     from pathlib import Path
 
