@@ -289,3 +289,25 @@ def test_colosseum_episodes_override_applies_to_that_suite_only(tmp_path):
                                perturbations=["distractor"], progress=False)
     rl = evaluate_from_config("random", cfg, "rlbench", tmp_path / "rl", tasks=["stack_blocks"], progress=False)
     assert col["episodes"] == 1 and rl["episodes"] == 2
+
+
+def test_wrong_object_names_the_other_meat_and_the_base_cup():
+    from tgm.evaluate.rollout import is_wrong_object
+    from tgm.sim.env import TgmEnv, seed_variation
+
+    env = TgmEnv("meat_off_grill", image_size=32)
+    try:
+        seed = next(s for s in range(100) if seed_variation("meat_off_grill", s) == 1)   # the steak
+        env.reset_state_only(seed)
+        assert env.task.target == "steak"
+        assert is_wrong_object(env.task, env.world, "chicken")
+        assert not is_wrong_object(env.task, env.world, "steak")
+    finally:
+        env.close()
+    env = TgmEnv("stack_cups", image_size=32)
+    try:
+        env.reset_state_only(0)
+        assert is_wrong_object(env.task, env.world, env.task.base.name)
+        assert not any(is_wrong_object(env.task, env.world, c.name) for c in env.task.cups)
+    finally:
+        env.close()

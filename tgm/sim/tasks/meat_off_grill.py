@@ -56,6 +56,7 @@ class MeatOffGrill(Task):
 
     def build(self, world, rng, variation):
         self.target = MEAT_NAMES[variation]
+        self.targets = [self.target]     # holding the other meat is a wrong-object choice (the evaluator's cause)
         rs = role_scale(world, "receiver")
         ms = role_scale(world, "manipulated")
         for _ in range(200):   # grill and plate far enough apart (resample both when the grill sits central)

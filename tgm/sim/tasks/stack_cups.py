@@ -80,6 +80,11 @@ class StackCups(Task):
                 f"pick up and set the cups down onto the {c} cup",
                 f"stack the cups on the {c} one"]
 
+    def is_wrong_object(self, world, name: str) -> bool:
+        """Holding the base cup (named by its colour, the one to stack onto) or a distractor is a wrong choice."""
+        obj = world.objects.get(name)
+        return name == self.base.name or (obj is not None and obj.role == "distractor")
+
     def build(self, world, rng, variation):
         base_color, mode = self._decode(variation)
         others = [c for c in COLOR_NAMES if c != base_color]
