@@ -10,7 +10,8 @@ from tgm.data.episodes import CorruptEpisodeError
 from tgm.data.pointcloud import SCENE_BOUNDS, depth_to_points, fuse_cameras
 from tgm.data.replay import (ReplayBuffer, ReplayBuildError, build_replay, compare_replays, decode_xyz, encode_xyz,
                              replay_summary)
-from tgm.data.sampling import CyclicAlternatingSampler, UniformSampler, conventional_count, optimized_count
+from tgm.data.sampling import (CyclicAlternatingSampler, TaskBalancedSampler, UniformSampler, conventional_count,
+                               optimized_count)
 from tgm.data.synthetic import make_episode, top_down_camera, write_store
 
 CONV = ReplayConfig(strategy="conventional", clean=False, demo_aug_every=5, max_points=64, chunk_size=16)
@@ -153,6 +154,12 @@ def test_pools_and_samplers(built):
     assert len(batches) == 6
     assert np.isin(batches[0], pools["keyframe"]).all() and np.isin(batches[1], pools["demo_aug"]).all()
     assert isinstance(conv.sampler(4), UniformSampler)
+    bal = opt.sampler(4, task_balance="task")
+    assert isinstance(bal, TaskBalancedSampler)
+    draws = np.concatenate([bal.next_batch() for _ in range(30)])
+    counts = np.bincount(opt.columns["task"][draws])
+    assert counts.min() == counts.max()                      # every task drawn equally often
+    assert isinstance(conv.sampler(4, task_balance="task"), UniformSampler)   # the baseline stays uniform
     assert len(opt.indices(task="task_b")) == opt.manifest["counts_per_task"]["task_b"]
     import pickle
     clone = pickle.loads(pickle.dumps(opt))

@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from tgm.data.sampling import (DEMO_AUG, KEYFRAME, CyclicAlternatingSampler, UniformSampler, conventional_breakdown,
+from tgm.data.sampling import (DEMO_AUG, KEYFRAME, CyclicAlternatingSampler, TaskBalancedSampler, UniformSampler,
+                               conventional_breakdown,
                                conventional_count, conventional_samples, optimized_count, optimized_samples,
                                temporal_histogram)
 
@@ -122,3 +123,47 @@ def test_empty_demo_aug_pool_falls_back_to_keyframes():
     assert all(np.isin(next(it), np.arange(5)).all() for _ in range(5))
     with pytest.raises(ValueError):
         CyclicAlternatingSampler.from_pools(np.array([], int), np.array([], int), 2)
+
+
+def test_task_balanced_sampler_gives_every_task_its_share_and_resumes():
+    # task 0: 30 keyframes + 60 demo-aug, task 1: 6 keyframes + 6 demo-aug, task 2: 9 keyframes and no demo-aug
+    tasks = np.array([0] * 30 + [1] * 6 + [2] * 9 + [0] * 60 + [1] * 6)
+    kf, da = np.arange(45), np.arange(45, 111)
+    mk = lambda seed=0: TaskBalancedSampler({KEYFRAME: kf, DEMO_AUG: da}, tasks, 4, seed=seed)  # noqa: E731
+    s = mk()
+    batches = [s.next_batch() for _ in range(300)]
+    draws = np.concatenate(batches)
+    assert np.bincount(tasks[draws]).tolist() == [400, 400, 400]            # equal shares, 1200 draws
+    for i, b in enumerate(batches):                                       # the pool alternates by batch ...
+        pool = kf if i % 2 == 0 else da
+        assert np.isin(b[tasks[b] != 2], pool).all()
+    assert np.isin(draws[tasks[draws] == 2], kf).all()                    # ... a task without demo-aug keeps its share
+    # each (pool, task) is drawn in epochs without replacement: task 1's first 6 keyframe draws are its 6 keyframes
+    t1_kf = [i for b in batches[::2] for i in b if tasks[i] == 1][:6]
+    assert sorted(t1_kf) == list(range(30, 36))
+    # exact resume from a JSON round trip of the state
+    import json
+    r = mk()
+    first = [r.next_batch().tolist() for _ in range(17)]
+    state = json.loads(json.dumps(r.state_dict()))
+    resumed = mk()
+    resumed.load_state_dict(state)
+    assert first + [resumed.next_batch().tolist() for _ in range(20)] == [b.tolist() for b in batches[:37]]
+    assert [b.tolist() for b in (mk(seed=1).next_batch() for _ in range(10))] != [b.tolist() for b in batches[:10]]
+    with pytest.raises(ValueError):
+        CyclicAlternatingSampler.from_pools(kf, da, 4).load_state_dict(state)
+
+
+def test_pool_balance_splits_each_pool_among_its_tasks():
+    tasks = np.array([0] * 30 + [1] * 6 + [2] * 9 + [0] * 60 + [1] * 6)
+    kf, da = np.arange(45), np.arange(45, 111)
+    s = TaskBalancedSampler({KEYFRAME: kf, DEMO_AUG: da}, tasks, 4, {KEYFRAME: 2, DEMO_AUG: 1}, seed=0,
+                            balance="pool")
+    batches = [s.next_batch() for _ in range(300)]                      # 200 keyframe, 100 demo-aug batches
+    kdraws = np.concatenate([b for i, b in enumerate(batches) if i % 3 < 2])
+    ddraws = np.concatenate([b for i, b in enumerate(batches) if i % 3 == 2])
+    assert np.isin(kdraws, kf).all() and np.isin(ddraws, da).all()       # the alternation is kept exactly
+    assert np.bincount(tasks[kdraws]).tolist() == [267, 267, 266]
+    assert np.bincount(tasks[ddraws], minlength=3).tolist() == [200, 200, 0]   # task 2 has no demo-aug frames
+    with pytest.raises(ValueError, match="balance"):
+        TaskBalancedSampler({KEYFRAME: kf}, tasks, 4, balance="sizes")

@@ -206,6 +206,10 @@ class TrainConfig(Strict):
     # > 0: the saved policy is an exponential moving average of the weights with this decay per step (0: the
     # last weights). Checkpointed with the weights, so a resumed run ends the same.
     ema_decay: float = 0.0
+    # optimized replays, tasks drawn equally often in the keyframe / demo-aug alternation
+    # (tgm.data.sampling.TaskBalancedSampler): "pool" = within each pool, "task" = over all draws; "none" = uniform
+    # over each pool's samples
+    task_balance: Literal["none", "pool", "task"] = "none"
     seed: int = 0
     threads: int = 1
     device: str = "auto"

@@ -50,7 +50,8 @@ from tgm.config import ReplayConfig
 from tgm.data.cleaning import Checkers, KeyframePlan, clean_keyframes, motion_saliency_filter
 from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
 from tgm.data.pointcloud import SCENE_BOUNDS, crop_mask, depth_to_points, fuse_cameras, subsample
-from tgm.data.sampling import (DEMO_AUG, KEYFRAME, KINDS, CyclicAlternatingSampler, UniformSampler,
+from tgm.data.sampling import (DEMO_AUG, KEYFRAME, KINDS, CyclicAlternatingSampler, TaskBalancedSampler,
+                               UniformSampler,
                                conventional_count, conventional_samples, optimized_count, optimized_samples)
 from tgm.io import atomic_write_bytes, atomic_write_json, hash_obj, sha256_file, write_manifest
 
@@ -657,15 +658,21 @@ class ReplayBuffer:
         return np.flatnonzero(m).astype(np.int64)
 
     def sampler(self, batch_size: int, seed: int | None = None, num_batches: int | None = None,
-                strategy: str | None = None):
+                strategy: str | None = None, task_balance: str = "none"):
         """The training sampler: cyclic alternation between the keyframe and demo-aug pools for optimized
-        replays (periods from the replay config), uniform over all samples for conventional ones."""
+        replays (periods from the replay config; ``task_balance`` "pool" or "task": tasks drawn equally often,
+        ``TaskBalancedSampler``), uniform over all samples for conventional ones."""
         cfg = self.manifest.get("config", {})
         seed = cfg.get("seed", 0) if seed is None else seed
         strategy = strategy or self.strategy
         if strategy == "conventional":
             return UniformSampler(len(self), batch_size, seed=seed, num_batches=num_batches)
         p = self.pools()
+        if task_balance != "none":
+            return TaskBalancedSampler({KEYFRAME: p[KEYFRAME], DEMO_AUG: p[DEMO_AUG]}, self.columns["task"],
+                                       batch_size, {KEYFRAME: cfg.get("keyframe_period", 1),
+                                                    DEMO_AUG: cfg.get("demo_aug_period", 1)},
+                                       seed=seed, num_batches=num_batches, balance=task_balance)
         return CyclicAlternatingSampler.from_pools(p[KEYFRAME], p[DEMO_AUG], batch_size,
                                                    cfg.get("keyframe_period", 1), cfg.get("demo_aug_period", 1),
                                                    seed=seed, num_batches=num_batches)

@@ -289,6 +289,94 @@ class CyclicAlternatingSampler:
         self.step = int(state["step"])
 
 
+class TaskBalancedSampler:
+    """The cyclic alternation with tasks drawn equally often (the task-uniform replay of YARR that PerAct and RVT
+    train their multi-task policies with). Batch ``t`` comes from pool ``cycle[t]`` as in
+    ``CyclicAlternatingSampler``; its slots go round-robin over tasks. ``balance="pool"``: over the tasks that
+    have samples in that pool (each pool split equally among its tasks); ``balance="task"``: over all tasks, a
+    task without samples in the pool (open_drawer has no demo-aug frames) giving one from its next pool in the
+    cycle, so every task gets the same share of all draws. Each (pool, task) is its own seeded epoch stream; the
+    state resumes the exact stream.
+
+    Uniform draws over a pool give a task a share proportional to its samples there: on quick, stack_cups (5
+    keyframes, 77 demo-aug frames) took 56% of all draws and open_drawer (3 keyframes, no demo-aug) 14%.
+    """
+
+    kind = "task_balanced_cyclic"
+
+    def __init__(self, pools: Mapping[str, Sequence[int]], tasks: Sequence[int], batch_size: int,
+                 periods: Mapping[str, int] | None = None, seed: int = 0, num_batches: int | None = None,
+                 shuffle: bool = True, balance: str = "task"):
+        if balance not in ("task", "pool"):
+            raise ValueError(f"balance must be 'task' or 'pool', got {balance!r}")
+        self.balance = balance
+        if batch_size < 1:
+            raise ValueError("batch_size must be >= 1")
+        tasks = np.asarray(tasks).reshape(-1)
+        self.pool_names = list(pools)
+        self.periods = {name: int((periods or {}).get(name, 1)) for name in self.pool_names}
+        if any(p < 0 for p in self.periods.values()):
+            raise ValueError(f"periods must be >= 0, got {self.periods}")
+        idx = {name: np.asarray(pools[name], dtype=np.int64).reshape(-1) for name in self.pool_names}
+        self.task_ids = sorted({int(t) for name in self.pool_names if self.periods[name] for t in tasks[idx[name]]})
+        self.streams = {(name, t): _PoolStream(idx[name][tasks[idx[name]] == t], seed, pid * 65536 + t, shuffle)
+                        for pid, name in enumerate(self.pool_names) for t in self.task_ids}
+        self.cycle = [name for name in self.pool_names for _ in range(self.periods[name]) if idx[name].size > 0]
+        if not self.cycle:
+            raise ValueError(f"no non-empty pool with a positive period (sizes "
+                             f"{ {n: int(i.size) for n, i in idx.items()} }, periods {self.periods})")
+        self.batch_size, self.seed, self.num_batches = int(batch_size), int(seed), num_batches
+        self.step = 0
+        # the tasks with samples in each pool (balance="pool"), and each cycle position's count of earlier batches
+        # of its pool within the cycle: slot numbers run on per pool, so every task gets its share of every pool
+        self.pool_tasks = {name: [t for t in self.task_ids if self.streams[(name, t)].indices.size]
+                           for name in self.pool_names}
+        self._before = [self.cycle[:k].count(name) for k, name in enumerate(self.cycle)]
+
+    def pool_at(self, step: int) -> str:
+        return self.cycle[step % len(self.cycle)]
+
+    def _slot_tasks(self, step: int) -> list[int]:
+        name, k = self.pool_at(step), step % len(self.cycle)
+        tasks = self.task_ids if self.balance == "task" else self.pool_tasks[name]
+        first = ((step // len(self.cycle)) * self.cycle.count(name) + self._before[k]) * self.batch_size
+        return [tasks[(first + j) % len(tasks)] for j in range(self.batch_size)]
+
+    def _stream(self, step: int, task: int) -> _PoolStream:
+        k = step % len(self.cycle)
+        for i in range(len(self.cycle)):
+            stream = self.streams[(self.cycle[(k + i) % len(self.cycle)], task)]
+            if stream.indices.size:
+                return stream
+        raise AssertionError(f"task {task} has no samples")   # task_ids holds only tasks with samples
+
+    def next_batch(self) -> np.ndarray:
+        batch = np.concatenate([self._stream(self.step, t).take(1) for t in self._slot_tasks(self.step)])
+        self.step += 1
+        return batch
+
+    __iter__ = CyclicAlternatingSampler.__iter__
+    __len__ = CyclicAlternatingSampler.__len__
+
+    def state_dict(self) -> dict:
+        return {"kind": self.kind, "step": self.step, "seed": self.seed, "batch_size": self.batch_size,
+                "periods": dict(self.periods), "balance": self.balance,
+                "streams": {f"{name}/{t}": s.state() for (name, t), s in self.streams.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state.get("kind") != self.kind:
+            raise ValueError(f"state of a {state.get('kind')!r} sampler given to a {self.kind!r} sampler")
+        for key in ("seed", "batch_size", "periods", "balance"):
+            if state[key] != getattr(self, key):
+                raise ValueError(f"sampler state has {key}={state[key]!r}, this sampler {getattr(self, key)!r}")
+        names = {f"{n}/{t}": (n, t) for n, t in self.streams}
+        if set(state["streams"]) != set(names):
+            raise ValueError(f"sampler state pools {sorted(state['streams'])} != {sorted(names)}")
+        for name, st in state["streams"].items():
+            self.streams[names[name]].load(st, name)
+        self.step = int(state["step"])
+
+
 class UniformSampler(CyclicAlternatingSampler):
     """Uniform batches over all samples (seeded epochs without replacement): the conventional baseline."""
 
@@ -302,4 +390,4 @@ class UniformSampler(CyclicAlternatingSampler):
 
 __all__ = ["KEYFRAME", "DEMO_AUG", "KINDS", "SampleRef", "next_keyframe", "conventional_samples",
            "conventional_count", "conventional_breakdown", "optimized_samples", "optimized_count",
-           "temporal_histogram", "CyclicAlternatingSampler", "UniformSampler"]
+           "temporal_histogram", "CyclicAlternatingSampler", "TaskBalancedSampler", "UniformSampler"]

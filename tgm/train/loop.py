@@ -189,7 +189,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     net = TGMPolicyNet(cfg.model, text_dim=emb.shape[-1]).to(device)
     opt = _optimizer(net, tc)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
-    sampler = buffer.sampler(tc.batch_size, seed=tc.seed)
+    sampler = buffer.sampler(tc.batch_size, seed=tc.seed, task_balance=tc.task_balance)
     start, history, running, wall_before = 0, [], {}, 0.0
     ema = _ema_copy(net) if tc.ema_decay > 0 else None
     last = latest_checkpoint(ckpt_dir)
