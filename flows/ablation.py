@@ -150,7 +150,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                                                              isolate, text_cache)
         # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
         eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
-        eval_futs, failures = {}, {}
+        eval_futs, failures, train_split = {}, {}, []
         train_runs = {}
         for v, fut in train_futs.items():
             fut.wait()
@@ -178,8 +178,12 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                                  train=train_keys[v])
                 edir = stage_dir(work, "evaluate", f"{v}-rlbench-train", ek)
                 forced(edir, "evaluate", f"evaluate/{v}/rlbench/train", ek)
-                eval_futs[(v, "rlbench", "train")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
-                    ek, cj, tm["policy"], "rlbench", str(edir), eval_workers, isolate, "train", dark))
+                train_split.append((v, ek, edir, cj, tm["policy"], dark))
+        # the short training-seed evaluations go last, so the final tasks of the pool are short and both cores
+        # stay busy to the end (a 40-s COLOSSEUM evaluation left for last ran on one core for a minute)
+        for v, ek, edir, cj, policy, dark in train_split:
+            eval_futs[(v, "rlbench", "train")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
+                ek, cj, policy, "rlbench", str(edir), eval_workers, isolate, "train", dark))
         success = {}
         for (v, suite, split), (ek, edir, fut) in eval_futs.items():
             fut.wait()
