@@ -4,9 +4,8 @@ import numpy as np
 import pytest
 
 from tgm.data.sampling import (DEMO_AUG, KEYFRAME, CyclicAlternatingSampler, TaskBalancedSampler, UniformSampler,
-                               conventional_breakdown,
-                               conventional_count, conventional_samples, optimized_count, optimized_samples,
-                               temporal_histogram)
+                               conventional_breakdown, conventional_count, conventional_samples, optimized_count,
+                               optimized_samples, temporal_histogram)
 
 CASES = [
     ([18, 35, 51, 65], 66, 10),

@@ -51,8 +51,8 @@ from tgm.data.cleaning import Checkers, KeyframePlan, clean_keyframes, motion_sa
 from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
 from tgm.data.pointcloud import SCENE_BOUNDS, crop_mask, depth_to_points, fuse_cameras, subsample
 from tgm.data.sampling import (DEMO_AUG, KEYFRAME, KINDS, CyclicAlternatingSampler, TaskBalancedSampler,
-                               UniformSampler,
-                               conventional_count, conventional_samples, optimized_count, optimized_samples)
+                               UniformSampler, conventional_count, conventional_samples, optimized_count,
+                               optimized_samples)
 from tgm.io import atomic_write_bytes, atomic_write_json, hash_obj, sha256_file, write_manifest
 
 FORMAT_VERSION = 2  # 2: observation layouts (per_camera_images | compact)
