@@ -11,8 +11,10 @@ demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40,
 # (cups / drawer / meat), and open_drawer rose from 73-80% to 90-93% on the four training seeds
 replay: {keyframe_period: 2}
 # stage 2: a 0.15 m cube over 24 px (the same 6 mm pixels as the default 0.2 m over 32 px), 6% faster steps and
-# the same success at 2500 steps (66% both)
-model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15}}
+# the same success at 2500 steps (66% both). Its training crops are centred up to 6 cm off the target (default 3
+# cm), so they often hold both meats of meat_off_grill (10 cm apart) and stage 2 learns which one the instruction
+# names: meat_off_grill 60 / 67% -> 97 / 100% for training seeds 1 / 2 (issue 5's note)
+model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15, stage2_noise_m: 0.06}}
 # a closed-loop check on one training seed per task every 1200 steps (at most 12 actions: a diagnostic, not the
 # evaluation) feeds the Scenario A/B/C diagnosis and the time-to-baseline column of the sampling table
 train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 1200, success_check_every: 1200,
