@@ -289,7 +289,7 @@ class CyclicAlternatingSampler:
         self.step = int(state["step"])
 
 
-class TaskBalancedSampler:
+class TaskBalancedSampler(CyclicAlternatingSampler):
     """The cyclic alternation with tasks drawn equally often (the task-uniform replay of YARR that PerAct and RVT
     train their multi-task policies with). Batch ``t`` comes from pool ``cycle[t]`` as in
     ``CyclicAlternatingSampler``; its slots go round-robin over tasks. ``balance="pool"``: over the tasks that
@@ -309,32 +309,19 @@ class TaskBalancedSampler:
                  shuffle: bool = True, balance: str = "task"):
         if balance not in ("task", "pool"):
             raise ValueError(f"balance must be 'task' or 'pool', got {balance!r}")
+        super().__init__(pools, batch_size, periods, seed, num_batches, shuffle)   # validation, periods, cycle
         self.balance = balance
-        if batch_size < 1:
-            raise ValueError("batch_size must be >= 1")
         tasks = np.asarray(tasks).reshape(-1)
-        self.pool_names = list(pools)
-        self.periods = {name: int((periods or {}).get(name, 1)) for name in self.pool_names}
-        if any(p < 0 for p in self.periods.values()):
-            raise ValueError(f"periods must be >= 0, got {self.periods}")
-        idx = {name: np.asarray(pools[name], dtype=np.int64).reshape(-1) for name in self.pool_names}
+        idx = {name: self.streams[name].indices for name in self.pool_names}
         self.task_ids = sorted({int(t) for name in self.pool_names if self.periods[name] for t in tasks[idx[name]]})
-        self.streams = {(name, t): _PoolStream(idx[name][tasks[idx[name]] == t], seed, pid * 65536 + t, shuffle)
+        # one stream per (pool, task), named "pool/task": the parent's state_dict / load_state_dict apply as they are
+        self.streams = {f"{name}/{t}": _PoolStream(idx[name][tasks[idx[name]] == t], seed, pid * 65536 + t, shuffle)
                         for pid, name in enumerate(self.pool_names) for t in self.task_ids}
-        self.cycle = [name for name in self.pool_names for _ in range(self.periods[name]) if idx[name].size > 0]
-        if not self.cycle:
-            raise ValueError(f"no non-empty pool with a positive period (sizes "
-                             f"{ {n: int(i.size) for n, i in idx.items()} }, periods {self.periods})")
-        self.batch_size, self.seed, self.num_batches = int(batch_size), int(seed), num_batches
-        self.step = 0
         # the tasks with samples in each pool (balance="pool"), and each cycle position's count of earlier batches
         # of its pool within the cycle: slot numbers run on per pool, so every task gets its share of every pool
-        self.pool_tasks = {name: [t for t in self.task_ids if self.streams[(name, t)].indices.size]
+        self.pool_tasks = {name: [t for t in self.task_ids if self.streams[f"{name}/{t}"].indices.size]
                            for name in self.pool_names}
         self._before = [self.cycle[:k].count(name) for k, name in enumerate(self.cycle)]
-
-    def pool_at(self, step: int) -> str:
-        return self.cycle[step % len(self.cycle)]
 
     def _slot_tasks(self, step: int) -> list[int]:
         name, k = self.pool_at(step), step % len(self.cycle)
@@ -345,7 +332,7 @@ class TaskBalancedSampler:
     def _stream(self, step: int, task: int) -> _PoolStream:
         k = step % len(self.cycle)
         for i in range(len(self.cycle)):
-            stream = self.streams[(self.cycle[(k + i) % len(self.cycle)], task)]
+            stream = self.streams[f"{self.cycle[(k + i) % len(self.cycle)]}/{task}"]
             if stream.indices.size:
                 return stream
         raise AssertionError(f"task {task} has no samples")   # task_ids holds only tasks with samples
@@ -355,26 +342,13 @@ class TaskBalancedSampler:
         self.step += 1
         return batch
 
-    __iter__ = CyclicAlternatingSampler.__iter__
-    __len__ = CyclicAlternatingSampler.__len__
-
     def state_dict(self) -> dict:
-        return {"kind": self.kind, "step": self.step, "seed": self.seed, "batch_size": self.batch_size,
-                "periods": dict(self.periods), "balance": self.balance,
-                "streams": {f"{name}/{t}": s.state() for (name, t), s in self.streams.items()}}
+        return {**super().state_dict(), "balance": self.balance}
 
     def load_state_dict(self, state: dict) -> None:
-        if state.get("kind") != self.kind:
-            raise ValueError(f"state of a {state.get('kind')!r} sampler given to a {self.kind!r} sampler")
-        for key in ("seed", "batch_size", "periods", "balance"):
-            if state[key] != getattr(self, key):
-                raise ValueError(f"sampler state has {key}={state[key]!r}, this sampler {getattr(self, key)!r}")
-        names = {f"{n}/{t}": (n, t) for n, t in self.streams}
-        if set(state["streams"]) != set(names):
-            raise ValueError(f"sampler state pools {sorted(state['streams'])} != {sorted(names)}")
-        for name, st in state["streams"].items():
-            self.streams[names[name]].load(st, name)
-        self.step = int(state["step"])
+        if state.get("kind") == self.kind and state.get("balance") != self.balance:
+            raise ValueError(f"sampler state has balance={state.get('balance')!r}, this sampler {self.balance!r}")
+        super().load_state_dict(state)
 
 
 class UniformSampler(CyclicAlternatingSampler):
