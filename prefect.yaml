@@ -12,7 +12,7 @@ push: null
 
 deployments:
   - name: tgm
-    entrypoint: flows/ablation.py:ablation
+    entrypoint: tgm/flows/ablation.py:ablation
     description: "TGM-VLA ablation: demos -> replays -> train every variant -> RLBench/COLOSSEUM evaluation -> tables"
     parameters:
       preset: quick
@@ -20,7 +20,7 @@ deployments:
       name: tgm-process
       work_queue_name: default
   - name: tgm
-    entrypoint: flows/ablation.py:report
+    entrypoint: tgm/flows/ablation.py:report
     description: "Regenerate the paper's tables and plots from the MLflow store"
     parameters:
       experiment: tgm-quick

@@ -20,7 +20,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without install
-from tgm.model.render import _VIEW_AXES, SCENE_BOUNDS, VIEWS, render_views
+from tgm.core.bounds import SCENE_BOUNDS
+from tgm.model.render import _VIEW_AXES, VIEWS, render_views
 
 
 def numpy_render_lexsort(pts, rgb, bounds, size, invert):

@@ -38,8 +38,8 @@ def _text_features(rng, tokens: int):
 def _synthetic_samples(n: int, points: int, tokens: int, seed: int = 0) -> list[dict]:
     import numpy as np
 
+    from tgm.core.bounds import SCENE_BOUNDS
     from tgm.model.batch import make_sample
-    from tgm.model.render import SCENE_BOUNDS
 
     rng = np.random.default_rng(seed)
     lo, hi = np.array(SCENE_BOUNDS[:3]), np.array(SCENE_BOUNDS[3:])

@@ -1,8 +1,16 @@
 import numpy as np
 import pytest
 
-from tgm.model.action import (ACTION_DIM, ROTATION_BINS, Action, bins_to_euler, canonical_euler, decode_rotation,
-                              encode_rotation, euler_to_bins, euler_to_quat, quat_angle, quat_to_euler)
+from tgm.core.action import (
+    ACTION_DIM,
+    ROTATION_BINS,
+    Action,
+    bins_to_euler,
+    decode_rotation,
+    encode_rotation,
+    euler_to_bins,
+)
+from tgm.core.geometry import canonical_euler, euler_to_quat, quat_angle, quat_to_euler
 
 HALF_BIN = np.deg2rad(2.5)
 

@@ -2,12 +2,18 @@ import numpy as np
 import pytest
 import torch
 
-from tgm.augment.mixup import MixupPool, cross_task_mixup, intra_task_mixup, task_guided_mixup
+from tgm.augment.mixup import (
+    MixupPool,
+    cross_task_mixup,
+    intra_task_mixup,
+    task_guided_mixup,
+)
 from tgm.augment.se3 import apply_se3, se3_augment
 from tgm.config import MixupConfig
-from tgm.model.action import euler_to_quat, quat_angle, quat_to_matrix
+from tgm.core.bounds import SCENE_BOUNDS
+from tgm.core.geometry import euler_to_quat, quat_angle, quat_to_matrix
 from tgm.model.batch import collate, make_sample
-from tgm.model.render import SCENE_BOUNDS, gaussian_heatmaps
+from tgm.model.render import gaussian_heatmaps
 
 torch.set_num_threads(1)
 

@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("pybullet")
 
 from tgm.config import ReplayConfig  # noqa: E402
-from tgm.model.action import euler_to_quat  # noqa: E402
+from tgm.core.geometry import euler_to_quat
 from tgm.sim.checks import SceneChecker, scene_checkers, scene_env  # noqa: E402
 
 pytestmark = pytest.mark.integration

@@ -2,9 +2,19 @@ import numpy as np
 import pytest
 
 from tgm.config import CleaningConfig, ReplayConfig
-from tgm.data.cleaning import (CURVATURE_PEAK, VIA_POINT, Checkers, KeyframePlan, clean_keyframes, clearance_offset,
-                               curvature_peak_keyframes, ik_retreat, motion_saliency_filter, via_point_keyframes)
-from tgm.data.sampling import DEMO_AUG, KEYFRAME, optimized_samples
+from tgm.core.types import Checkers
+from tgm.data.cleaning import (
+    CURVATURE_PEAK,
+    VIA_POINT,
+    KeyframePlan,
+    clean_keyframes,
+    clearance_offset,
+    curvature_peak_keyframes,
+    ik_retreat,
+    motion_saliency_filter,
+    via_point_keyframes,
+)
+from tgm.data.sampling import optimized_samples
 from tgm.data.synthetic import make_episode
 
 CFG = CleaningConfig()

@@ -5,7 +5,14 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from tgm.config import ABLATIONS_DIR, PRESETS, VARIANTS, ConfigError, load_config, parse_override
+from tgm.config import (
+    ABLATIONS_DIR,
+    PRESETS,
+    VARIANTS,
+    ConfigError,
+    load_config,
+    parse_override,
+)
 
 
 @pytest.mark.parametrize("preset", PRESETS)

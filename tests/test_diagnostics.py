@@ -2,8 +2,17 @@ import json
 
 import numpy as np
 
-from tgm.train.diagnostics import (HEALTHY, INSUFFICIENT, SCENARIO_A, SCENARIO_B, SCENARIO_C, DiagnosticsConfig,
-                                   curve_stats, diagnose, diagnosis_table)
+from tgm.train.diagnostics import (
+    HEALTHY,
+    INSUFFICIENT,
+    SCENARIO_A,
+    SCENARIO_B,
+    SCENARIO_C,
+    DiagnosticsConfig,
+    curve_stats,
+    diagnose,
+    diagnosis_table,
+)
 
 RNG = np.random.default_rng(0)
 

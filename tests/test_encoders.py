@@ -2,7 +2,12 @@ import pytest
 import torch
 
 from tgm.config import ModelConfig
-from tgm.model.encoders import MiniLMTextEncoder, ScratchEncoder, build_text_encoder, minilm_model_dir
+from tgm.model.encoders import (
+    MiniLMTextEncoder,
+    ScratchEncoder,
+    build_text_encoder,
+    minilm_model_dir,
+)
 
 torch.set_num_threads(1)
 

@@ -11,10 +11,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tgm.evaluate import evaluate, load_policy
-from tgm.evaluate import stats
+from tgm.evaluate import evaluate, load_policy, stats
 from tgm.evaluate.policies import OraclePolicy, PolicyLoadError, RandomPolicy
-from tgm.evaluate.suites import RecordLog, plan_episodes, record_key, resolve_settings, wants_strip
+from tgm.evaluate.suites import (
+    RecordLog,
+    plan_episodes,
+    record_key,
+    resolve_settings,
+    wants_strip,
+)
 from tgm.sim.seeds import TEST_SEED_BASE
 from tgm.sim.tasks import available_tasks
 

@@ -1,6 +1,10 @@
 import numpy as np
 
-from tgm.data.keyframes import discover_episode_keyframes, discover_keyframes, keyframe_agreement
+from tgm.data.keyframes import (
+    discover_episode_keyframes,
+    discover_keyframes,
+    keyframe_agreement,
+)
 from tgm.data.synthetic import make_episode
 
 

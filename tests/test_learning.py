@@ -64,7 +64,13 @@ def test_smoke_full_learns_its_training_seeds(tmp_path):
 
 
 def test_proprio_features_and_collate():
-    from tgm.model.batch import PROPRIO_DIM, PROPRIO_STEPS, collate, make_sample, proprio_features
+    from tgm.model.batch import (
+        PROPRIO_DIM,
+        PROPRIO_STEPS,
+        collate,
+        make_sample,
+        proprio_features,
+    )
 
     f = proprio_features(1.0, 2)
     assert f.shape == (PROPRIO_DIM,) and f[0] == 1.0 and f[1 + 2] == 1.0 and f.sum() == 2.0

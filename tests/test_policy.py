@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from tgm.config import ModelConfig
-from tgm.model.action import ACTION_DIM
+from tgm.core.action import ACTION_DIM
 from tgm.model.batch import collate, make_sample
 from tgm.model.encoders import color_streams
 from tgm.model.policy import TGMPolicyNet

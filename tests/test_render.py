@@ -2,8 +2,16 @@ import numpy as np
 import pytest
 import torch
 
-from tgm.model.render import (SCENE_BOUNDS, back_project, gaussian_heatmaps, pack_clouds, pixel_to_world,
-                              render_views, world_to_pixel, zoom_bounds)
+from tgm.core.bounds import SCENE_BOUNDS
+from tgm.model.render import (
+    back_project,
+    gaussian_heatmaps,
+    pack_clouds,
+    pixel_to_world,
+    render_views,
+    world_to_pixel,
+    zoom_bounds,
+)
 
 torch.set_num_threads(1)
 UNIT = (0.0, 0.0, 0.0, 1.0, 1.0, 1.0)

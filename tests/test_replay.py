@@ -5,13 +5,26 @@ import numpy as np
 import pytest
 
 from tgm.config import ReplayConfig
-from tgm.data.cleaning import Checkers
+from tgm.core.bounds import SCENE_BOUNDS
+from tgm.core.types import Checkers
 from tgm.data.episodes import CorruptEpisodeError
-from tgm.data.pointcloud import SCENE_BOUNDS, depth_to_points, fuse_cameras
-from tgm.data.replay import (ReplayBuffer, ReplayBuildError, build_replay, compare_replays, decode_xyz, encode_xyz,
-                             replay_summary)
-from tgm.data.sampling import (CyclicAlternatingSampler, TaskBalancedSampler, UniformSampler, conventional_count,
-                               optimized_count)
+from tgm.data.pointcloud import depth_to_points, fuse_cameras
+from tgm.data.replay import (
+    ReplayBuffer,
+    ReplayBuildError,
+    build_replay,
+    compare_replays,
+    decode_xyz,
+    encode_xyz,
+    replay_summary,
+)
+from tgm.data.sampling import (
+    CyclicAlternatingSampler,
+    TaskBalancedSampler,
+    UniformSampler,
+    conventional_count,
+    optimized_count,
+)
 from tgm.data.synthetic import make_episode, top_down_camera, write_store
 
 CONV = ReplayConfig(strategy="conventional", clean=False, demo_aug_every=5, max_points=64, chunk_size=16)
@@ -53,11 +66,6 @@ def test_pointcloud_backprojection_pixel_offset():
     assert xyz.shape[0] == col.shape[0] <= 62 and xyz.dtype == np.float32 and col.dtype == np.uint8
     b = np.asarray(SCENE_BOUNDS)
     assert np.all(xyz >= b[:3]) and np.all(xyz <= b[3:])
-
-
-def test_scene_bounds_agree_with_renderer():
-    render = pytest.importorskip("tgm.model.render")
-    assert tuple(render.SCENE_BOUNDS) == tuple(SCENE_BOUNDS)
 
 
 def test_xyz_quantisation_error():

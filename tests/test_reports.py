@@ -10,10 +10,10 @@ import json
 import shutil
 
 import pytest
-
 from mlflow_helpers import fresh_store, template_db
-from reports import compile_report, load_study
-from reports.tables import MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
+
+from tgm.reports import compile_report, load_study
+from tgm.reports.tables import MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
 from tgm.track import Tracker
 
 pytestmark = pytest.mark.integration
@@ -179,7 +179,7 @@ def test_report_logged_to_parent(study):
 
 
 def test_command_line(study, capsys):
-    from reports.compile import main
+    from tgm.reports.compile import main
 
     uri, parent, _, base = study
     assert main(["--experiment", EXP, "--out", str(base / "cli"), "--tracking-uri", uri]) == 0

@@ -3,9 +3,19 @@ import math
 import numpy as np
 import pytest
 
-from tgm.data.sampling import (DEMO_AUG, KEYFRAME, CyclicAlternatingSampler, TaskBalancedSampler, UniformSampler,
-                               conventional_breakdown, conventional_count, conventional_samples, optimized_count,
-                               optimized_samples, temporal_histogram)
+from tgm.data.sampling import (
+    DEMO_AUG,
+    KEYFRAME,
+    CyclicAlternatingSampler,
+    TaskBalancedSampler,
+    UniformSampler,
+    conventional_breakdown,
+    conventional_count,
+    conventional_samples,
+    optimized_count,
+    optimized_samples,
+    temporal_histogram,
+)
 
 CASES = [
     ([18, 35, 51, 65], 66, 10),

@@ -8,11 +8,16 @@ import threading
 from pathlib import Path
 
 import pytest
-
 from mlflow_helpers import fresh_store
 from mlflow_helpers import template_db as _template_db
+
 from tgm.track import Tracker, clean_params, flatten, is_secret_key
-from tgm.track.mlflow_store import MAX_PARAM_VAL, environment_params, redact_value, resolve_tracking_uri
+from tgm.track.mlflow_store import (
+    MAX_PARAM_VAL,
+    environment_params,
+    redact_value,
+    resolve_tracking_uri,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -190,7 +195,7 @@ def test_register_policy_and_champion(store, tmp_path, monkeypatch):
     mp_ = _pytest.MonkeyPatch()
     mp_.setitem(sys.modules, "tgm.model.policy", fake)
     try:
-        model = mlflow.pyfunc.load_model(f"models:/tgm-policy@champion")
+        model = mlflow.pyfunc.load_model("models:/tgm-policy@champion")
         assert loaded == []                                   # lazy: nothing loaded before predict
         assert model.predict([{"observation": 1, "instruction": "stack"}]) == [[1, "stack"]]
         assert (loaded[0] / "model.safetensors").exists()

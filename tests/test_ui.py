@@ -9,8 +9,8 @@ import subprocess
 import urllib.request
 
 import pytest
-
 from mlflow_helpers import fresh_store, template_db
+
 from tgm.track import Tracker, start_ui, stop_ui
 
 pytestmark = pytest.mark.integration

@@ -250,8 +250,8 @@ def eval_cmd(
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
 ):
     """Closed-loop evaluation: per-episode records (JSON lines) + summary JSON; resumable."""
-    from tgm.evaluate.suites import EvaluationError, evaluate
     from tgm.evaluate.policies import PolicyLoadError
+    from tgm.evaluate.suites import EvaluationError, evaluate
     from tgm.sim.perturb import UnknownPerturbationError
     from tgm.sim.tasks import UnknownTaskError
 
@@ -285,10 +285,10 @@ def ablate(
 ):
     """Run the whole study as a Prefect flow: demos, replays, training of every variant, both evaluation
     suites, and the paper's tables compiled from MLflow. Reruns reuse every finished stage."""
-    from flows.common import use_embedded_prefect
+    from tgm.flows.common import use_embedded_prefect
 
     use_embedded_prefect()
-    from flows.ablation import AblationParameterError, plan, run_ablation
+    from tgm.flows.ablation import AblationParameterError, plan, run_ablation
 
     vo: dict[str, list[str]] = {}
     for item in variant_set or []:
@@ -318,7 +318,7 @@ def report(
     parent_run: Optional[str] = typer.Option(None, "--parent-run", help="default: the latest ablation run"),
 ):
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files)."""
-    from reports.compile import compile_report
+    from tgm.reports.compile import compile_report
 
     try:
         written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run)

@@ -8,7 +8,7 @@ import numpy as np
 
 from tgm.augment.mixup import MixupPool
 from tgm.augment.se3 import se3_augment
-from tgm.model.render import SCENE_BOUNDS
+from tgm.core.bounds import SCENE_BOUNDS
 
 
 def augment_for_training(pool: MixupPool, index: int, cfg, rng: np.random.Generator, bounds=SCENE_BOUNDS) -> dict:

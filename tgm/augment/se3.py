@@ -12,8 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from tgm.model.action import canonical_euler, euler_to_quat, quat_to_euler, quat_to_matrix
-from tgm.model.render import SCENE_BOUNDS
+from tgm.core.bounds import SCENE_BOUNDS
+from tgm.core.geometry import (
+    canonical_euler,
+    euler_to_quat,
+    quat_to_euler,
+    quat_to_matrix,
+)
 
 MAX_TRIES = 10
 

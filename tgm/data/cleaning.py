@@ -30,13 +30,14 @@ The sample-level remedy runs after sampling:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from tgm.config import CleaningConfig
-from tgm.model.action import euler_to_quat, quat_to_euler
+from tgm.core.geometry import euler_to_quat, quat_to_euler
+from tgm.core.types import Checkers
 
 from .sampling import DEMO_AUG, SampleRef
 
@@ -44,17 +45,10 @@ EXPERT, VIA_POINT, CURVATURE_PEAK = "expert", "via_point", "curvature_peak"
 
 
 @dataclass
-class Checkers:
-    """Pluggable physics checks (None = the dependent remedy is skipped)."""
-    ik_feasible: Callable[[np.ndarray, np.ndarray], bool] | None = None
-    segment_collides: Callable[[np.ndarray, np.ndarray], bool] | None = None
-
-
-@dataclass
 class KeyframePlan:
     """The keyframes of one episode as the replay uses them (after cleaning)."""
     frames: np.ndarray               # int64 [K] frame at which keyframe j is reached (strictly increasing)
-    actions: np.ndarray              # float32 [K, 8] target actions (tgm.model.action layout)
+    actions: np.ndarray              # float32 [K, 8] target actions (tgm.core.action layout)
     sources: list[str] = field(default_factory=list)   # "expert" | "via_point" | "curvature_peak"
     modified: list[str] = field(default_factory=list)  # "" or the remedies that changed the keyframe
 

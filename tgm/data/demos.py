@@ -16,8 +16,8 @@ import os
 import time
 from collections import Counter
 
+from tgm.core.io import hash_obj, write_manifest
 from tgm.data.episodes import EpisodeStore, episode_filename, verify_episode
-from tgm.io import hash_obj, write_manifest
 from tgm.sim.seeds import train_seeds
 from tgm.sim.tasks import check_tasks
 

@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import zipfile
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from tgm.io import atomic_write_bytes, atomic_write_json
+from tgm.core.io import atomic_write_bytes, atomic_write_json
+from tgm.core.types import Episode
 
 INDEX_NAME = "index.json"
 ARRAY_FIELDS = (
@@ -28,48 +28,6 @@ ARRAY_FIELDS = (
 
 class CorruptEpisodeError(RuntimeError):
     """An episode file is truncated, unreadable or incomplete; the message names the file."""
-
-
-@dataclass
-class Episode:
-    task: str
-    variation: int
-    instruction: str
-    seed: int
-    success: bool
-    camera_names: list[str]
-    rgb: np.ndarray               # uint8   [T, C, H, W, 3]
-    depth: np.ndarray             # float16 [T, C, H, W] metric depth along the optical axis
-    intrinsics: np.ndarray        # float32 [C, 3, 3]
-    extrinsics: np.ndarray        # float32 [T, C, 4, 4] camera-to-world (OpenCV axes: x right, y down, z fwd)
-    gripper_pose: np.ndarray      # float32 [T, 7] position + quaternion xyzw of the grasp frame
-    gripper_open: np.ndarray      # float32 [T] 1 = open
-    joint_positions: np.ndarray   # float32 [T, J]
-    joint_velocities: np.ndarray  # float32 [T, J]
-    ignore_collisions: np.ndarray  # uint8 [T] flag of the motion leading to the next keyframe
-    keyframes: np.ndarray         # int32 [K] frame index at which each annotated keyframe is reached
-    keyframe_actions: np.ndarray  # float32 [K, 8] the expert's annotated actions (tgm.model.action)
-    perturbation: str | None = None
-    instructions: list[str] = field(default_factory=list)  # all paraphrases of the variation
-    control_hz: float = 0.0
-    meta: dict = field(default_factory=dict)
-
-    @property
-    def num_frames(self) -> int:
-        return int(self.rgb.shape[0])
-
-    @property
-    def num_keyframes(self) -> int:
-        return int(self.keyframes.shape[0])
-
-    def header(self) -> dict:
-        return {
-            "task": self.task, "variation": int(self.variation), "instruction": self.instruction,
-            "seed": int(self.seed), "success": bool(self.success), "camera_names": list(self.camera_names),
-            "perturbation": self.perturbation, "instructions": list(self.instructions),
-            "control_hz": float(self.control_hz), "meta": self.meta,
-            "num_frames": self.num_frames, "num_keyframes": self.num_keyframes,
-        }
 
 
 def episode_filename(task: str, seed: int, perturbation: str | None = None) -> str:

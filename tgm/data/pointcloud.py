@@ -4,16 +4,13 @@ Cameras follow the Episode contract: ``intrinsics`` [3,3] pinhole, ``extrinsic``
 OpenCV axes (x right, y down, z forward), depth metric along the optical axis. Pixel (u, v) (column, row) is
 back-projected at ``(u + pixel_offset[0], v + pixel_offset[1])``; PyBullet's TinyRenderer has its pixel centres
 at (u + 0, v + 1) (ARCHITECTURE.md), so that is the default; use (0.5, 0.5) for an ideal camera.
-
-``SCENE_BOUNDS`` is defined here with the same value as ``tgm.model.render.SCENE_BOUNDS`` (a test checks they
-agree) so the data pipeline does not import torch.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-SCENE_BOUNDS = (-0.35, -0.45, -0.02, 0.55, 0.45, 0.88)  # xmin, ymin, zmin, xmax, ymax, zmax (metres, world)
+from tgm.core.bounds import SCENE_BOUNDS
 
 
 def depth_to_points(depth, intrinsics, extrinsic, pixel_offset=(0.0, 1.0)) -> np.ndarray:
@@ -77,4 +74,4 @@ def subsample(xyz: np.ndarray, rgb: np.ndarray, max_points: int, rng: np.random.
     return xyz[keep], rgb[keep]
 
 
-__all__ = ["SCENE_BOUNDS", "depth_to_points", "fuse_cameras", "crop_mask", "subsample"]
+__all__ = ["depth_to_points", "fuse_cameras", "crop_mask", "subsample"]

@@ -23,7 +23,7 @@ and for both::
 
     samples.npz             per-sample columns (obs index, action, kind, task, episode, frame, ...)
     tables.json             string tables (tasks, episodes, instructions), the layout and the encoding
-    manifest.json           tgm.io.write_manifest: bytes, counts, temporal histogram, cleaning reports, hashes
+    manifest.json           tgm.core.io.write_manifest: bytes, counts, temporal histogram, cleaning reports, hashes
 
 Conventional replays write one observation per sample (copies included: what the usual replay buffers store,
 what the paper's 411 GB measures); optimized replays write each (episode, frame) observation once and samples
@@ -47,13 +47,30 @@ from pathlib import Path
 import numpy as np
 
 from tgm.config import ReplayConfig
-from tgm.data.cleaning import Checkers, KeyframePlan, clean_keyframes, motion_saliency_filter
+from tgm.core.bounds import SCENE_BOUNDS
+from tgm.core.io import (
+    atomic_write_bytes,
+    atomic_write_json,
+    hash_obj,
+    sha256_file,
+    write_manifest,
+)
+from tgm.core.types import Checkers
+from tgm.data.cleaning import KeyframePlan, clean_keyframes, motion_saliency_filter
 from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
-from tgm.data.pointcloud import SCENE_BOUNDS, crop_mask, depth_to_points, fuse_cameras, subsample
-from tgm.data.sampling import (DEMO_AUG, KEYFRAME, KINDS, CyclicAlternatingSampler, TaskBalancedSampler,
-                               UniformSampler, conventional_count, conventional_samples, optimized_count,
-                               optimized_samples)
-from tgm.io import atomic_write_bytes, atomic_write_json, hash_obj, sha256_file, write_manifest
+from tgm.data.pointcloud import crop_mask, depth_to_points, fuse_cameras, subsample
+from tgm.data.sampling import (
+    DEMO_AUG,
+    KEYFRAME,
+    KINDS,
+    CyclicAlternatingSampler,
+    TaskBalancedSampler,
+    UniformSampler,
+    conventional_count,
+    conventional_samples,
+    optimized_count,
+    optimized_samples,
+)
 
 FORMAT_VERSION = 2  # 2: observation layouts (per_camera_images | compact)
 HIST_BINS = 10  # normalised temporal histogram: target position / number of keyframes, in tenths

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from tgm.data.episodes import Episode, EpisodeStore
-from tgm.model.action import euler_to_quat
+from tgm.core.geometry import euler_to_quat
+from tgm.core.types import Episode
+from tgm.data.episodes import EpisodeStore
 
 
 def top_down_camera(center_xy=(0.1, 0.0), height: float = 1.2, size: int = 8, fov_deg: float = 50.0):

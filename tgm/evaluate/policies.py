@@ -18,7 +18,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from tgm.model.action import Action
+from tgm.core.action import Action
 
 
 @runtime_checkable
@@ -36,7 +36,7 @@ class PolicyLoadError(RuntimeError):
 
 def hold_action(observation: dict | None, env=None) -> Action:
     """An action that keeps the gripper where it is (used when a policy has nothing left to do)."""
-    from tgm.model.action import quat_to_euler
+    from tgm.core.geometry import quat_to_euler
 
     if observation is not None and "gripper_pose" in observation:
         pose = np.asarray(observation["gripper_pose"], float)
@@ -109,8 +109,7 @@ class RandomPolicy:
         self._env = env_info.get("env")
 
     def _draw(self):
-        from tgm.model.action import euler_to_quat, quat_to_euler
-        from tgm.sim.world import down_quat
+        from tgm.core.geometry import down_quat, euler_to_quat, quat_to_euler
 
         pos = self.rng.uniform(self.LOW, self.HIGH)
         if self.orientation == "down":

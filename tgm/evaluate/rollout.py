@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from tgm.io import jsonable
-from tgm.model.action import Action
+from tgm.core.action import Action
+from tgm.core.io import jsonable
 
 FAILURE_CAUSES = ("ik_failure", "wrong_object", "dropped", "collision", "timeout", "sim_crash")
 # Panda link indices: 0-6 arm, 7 flange, 8 hand, 9-10 fingers, 11 grasp target
@@ -97,7 +97,7 @@ def write_strip(path: str | Path, frames: list[np.ndarray], header: str, caption
     """Frames side by side (a 2-pixel gap), a caption under each and a header line on top, as one PNG."""
     import cv2
 
-    from tgm.io import atomic_write_bytes
+    from tgm.core.io import atomic_write_bytes
 
     h, w = frames[0].shape[:2]
     scale = max(1, 160 // max(h, w))

@@ -148,7 +148,7 @@ class RecordLog:
         return records
 
     def append(self, record: dict) -> None:
-        from tgm.io import _json_default
+        from tgm.core.io import _json_default
 
         line = json.dumps(record, sort_keys=True, default=_json_default) + "\n"
         with open(self.path, "a", encoding="utf-8") as f:
@@ -342,7 +342,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     to save as PNG strips (see ``wants_strip``). ``limit``: run at most this many new episodes, then stop
     (the summary covers what is recorded). Writes out_dir/episodes.jsonl, summary.json, manifest.json.
     """
-    from tgm.io import atomic_write_json, hash_obj, sha256_file, write_manifest
+    from tgm.core.io import atomic_write_json, hash_obj, sha256_file, write_manifest
     from tgm.sim.tasks import available_tasks, check_tasks
 
     t_start = time.perf_counter()
@@ -460,7 +460,7 @@ def _rendered(records) -> bool | None:
 
 def _policy_inputs(policy_spec) -> dict:
     """Content hash of a checkpoint directory's manifest (or files), so lineage names the evaluated weights."""
-    from tgm.io import hash_obj, read_manifest, sha256_file
+    from tgm.core.io import hash_obj, read_manifest, sha256_file
 
     if not isinstance(policy_spec, (str, Path)):
         return {}

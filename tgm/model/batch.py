@@ -5,7 +5,7 @@ A ``Sample`` is a plain dict (so replay files, mixup and augmentation stay numpy
     points       float32 [N, 3]   world-frame xyz, cropped to the scene bounds
     rgb          uint8   [N, 3]
     instruction  str
-    action       float32 [8]      tgm.model.action layout: xyz, Euler xyz (rad), gripper_open, ignore_collisions
+    action       float32 [8]      tgm.core.action layout: xyz, Euler xyz (rad), gripper_open, ignore_collisions
     task         str
     extra_targets float32 [K, 3]  optional: further valid target positions (intra-task mixup, Eq. 1)
     embedding    float32 [1+T, D] optional: the instruction's features (tgm.model.encoders.instruction_features:
@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from tgm.model.action import ACTION_DIM, encode_rotation
+from tgm.core.action import ACTION_DIM, encode_rotation
 
 Sample = dict
 

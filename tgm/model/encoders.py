@@ -308,7 +308,7 @@ class _CachedTextEncoder:
             return
         from safetensors.torch import save
 
-        from tgm.io import atomic_write_bytes
+        from tgm.core.io import atomic_write_bytes
 
         atomic_write_bytes(self.cache_path, save({k: v.contiguous() for k, v in self._disk.items()}))
 

@@ -15,9 +15,14 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from tgm.model.action import ROTATION_BINS
+from tgm.core.action import ROTATION_BINS
 from tgm.model.batch import PROPRIO_DIM
-from tgm.model.encoders import STREAM_CHANNELS, ColorInversionBranch, ConvBlock, build_vision_encoder
+from tgm.model.encoders import (
+    STREAM_CHANNELS,
+    ColorInversionBranch,
+    ConvBlock,
+    build_vision_encoder,
+)
 from tgm.model.render import RenderedViews, world_to_pixel
 
 N_VIEWS = 3

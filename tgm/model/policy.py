@@ -15,10 +15,17 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from tgm.model.action import ACTION_DIM, decode_rotation
+from tgm.core.action import ACTION_DIM, decode_rotation
+from tgm.core.bounds import SCENE_BOUNDS
 from tgm.model.network import StageNet
-from tgm.model.render import (SCENE_BOUNDS, as_bounds, back_project, gaussian_heatmaps, heatmap_valid, render_views,
-                              zoom_bounds)
+from tgm.model.render import (
+    as_bounds,
+    back_project,
+    gaussian_heatmaps,
+    heatmap_valid,
+    render_views,
+    zoom_bounds,
+)
 
 
 def heatmap_cross_entropy(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -114,7 +121,7 @@ class TGMPolicyNet(nn.Module):
     # ------------------------------------------------------------------------------------------ inference
     @torch.no_grad()
     def predict_batch(self, batch: dict) -> torch.Tensor:
-        """Batch (as from ``collate``, targets unused) -> actions [B, 8] in tgm.model.action layout."""
+        """Batch (as from ``collate``, targets unused) -> actions [B, 8] in tgm.core.action layout."""
         b = batch["batch_size"]
         out1, bounds1 = self._stage(self.stage1, batch, as_bounds(self.scene_bounds, b))
         pos = back_project(_probabilities(out1["heatmap_logits"]), bounds1)
@@ -185,8 +192,8 @@ class CheckpointPolicy:
         return self.embeddings[instruction]
 
     def act(self, observation: dict, instruction: str):
+        from tgm.core.action import Action
         from tgm.data.pointcloud import fuse_cameras, subsample
-        from tgm.model.action import Action
 
         xyz, rgb = fuse_cameras(observation["rgb"], observation["depth"], observation["intrinsics"],
                                 observation["extrinsics"])

@@ -29,7 +29,8 @@ from typing import NamedTuple, Sequence
 import torch
 
 # A 0.9 m cube in metres; table top at z = 0 (the scene frame of tgm.sim).
-from tgm.data.pointcloud import SCENE_BOUNDS  # noqa: E402 - the one definition (numpy side, no torch)
+from tgm.core.bounds import SCENE_BOUNDS
+
 VIEWS = ("top", "front", "side")
 
 # For each view: (axis for u, flip u?), (axis for v, flip v?), (axis for depth, flip depth?). "flip" means 1 - n.

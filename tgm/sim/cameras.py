@@ -56,7 +56,7 @@ def linear_depth(buffer: np.ndarray) -> np.ndarray:
 
 def wrist_pose(hand_pos, hand_quat) -> CameraPose:
     """Mounted on the hand, looking along the approach (z) axis of the grasp frame."""
-    from tgm.model.action import quat_to_matrix
+    from tgm.core.geometry import quat_to_matrix
 
     r = quat_to_matrix(hand_quat)
     eye = np.asarray(hand_pos) + r @ np.array([0.05, 0.0, 0.02])

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from tgm.data.cleaning import Checkers
+from tgm.core.types import Checkers
 
 _ENVS: dict = {}
 
@@ -162,7 +162,6 @@ class SceneChecker:
     # --- the two checks ---------------------------------------------------------------------------------
     def ik_feasible(self, position, quat) -> bool:
         from tgm.sim.robot import ARM_JOINTS, REST_POSE
-
         from tgm.sim.world import WORKSPACE
 
         self.queries["ik"] += 1

@@ -1,6 +1,6 @@
 """A gymnasium-style environment: ``reset(seed)`` and ``step(keyframe_action)``.
 
-One step executes one 8D keyframe action (tgm.model.action) through IK and the motion layer of
+One step executes one 8D keyframe action (tgm.core.action) through IK and the motion layer of
 ``tgm.sim.world``. The episode is a pure function of (task, seed, perturbation): the layout and variation
 come from ``default_rng(seed)``, the perturbation from its own stream, so a perturbed episode keeps the
 unperturbed episode's variation and instruction.
@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from tgm.model.action import Action
+from tgm.core.action import Action
 from tgm.sim.tasks import get_task
 from tgm.sim.world import World
 

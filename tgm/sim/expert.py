@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from tgm.data.episodes import Episode
-from tgm.io import jsonable
+from tgm.core.io import jsonable
+from tgm.core.types import Episode
 from tgm.sim.env import TgmEnv
 
 FRAME_KEYS = ("rgb", "depth", "extrinsics", "gripper_pose", "gripper_open", "joint_positions",

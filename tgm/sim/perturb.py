@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pybullet as pb
 
-from tgm.io import atomic_write_bytes, cache_dir
+from tgm.core.io import atomic_write_bytes, cache_dir
 from tgm.sim.colors import COLOR_NAMES, COLORS
 
 FACTORS = {

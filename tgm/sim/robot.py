@@ -16,7 +16,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 
-from tgm.io import atomic_write_text, cache_dir
+from tgm.core.io import atomic_write_text, cache_dir
 
 ARM_JOINTS = list(range(7))
 FINGER_JOINTS = [9, 10]
@@ -119,7 +119,7 @@ class Panda:
         p, o = self.grasp_pose()
         for j, (v, dv) in zip(ARM_JOINTS, saved):
             pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
-        from tgm.model.action import quat_angle
+        from tgm.core.geometry import quat_angle
 
         return float(np.linalg.norm(p - np.asarray(position))), quat_angle(o, quaternion)
 

@@ -13,7 +13,8 @@ from typing import Callable
 import numpy as np
 import pybullet as pb
 
-from tgm.model.action import Action, euler_to_quat, quat_angle
+from tgm.core.action import Action
+from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
 from tgm.sim.colors import rgba
 from tgm.sim.robot import FINGER_JOINTS, MotionResult, Panda
@@ -310,3 +311,8 @@ class World:
 def down_quat(yaw: float = 0.0) -> tuple:
     """Grasp orientation pointing down with the fingers' closing axis rotated by yaw about world z."""
     return euler_to_quat((np.pi, 0.0, yaw))
+
+
+def yaw_of(quat) -> float:
+    """Yaw (rotation about world z) of a quaternion xyzw, as PyBullet computes it."""
+    return float(pb.getEulerFromQuaternion(list(quat))[2])

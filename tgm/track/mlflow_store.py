@@ -63,7 +63,7 @@ def project_home() -> Path:
 
 
 def default_tracking_uri(home: Path | None = None) -> str:
-    from tgm.io import state_dir
+    from tgm.core.io import state_dir
 
     db = (home / ".tgm" if home else state_dir()) / "mlflow.db"
     return f"sqlite:///{db}"
@@ -394,7 +394,9 @@ class Tracker:
         (``system/process_cpu_percent``, ``system/process_rss_mb``) sampled by psutil at start and end."""
         monitor = None
         try:
-            from mlflow.system_metrics.system_metrics_monitor import SystemMetricsMonitor
+            from mlflow.system_metrics.system_metrics_monitor import (
+                SystemMetricsMonitor,
+            )
 
             monitor = SystemMetricsMonitor(run_id, sampling_interval=interval_s, tracking_uri=self.uri)
             monitor.start()

@@ -13,7 +13,11 @@ import time
 import urllib.request
 from pathlib import Path
 
-from tgm.track.mlflow_store import DEFAULT_EXPERIMENT, artifact_root_for, resolve_tracking_uri
+from tgm.track.mlflow_store import (
+    DEFAULT_EXPERIMENT,
+    artifact_root_for,
+    resolve_tracking_uri,
+)
 
 
 def free_port(host: str = "127.0.0.1") -> int:

@@ -20,7 +20,7 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from tgm.io import atomic_write_bytes, atomic_write_json
+from tgm.core.io import atomic_write_bytes, atomic_write_json
 
 FORMAT = 1
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tgm.io import atomic_write_json, hash_obj, read_manifest, write_manifest
+from tgm.core.io import atomic_write_json, hash_obj, read_manifest, write_manifest
 
 
 class TrainingDiverged(RuntimeError):
@@ -317,7 +317,7 @@ def save_policy(directory, net, cfg, embedding: dict) -> Path:
     ``policy.json`` (config, the instructions in that order)."""
     from safetensors.torch import save
 
-    from tgm.io import atomic_write_bytes
+    from tgm.core.io import atomic_write_bytes
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)

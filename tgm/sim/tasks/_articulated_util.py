@@ -18,6 +18,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.sim.colors import rgba
+from tgm.sim.world import yaw_of
 
 
 @dataclass
@@ -112,8 +113,8 @@ def to_local(world, body: int, point, link: int = -1) -> np.ndarray:
     return np.array(pb.multiplyTransforms(ip, iq, list(point), [0, 0, 0, 1])[0])
 
 
-def yaw_of(world, body: int) -> float:
-    return float(pb.getEulerFromQuaternion(base_frame(world, body)[1])[2])
+def body_yaw(world, body: int) -> float:
+    return yaw_of(base_frame(world, body)[1])
 
 
 # --- the stepped chest of three drawers --------------------------------------------------------------------

@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
+from tgm.core.geometry import wrap_angle
 from tgm.sim.colors import rgba
-from tgm.sim.world import Obj, World
+from tgm.sim.world import Obj, World, yaw_of
 
 MAX_SHAPES = 16
 
@@ -113,18 +114,10 @@ def plate_with_holes(outer_half: tuple[float, float], holes: list[list[tuple]]) 
     return [((b - a) / 2, (d - c) / 2, (a + b) / 2, (c + d) / 2) for a, b, c, d in out]
 
 
-def yaw_of(quat) -> float:
-    return float(pb.getEulerFromQuaternion(list(quat))[2])
-
-
 def tilt_of(quat) -> float:
     """Angle (rad) between the body's z axis and world z."""
     m = np.array(pb.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
     return float(np.arccos(np.clip(m[2, 2], -1.0, 1.0)))
-
-
-def wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 def fold_gripper_yaw(yaw: float) -> float:
@@ -145,7 +138,7 @@ def held_offset(world: World, name: str) -> dict:
     # heading of the frame's x axis, which is what matters for planar bookkeeping.
     gyaw = gripper_heading(gq)
     d = rot2(-gyaw) @ (op[:2] - gp[:2])
-    return {"dxy": d, "dz": float(op[2] - gp[2]), "dyaw": wrap(yaw_of(oq) - gyaw), "gyaw": gyaw}
+    return {"dxy": d, "dz": float(op[2] - gp[2]), "dyaw": wrap_angle(yaw_of(oq) - gyaw), "gyaw": gyaw}
 
 
 def gripper_heading(quat) -> float:
@@ -158,9 +151,9 @@ def gripper_target(offset: dict, obj_xy, obj_z: float, obj_yaw_options) -> tuple
     ``obj_yaw_options`` (symmetric equivalents): the one whose wrist heading is nearest neutral is used."""
     best = None
     for oy in obj_yaw_options:
-        heading = wrap(oy - offset["dyaw"])
+        heading = wrap_angle(oy - offset["dyaw"])
         # the wrist reaches headings near the neutral one (act yaw 0) best; then prefer small rotations
-        cost = abs(heading) + 0.5 * abs(wrap(heading - offset["gyaw"]))
+        cost = abs(heading) + 0.5 * abs(wrap_angle(heading - offset["gyaw"]))
         if best is None or cost < best[0]:
             best = (cost, heading)
     heading = best[1]
@@ -171,12 +164,12 @@ def gripper_target(offset: dict, obj_xy, obj_z: float, obj_yaw_options) -> tuple
 
 def heading_to_act_yaw(heading: float) -> float:
     """Task.act(yaw) builds Euler (pi, 0, yaw); return the yaw whose grasp frame x axis has this heading."""
-    from tgm.sim.world import down_quat
+    from tgm.core.geometry import down_quat
 
     h0 = gripper_heading(down_quat(0.0))
     h1 = gripper_heading(down_quat(0.5))
-    sign = 1.0 if abs(wrap(h1 - h0 - 0.5)) < 1e-6 else -1.0
-    return wrap(sign * (heading - h0))
+    sign = 1.0 if abs(wrap_angle(h1 - h0 - 0.5)) < 1e-6 else -1.0
+    return wrap_angle(sign * (heading - h0))
 
 
 def reserve_footprint(world: World, obj: Obj, spacing: float = 0.08) -> None:

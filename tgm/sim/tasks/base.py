@@ -12,8 +12,9 @@ from typing import ClassVar, Iterator
 
 import numpy as np
 
-from tgm.model.action import Action
-from tgm.sim.world import World, down_quat
+from tgm.core.action import Action
+from tgm.core.geometry import down_quat
+from tgm.sim.world import World, yaw_of
 
 
 class Task:
@@ -41,7 +42,7 @@ class Task:
     def act(position, yaw: float = 0.0, open_: bool = True, ignore_collisions: bool = False,
             euler=None) -> Action:
         """A keyframe action with the gripper pointing down (or an explicit Euler orientation)."""
-        from tgm.model.action import quat_to_euler
+        from tgm.core.geometry import quat_to_euler
 
         e = tuple(euler) if euler is not None else quat_to_euler(down_quat(yaw))
         return Action(tuple(float(v) for v in position), tuple(float(v) for v in e), bool(open_),
@@ -65,9 +66,8 @@ class Task:
     @staticmethod
     def grasp_yaw(quat) -> float:
         """Yaw for a top-down grasp aligned with a box's axes, folded into [-pi/4, pi/4]."""
-        import pybullet as pb
 
-        yaw = pb.getEulerFromQuaternion(list(quat))[2]
+        yaw = yaw_of(quat)
         return float((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
 
     def variation_descriptions(self) -> list[str]:

@@ -11,8 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import add_parts, gripper_target, held_offset, role_scale, tilt_of, yaw_of
+from tgm.sim.tasks._insertion_util import (
+    add_parts,
+    gripper_target,
+    held_offset,
+    role_scale,
+    tilt_of,
+)
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
 
 JAR_R = 0.03            # outer radius
 JAR_WALL = 0.008

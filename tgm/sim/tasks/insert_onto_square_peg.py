@@ -11,11 +11,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from tgm.core.geometry import down_quat
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset,
-                                           reserve_footprint, role_scale, rot2, yaw_of)
+from tgm.sim.tasks._insertion_util import (
+    add_parts,
+    fold_gripper_yaw,
+    gripper_target,
+    held_offset,
+    reserve_footprint,
+    role_scale,
+    rot2,
+)
 from tgm.sim.tasks.base import Task
-from tgm.sim.world import down_quat
+from tgm.sim.world import yaw_of
 
 HOLE_HALF = 0.025
 BAR_HALF = 0.01

@@ -10,9 +10,16 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset,
-                                           reserve_footprint, role_scale, yaw_of)
+from tgm.sim.tasks._insertion_util import (
+    add_parts,
+    fold_gripper_yaw,
+    gripper_target,
+    held_offset,
+    reserve_footprint,
+    role_scale,
+)
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
 
 GRILL_HALF = (0.075, 0.1, 0.03)      # the grill's body (a box standing on the table)
 BAR_HALF = 0.003

@@ -27,7 +27,7 @@ def sample_cabinet_pose(rng, scale: float = 1.0):
 def pull_actions(task, world, body, scale, drawer, pull=PULL, retreat=0.03):
     """Grasp drawer ``drawer``'s fin, pull it ``pull`` metres, release; then lift clear (``retreat`` metres
     further along the opening direction)."""
-    yaw = au.yaw_of(world, body)
+    yaw = au.body_yaw(world, body)
     axis = np.array([-np.cos(yaw), -np.sin(yaw), 0.0])          # the drawer's opening direction
     grasp = au.cabinet_fin_grasp(world, body, scale, drawer)
     yield task.act(grasp, yaw, open_=False)

@@ -13,11 +13,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from tgm.core.geometry import down_quat, wrap_angle
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (add_parts, fold_gripper_yaw, gripper_target, held_offset,
-                                           plate_with_holes, reserve_footprint, role_scale, rot2, wrap, yaw_of)
+from tgm.sim.tasks._insertion_util import (
+    add_parts,
+    fold_gripper_yaw,
+    gripper_target,
+    held_offset,
+    plate_with_holes,
+    reserve_footprint,
+    role_scale,
+    rot2,
+)
 from tgm.sim.tasks.base import Task
-from tgm.sim.world import down_quat
+from tgm.sim.world import yaw_of
 
 SHAPE_HH = 0.022
 CROSS_ARM = (0.04, 0.01)
@@ -140,7 +149,7 @@ class PlaceShapeInShapeSorter(Task):
         if sym == 0:
             options = [yaw_of(world.pose(obj.name)[1])]
         else:
-            options = [wrap(self.sorter_yaw + 2 * np.pi * k / sym) for k in range(sym)]
+            options = [wrap_angle(self.sorter_yaw + 2 * np.pi * k / sym) for k in range(sym)]
         hole = self._hole_world(world, self.target)
         top = self.sorter.size[2]
         above, ayaw = gripper_target(off, hole, top + hh + 0.015, options)

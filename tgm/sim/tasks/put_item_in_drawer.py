@@ -73,7 +73,7 @@ class PutItemInDrawer(Task):
         floor = (-g["hd"] / 2 + au.WALL) * s
         local = [x_local, 0.0, floor + half + 0.012]
         drop = np.array(pb.multiplyTransforms(st[4], st[5], local, [0, 0, 0, 1])[0])
-        yaw = au.yaw_of(world, body)
+        yaw = au.body_yaw(world, body)
         yield self.act(drop, yaw, open_=True)
         yield self.act(drop + np.array([0, 0, 0.12]), yaw, open_=True)
 

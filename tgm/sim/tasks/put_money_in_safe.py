@@ -16,6 +16,7 @@ from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks import _articulated_util as au
 from tgm.sim.tasks._insertion_util import reserve_points
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
 
 SAFE_D, SAFE_W = 0.22, 0.22
 PLINTH = 0.02
@@ -108,10 +109,10 @@ class PutMoneyInSafe(Task):
         hl, _, hh = self.money.size
         g = GRIP_FROM_END
         pos, quat = world.pose("money")
-        alpha = pb.getEulerFromQuaternion(list(quat))[2]
+        alpha = yaw_of(quat)
         e_g = np.array([np.cos(alpha), np.sin(alpha), 0.0])
         yaw_g = _fold(alpha)
-        psi = au.yaw_of(world, body)
+        psi = au.body_yaw(world, body)
         cands = [psi + k * np.pi for k in (-2, -1, 0, 1, 2)]
         yaw_i = min(cands, key=lambda y: abs(y - yaw_g))
         if abs(yaw_i) > np.pi / 2 + 0.35:            # keep the wrist inside its range

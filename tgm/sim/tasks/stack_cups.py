@@ -17,6 +17,7 @@ import pybullet as pb
 
 from tgm.sim.colors import COLOR_NAMES, COLORS, DARK_COLORS, rgba
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
 
 CUP_R = 0.045            # wall centre-line radius
 WALL_T = 0.006           # wall thickness
@@ -109,7 +110,7 @@ class StackCups(Task):
         """Grasp pose on the wall facing the table's centre line (y = 0): position and gripper yaw."""
         p, q = world.pose(obj.name)
         r, t, h = obj.size
-        cup_yaw = pb.getEulerFromQuaternion(list(q))[2]
+        cup_yaw = yaw_of(q)
         want = -np.pi / 2 if p[1] > 0 else np.pi / 2
         ths = [cup_yaw + 2 * np.pi * k / N_WALLS for k in range(N_WALLS)]
         th = min(ths, key=lambda a: abs((a - want + np.pi) % (2 * np.pi) - np.pi))

@@ -68,7 +68,7 @@ class TurnTap(Task):
         s = self.art.scale
         sigma = self._sigma()
         body = self.tap.body
-        yaw = au.yaw_of(world, body)
+        yaw = au.body_yaw(world, body)
         hub = np.array([0.0, HUB_Y if self.side == 0 else -HUB_Y, 0.0])
         g_yaw = yaw + np.pi / 2 if yaw < 0 else yaw - np.pi / 2      # closing axis along the closed lever
 

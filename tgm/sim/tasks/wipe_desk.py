@@ -23,8 +23,9 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from tgm.sim.colors import COLORS, COLOR_NAMES, DARK_COLORS
+from tgm.sim.colors import COLOR_NAMES, COLORS, DARK_COLORS
 from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
 
 COUNTS = (5, 6, 7, 8)
 SPONGE_HALF = (0.045, 0.025, 0.015)     # long side across the strip while wiping; grasped across y
@@ -112,7 +113,7 @@ class WipeDesk(Task):
     # --- expert ------------------------------------------------------------------------------------------
     def expert(self, world):
         pos, quat = world.pose(self.sponge.name)
-        sponge_yaw = pb.getEulerFromQuaternion(list(quat))[2]
+        sponge_yaw = yaw_of(quat)
         grasp_yaw = float(_wrap_half(sponge_yaw))            # fingers close across the sponge's short side
         grasp_z = max(pos[2], 0.014)
         yield self.act((pos[0], pos[1], grasp_z), grasp_yaw, open_=False)
@@ -120,7 +121,7 @@ class WipeDesk(Task):
         g, _ = world.robot.grasp_pose()
         lo, _ = pb.getAABB(self.sponge.body, -1, physicsClientId=world.c)
         _, quat = world.pose(self.sponge.name)
-        delta = pb.getEulerFromQuaternion(list(quat))[2] - grasp_yaw  # sponge yaw relative to the gripper
+        delta = yaw_of(quat) - grasp_yaw  # sponge yaw relative to the gripper
         z = (g[2] - lo[2]) + WIPE_CLEARANCE
         # the strip, as the dirt shows it: its centre line and ends
         wipe_yaw = float(_wrap_half(self.angle + np.pi / 2 - delta))   # long side across the strip

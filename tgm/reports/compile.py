@@ -12,8 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
-from reports import plots, tables
-from reports.study import Study, load_study
+from tgm.reports import plots, tables
+from tgm.reports.study import Study, load_study
 
 
 def write_study(study: Study, out_dir: str | Path) -> dict[str, Path]:

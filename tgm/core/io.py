@@ -84,7 +84,7 @@ def state_dir() -> Path:
     """Where the embedded defaults live (MLflow's SQLite store, Prefect's home, stage outputs):
     ``$TGM_HOME/.tgm`` when TGM_HOME is set, else ``<repository>/.tgm``."""
     root = os.environ.get("TGM_HOME")
-    base = Path(root).expanduser().resolve() if root else Path(__file__).resolve().parent.parent
+    base = Path(root).expanduser().resolve() if root else Path(__file__).resolve().parents[2]
     return base / ".tgm"
 
 

@@ -39,7 +39,7 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from reports.study import Cell, Study, average_cells
+from tgm.reports.study import Cell, Study, average_cells
 
 MISSING = "—"
 PUBLISHED_LABEL = "published (RLBench/CoppeliaSim)"
@@ -62,7 +62,7 @@ REMEDY_CLAIMS = {
     "clearance_offset": "clearance_offset_hockey",
 }
 _PACKAGED_REFERENCE = Path(__file__).resolve().parent / "reference"
-_SHARED_REFERENCE = Path(__file__).resolve().parent.parent.parent / "shared" / "reference"
+_SHARED_REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "reference"
 
 
 # ------------------------------------------------------------------------------------------ reference data

@@ -4,13 +4,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from flows.common import content_key, project_home, stage_dir, text_cache_path, use_embedded_prefect
+from tgm.flows.common import (
+    content_key,
+    project_home,
+    stage_dir,
+    text_cache_path,
+    use_embedded_prefect,
+)
 
 use_embedded_prefect()
 
 from prefect import flow  # noqa: E402
 
-from flows.tasks import demos_task, evaluate_task, replay_task, train_task  # noqa: E402
+from tgm.flows.tasks import demos_task, evaluate_task, replay_task, train_task  # noqa: E402
 
 
 def _cfg(preset: str, variant: str = "full", overrides=None):
@@ -40,7 +46,7 @@ def replay(demos_dir: str, strategy: str = "optimized", preset: str = "quick", o
 @flow(name="train")
 def train(replay_dir: str, variant: str = "full", preset: str = "quick", out_dir: str | None = None,
           overrides: list[str] | None = None) -> dict:
-    from tgm.io import read_manifest
+    from tgm.core.io import read_manifest
 
     cj = _cfg(preset, variant, overrides).model_dump(mode="json")
     key = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},

@@ -10,7 +10,7 @@ from pathlib import Path
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from flows.common import run_isolated
+from tgm.flows.common import run_isolated
 
 
 def _key_fn(context, parameters) -> str:
@@ -18,7 +18,7 @@ def _key_fn(context, parameters) -> str:
 
 
 def _done(out_dir: Path, key: str) -> dict | None:
-    from tgm.io import read_manifest
+    from tgm.core.io import read_manifest
 
     m = read_manifest(out_dir)
     if m and m.get("flow_key") == key and m.get("complete", True):
@@ -30,7 +30,7 @@ def _stamp(out_dir: Path, manifest: dict, key: str, started: float) -> dict:
     """Mark the folder as finished for ``key``, with the wall-clock interval the stage ran in."""
     import time
 
-    from tgm.io import write_manifest
+    from tgm.core.io import write_manifest
 
     manifest = {**manifest, "flow_key": key, "stage_interval": [started, time.time()]}
     write_manifest(out_dir, manifest)
@@ -98,13 +98,13 @@ def evaluate_task(key: str, cfg_json: dict, policy_dir: str, suite: str, out_dir
     cfg = validate_config(cfg_json)
     m = run_isolated("tgm.evaluate.suites:evaluate_from_config", policy_dir, cfg, suite, out_dir, tasks=tasks,
                      workers=workers, progress=True, split=split, train_first_seed=cfg.demos.seed, isolate=isolate)
-    from tgm.io import read_manifest
+    from tgm.core.io import read_manifest
 
     return _stamp(out, {**(read_manifest(out) or {}), "summary": m, "complete": True}, key, started)
 
 
 @task(name="report", cache_policy=NO_CACHE, retries=0)
 def report_task(experiment: str, out_dir: str, tracking_uri: str | None, parent_run_id: str) -> dict:
-    from reports.compile import compile_report
+    from tgm.reports.compile import compile_report
 
     return compile_report(experiment, out_dir, tracking_uri=tracking_uri, parent_run_id=parent_run_id)

@@ -11,8 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.colors  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 
-from reports.study import Study  # noqa: E402
-from reports.tables import SETTINGS, _avg_curve, ordered_variants  # noqa: E402
+from tgm.reports.study import Study  # noqa: E402
+from tgm.reports.tables import SETTINGS, _avg_curve, ordered_variants  # noqa: E402
 
 DPI = 100
 _RC = {"figure.dpi": DPI, "savefig.dpi": DPI, "font.size": 9, "axes.grid": True, "grid.alpha": 0.3,

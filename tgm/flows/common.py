@@ -13,11 +13,11 @@ import hashlib
 import os
 from pathlib import Path
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 # The code each stage runs: a change in these files invalidates that stage's cache (and everything after it).
 STAGE_CODE = {
-    "demos": ["tgm/sim", "tgm/data/episodes.py", "tgm/data/demos.py", "tgm/model/action.py"],
+    "demos": ["tgm/sim", "tgm/data/episodes.py", "tgm/data/demos.py", "tgm/core"],
     "replay": ["tgm/data", "tgm/sim/checks.py"],
     "train": ["tgm/model", "tgm/augment", "tgm/train", "tgm/data/replay.py", "tgm/data/sampling.py"],
     "evaluate": ["tgm/evaluate", "tgm/sim", "tgm/model", "tgm/data/pointcloud.py"],
@@ -25,8 +25,8 @@ STAGE_CODE = {
 
 
 def project_home() -> Path:
-    """Where the embedded defaults live (``tgm.io.state_dir``: ``$TGM_HOME/.tgm`` or ``<repo>/.tgm``)."""
-    from tgm.io import state_dir
+    """Where the embedded defaults live (``tgm.core.io.state_dir``: ``$TGM_HOME/.tgm`` or ``<repo>/.tgm``)."""
+    from tgm.core.io import state_dir
 
     return state_dir()
 
@@ -56,7 +56,7 @@ def code_hash(stage: str) -> str:
 
 
 def content_key(stage: str, **parts) -> str:
-    from tgm.io import hash_obj
+    from tgm.core.io import hash_obj
 
     return hash_obj({"stage": stage, "code": code_hash(stage), **parts})
 

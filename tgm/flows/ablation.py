@@ -13,8 +13,15 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from flows.common import (content_key, cores, make_task_runner, project_home, stage_dir, text_cache_path,
-                          use_embedded_prefect)
+from tgm.flows.common import (
+    content_key,
+    cores,
+    make_task_runner,
+    project_home,
+    stage_dir,
+    text_cache_path,
+    use_embedded_prefect,
+)
 
 use_embedded_prefect()
 
@@ -22,7 +29,13 @@ from prefect import flow, get_run_logger  # noqa: E402
 from prefect.artifacts import create_markdown_artifact  # noqa: E402
 from prefect.runtime import flow_run  # noqa: E402
 
-from flows.tasks import demos_task, evaluate_task, replay_task, report_task, train_task  # noqa: E402
+from tgm.flows.tasks import (  # noqa: E402
+    demos_task,
+    evaluate_task,
+    replay_task,
+    report_task,
+    train_task,
+)
 
 STAGES = ("demos", "replay", "train", "evaluate", "report")
 DARK_TASKS = ("stack_cups", "setup_chess")          # Table III: the low-contrast tasks
@@ -101,7 +114,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         stages: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
 
         def forced(path: Path, stage: str, name: str, key: str) -> None:
-            from flows.tasks import _done
+            from tgm.flows.tasks import _done
 
             if stage in refresh and (path / "manifest.json").exists():
                 (path / "manifest.json").unlink()

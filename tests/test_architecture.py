@@ -1,0 +1,34 @@
+"""The layering of .importlinter holds: no module imports from a layer above its own."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_layers_contract_is_kept():
+    lint = Path(sys.executable).with_name("lint-imports")
+    out = subprocess.run([str(lint), "--config", str(ROOT / ".importlinter"), "--no-cache"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert "1 kept, 0 broken" in out.stdout
+
+
+def test_core_imports_nothing_of_the_project():
+    import ast
+
+    for f in (ROOT / "tgm" / "core").rglob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert not node.module.startswith("tgm.") or node.module.startswith("tgm.core"), (f, node.module)
+
+
+def test_each_shared_definition_has_one_home():
+    import re
+
+    homes = {"SCENE_BOUNDS": r"^SCENE_BOUNDS\s*=", "wrap_angle": r"^def wrap_angle\b", "yaw_of": r"^def yaw_of\b",
+             "Action": r"^class Action\b", "Episode": r"^class Episode\b"}
+    for name, pattern in homes.items():
+        found = [f for f in (ROOT / "tgm").rglob("*.py") if re.search(pattern, f.read_text(), re.M)]
+        assert len(found) == 1, (name, found)
