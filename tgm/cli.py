@@ -216,12 +216,15 @@ def train(
     variant: str = typer.Option("full", "--variant", help="full | wo_ctm | wo_itm | wo_cib | depth_branch | baseline"),
     preset: str = typer.Option("quick", "--preset"),
     replay: Path = typer.Option(..., "--replay", help="replay folder (tgm replay build)"),
-    out: Path = typer.Option(..., "--out", help="run folder: checkpoints, policy/, manifest.json"),
+    out: Optional[Path] = typer.Option(None, "--out", help="run folder: checkpoints, policy/, manifest.json "
+                                       "(default: the content-keyed folder `tgm ablate` uses, so each reuses the other's)"),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. train.steps=500"),
 ):
     """Train one variant (progress bar with ETA; resumes from the last checkpoint in OUT)."""
     from tgm.config import ConfigError, load_config
-    from tgm.train.loop import TrainingDiverged, train_policy
+    from tgm.flows.common import project_home, stage_dir, text_cache_path
+    from tgm.train.loop import TrainingDiverged
+    from tgm.train.stage import TRAIN
 
     try:
         cfg = load_config(preset, variant, overrides or [])
@@ -229,11 +232,16 @@ def train(
         _fail(str(e))
     if not (replay / "manifest.json").exists():
         _fail(f"{replay} is not a replay folder (no manifest.json); build one with `tgm replay build`")
-    try:
-        manifest = train_policy(cfg, replay, out)
-    except TrainingDiverged as e:
-        _fail(str(e), 1)
-    _print_json({k: v for k, v in manifest.items() if k not in ("history",)})
+    work = project_home() / "work"
+    key = TRAIN.key(cfg.model_dump(mode="json"), {"replay": replay})
+    out = out or stage_dir(work, "train", variant, key)
+    manifest = TRAIN.finished(out, key)
+    if manifest is None:
+        try:
+            manifest = TRAIN.run(cfg, {"replay": replay}, out, key, text_cache=str(text_cache_path(work)))
+        except TrainingDiverged as e:
+            _fail(str(e), 1)
+    _print_json({"out": str(out), **{k: v for k, v in manifest.items() if k not in ("history",)}})
 
 
 @app.command("eval")

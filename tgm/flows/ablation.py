@@ -10,11 +10,11 @@ its cells are marked missing in the report.
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
 from tgm.flows.common import (
-    content_key,
     cores,
     make_task_runner,
     project_home,
@@ -29,13 +29,10 @@ from prefect import flow, get_run_logger  # noqa: E402
 from prefect.artifacts import create_markdown_artifact  # noqa: E402
 from prefect.runtime import flow_run  # noqa: E402
 
-from tgm.flows.tasks import (  # noqa: E402
-    demos_task,
-    evaluate_task,
-    replay_task,
-    report_task,
-    train_task,
-)
+from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
+from tgm.evaluate.stage import EVALUATE  # noqa: E402
+from tgm.flows.tasks import CACHED, RAN, report_task, submit_stage  # noqa: E402
+from tgm.train.stage import TRAIN  # noqa: E402
 
 STAGES = ("demos", "replay", "train", "evaluate", "report")
 DARK_TASKS = ("stack_cups", "setup_chess")          # Table III: the low-contrast tasks
@@ -107,96 +104,87 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                                   tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner})
     with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
         isolate = runner == "local"
+        status: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
 
-        def opts(t, stage):
-            return t.with_options(refresh_cache=True) if stage in refresh else t
+        def out_dir(stage, name: str, key: str) -> Path:
+            out = stage_dir(work, stage.name, name, key)
+            if stage.name in refresh and out.exists():   # recompute from scratch
+                shutil.rmtree(out)
+            return out
 
-        stages: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
-
-        def forced(path: Path, stage: str, name: str, key: str) -> None:
-            from tgm.flows.tasks import _done
-
-            if stage in refresh and (path / "manifest.json").exists():
-                (path / "manifest.json").unlink()
-            stages[name] = "cached" if _done(path, key) is not None else "ran"
+        def finish(label: str, fut):
+            manifest, how = fut.result()
+            status[label] = how
+            intervals.append(manifest.get("stage_interval", [0, 0]))
+            return manifest
 
         # demos: one set for every variant
-        dj = any_cfg.model_dump(mode="json")
-        demos_key = content_key("demos", demos=dj["demos"], sim=dj["sim"])
-        demos_dir = stage_dir(work, "demos", preset, demos_key)
-        forced(demos_dir, "demos", "demos", demos_key)
-        dm = opts(demos_task, "demos")(demos_key, {"demos": dj["demos"], "sim": dj["sim"]}, str(demos_dir), isolate)
-        intervals.append(dm.get("stage_interval", [0, 0]))
-        log_demos(tracker, parent, dm, demos_key, fid, cached=stages["demos"] == "cached")
+        base = any_cfg.model_dump(mode="json")
+        demos_key = DEMOS.key(base, {})
+        demos_dir = out_dir(DEMOS, preset, demos_key)
+        demos = finish("demos", submit_stage(DEMOS, base, {}, demos_dir, demos_key, isolate))
+        log_demos(tracker, parent, demos, demos_key, fid, cached=status["demos"] == CACHED)
 
         # replays: the strategies the variants need
-        replay_futs, replay_keys, replay_dirs = {}, {}, {}
+        replay_of, replay_futs = {}, {}
         for v, cfg in cfgs.items():
-            rc = cfg.replay.model_dump(mode="json")
-            rk = content_key("replay", replay=rc, demos=dm["content_hash"])
-            if rk in replay_futs:
-                replay_keys[v] = rk
-                continue
-            replay_keys[v] = rk
-            rdir = stage_dir(work, "replay", cfg.replay.strategy, rk)
-            forced(rdir, "replay", f"replay/{cfg.replay.strategy}", rk)
-            replay_dirs[rk] = rdir
-            replay_futs[rk] = opts(replay_task, "replay").submit(rk, rc, str(demos_dir), str(rdir), isolate)
-        replay_manifests = {}
-        for rk, fut in replay_futs.items():
-            replay_manifests[rk] = fut.result()
-            intervals.append(replay_manifests[rk].get("stage_interval", [0, 0]))
-            log_replay(tracker, parent, replay_manifests[rk], rk, dm["content_hash"], fid,
-                       cached=stages[f"replay/{replay_manifests[rk]['strategy']}"] == "cached")
+            cfg_json = cfg.model_dump(mode="json")
+            key = REPLAY.key(cfg_json, {"demos": demos_dir})
+            replay_of[v] = key
+            if key not in replay_futs:
+                rdir = out_dir(REPLAY, cfg.replay.strategy, key)
+                replay_futs[key] = (rdir, submit_stage(REPLAY, cfg_json, {"demos": demos_dir}, rdir, key, isolate))
+        replay_dirs = {}
+        for key, (rdir, fut) in replay_futs.items():
+            strategy = cfgs[next(v for v, k in replay_of.items() if k == key)].replay.strategy
+            rm = finish(f"replay/{strategy}", fut)
+            replay_dirs[key] = rdir
+            log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[f"replay/{strategy}"] == CACHED)
 
         # training: every variant in parallel (bounded pool)
-        train_futs, train_keys = {}, {}
+        train_futs, train_keys, train_dirs = {}, {}, {}
         text_cache = str(text_cache_path(work))
         for v, cfg in cfgs.items():
-            cj = cfg.model_dump(mode="json")
-            tk = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
-                             replay=replay_keys[v])
-            train_keys[v] = tk
-            tdir = stage_dir(work, "train", v, tk)
-            forced(tdir, "train", f"train/{v}", tk)
-            train_futs[v] = opts(train_task, "train").submit(tk, cj, str(replay_dirs[replay_keys[v]]), str(tdir),
-                                                             isolate, text_cache)
+            cfg_json = cfg.model_dump(mode="json")
+            inputs = {"replay": replay_dirs[replay_of[v]]}
+            train_keys[v] = TRAIN.key(cfg_json, inputs)
+            train_dirs[v] = out_dir(TRAIN, v, train_keys[v])
+            train_futs[v] = submit_stage(TRAIN, cfg_json, inputs, train_dirs[v], train_keys[v], isolate,
+                                         text_cache=text_cache)
         # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
         eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
         eval_futs, failures, train_split = {}, {}, []
         train_runs = {}
+
+        def submit_eval(v, suite, split="test", tasks=None):
+            cfg_json = cfgs[v].model_dump(mode="json")
+            inputs = {"policy": train_dirs[v]}
+            key = EVALUATE.key(cfg_json, inputs, suite=suite, split=split, tasks=tasks)
+            name = f"{v}-{suite}" + ("" if split == "test" else f"-{split}")
+            edir = out_dir(EVALUATE, name, key)
+            return key, edir, submit_stage(EVALUATE, cfg_json, inputs, edir, key, isolate, suite=suite, split=split,
+                                           tasks=tasks, workers=eval_workers)
+
         for v, fut in train_futs.items():
             fut.wait()
             if not fut.state.is_completed():
                 failures[v] = f"train failed: {fut.state.message}"
                 log.error(f"variant {v} failed in training; its cells will be marked missing ({fut.state.message})")
                 continue
-            tm = fut.result()
-            intervals.append(tm.get("stage_interval", [0, 0]))
-            cj = cfgs[v].model_dump(mode="json")
-            fresh = stages[f"train/{v}"] == "ran"   # a cached policy is registered already: don't add versions
-            train_runs[v] = log_train(tracker, parent, tm, cj, train_keys[v], replay_keys[v], fid,
-                                      cached=not fresh, register=fresh)
+            tm = finish(f"train/{v}", fut)
+            fresh = status[f"train/{v}"] == RAN   # a cached policy is registered already: don't add versions
+            train_runs[v] = log_train(tracker, parent, tm, cfgs[v].model_dump(mode="json"), train_keys[v],
+                                      replay_of[v], fid, cached=not fresh, register=fresh)
             # the long COLOSSEUM evaluation first: the pool runs tasks in submission order, and a short one left
             # for last keeps the final minutes from running on one core
             for suite in sorted(cfgs[v].eval.suites, key=lambda s: s != "colosseum"):
-                ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, train=train_keys[v])
-                edir = stage_dir(work, "evaluate", f"{v}-{suite}", ek)
-                forced(edir, "evaluate", f"evaluate/{v}/{suite}", ek)
-                eval_futs[(v, suite, "test")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
-                    ek, cj, tm["policy"], suite, str(edir), eval_workers, isolate))
+                eval_futs[(v, suite, "test")] = submit_eval(v, suite)
             dark = [t for t in cfgs[v].demos.tasks if t in DARK_TASKS]
             if v in CIB_VARIANTS and dark:   # Table III also reports success on the training seeds
-                ek = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite="rlbench", split="train", tasks=dark,
-                                 train=train_keys[v])
-                edir = stage_dir(work, "evaluate", f"{v}-rlbench-train", ek)
-                forced(edir, "evaluate", f"evaluate/{v}/rlbench/train", ek)
-                train_split.append((v, ek, edir, cj, tm["policy"], dark))
-        # the short training-seed evaluations go last, so the final tasks of the pool are short and both cores
-        # stay busy to the end (a 40-s COLOSSEUM evaluation left for last ran on one core for a minute)
-        for v, ek, edir, cj, policy, dark in train_split:
-            eval_futs[(v, "rlbench", "train")] = (ek, edir, opts(evaluate_task, "evaluate").submit(
-                ek, cj, policy, "rlbench", str(edir), eval_workers, isolate, "train", dark))
+                train_split.append((v, dark))
+        # the short training-seed evaluations go last, so the final tasks of the pool are short
+        for v, dark in train_split:
+            eval_futs[(v, "rlbench", "train")] = submit_eval(v, "rlbench", "train", dark)
         success = {}
         for (v, suite, split), (ek, edir, fut) in eval_futs.items():
             fut.wait()
@@ -204,9 +192,10 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                 failures[f"{v}/{suite}/{split}"] = f"evaluate failed: {fut.state.message}"
                 log.error(f"evaluation {v}/{suite}/{split} failed; its cells will be marked missing")
                 continue
-            intervals.append(fut.result().get("stage_interval", [0, 0]))
+            label = f"evaluate/{v}/{suite}" + ("" if split == "test" else f"/{split}")
+            finish(label, fut)
             res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split,
-                               cached=stages[f"evaluate/{v}/{suite}" + ("" if split == "test" else "/train")] == "cached")
+                               cached=status[label] == CACHED)
             if suite == "rlbench" and split == "test":
                 success[v] = res["success_avg"]
                 tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
@@ -234,7 +223,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
               f"({wall:.0f} s)")
         return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
-                "stages": stages, **overhead,
+                "stages": status, **overhead,
                 "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
                 "tracking_uri": tracker.uri}
 

@@ -3,7 +3,7 @@ running a stage in its own process.
 
 Flows only orchestrate: the stages are plain functions in ``tgm/`` (``generate_demos``, ``build_replay``,
 ``train_policy``, ``evaluate``, ``compile_report``). A stage's output folder is named by its *content key*
-(the hash of its config section, its inputs' content hashes and the source of the code it runs), so a rerun with
+(``tgm.core.stage``: its config sections, its inputs' identities and its import closure's source), so a rerun with
 the same inputs and code finds the finished folder (its manifest) and a changed variant gets a new folder.
 """
 
@@ -14,15 +14,6 @@ import os
 from pathlib import Path
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-
-# The code each stage runs: a change in these files invalidates that stage's cache (and everything after it).
-STAGE_CODE = {
-    "demos": ["tgm/sim", "tgm/data/episodes.py", "tgm/data/demos.py", "tgm/core"],
-    "replay": ["tgm/data", "tgm/sim/checks.py"],
-    "train": ["tgm/model", "tgm/augment", "tgm/train", "tgm/data/replay.py", "tgm/data/sampling.py"],
-    "evaluate": ["tgm/evaluate", "tgm/sim", "tgm/model", "tgm/data/pointcloud.py"],
-}
-
 
 def project_home() -> Path:
     """Where the embedded defaults live (``tgm.core.io.state_dir``: ``$TGM_HOME/.tgm`` or ``<repo>/.tgm``)."""
@@ -42,23 +33,6 @@ def use_embedded_prefect() -> None:
     os.environ.setdefault("PREFECT_LOGGING_LEVEL", "INFO")
     os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
     os.environ.setdefault("DO_NOT_TRACK", "1")
-
-
-def code_hash(stage: str) -> str:
-    h = hashlib.sha256()
-    for rel in STAGE_CODE[stage]:
-        p = PROJECT_ROOT / rel
-        files = sorted(p.rglob("*.py")) if p.is_dir() else ([p] if p.exists() else [])
-        for f in files:
-            h.update(str(f.relative_to(PROJECT_ROOT)).encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()[:12]
-
-
-def content_key(stage: str, **parts) -> str:
-    from tgm.core.io import hash_obj
-
-    return hash_obj({"stage": stage, "code": code_hash(stage), **parts})
 
 
 def stage_dir(work: Path, stage: str, name: str, key: str) -> Path:
@@ -95,24 +69,19 @@ def make_task_runner(spec: str | None, max_workers: int):
     raise ValueError(f"unknown runner {spec!r}; valid: local, dask-local, dask://HOST:PORT")
 
 
-def run_isolated(fn_path: str, *args, isolate: bool = True, **kwargs):
-    """Run ``module:function`` in a fresh process (torch at one thread, a simulator crash cannot take the flow
-    down, and stages really run in parallel on separate cores); ``isolate=False`` runs it here."""
-    import importlib
-
+def run_isolated(fn, *args, isolate: bool = True, **kwargs):
+    """Call ``fn`` in a fresh process (torch at one thread, a simulator crash cannot take the flow down, and
+    stages really run in parallel on separate cores); ``isolate=False`` calls it here."""
     if not isolate:
-        mod, _, name = fn_path.partition(":")
-        return getattr(importlib.import_module(mod), name)(*args, **kwargs)
+        return fn(*args, **kwargs)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
-        return ex.submit(_call, fn_path, args, kwargs).result()
+        return ex.submit(_call, fn, args, kwargs).result()
 
 
-def _call(fn_path: str, args, kwargs):
-    import importlib
-
+def _call(fn, args, kwargs):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch
@@ -120,5 +89,4 @@ def _call(fn_path: str, args, kwargs):
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover
         pass
-    mod, _, name = fn_path.partition(":")
-    return getattr(importlib.import_module(mod), name)(*args, **kwargs)
+    return fn(*args, **kwargs)

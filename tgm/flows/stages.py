@@ -1,64 +1,62 @@
-"""One flow per stage, for running a stage alone under Prefect (the ablation flow chains the same tasks)."""
+"""One flow per stage, for running a stage alone under Prefect. They compute the same keys and folders as the
+ablation flow (``tgm.core.stage``), so each reuses what the other made."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from tgm.flows.common import (
-    content_key,
-    project_home,
-    stage_dir,
-    text_cache_path,
-    use_embedded_prefect,
-)
+from tgm.flows.common import project_home, stage_dir, text_cache_path, use_embedded_prefect
 
 use_embedded_prefect()
 
 from prefect import flow  # noqa: E402
 
-from tgm.flows.tasks import demos_task, evaluate_task, replay_task, train_task  # noqa: E402
+from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
+from tgm.evaluate.stage import EVALUATE  # noqa: E402
+from tgm.flows.tasks import submit_stage  # noqa: E402
+from tgm.train.stage import TRAIN  # noqa: E402
 
 
-def _cfg(preset: str, variant: str = "full", overrides=None):
+def _cfg_json(preset: str, variant: str = "full", overrides=None) -> dict:
     from tgm.config import load_config
 
-    return load_config(preset, variant, overrides or [])
+    return load_config(preset, variant, overrides or []).model_dump(mode="json")
+
+
+def _work(work_dir: str | None) -> Path:
+    return Path(work_dir) if work_dir else project_home() / "work"
+
+
+def run_stage(stage, cfg_json: dict, inputs: dict, name: str, out_dir: str | None = None,
+              work_dir: str | None = None, isolate: bool = True, **options) -> tuple[dict, str]:
+    """Run one stage (or find it finished) in its content-keyed folder under the work folder, or in ``out_dir``."""
+    key = stage.key(cfg_json, inputs, **{p: options[p] for p in stage.params if p in options})
+    out = out_dir or stage_dir(_work(work_dir), stage.name, name, key)
+    return submit_stage(stage, cfg_json, inputs, out, key, isolate, **options).result()
 
 
 @flow(name="demos")
-def demos(preset: str = "quick", out_dir: str | None = None, overrides: list[str] | None = None) -> dict:
-    cj = _cfg(preset, overrides=overrides).model_dump(mode="json")
-    key = content_key("demos", demos=cj["demos"], sim=cj["sim"])
-    out = out_dir or str(stage_dir(project_home() / "work", "demos", preset, key))
-    return demos_task(key, {"demos": cj["demos"], "sim": cj["sim"]}, out)
+def demos(preset: str = "quick", out_dir: str | None = None, overrides: list[str] | None = None,
+          work_dir: str | None = None) -> dict:
+    return run_stage(DEMOS, _cfg_json(preset, overrides=overrides), {}, preset, out_dir, work_dir)[0]
 
 
 @flow(name="replay")
-def replay(demos_dir: str, strategy: str = "optimized", preset: str = "quick", out_dir: str | None = None) -> dict:
-    from tgm.data.episodes import EpisodeStore
-
-    rc = _cfg(preset, overrides=[f"replay.strategy={strategy}"]).replay.model_dump(mode="json")
-    key = content_key("replay", replay=rc, demos=EpisodeStore(demos_dir).content_hash())
-    out = out_dir or str(stage_dir(project_home() / "work", "replay", strategy, key))
-    return replay_task(key, rc, demos_dir, out)
+def replay(demos_dir: str, strategy: str = "optimized", preset: str = "quick", out_dir: str | None = None,
+           overrides: list[str] | None = None, work_dir: str | None = None) -> dict:
+    cfg = _cfg_json(preset, overrides=[*(overrides or []), f"replay.strategy={strategy}"])
+    return run_stage(REPLAY, cfg, {"demos": demos_dir}, strategy, out_dir, work_dir)[0]
 
 
 @flow(name="train")
 def train(replay_dir: str, variant: str = "full", preset: str = "quick", out_dir: str | None = None,
-          overrides: list[str] | None = None) -> dict:
-    from tgm.core.io import read_manifest
-
-    cj = _cfg(preset, variant, overrides).model_dump(mode="json")
-    key = content_key("train", config={k: cj[k] for k in ("model", "augment", "train", "replay", "sim")},
-                      replay=(read_manifest(replay_dir) or {}).get("content_hash"))
-    out = out_dir or str(stage_dir(project_home() / "work", "train", variant, key))
-    return train_task(key, cj, replay_dir, out, text_cache=str(text_cache_path(project_home() / "work")))
+          overrides: list[str] | None = None, work_dir: str | None = None) -> dict:
+    return run_stage(TRAIN, _cfg_json(preset, variant, overrides), {"replay": replay_dir}, variant, out_dir, work_dir,
+                     text_cache=str(text_cache_path(_work(work_dir))))[0]
 
 
 @flow(name="evaluate")
-def evaluate(policy_dir: str, suite: str = "rlbench", preset: str = "quick", out_dir: str | None = None,
-             workers: int = 2, overrides: list[str] | None = None) -> dict:
-    cj = _cfg(preset, overrides=overrides).model_dump(mode="json")
-    key = content_key("evaluate", eval=cj["eval"], sim=cj["sim"], suite=suite, policy=str(Path(policy_dir).resolve()))
-    out = out_dir or str(stage_dir(project_home() / "work", "evaluate", suite, key))
-    return evaluate_task(key, cj, policy_dir, suite, out, workers)
+def evaluate(policy_dir: str, suite: str = "rlbench", variant: str = "full", preset: str = "quick",
+             out_dir: str | None = None, overrides: list[str] | None = None, work_dir: str | None = None) -> dict:
+    return run_stage(EVALUATE, _cfg_json(preset, variant, overrides), {"policy": policy_dir}, f"{variant}-{suite}",
+                     out_dir, work_dir, suite=suite, split="test", tasks=None)[0]

@@ -160,14 +160,12 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     out_dir = Path(out_dir)
     ckpt_dir = out_dir / "checkpoints"
     out_dir.mkdir(parents=True, exist_ok=True)
-    done = read_manifest(out_dir)
     config_dict = cfg.model_dump(mode="json")
     replay_manifest = read_manifest(replay_dir)
     if replay_manifest is None:
         raise FileNotFoundError(f"{replay_dir} is not a replay folder (no manifest.json)")
+    # resume only checkpoints of this very run (whether the stage is finished is the stage contract's question)
     key = hash_obj({"config": config_dict, "replay": replay_manifest.get("content_hash")})
-    if done and done.get("key") == key and done.get("complete"):
-        return done
     device = _select_device(tc.device)
     torch.manual_seed(tc.seed)
     t_start = time.perf_counter()

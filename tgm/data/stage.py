@@ -1,0 +1,30 @@
+"""The demos and replay stages (the stage contract of ``tgm.core.stage``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tgm.core.stage import Stage
+
+
+def run_demos(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) -> dict:
+    """Expert demos of ``cfg.demos`` rendered with ``cfg.sim``; fails when an expert cannot make its quota."""
+    from tgm.data.demos import generate_demos
+
+    d = cfg.demos
+    m = generate_demos(d.tasks, d.episodes_per_task, out, seed=d.seed, workers=d.workers,
+                       image_size=cfg.sim.image_size, progress=progress, balance_variations=d.balance_variations)
+    if m["incomplete"]:
+        raise RuntimeError(f"demos incomplete (expert failures): {m['incomplete']}")
+    return m
+
+
+def run_replay(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) -> dict:
+    """The replay of ``cfg.replay`` (its sampling strategy and cleaning) built from ``inputs["demos"]``."""
+    from tgm.data.replay import build_replay
+
+    return build_replay(inputs["demos"], cfg.replay, out)
+
+
+DEMOS = Stage("demos", run_demos, sections=("demos", "sim"))
+REPLAY = Stage("replay", run_replay, sections=("replay",))
