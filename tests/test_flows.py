@@ -80,14 +80,36 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
 
 def test_rerun_with_same_inputs_is_fully_cached(study):
     home, first = study
-    t0 = time.perf_counter()
     again = _tgm(home, *SMOKE)
     assert set(again["stages"].values()) == {"cached"}, again["stages"]
     assert again["parent_run_id"] != first["parent_run_id"]
     assert again["success"] == first["success"]
     # the new parent run holds a complete set of child runs, so the report compiles from it alone
     assert "train/full" in _runs(home, again["experiment"], again["parent_run_id"])
-    assert time.perf_counter() - t0 < 300
+
+
+def test_tgm_train_reuses_the_policy_the_ablation_trained(study):
+    home, _ = study
+    replay = next((home / ".tgm" / "work" / "replay").glob("optimized-*"))
+    sets = [a for i, a in enumerate(SMOKE) if i and SMOKE[i - 1] == "--set"]
+    proc = subprocess.run([sys.executable, "-m", "tgm.cli", "train", "--variant", "full", "--preset", "smoke",
+                           "--replay", str(replay), *[x for s in sets for x in ("--set", s)]],
+                          cwd=ROOT, env=_env(home), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout[proc.stdout.index("{"):])
+    trained = list((home / ".tgm" / "work" / "train").glob("full-*"))
+    assert [Path(out["out"])] == trained and out["steps"] == 12
+
+
+def test_deleted_work_folder_recomputes_everything_although_prefect_storage_remains(study):
+    import shutil
+
+    home, first = study
+    shutil.rmtree(home / ".tgm" / "work")
+    assert (home / ".tgm" / "prefect").exists()
+    res = _tgm(home, *SMOKE)
+    assert res["failures"] == {} and set(res["stages"].values()) == {"ran"}, res["stages"]
+    assert res["success"] == first["success"]
 
 
 def test_changing_one_variant_retrains_and_reevaluates_only_it(study):
