@@ -38,11 +38,13 @@ class Strict(BaseModel):
 
 
 class SimConfig(Strict):
+    """Every environment (demos, in-training checks, evaluation) is built from this section
+    (``tgm.sim.env.env_options``)."""
     image_size: int = 128
     cameras: list[str] = ["front", "left_shoulder", "right_shoulder", "wrist"]
     control_hz: float = 5.0          # rate at which frames are recorded
     physics_hz: float = 240.0
-    max_episode_keyframes: int = 25   # RLBench's 25-action limit
+    max_episode_keyframes: int = 25   # a demo whose expert needs more keyframes is discarded (RLBench's limit)
     ik_iterations: int = 100
 
 
@@ -105,8 +107,6 @@ class ReplayConfig(Strict):
     clean: bool = True                # apply the cleaning remedies (each also switchable below)
     cleaning: CleaningConfig = CleaningConfig()
     max_points: int = 8192            # points kept per sample after cropping (random subset, seeded)
-    keyframe_period: int = 1          # cyclic alternation: keyframe batches per demo-aug batch
-    demo_aug_period: int = 1
     seed: int = 0                     # point subsets and sampler streams
     chunk_size: int = 256             # observations per chunk file
     xyz_encoding: Literal["int16", "float16"] = "int16"   # int16: quantised over the scene bounds (~14 um)
@@ -122,11 +122,10 @@ class ReplayConfig(Strict):
 
 
 class RenderConfig(Strict):
-    # stage 1: the 0.9 m scene cube over 48 px (19 mm pixels; stage 2 refines). 48 px with three scales trained
-    # at twice the samples/s of 64 px with four (40 vs 20 on one loaded core); 64 px was not evaluated closed loop
+    # stage 1: the 0.9 m scene cube over 48 px (19 mm pixels; stage 2 refines); chosen for CPU training speed
+    # (docs/decisions.md)
     image_size: int = 48
-    views: list[str] = ["top", "front", "side"]
-    stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels; 64 px cost 40% more CPU time per step
+    stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels (docs/decisions.md)
     stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
     stage2_noise_m: float = 0.03      # training: the crop is centred on the target plus uniform noise of this size
     heatmap_sigma_px: float = 1.5     # Gaussian target width, in pixels of each stage's views
@@ -145,38 +144,35 @@ class ModelConfig(Strict):
     clip_checkpoint: str | None = None
     clip_model: str = "ViT-B-32"
     sam2_config: str = "configs/sam2.1/sam2.1_hiera_t.yaml"
-    text_dim: int = 384               # 384 for all-MiniLM-L6-v2; CLIP ViT-B-32 gives 512
+    text_dim: int = 384               # the text encoder's feature size (checked in training): 384 MiniLM, 512 CLIP B-32
     language_tokens: int = 4          # the pooled instruction embedding is projected to this many transformer tokens
     # per-token features of the instruction (the text encoder's word pieces, truncated to this many) as further
     # language tokens of the transformer and an attention-pooled FiLM condition (RVT feeds CLIP's tokens); 0: the
     # pooled sentence embedding only (it barely tells "top drawer" from "bottom drawer", see encoders.py)
     text_tokens: int = 24
-    # encoder widths per scale (strides stem_stride * 1, 2, 4); the transformer runs on the last width. Three
-    # scales of 16/32/64: ~0.8 M parameters (both stages), ~40 samples/s on one CPU core at 48/32 px;
-    # [32, 64, 128] learned slightly faster per step but ran at 18 samples/s (measured in issue 5's note)
+    # encoder widths per scale (strides stem_stride * 1, 2, 4); the transformer runs on the last width. Small
+    # for CPU training speed (docs/decisions.md)
     widths: list[int] = [16, 32, 64]
     # stride of the scratch encoder's first block (SAM2: always 1): 2 runs no convolution at full view
-    # resolution (the heatmap is pixel-shuffled back to it): 2x the training throughput of stride 1 on a CPU.
+    # resolution (the heatmap is pixel-shuffled back to it), for CPU training speed (docs/decisions.md).
     # The lowest feature map is image_size / (stem_stride * 2^(len(widths) - 1)): 6x6 tokens per view at 48 px
     stem_stride: Literal[1, 2] = 2
     transformer_layers: int = 2
     transformer_heads: int = 4
     # low-dim state input (RVT / RVT-2's proprioception), added to the language conditioning (FiLM) and to the
-    # language tokens: "gripper" = gripper open; "gripper_step" also the keyframe step (one-hot), which fits the
-    # training keyframes better but breaks closed-loop retries (after a failed grasp the step runs past the
-    # demos' lengths: 5% vs 20% success on quick in issue 5's note); "none" = point cloud and language only
+    # language tokens: "gripper" = gripper open; "gripper_step" also the keyframe step (one-hot), which breaks
+    # closed-loop retries (docs/decisions.md); "none" = point cloud and language only
     proprio: Literal["none", "gripper", "gripper_step"] = "gripper"
     # rotation/gripper/collision head: features of a patch x patch pixel window around the location in each view
     action_patch: int = 1
-    # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot.
-    # 1.5 bins: open_drawer yaw within 5 degrees on held-out keyframes 47% vs 8% one-hot (issue 5's note)
+    # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot
+    # (docs/decisions.md)
     rotation_sigma_bins: float = 1.5
 
 
 class MixupConfig(Strict):
-    # A public re-implementation draws cross-task with 0.5 and otherwise intra-task with 0.4: 70% of the samples
-    # mixed. At CPU budgets that slowed learning (quick, 4800 steps: 42.5% closed-loop vs 55% unmixed, issue 5's
-    # note), so 0.2 / 0.2 here (36% mixed); the paper preset restores 0.5 / 0.4.
+    # intra / cross 0.2 / 0.2, below a public re-implementation's 0.4 / 0.5 (the paper preset's): heavier mixing
+    # slowed learning at CPU budgets (docs/decisions.md)
     intra_task: bool = True
     intra_task_prob: float = 0.2
     cross_task: bool = True
@@ -210,6 +206,10 @@ class TrainConfig(Strict):
     # (tgm.data.sampling.TaskBalancedSampler): "pool" = within each pool, "task" = over all draws; "none" = uniform
     # over each pool's samples
     task_balance: Literal["none", "pool", "task"] = "none"
+    # cyclic alternation of optimized replays: keyframe batches, then demo-aug batches, per cycle (sampler only:
+    # the replay is the same whatever they are)
+    keyframe_period: int = 1
+    demo_aug_period: int = 1
     seed: int = 0
     threads: int = 1
     device: str = "auto"

@@ -35,7 +35,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tgm.config import CleaningConfig
+from tgm.config import (
+    CleaningConfig,
+    ClearanceOffsetConfig,
+    CurvaturePeakConfig,
+    IKRetreatConfig,
+    MotionSaliencyConfig,
+    ViaPointConfig,
+)
 from tgm.core.geometry import euler_to_quat, quat_to_euler
 from tgm.core.types import Checkers
 
@@ -145,7 +152,7 @@ def path_point_at_fraction(positions: np.ndarray, f0: int, f1: int, alpha: float
     return point, f0 + nearest
 
 
-def ik_retreat(ep, plan: KeyframePlan, cfg, ik_feasible=None) -> tuple[KeyframePlan, dict]:
+def ik_retreat(ep, plan: KeyframePlan, cfg: IKRetreatConfig, ik_feasible=None) -> tuple[KeyframePlan, dict]:
     name = "ik_retreat"
     if not cfg.enabled:
         return plan, _report(name, "skipped: disabled")
@@ -228,7 +235,7 @@ def curvature_peaks(path: np.ndarray, min_angle_deg: float, spacing_m: float, wi
     return out
 
 
-def curvature_peak_keyframes(ep, plan: KeyframePlan, cfg) -> tuple[KeyframePlan, dict]:
+def curvature_peak_keyframes(ep, plan: KeyframePlan, cfg: CurvaturePeakConfig) -> tuple[KeyframePlan, dict]:
     name = "curvature_peaks"
     if not cfg.enabled:
         return plan, _report(name, "skipped: disabled")
@@ -266,7 +273,8 @@ def curvature_peak_keyframes(ep, plan: KeyframePlan, cfg) -> tuple[KeyframePlan,
 # ------------------------------------------------------------------------------------------ 3. via-point keyframes
 
 
-def via_point_keyframes(ep, plan: KeyframePlan, cfg, segment_collides=None) -> tuple[KeyframePlan, dict]:
+def via_point_keyframes(ep, plan: KeyframePlan, cfg: ViaPointConfig,
+                        segment_collides=None) -> tuple[KeyframePlan, dict]:
     name = "via_points"
     if not cfg.enabled:
         return plan, _report(name, "skipped: disabled")
@@ -321,7 +329,7 @@ def via_point_keyframes(ep, plan: KeyframePlan, cfg, segment_collides=None) -> t
 # -------------------------------------------------------------------------------------------- 4. clearance offset
 
 
-def clearance_offset(ep, plan: KeyframePlan, cfg) -> tuple[KeyframePlan, dict]:
+def clearance_offset(ep, plan: KeyframePlan, cfg: ClearanceOffsetConfig) -> tuple[KeyframePlan, dict]:
     name = "clearance_offset"
     if not cfg.enabled:
         return plan, _report(name, "skipped: disabled")
@@ -341,8 +349,8 @@ def clearance_offset(ep, plan: KeyframePlan, cfg) -> tuple[KeyframePlan, dict]:
 # ------------------------------------------------------------------------------------ 5. motion-saliency filter
 
 
-def motion_saliency_filter(samples: Sequence[SampleRef], gripper_positions, target_positions, cfg
-                           ) -> tuple[list[SampleRef], dict]:
+def motion_saliency_filter(samples: Sequence[SampleRef], gripper_positions, target_positions,
+                           cfg: MotionSaliencyConfig) -> tuple[list[SampleRef], dict]:
     """Keep every non-demo-aug sample and the demo-aug ones with ``|p(frame) - p(target)| > threshold_m``."""
     name = "motion_saliency"
     samples = list(samples)

@@ -33,13 +33,13 @@ def _record(job: tuple) -> dict:
     from tgm.sim.env import TgmEnv
     from tgm.sim.expert import record_demo
 
-    task, seed, perturbation, image_size, out_dir = job
-    key = (task, perturbation, image_size)
+    task, seed, perturbation, env_kw, max_keyframes, out_dir = job
+    key = (task, perturbation, env_kw)
     env = _WORKER_ENVS.get(key)
     if env is None:
-        env = _WORKER_ENVS[key] = TgmEnv(task, image_size=image_size, perturbation=perturbation)
+        env = _WORKER_ENVS[key] = TgmEnv(task, perturbation=perturbation, **dict(env_kw))
     try:
-        ep, stats = record_demo(env, seed)
+        ep, stats = record_demo(env, seed, max_keyframes=max_keyframes)
     except Exception as e:  # noqa: BLE001 - a simulator crash is a failed demo, never a lost run
         _WORKER_ENVS.pop(key, None)
         return {"task": task, "seed": seed, "perturbation": perturbation, "success": False,
@@ -67,11 +67,31 @@ def _variation_counts(entries, task, perturbation) -> Counter:
     return Counter(e.get("variation") for e in entries if e["task"] == task and e.get("perturbation") == perturbation)
 
 
+def demo_options(demos, sim) -> dict:
+    """``generate_demos`` keyword arguments configured by the ``demos`` and ``sim`` sections of an
+    ``ExperimentConfig`` (``tgm.config.DemoConfig`` and ``SimConfig``, or their JSON dicts)."""
+    from tgm.config import DemoConfig, SimConfig
+    from tgm.sim.env import env_options
+
+    d = DemoConfig.model_validate(demos) if isinstance(demos, dict) else demos
+    s = SimConfig.model_validate(sim) if isinstance(sim, dict) else sim
+    return {"seed": d.seed, "workers": d.workers, "max_attempts_factor": d.max_attempts_factor,
+            "balance_variations": d.balance_variations, "max_keyframes": s.max_episode_keyframes,
+            **env_options(s)}
+
+
 def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 2, perturbation: str | None = None,
                    image_size: int = 128, max_attempts_factor: float = 2.0, progress: bool = True,
-                   balance_variations: bool = False) -> dict:
-    """Generate ``episodes`` successful demos per task into ``out_dir``; returns the manifest."""
+                   balance_variations: bool = False, cameras=None, control_hz: float = 5.0,
+                   physics_hz: float = 240.0, ik_iterations: int = 100, max_keyframes: int = 25) -> dict:
+    """Generate ``episodes`` successful demos per task into ``out_dir``; returns the manifest.
+
+    The environment options (``image_size`` ... ``ik_iterations``) are ``TgmEnv``'s; ``max_keyframes``: a demo
+    whose expert needs more keyframe actions is discarded. ``demo_options(cfg.demos, cfg.sim)`` gives all of them
+    (and seed, workers, max_attempts_factor, balance_variations) from a config."""
     import math
+
+    from tgm.sim.cameras import CAMERA_NAMES
 
     from tgm.sim.env import seed_variation
     from tgm.sim.perturb import check_factor
@@ -92,6 +112,9 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     for name in list(eps):
         if verify_episode(store.root / name) is not None:
             del eps[name]
+    env_kw = (("image_size", int(image_size)), ("cameras", tuple(cameras or CAMERA_NAMES)),
+              ("control_hz", float(control_hz)), ("physics_hz", float(physics_hz)),
+              ("ik_iterations", int(ik_iterations)))
     t0 = time.perf_counter()
     max_attempts = int(episodes * max_attempts_factor) + 5
     state = {t: {"next": seed, "attempts": 0} for t in tasks}
@@ -129,7 +152,7 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
                         continue
                     counts[v] += 1
                 st["attempts"] += 1
-                jobs.append((t, s, perturbation, image_size, str(store.root)))
+                jobs.append((t, s, perturbation, env_kw, int(max_keyframes), str(store.root)))
                 need -= 1
         return jobs
 
@@ -170,8 +193,10 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
         "perturbation": perturbation, "image_size": image_size, "episodes": per_task,
         "failed_discarded": failed_per_task, "new_episodes": n_new, "new_failures": n_failed,
         "bytes": sum(e.get("bytes", 0) for e in eps.values()), "wall_time_s": round(wall, 2),
-        "content_hash": store.content_hash(), "config_hash": hash_obj([tasks, episodes, seed, perturbation,
-                                                                       image_size, balance_variations]),
+        "content_hash": store.content_hash(),
+        "config_hash": hash_obj([tasks, episodes, seed, perturbation, image_size, balance_variations,
+                                 {k: list(v) if isinstance(v, tuple) else v for k, v in env_kw},
+                                 max_keyframes, max_attempts_factor]),
         "balance_variations": balance_variations,
         "variations": {t: {str(v): n for v, n in sorted(_variation_counts(eps.values(), t, perturbation).items())}
                        for t in tasks},

@@ -102,6 +102,13 @@ class TgmEnv:
         self.world.close()
 
 
+def env_options(sim) -> dict:
+    """``TgmEnv`` keyword arguments configured by a ``tgm.config.SimConfig``: every environment of a run is built
+    with the same image size, cameras, control and physics rates and IK iterations."""
+    return {"image_size": int(sim.image_size), "cameras": list(sim.cameras), "control_hz": float(sim.control_hz),
+            "physics_hz": float(sim.physics_hz), "ik_iterations": int(sim.ik_iterations)}
+
+
 def seed_variation(task, seed: int) -> int:
     """The variation an episode on ``seed`` gets (the first draw of the seed's generator in ``reset``), without
     building the scene. ``task``: a Task or its name."""

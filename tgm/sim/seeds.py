@@ -21,7 +21,3 @@ def test_seed(repeat: int, episode: int) -> int:
     if not 0 <= episode < REPEAT_STRIDE:
         raise SeedRangeError(f"episode index must lie in [0, {REPEAT_STRIDE})")
     return TEST_SEED_BASE + repeat * REPEAT_STRIDE + episode
-
-
-def is_test_seed(seed: int) -> bool:
-    return seed >= TEST_SEED_BASE

@@ -64,6 +64,16 @@ def training_episodes(samples: list[dict]) -> dict[str, list[dict]]:
     return {t: [{"seed": k, "variation": v} for k, v in sorted(d.items())] for t, d in out.items()}
 
 
+def check_text_dim(model_cfg, encoder_dim: int) -> int:
+    """``model.text_dim``, which must be the text encoder's feature size (the network's language input)."""
+    from tgm.config import ConfigError
+
+    if model_cfg.text_dim != encoder_dim:
+        raise ConfigError(f"model.text_dim is {model_cfg.text_dim} but the {model_cfg.text_encoder} text encoder gives "
+                         f"{encoder_dim} features; set model.text_dim={encoder_dim}")
+    return model_cfg.text_dim
+
+
 def _optimizer(net, cfg):
     """AdamW or LAMB; no weight decay on biases and norm parameters."""
     from tgm.train.optim import Lamb
@@ -93,7 +103,7 @@ class ClosedLoopCheck:
     def __call__(self, net, step: int) -> dict:
         from tgm.evaluate.rollout import run_episode
         from tgm.model.policy import CheckpointPolicy
-        from tgm.sim.env import TgmEnv
+        from tgm.sim.env import TgmEnv, env_options
 
         policy = CheckpointPolicy(net, self.embeddings, max_points=self.cfg.replay.max_points)
         n = self.cfg.train.success_check_episodes
@@ -104,8 +114,7 @@ class ClosedLoopCheck:
             for task, eps in sorted(self.episodes.items()):
                 env = self.envs.get(task)
                 if env is None:
-                    env = self.envs[task] = TgmEnv(task, image_size=self.cfg.sim.image_size,
-                                                   cameras=self.cfg.sim.cameras)
+                    env = self.envs[task] = TgmEnv(task, **env_options(self.cfg.sim))
                 picked = eps[(step // max(1, self.cfg.train.success_check_every)) % max(1, len(eps))::][:n] or eps[:n]
                 wins = []
                 for e in picked:
@@ -186,10 +195,12 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     for s in samples:
         s["embedding"] = embedding[s["instruction"]]
 
-    net = TGMPolicyNet(cfg.model, text_dim=emb.shape[-1]).to(device)
+    text_dim = check_text_dim(cfg.model, int(emb.shape[-1]))
+    net = TGMPolicyNet(cfg.model, text_dim=text_dim).to(device)
     opt = _optimizer(net, tc)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
-    sampler = buffer.sampler(tc.batch_size, seed=tc.seed, task_balance=tc.task_balance)
+    sampler = buffer.sampler(tc.batch_size, seed=tc.seed, task_balance=tc.task_balance,
+                             keyframe_period=tc.keyframe_period, demo_aug_period=tc.demo_aug_period)
     start, history, running, wall_before = 0, [], {}, 0.0
     ema = _ema_copy(net) if tc.ema_decay > 0 else None
     last = latest_checkpoint(ckpt_dir)
@@ -204,7 +215,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             running = dict(meta.get("metrics", {}))
             wall_before = float(extra.get("wall_s", 0.0))
         else:  # a checkpoint of another config: start afresh
-            net = TGMPolicyNet(cfg.model, text_dim=emb.shape[-1]).to(device)
+            net = TGMPolicyNet(cfg.model, text_dim=text_dim).to(device)
             opt = _optimizer(net, tc)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_lambda(tc.warmup_steps, tc.steps))
             ema = _ema_copy(net) if tc.ema_decay > 0 else None

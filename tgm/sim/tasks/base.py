@@ -69,6 +69,3 @@ class Task:
 
         yaw = yaw_of(quat)
         return float((yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
-
-    def variation_descriptions(self) -> list[str]:
-        return [self.instructions(v)[0] for v in range(self.n_variations)]
