@@ -34,3 +34,39 @@ def test_balanced_demos_give_every_variation_its_share(tmp_path):
     u = generate_demos(["open_drawer"], 3, tmp_path / "u", seed=0, workers=1, image_size=16, progress=False)
     want = Counter(str(seed_variation("open_drawer", s)) for s in range(3))
     assert u["variations"]["open_drawer"] == dict(want)
+
+
+def test_demo_options_are_generate_demos_defaults_for_the_default_config():
+    import inspect
+
+    from tgm.config import DemoConfig, SimConfig
+    from tgm.data.demos import demo_options
+
+    opts = demo_options(DemoConfig(), SimConfig())
+    params = inspect.signature(generate_demos).parameters
+    for k, v in opts.items():
+        if k == "cameras":
+            from tgm.sim.cameras import CAMERA_NAMES
+
+            assert v == list(CAMERA_NAMES)
+        elif k != "balance_variations":     # the config balances; the function's default does not
+            assert params[k].default == v, k
+    assert demo_options(DemoConfig().model_dump(), SimConfig().model_dump()) == opts
+
+
+def test_demos_use_the_configured_cameras_keyframe_limit_and_attempts(tmp_path):
+    from tgm.config import DemoConfig, SimConfig
+    from tgm.data.demos import demo_options
+    from tgm.data.episodes import EpisodeStore, load_episode
+
+    opts = demo_options(DemoConfig(workers=1), SimConfig(image_size=16, cameras=["front", "wrist"]))
+    m = generate_demos(["open_drawer"], 1, tmp_path / "cams", progress=False, **opts)
+    (entry,) = EpisodeStore(tmp_path / "cams").entries()
+    assert not m["incomplete"] and load_episode(tmp_path / "cams" / entry["file"]).camera_names == ["front", "wrist"]
+    # no demo fits in one keyframe: every attempt fails, and attempts stop at int(episodes * factor) + 5
+    opts = demo_options(DemoConfig(workers=1, max_attempts_factor=1.0), SimConfig(image_size=16,
+                                                                                  max_episode_keyframes=1))
+    m = generate_demos(["open_drawer"], 2, tmp_path / "none", progress=False, **opts)
+    assert m["incomplete"] == {"open_drawer": 0} and m["failed_discarded"] == {"open_drawer": 7}
+    index = json.loads((tmp_path / "none" / "index.json").read_text())
+    assert set(index["failed"].values()) == {"too_many_keyframes"}

@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 import torch
@@ -66,7 +64,8 @@ def test_multi_peak_targets_in_the_loss():
 
 
 def test_net_fits_one_synthetic_sample():
-    """The default network learns one scene: loss falls and the predicted position ends within 2 cm."""
+    """The default network learns one scene: loss falls and the predicted position ends within 2 cm (its wall
+    time: benchmarks/policy_fit.py)."""
     rng = np.random.default_rng(0)
     target = np.array([0.15, -0.1, 0.04], np.float32)
     pts, rgb = _scene(rng, target)
@@ -76,7 +75,6 @@ def test_net_fits_one_synthetic_sample():
     net = TGMPolicyNet(ModelConfig())
     opt = torch.optim.AdamW(net.parameters(), 2e-3)
     batch = collate([s])
-    t0 = time.perf_counter()
     losses = []
     for _ in range(40):
         loss, metrics = net.loss(batch, torch.Generator().manual_seed(len(losses)))
@@ -85,7 +83,6 @@ def test_net_fits_one_synthetic_sample():
         opt.step()
         losses.append(loss.item())
     a = net.predict(pts, rgb, emb)
-    assert time.perf_counter() - t0 < 60
     assert np.mean(losses[-5:]) < 0.6 * losses[0], losses
     assert np.linalg.norm(a[:3] - target) < 0.02, a
     assert a[6] == 0.0 and a[7] == 0.0                       # gripper closed, collisions respected
@@ -119,3 +116,13 @@ def test_rotation_loss_sums_axes_and_smooths_circularly():
     assert best < one_off < 0.2 * far_off
     wrapped = rotation_cross_entropy(peaked([71, 9, 70]), bins[:1], 1.5)   # one bin off the other way, via the wrap
     assert torch.isclose(wrapped, one_off, rtol=1e-4)
+
+
+def test_text_dim_must_be_the_text_encoders_feature_size():
+    from tgm.config import ConfigError
+    from tgm.train.loop import check_text_dim
+
+    assert check_text_dim(ModelConfig(), 384) == 384
+    with pytest.raises(ConfigError, match=r"model.text_dim is 384 but the clip text encoder gives 512.*text_dim=512"):
+        check_text_dim(ModelConfig(text_encoder="clip"), 512)
+    assert check_text_dim(ModelConfig(text_encoder="clip", text_dim=512), 512) == 512

@@ -124,3 +124,28 @@ def test_unreachable_action_is_an_ik_failure():
     env.reset(1)
     _, _, done, truncated, info = env.step(np.array([2.0, 0, 0.3, np.pi, 0, 0, 1, 0]), observe=False)
     assert truncated and not done and info["failure_cause"] == "ik_failure"
+
+
+def test_env_options_carry_the_sim_config_and_its_defaults_are_the_envs():
+    from tgm.config import SimConfig
+    from tgm.sim.env import env_options
+
+    default = TgmEnv("stack_blocks", image_size=16)
+    configured = TgmEnv("stack_blocks", **env_options(SimConfig(image_size=16)))
+    try:
+        for attr in ("image_size", "camera_names", "physics_hz", "control_hz", "steps_per_frame", "ik_iterations"):
+            assert getattr(configured.world, attr) == getattr(default.world, attr), attr
+        default.reset_state_only(0), configured.reset_state_only(0)
+        assert configured.world.robot.ik_iterations == default.world.robot.ik_iterations
+    finally:
+        default.close(), configured.close()
+    env = TgmEnv("stack_blocks", **env_options(SimConfig(image_size=16, cameras=["front", "wrist"], control_hz=10,
+                                                         physics_hz=480, ik_iterations=7)))
+    try:
+        w = env.world
+        assert w.camera_names == ["front", "wrist"] and w.steps_per_frame == 48 and w.control_hz == 10.0
+        obs, _ = env.reset(0)
+        assert w.physics_hz == 480 and w.ik_iterations == 7 and w.robot.ik_iterations == 7
+        assert obs["camera_names"] == ["front", "wrist"] and obs["rgb"].shape == (2, 16, 16, 3)
+    finally:
+        env.close()
