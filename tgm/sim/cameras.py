@@ -1,6 +1,6 @@
 """The four RLBench-style RGB-D cameras: front, left_shoulder, right_shoulder, wrist.
 
-TinyRenderer's pixel centres are at (u + 0, v + 1) rather than (u + 0.5, v + 0.5) (ARCHITECTURE.md): the
+TinyRenderer's pixel centres are at (u + 0, v + 1) rather than (u + 0.5, v + 0.5) (docs/decisions.md): the
 recorded intrinsics use the usual cx = W/2, cy = H/2 and ``PIXEL_OFFSET`` says where a pixel's ray passes.
 Extrinsics are camera-to-world in OpenCV axes (x right, y down, z forward); depth is metric along z.
 """

@@ -2,7 +2,7 @@
 
 The full frame stream is recorded at the world's control rate; after each keyframe action completes, one more
 frame is recorded and its index is the keyframe's annotation. The per-frame ignore-collisions flag is that of
-the motion leading to the next keyframe (the ARCHITECTURE.md episode contract).
+the motion leading to the next keyframe (``tgm.core.types.Episode.ignore_collisions``).
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """Franka Panda: loading with low-poly visuals, IK, and a Cartesian motion layer driven through physics.
 
-Measured facts this relies on (ARCHITECTURE.md): the Panda's visual meshes have ~100k faces, so its collision
-meshes are used as visuals (rendering ~4x faster); IK needs ~100 iterations for millimetre accuracy; grasping
-is reliable with finger friction 1.5 + friction anchors and a gear constraint between the fingers (the URDF
-mimic tag is ignored by PyBullet).
+The collision meshes serve as visuals (the visual meshes make rendering slow); IK runs ``sim.ik_iterations``
+iterations (millimetre accuracy at the default); grasps hold through finger friction, friction anchors and a
+gear constraint between the fingers (PyBullet ignores the URDF's mimic tag). Measurements: docs/decisions.md.
 """
 
 from __future__ import annotations
