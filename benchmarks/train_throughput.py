@@ -81,7 +81,9 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
         emb = {t: _text_features(rng0, cfg.model.text_tokens) for t in sorted({s["instruction"] for s in samples})}
         for s in samples:
             s["embedding"] = emb[s["instruction"]]
-        order = buf.sampler(bs, seed=0)
+        tc = cfg.train
+        order = buf.sampler(bs, seed=0, task_balance=tc.task_balance, keyframe_period=tc.keyframe_period,
+                            demo_aug_period=tc.demo_aug_period)
         next_batch = order.next_batch
     else:
         samples = _synthetic_samples(64, cfg.replay.max_points, cfg.model.text_tokens)
