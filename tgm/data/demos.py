@@ -92,7 +92,6 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     import math
 
     from tgm.sim.cameras import CAMERA_NAMES
-
     from tgm.sim.env import seed_variation
     from tgm.sim.perturb import check_factor
     from tgm.sim.tasks import get_task
