@@ -9,11 +9,10 @@ from tgm.core.stage import Stage
 
 def run_demos(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) -> dict:
     """Expert demos of ``cfg.demos`` rendered with ``cfg.sim``; fails when an expert cannot make its quota."""
-    from tgm.data.demos import generate_demos
+    from tgm.data.demos import demo_options, generate_demos
 
-    d = cfg.demos
-    m = generate_demos(d.tasks, d.episodes_per_task, out, seed=d.seed, workers=d.workers,
-                       image_size=cfg.sim.image_size, progress=progress, balance_variations=d.balance_variations)
+    m = generate_demos(cfg.demos.tasks, cfg.demos.episodes_per_task, out, progress=progress,
+                       **demo_options(cfg.demos, cfg.sim))
     if m["incomplete"]:
         raise RuntimeError(f"demos incomplete (expert failures): {m['incomplete']}")
     return m
