@@ -30,7 +30,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from tgm.config import load_config  # noqa: E402
-from tgm.data.replay import build_replay  # noqa: E402
+from tgm.data.replay.build import build_replay  # noqa: E402
 
 
 def synthetic_demos(root: Path, n: int) -> None:

@@ -72,7 +72,7 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
     cfg = load_config(preset, "full")
     bs = cfg.train.batch_size
     if replay:
-        from tgm.data.replay import ReplayBuffer
+        from tgm.data.replay.reader import ReplayBuffer
         from tgm.train.loop import load_samples
 
         buf = ReplayBuffer(replay)

@@ -63,7 +63,7 @@ def test_build_replay_with_sim_checkers(tmp_path):
 
     generate_demos(["stack_blocks"], 1, tmp_path / "d", seed=0, workers=1, image_size=16, progress=False)
     cfg = ReplayConfig(strategy="optimized", demo_aug_every=5, max_points=256)
-    from tgm.data.replay import build_replay as build
+    from tgm.data.replay.build import build_replay as build
 
     m = build(tmp_path / "d", cfg, tmp_path / "r", checkers="sim")
     rem = m["cleaning"]["remedies"]

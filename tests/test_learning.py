@@ -35,7 +35,7 @@ def test_smoke_full_learns_its_training_seeds(tmp_path):
 
     from tgm.config import load_config
     from tgm.data.demos import generate_demos
-    from tgm.data.replay import build_replay
+    from tgm.data.replay.build import build_replay
     from tgm.train.loop import train_policy
 
     torch.manual_seed(0)

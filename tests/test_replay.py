@@ -9,15 +9,10 @@ from tgm.core.bounds import SCENE_BOUNDS
 from tgm.core.types import Checkers
 from tgm.data.episodes import CorruptEpisodeError
 from tgm.data.pointcloud import depth_to_points, fuse_cameras
-from tgm.data.replay import (
-    ReplayBuffer,
-    ReplayBuildError,
-    build_replay,
-    compare_replays,
-    decode_xyz,
-    encode_xyz,
-    replay_summary,
-)
+from tgm.data.replay.build import ReplayBuildError, build_replay, replay_summary
+from tgm.data.replay.compare import compare_replays
+from tgm.data.replay.format import decode_xyz, encode_xyz
+from tgm.data.replay.reader import ReplayBuffer
 from tgm.data.sampling import (
     CyclicAlternatingSampler,
     TaskBalancedSampler,
@@ -268,7 +263,7 @@ def test_optimized_storage_fraction_on_long_episodes(tmp_path):
 
 def test_layouts_resolve_and_readers_agree(demos, tmp_path):
     """per_camera_images and compact layouts of the same samples read back as the same sample dicts."""
-    from tgm.data.replay import resolve_layout
+    from tgm.data.replay.format import resolve_layout
 
     root, eps = demos
     assert resolve_layout(CONV) == "per_camera_images" and resolve_layout(OPT) == "compact"

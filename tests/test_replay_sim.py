@@ -6,7 +6,8 @@ pytest.importorskip("pybullet")
 
 from tgm.config import ReplayConfig  # noqa: E402
 from tgm.data.keyframes import store_keyframe_agreement  # noqa: E402
-from tgm.data.replay import ReplayBuffer, build_replay  # noqa: E402
+from tgm.data.replay.build import build_replay  # noqa: E402
+from tgm.data.replay.reader import ReplayBuffer  # noqa: E402
 from tgm.data.sampling import conventional_count  # noqa: E402
 
 pytestmark = pytest.mark.integration

@@ -12,7 +12,7 @@ from safetensors.torch import load_file
 
 from tgm.config import load_config
 from tgm.data.demos import generate_demos
-from tgm.data.replay import build_replay
+from tgm.data.replay.build import build_replay
 from tgm.train.loop import TrainingDiverged, train_policy
 
 pytestmark = pytest.mark.integration

@@ -155,7 +155,7 @@ def replay_build(
     """Build a replay from demos and print its JSON summary (bytes, counts per kind/task, temporal histogram)."""
     from tgm.config import ConfigError, load_config
     from tgm.data.episodes import CorruptEpisodeError
-    from tgm.data.replay import ReplayBuildError, build_replay, replay_summary
+    from tgm.data.replay.build import ReplayBuildError, build_replay, replay_summary
 
     if strategy not in ("conventional", "optimized"):
         _fail(f"unknown strategy {strategy!r}; valid: conventional, optimized")
@@ -198,7 +198,8 @@ def _apply_clean(cfg, names: list[str], strategy: str):
 def replay_compare(a: Path = typer.Argument(...), b: Path = typer.Argument(...),
                    png: Optional[Path] = typer.Option(None, "--png", help="histogram PNG (default: beside B)")):
     """Print a comparison table of two replays and write a PNG of their temporal histograms."""
-    from tgm.data.replay import ReplayBuildError, compare_replays
+    from tgm.data.replay.build import ReplayBuildError
+    from tgm.data.replay.compare import compare_replays
 
     for p in (a, b):
         if not (p / "manifest.json").exists():

@@ -65,7 +65,7 @@ def replay_task(key: str, replay_cfg_json: dict, demos_dir: str, out_dir: str, i
         return m
     started = time.time()
     cfg = ReplayConfig.model_validate(replay_cfg_json)
-    m = run_isolated("tgm.data.replay:build_replay", demos_dir, cfg, out_dir, isolate=isolate)
+    m = run_isolated("tgm.data.replay.build:build_replay", demos_dir, cfg, out_dir, isolate=isolate)
     return _stamp(out, m, key, started)
 
 

@@ -148,7 +148,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
 
     from tgm.augment.mixup import MixupPool
     from tgm.augment.pipeline import augment_for_training
-    from tgm.data.replay import ReplayBuffer
+    from tgm.data.replay.reader import ReplayBuffer
     from tgm.model.batch import collate
     from tgm.model.encoders import build_text_encoder, instruction_features
     from tgm.model.policy import TGMPolicyNet
