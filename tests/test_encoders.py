@@ -2,12 +2,8 @@ import pytest
 import torch
 
 from tgm.config import ModelConfig
-from tgm.model.encoders import (
-    MiniLMTextEncoder,
-    ScratchEncoder,
-    build_text_encoder,
-    minilm_model_dir,
-)
+from tgm.model.encoders import ScratchEncoder
+from tgm.model.text import MiniLMTextEncoder, build_text_encoder, minilm_model_dir
 
 torch.set_num_threads(1)
 
@@ -32,7 +28,7 @@ def test_minilm_offline_embeddings_and_disk_cache(tmp_path):
 
 @pytest.mark.integration
 def test_minilm_token_features_tell_one_word_apart(tmp_path):
-    from tgm.model.encoders import instruction_features
+    from tgm.model.text import instruction_features
 
     enc = build_text_encoder(ModelConfig(), cache_path=tmp_path / "text.safetensors")
     texts = ["open the top drawer", "open the bottom drawer"]

@@ -7,7 +7,7 @@ import torch
 from tgm.config import ModelConfig
 from tgm.core.action import ACTION_DIM
 from tgm.model.batch import collate, make_sample
-from tgm.model.encoders import color_streams
+from tgm.model.color_inversion import color_streams
 from tgm.model.policy import TGMPolicyNet
 from tgm.model.render import render_views
 

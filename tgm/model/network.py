@@ -17,12 +17,8 @@ import torch.nn.functional as F
 
 from tgm.core.action import ROTATION_BINS
 from tgm.model.batch import PROPRIO_DIM
-from tgm.model.encoders import (
-    STREAM_CHANNELS,
-    ColorInversionBranch,
-    ConvBlock,
-    build_vision_encoder,
-)
+from tgm.model.color_inversion import STREAM_CHANNELS, ColorInversionBranch
+from tgm.model.encoders import ConvBlock, build_vision_encoder
 from tgm.model.render import RenderedViews, world_to_pixel
 
 N_VIEWS = 3

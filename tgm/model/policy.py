@@ -183,7 +183,7 @@ class CheckpointPolicy:
 
     def embed(self, instruction: str) -> np.ndarray:
         if instruction not in self.embeddings:
-            from tgm.model.encoders import build_text_encoder, instruction_features
+            from tgm.model.text import build_text_encoder, instruction_features
 
             if self.text_encoder is None:
                 self.text_encoder = build_text_encoder(self.net.cfg)

@@ -150,8 +150,8 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     from tgm.augment.pipeline import augment_for_training
     from tgm.data.replay.reader import ReplayBuffer
     from tgm.model.batch import collate
-    from tgm.model.encoders import build_text_encoder, instruction_features
     from tgm.model.policy import TGMPolicyNet
+    from tgm.model.text import build_text_encoder, instruction_features
     from tgm.sim.tasks import task_instructions
     from tgm.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 
