@@ -12,14 +12,9 @@ import pandas as pd
 import pytest
 
 from tgm.evaluate import evaluate, load_policy, stats
+from tgm.evaluate.plan import plan_episodes, record_key, resolve_settings, wants_strip
 from tgm.evaluate.policies import OraclePolicy, PolicyLoadError, RandomPolicy
-from tgm.evaluate.suites import (
-    RecordLog,
-    plan_episodes,
-    record_key,
-    resolve_settings,
-    wants_strip,
-)
+from tgm.evaluate.records import RecordLog
 from tgm.sim.seeds import TEST_SEED_BASE
 from tgm.sim.tasks import available_tasks
 

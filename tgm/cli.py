@@ -251,8 +251,9 @@ def eval_cmd(
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
 ):
     """Closed-loop evaluation: per-episode records (JSON lines) + summary JSON; resumable."""
+    from tgm.evaluate.plan import EvaluationError
     from tgm.evaluate.policies import PolicyLoadError
-    from tgm.evaluate.suites import EvaluationError, evaluate
+    from tgm.evaluate.suites import evaluate
     from tgm.sim.perturb import UnknownPerturbationError
     from tgm.sim.tasks import UnknownTaskError
 

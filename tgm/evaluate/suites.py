@@ -1,242 +1,33 @@
-"""Evaluation suites and the resumable, parallel runner behind ``tgm eval``.
+"""Evaluation suites: ``evaluate``, the resumable, parallel run behind ``tgm eval``, and its config form.
 
-RLBench-style: per task, ``episodes`` episodes on test seeds (``tgm.sim.seeds.test_seed(repeat, episode)``,
-disjoint from training seeds), at most ``max_actions`` keyframe actions each, repeated ``repeats`` times with
-different seeds. COLOSSEUM-style: the same per perturbation setting ('none', the 12 factors, 'all_factors'); a
-perturbed episode keeps the seed, layout, variation and instruction of the unperturbed one. (task, factor) pairs
-in a task's ``unsupported_factors`` are skipped and reported.
+The episodes are planned by ``tgm.evaluate.plan`` (RLBench-style test seeds, COLOSSEUM-style perturbation
+settings, at most ``max_actions`` keyframe actions each) and run by ``tgm.evaluate.pool`` (worker processes with
+crash recovery, or this process for ``workers=0``).
 
-Output folder: ``episodes.jsonl`` (one record per line, flushed and fsynced per episode), ``summary.json``,
-``manifest.json``, ``run.json`` (what the folder is for: the policy and suite, checked on resume) and
-``strips/`` (PNG strips of chosen episodes). Rerunning into the same folder skips episodes already recorded,
-keyed by (suite, task, setting, repeat, seed); a truncated last line (an interrupted write) is discarded.
-
-Workers are processes ('spawn' by default, or 'forkserver'); each builds the policy once and keeps one env per
-(task, setting). An exception in an episode (simulator or policy) is retried once in a fresh env; a second
-failure is recorded as ``sim_crash`` with the error. A worker process that dies (a segfault in the simulator)
-breaks the pool: the runner restarts it and retries the episodes that were in flight, recording ``sim_crash``
-after the second loss. ``workers=0`` runs in this process (no isolation; used by tests and for debugging).
+Output folder: ``episodes.jsonl`` (``tgm.evaluate.records.RecordLog``: one record per line, flushed and fsynced
+per episode), ``summary.json``, ``manifest.json``, ``run.json`` (what the folder is for: the policy and suite,
+checked on resume) and ``strips/`` (PNG strips of chosen episodes). Rerunning into the same folder skips episodes
+already recorded, keyed by (suite, task, setting, repeat, seed); a truncated last line (an interrupted write) is
+discarded.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
-import traceback
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from tgm.evaluate import stats
-from tgm.evaluate.rollout import crash_record, run_episode
-
-SUITES = ("rlbench", "colosseum")
-NONE = "none"
-
-
-class EvaluationError(ValueError):
-    """A bad evaluation request (phrased for the person who typed it)."""
-
-
-# ----------------------------------------------------------------------------------------------- planning
-
-
-def colosseum_settings() -> list[str]:
-    from tgm.sim.perturb import FACTORS
-
-    return [NONE, *FACTORS]      # FACTORS lists the 12 single factors, then all_factors
-
-
-def resolve_settings(suite: str, perturbations=None) -> list[str]:
-    from tgm.sim.perturb import check_factor
-
-    if suite not in SUITES:
-        raise EvaluationError(f"unknown suite {suite!r}; valid: {list(SUITES)}")
-    if not perturbations:
-        return [NONE] if suite == "rlbench" else colosseum_settings()
-    out = []
-    for p in perturbations:
-        key = NONE if str(p).lower() in (NONE, "no_perturbation", "") else check_factor(str(p))
-        if key not in out:
-            out.append(key)
-    return out
-
-
-def plan_episodes(suite: str, tasks, settings, episodes: int, repeats: int, split: str = "test",
-                  train_first_seed: int = 0) -> tuple[list[dict], list[dict]]:
-    """(episode specs, skipped (task, setting) pairs with reasons). ``split="test"`` draws held-out seeds;
-    ``split="train"`` replays the training seeds (those the demos were generated from, from ``train_first_seed``)."""
-    from tgm.sim.seeds import test_seed, train_seeds
-
-    if split not in ("test", "train"):
-        raise EvaluationError(f"unknown split {split!r}; valid: test, train")
-    from tgm.sim.tasks import get_task
-
-    specs, skipped = [], []
-    for task in tasks:
-        unsupported = dict(getattr(get_task(task), "unsupported_factors", {}) or {})
-        for setting in settings:
-            if setting in unsupported:
-                skipped.append({"task": task, "setting": setting, "reason": unsupported[setting]})
-                continue
-            for r in range(repeats):
-                for e in range(episodes):
-                    seed = (test_seed(r, e) if split == "test"
-                            else train_seeds(train_first_seed + r * episodes + e, 1)[0])
-                    specs.append({"suite": suite, "task": task, "setting": setting, "repeat": r, "episode": e,
-                                  "seed": seed, "split": split})
-    return specs, skipped
-
-
-def record_key(rec: dict) -> tuple:
-    return (rec["suite"], rec["task"], rec["setting"], int(rec["repeat"]), int(rec["seed"]))
-
-
-def wants_strip(spec: dict, selectors) -> bool:
-    """Strip selectors: 'E' (episode E of repeat 0, every task and setting), 'TASK:E', 'TASK:SETTING:E',
-    'TASK:SETTING:REPEAT:E'; '*' matches anything in a field."""
-    for sel in selectors or ():
-        parts = str(sel).split(":")
-        fields = {1: ("episode",), 2: ("task", "episode"), 3: ("task", "setting", "episode"),
-                  4: ("task", "setting", "repeat", "episode")}.get(len(parts))
-        if fields is None:
-            raise EvaluationError(f"bad strip selector {sel!r}; use E, TASK:E, TASK:SETTING:E or "
-                                  "TASK:SETTING:REPEAT:E")
-        want = dict(zip(fields, parts))
-        want.setdefault("repeat", "0")
-        if all(v == "*" or str(spec[k]) == v for k, v in want.items()):
-            return True
-    return False
-
-
-# ------------------------------------------------------------------------------------------- record log
-
-
-class RecordLog:
-    """Append-only JSON lines; every line is one complete record (flushed and fsynced per episode)."""
-
-    def __init__(self, path: str | Path):
-        self.path = Path(path)
-
-    def load(self, repair: bool = True) -> list[dict]:
-        """Complete records in the file. An incomplete last line (an interrupted write) is dropped from the
-        file when ``repair`` (so appends start on a fresh line)."""
-        if not self.path.exists():
-            return []
-        data = self.path.read_bytes()
-        records, good_end = [], 0
-        pos = 0
-        while pos < len(data):
-            nl = data.find(b"\n", pos)
-            if nl < 0:
-                break          # no newline: an interrupted write
-            line = data[pos:nl].strip()
-            if line:
-                try:
-                    records.append(json.loads(line))
-                except json.JSONDecodeError:
-                    if data.find(b"\n", nl + 1) >= 0:
-                        raise EvaluationError(f"{self.path}: corrupt line at byte {pos} (not the last line)")
-                    break
-            pos = nl + 1
-            good_end = pos
-        if repair and good_end < len(data):
-            with open(self.path, "r+b") as f:
-                f.truncate(good_end)
-        return records
-
-    def append(self, record: dict) -> None:
-        from tgm.core.io import _json_default
-
-        line = json.dumps(record, sort_keys=True, default=_json_default) + "\n"
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
-
-
-# ----------------------------------------------------------------------------------------------- workers
-
-_STATE: dict = {}
-
-
-def _init_worker(policy_spec, policy_kwargs: dict, env_kwargs: dict, render: str, retries: int,
-                 threads: int = 1) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
-    os.environ.setdefault("MKL_NUM_THREADS", str(threads))
-    from tgm.evaluate.policies import load_policy, policy_needs_observation
-
-    policy = load_policy(policy_spec, **(policy_kwargs or {}))
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(threads)
-    if render == "auto":
-        do_render = policy_needs_observation(policy)
-    else:
-        do_render = render == "always"
-    _close_envs()
-    _STATE.update(policy=policy, envs={}, env_kwargs=dict(env_kwargs), render=do_render, retries=int(retries))
-
-
-def _close_envs() -> None:
-    for env in _STATE.get("envs", {}).values():
-        try:
-            env.close()
-        except Exception:  # noqa: BLE001
-            pass
-    _STATE["envs"] = {}
-
-
-def _get_env(task: str, setting: str):
-    from tgm.sim.env import TgmEnv
-
-    key = (task, setting)
-    env = _STATE["envs"].get(key)
-    if env is None:
-        kw = _STATE["env_kwargs"]
-        env = TgmEnv(task, image_size=kw.get("image_size", 128), cameras=kw.get("cameras"),
-                     perturbation=None if setting == NONE else setting, max_actions=kw.get("max_actions", 25))
-        _STATE["envs"][key] = env
-    return env
-
-
-def _drop_env(task: str, setting: str) -> None:
-    env = _STATE["envs"].pop((task, setting), None)
-    if env is not None:
-        try:
-            env.close()
-        except Exception:  # noqa: BLE001
-            pass
-
-
-def _run_spec(spec: dict, strip_path: str | None = None) -> dict:
-    """Run one planned episode (in a worker); never raises for an episode's own failure."""
-    meta = {k: spec[k] for k in ("suite", "task", "setting", "repeat", "episode", "seed", "split") if k in spec}
-    meta["worker_pid"] = os.getpid()
-    errors = []
-    t0 = time.perf_counter()
-    for attempt in range(1, _STATE["retries"] + 2):
-        try:
-            env = _get_env(spec["task"], spec["setting"])
-            rec = run_episode(env, _STATE["policy"], spec["seed"], max_actions=_STATE["env_kwargs"]["max_actions"],
-                              render=_STATE["render"], strip_path=strip_path, meta=meta)
-            rec["attempts"] = attempt
-            if errors:
-                rec["retried_errors"] = errors
-            return rec
-        except Exception as e:  # noqa: BLE001
-            errors.append(f"{type(e).__name__}: {e}")
-            tb = traceback.format_exc()
-            _drop_env(spec["task"], spec["setting"])   # the simulator may be in a bad state: rebuild it
-    rec = crash_record(spec["task"], spec["seed"], None if spec["setting"] == NONE else spec["setting"],
-                       tb, meta, time.perf_counter() - t0)
-    rec["attempts"] = _STATE["retries"] + 1
-    rec["retried_errors"] = errors
-    return rec
-
-
-# ------------------------------------------------------------------------------------------------ runner
+from tgm.evaluate.plan import (
+    EvaluationError,
+    plan_episodes,
+    record_key,
+    resolve_settings,
+    wants_strip,
+)
+from tgm.evaluate.pool import CrashRecoveringPool, run_in_process
+from tgm.evaluate.records import RecordLog
 
 
 def _progress(total: int, initial: int, enabled: bool, desc: str):
@@ -244,86 +35,6 @@ def _progress(total: int, initial: int, enabled: bool, desc: str):
 
     return tqdm(total=total, initial=initial, disable=not enabled, desc=desc, unit="ep", dynamic_ncols=True,
                 file=sys.stderr)
-
-
-def _run_in_process(todo, strip_for, log, bar, init_args, on_record) -> None:
-    _init_worker(*init_args)
-    try:
-        for spec in todo:
-            rec = _run_spec(spec, strip_for(spec))
-            log.append(rec)
-            on_record(rec)
-            bar.update(1)
-    finally:
-        _close_envs()
-
-
-def _run_pool(todo, strip_for, log, bar, init_args, on_record, workers: int, start_method: str,
-              retries: int) -> None:
-    """Episodes on a process pool, at most ``workers`` in flight. When a worker process dies the pool is
-    rebuilt; the episodes that were in flight are re-run one at a time (so the culprit is known), and an
-    episode whose process dies ``retries + 1`` times when run alone is recorded as ``sim_crash``."""
-    import multiprocessing as mp
-
-    ctx = mp.get_context(start_method)
-    queue = list(todo)[::-1]       # pop() from the end keeps plan order
-    suspects: list[dict] = []      # in flight when a worker died: re-run alone
-    deaths: dict[tuple, int] = {}  # worker deaths of an episode run alone
-    while queue or suspects:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                   initargs=init_args)
-        inflight: dict = {}        # future -> (spec, ran alone)
-        broken = False
-        try:
-            while True:
-                while not broken and not any(sp.get("_suspect") for sp, _ in inflight.values()):
-                    if suspects and not inflight:
-                        spec = suspects.pop()
-                    elif not suspects and queue and len(inflight) < workers:
-                        spec = queue.pop()
-                    else:
-                        break
-                    alone = not inflight and (spec.get("_suspect", False) or workers == 1)
-                    try:
-                        fut = pool.submit(_run_spec, _clean_spec(spec), strip_for(spec))
-                    except BrokenProcessPool:   # a worker died since the last wait: the in-flight futures say who
-                        (suspects if spec.get("_suspect") else queue).append(spec)
-                        broken = True
-                        break
-                    inflight[fut] = (spec, alone)
-                if not inflight:
-                    break
-                done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
-                for fut in done:
-                    spec, alone = inflight.pop(fut)
-                    try:
-                        rec = fut.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        key = record_key(spec)
-                        if alone:
-                            deaths[key] = deaths.get(key, 0) + 1
-                        if deaths.get(key, 0) > retries:
-                            rec = crash_record(spec["task"], spec["seed"],
-                                               None if spec["setting"] == NONE else spec["setting"],
-                                               "the worker process died (simulator crash) on every attempt",
-                                               {k: spec[k] for k in ("suite", "task", "setting", "repeat",
-                                                                     "episode", "seed")})
-                            rec["attempts"] = deaths[key]
-                        else:
-                            suspects.append({**spec, "_suspect": True})
-                            continue
-                    log.append(rec)
-                    on_record(rec)
-                    bar.update(1)
-                if broken and not inflight:
-                    break
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _clean_spec(spec: dict) -> dict:
-    return {k: v for k, v in spec.items() if not k.startswith("_")}
 
 
 def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None, episodes: int = 25,
@@ -409,13 +120,18 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     n_planned = len(specs)
     bar = _progress(n_planned, n_planned - len([s for s in specs if record_key(s) not in done]),
                     progress, f"eval {policy_label} [{suite}]")
+    def emit(rec):
+        log.append(rec)
+        new_records.append(rec)
+        bar.update(1)
+
     try:
         if todo:
             if in_process:
-                _run_in_process(todo, strip_for, log, bar, init_args, new_records.append)
+                run_in_process(todo, strip_for, emit, init_args)
             else:
-                _run_pool(todo, strip_for, log, bar, init_args, new_records.append, min(workers, len(todo)),
-                          start_method, retries)
+                pool = CrashRecoveringPool(init_args, min(workers, len(todo)), start_method, retries)
+                pool.run(todo, strip_for, emit)
     finally:
         bar.close()
 
