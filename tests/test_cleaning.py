@@ -36,7 +36,7 @@ def test_saliency_filter_removes_exactly_the_close_samples():
     samples = kp + da
     pos = ep.gripper_pose[:, :3]
     thr = 0.05
-    dist = {s: np.linalg.norm(pos[s.frame] - plan.actions[s.target, :3]) for s in da}
+    dist = {s: np.linalg.norm(pos[s.frame] - plan.actions[s.target_keyframe, :3]) for s in da}
     expected_removed = {s for s, d in dist.items() if d <= thr}
     assert 0 < len(expected_removed) < len(da)
     kept, rep = motion_saliency_filter(samples, pos, plan.actions, CFG.motion_saliency)

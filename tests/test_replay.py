@@ -114,7 +114,7 @@ def test_reader_samples(demos, built):
             ep = by_name[s["episode"]]
             assert s["task"] == ep.task and s["instruction"] == ep.instruction
             # the target is the keyframe after the observation frame; ignore-collisions of the motion into it
-            j = s["target_pos"]
+            j = s["target_keyframe"]
             assert s["frame"] < ep.keyframes[j] and (j == 0 or s["frame"] >= ep.keyframes[j - 1])
             assert s["action"][7] == ep.keyframe_actions[j, 7]
             if name == "conv":
@@ -142,7 +142,7 @@ def test_ignore_collisions_label_is_the_target_motions(tmp_path):
         buf = ReplayBuffer(tmp_path / cfg.strategy)
         for i in range(len(buf)):
             s = buf[i]
-            assert s["action"][7] == [1, 0, 1, 0][s["target_pos"]]
+            assert s["action"][7] == [1, 0, 1, 0][s["target_keyframe"]]
 
 
 def test_pools_and_samplers(built):
@@ -221,7 +221,7 @@ def test_checkers_plumbed_through_build(tmp_path):
     assert rem["via_points"]["status"] == {"applied": 1}
     assert "t_seed0000000.npz" in m["cleaning"]["modified_plans"]
     buf = ReplayBuffer(tmp_path / "r")
-    targets = {buf[i]["target_pos"]: buf[i]["action"] for i in range(len(buf))}
+    targets = {buf[i]["target_keyframe"]: buf[i]["action"] for i in range(len(buf))}
     assert targets[1][0] == pytest.approx(0.85 * 0.24, abs=1e-6)
     assert targets[2][2] == pytest.approx(0.012, abs=1e-6)
     m2 = build_replay(tmp_path / "d", OPT, tmp_path / "r2")

@@ -36,6 +36,6 @@ def test_replays_from_sim_demos(sim_demos, tmp_path):
     s = buf[0]
     assert 0 < len(s["points"]) <= 512
     assert np.percentile(s["points"][:, 2], 5) > -0.02      # the table (z = 0) and what stands on it
-    assert s["action"][7] == eps[0].keyframe_actions[s["target_pos"], 7]
+    assert s["action"][7] == eps[0].keyframe_actions[s["target_keyframe"], 7]
     agg = store_keyframe_agreement(sim_demos, tolerance_frames=2)
     assert agg["tasks"]["slide_block_to_color_target"]["episodes"] == 2

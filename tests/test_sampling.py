@@ -34,13 +34,13 @@ def test_conventional_count_closed_form(kf, t, n):
     b = conventional_breakdown(kf, n)
     assert b["total"] == len(s)
     assert sum(1 for x in s if x.kind == DEMO_AUG) == b["demo_aug_direct"]
-    assert b["per_target"] == temporal_histogram([x.target for x in s], len(kf))
+    assert b["per_target"] == temporal_histogram([x.target_keyframe for x in s], len(kf))
     # every keyframe sample observed at the previous keyframe (frame 0 for the first)
     for x in s:
         if x.kind == KEYFRAME:
-            assert x.frame == (0 if x.target == 0 else kf[x.target - 1])
-        assert x.frame < kf[x.target]
-        assert x.target == 0 or x.frame >= kf[x.target - 1]
+            assert x.frame == (0 if x.target_keyframe == 0 else kf[x.target_keyframe - 1])
+        assert x.frame < kf[x.target_keyframe]
+        assert x.target_keyframe == 0 or x.frame >= kf[x.target_keyframe - 1]
 
 
 def test_conventional_evenly_spaced_is_quadratic():
@@ -52,22 +52,22 @@ def test_conventional_evenly_spaced_is_quadratic():
 def test_conventional_is_temporally_biased_and_redundant():
     kf = [20, 40, 60, 80, 100]
     s = conventional_samples(kf, 101, 10)
-    hist = temporal_histogram([x.target for x in s], 5)
+    hist = temporal_histogram([x.target_keyframe for x in s], 5)
     assert hist == [2, 4, 6, 8, 10]
-    pairs = [(x.frame, x.target) for x in s]
+    pairs = [(x.frame, x.target_keyframe) for x in s]
     assert len(set(pairs)) < len(pairs)
 
 
 @pytest.mark.parametrize("kf,t,n", CASES)
 def test_optimized_no_duplicates_and_closed_form(kf, t, n):
     kp, da = optimized_samples(kf, t, n)
-    pairs = [(x.frame, x.target) for x in kp + da]
+    pairs = [(x.frame, x.target_keyframe) for x in kp + da]
     assert len(pairs) == len(set(pairs))
     assert len(kp) == len(kf)
     c = optimized_count(kf, n)
     assert (c["keyframe"], c["demo_aug"]) == (len(kp), len(da))
     # the optimized pairs are exactly the distinct conventional pairs
-    conv = {(x.frame, x.target) for x in conventional_samples(kf, t, n)}
+    conv = {(x.frame, x.target_keyframe) for x in conventional_samples(kf, t, n)}
     assert set(pairs) == conv
     assert all(x.kind == DEMO_AUG and x.frame % n == 0 and x.frame > 0 for x in da)
 

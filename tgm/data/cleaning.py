@@ -355,11 +355,11 @@ def motion_saliency_filter(samples: Sequence[SampleRef], gripper_positions, targ
         if s.kind != DEMO_AUG:
             kept.append(s)
             continue
-        dist = float(np.linalg.norm(gp[s.frame, :3] - tp[s.target, :3]))
+        dist = float(np.linalg.norm(gp[s.frame, :3] - tp[s.target_keyframe, :3]))
         if dist > cfg.threshold_m:
             kept.append(s)
         else:
-            removed.append({"frame": s.frame, "target": s.target, "distance_m": round(dist, 4)})
+            removed.append({"frame": s.frame, "target": s.target_keyframe, "distance_m": round(dist, 4)})
     return kept, _report(name, changes=removed, threshold_m=cfg.threshold_m,
                          demo_aug_before=sum(1 for s in samples if s.kind == DEMO_AUG),
                          demo_aug_after=sum(1 for s in kept if s.kind == DEMO_AUG))

@@ -1,8 +1,10 @@
 """Replay sampling: the conventional (PerAct / RVT-2) strategy versus the optimized one (TGM-VLA Sec. III-A).
 
 Notation: an episode has frames ``0..T-1`` and keyframes reached at frames ``k_0 < k_1 < ... < k_{K-1}``
-(``k_0 >= 1``, ``k_{K-1} <= T-1``); ``N = demo_aug_every``. A *sample* is ``(frame, target, kind)``: the
-observation at ``frame`` labelled with the action of keyframe ``target`` (an index into the keyframes).
+(``k_0 >= 1``, ``k_{K-1} <= T-1``); ``N = demo_aug_every``. A *sample* is ``(frame, target_keyframe, kind)``: the
+observation at ``frame`` labelled with the action of keyframe ``target_keyframe`` (an index into the keyframes;
+the replay stores it per sample, its reader returns it under the same name, and training feeds it to the policy
+as the proprioceptive ``step``: the number of keyframe actions taken before the one predicted).
 
 **Conventional** (PerAct's ``_add_keypoints_to_replay`` loop, kept by RVT-2 / SAM2Act): for every frame
 ``i in {0, N, 2N, ...}`` with ``i <= T-2``, drop the keyframes already reached (``k_j <= i``); add
@@ -57,9 +59,9 @@ KINDS = (KEYFRAME, DEMO_AUG)
 
 
 class SampleRef(NamedTuple):
-    frame: int     # observation frame
-    target: int    # index of the target keyframe
-    kind: str      # KEYFRAME or DEMO_AUG
+    frame: int             # observation frame
+    target_keyframe: int   # index of the target keyframe
+    kind: str              # KEYFRAME or DEMO_AUG
 
 
 def _check_keyframes(keyframes: Sequence[int], num_frames: int | None = None) -> list[int]:
@@ -296,10 +298,8 @@ class TaskBalancedSampler(CyclicAlternatingSampler):
     have samples in that pool (each pool split equally among its tasks); ``balance="task"``: over all tasks, a
     task without samples in the pool (open_drawer has no demo-aug frames) giving one from its next pool in the
     cycle, so every task gets the same share of all draws. Each (pool, task) is its own seeded epoch stream; the
-    state resumes the exact stream.
-
-    Uniform draws over a pool give a task a share proportional to its samples there: on quick, stack_cups (5
-    keyframes, 77 demo-aug frames) took 56% of all draws and open_drawer (3 keyframes, no demo-aug) 14%.
+    state resumes the exact stream. (Uniform draws over a pool give a task a share proportional to its samples
+    there, so tasks with many demo-aug frames dominate.)
     """
 
     kind = "task_balanced_cyclic"

@@ -48,7 +48,7 @@ def load_samples(buffer) -> list[dict]:
         out.append(make_sample(s["points"], s["rgb"], s["instruction"], s["action"], s["task"],
                                kind=s["kind"], episode=s["episode"], frame=s["frame"],
                                variation=s.get("variation", 0),
-                               gripper_open=s.get("gripper_open"), step=s.get("target_pos")))
+                               gripper_open=s.get("gripper_open"), step=s.get("target_keyframe")))
     return out
 
 

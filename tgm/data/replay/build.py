@@ -30,6 +30,7 @@ from tgm.data.replay.format import (
     ImageChunkWriter,
     npz_bytes,
     resolve_layout,
+    stored_columns,
 )
 from tgm.data.replay.observations import camera_images, observation_cloud
 from tgm.data.sampling import (
@@ -40,7 +41,7 @@ from tgm.data.sampling import (
     optimized_samples,
 )
 
-HIST_BINS = 10  # normalised temporal histogram: target position / number of keyframes, in tenths
+HIST_BINS = 10  # normalised temporal histogram: target keyframe index / number of keyframes, in tenths
 
 
 class ReplayBuildError(RuntimeError):
@@ -104,10 +105,10 @@ def _dir_bytes(root: Path) -> tuple[int, list[dict]]:
     return total, files
 
 
-def _normalised_hist(pos: np.ndarray, num: np.ndarray) -> list[int]:
-    if pos.size == 0:
+def _normalised_hist(target: np.ndarray, num: np.ndarray) -> list[int]:
+    if target.size == 0:
         return [0] * HIST_BINS
-    b = np.minimum(((pos + 0.5) / np.maximum(num, 1) * HIST_BINS).astype(int), HIST_BINS - 1)
+    b = np.minimum(((target + 0.5) / np.maximum(num, 1) * HIST_BINS).astype(int), HIST_BINS - 1)
     return np.bincount(b, minlength=HIST_BINS).astype(int).tolist()
 
 
@@ -156,7 +157,7 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
         xyz_item = 2  # int16 or float16
         layout_bytes = {"per_camera_images": 0, "compact": 0}
         cols: dict[str, list] = {k: [] for k in ("obs_index", "action", "kind", "task", "episode", "frame",
-                                                 "target_pos", "num_targets", "gripper_pose", "gripper_open",
+                                                 "target_keyframe", "num_targets", "gripper_pose", "gripper_open",
                                                  "instruction", "variation")}
         tasks: list[str] = []
         instructions: list[str] = []
@@ -222,12 +223,12 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
                 else:
                     oi = obs_of_frame[s.frame]
                 cols["obs_index"].append(oi)
-                cols["action"].append(plan.actions[s.target])
+                cols["action"].append(plan.actions[s.target_keyframe])
                 cols["kind"].append(KINDS.index(s.kind))
                 cols["task"].append(tasks.index(ep.task))
                 cols["episode"].append(e_idx)
                 cols["frame"].append(s.frame)
-                cols["target_pos"].append(s.target)
+                cols["target_keyframe"].append(s.target_keyframe)
                 cols["num_targets"].append(len(plan))
                 cols["gripper_pose"].append(ep.gripper_pose[s.frame])
                 cols["gripper_open"].append(ep.gripper_open[s.frame])
@@ -248,14 +249,14 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
             "task": np.asarray(cols["task"], np.int16),
             "episode": np.asarray(cols["episode"], np.int32),
             "frame": np.asarray(cols["frame"], np.int32),
-            "target_pos": np.asarray(cols["target_pos"], np.int16),
+            "target_keyframe": np.asarray(cols["target_keyframe"], np.int16),
             "num_targets": np.asarray(cols["num_targets"], np.int16),
             "gripper_pose": np.asarray(cols["gripper_pose"], np.float32).reshape(-1, 7),
             "gripper_open": np.asarray(cols["gripper_open"], np.float32),
             "instruction": np.asarray(cols["instruction"], np.int32),
             "variation": np.asarray(cols["variation"], np.int32),
         }
-        atomic_write_bytes(tmp / "samples.npz", npz_bytes(arrays))
+        atomic_write_bytes(tmp / "samples.npz", npz_bytes(stored_columns(arrays)))
         tables = {"format_version": FORMAT_VERSION, "strategy": cfg.strategy, "kinds": list(KINDS),
                   "tasks": tasks, "episodes": episodes, "instructions": instructions,
                   "xyz_encoding": cfg.xyz_encoding, "bounds": list(SCENE_BOUNDS), "chunk_size": cfg.chunk_size,
@@ -323,12 +324,14 @@ def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, ex
     per_task = {t: int(np.sum(a["task"] == i)) for i, t in enumerate(tasks)}
     per_task_kind = {t: {k: int(np.sum((a["task"] == i) & (a["kind"] == ki))) for ki, k in enumerate(kinds)}
                      for i, t in enumerate(tasks)}
-    pos = a["target_pos"].astype(np.int64)
-    size = int(pos.max()) + 1 if n else 0
-    hist = np.bincount(pos, minlength=size).astype(int).tolist() if n else []
-    hist_task = {t: np.bincount(pos[a["task"] == i], minlength=size).astype(int).tolist() for i, t in enumerate(tasks)}
-    hist_kind = {k: np.bincount(pos[a["kind"] == i], minlength=size).astype(int).tolist() for i, k in enumerate(kinds)}
-    pairs = a["episode"].astype(np.int64) * (1 << 40) + a["frame"].astype(np.int64) * (1 << 16) + pos
+    target = a["target_keyframe"].astype(np.int64)
+    size = int(target.max()) + 1 if n else 0
+    hist = np.bincount(target, minlength=size).astype(int).tolist() if n else []
+    hist_task = {t: np.bincount(target[a["task"] == i], minlength=size).astype(int).tolist()
+                 for i, t in enumerate(tasks)}
+    hist_kind = {k: np.bincount(target[a["kind"] == i], minlength=size).astype(int).tolist()
+                 for i, k in enumerate(kinds)}
+    pairs = a["episode"].astype(np.int64) * (1 << 40) + a["frame"].astype(np.int64) * (1 << 16) + target
     cleaning = {}
     for remedy, agg in cleaning_agg.items():
         cleaning[remedy] = {"status": dict(agg["status"]), "num_changed": agg["num_changed"],
@@ -357,7 +360,7 @@ def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, ex
         "temporal_histogram": hist,
         "temporal_histogram_by_kind": hist_kind,
         "temporal_histogram_by_task": hist_task,
-        "temporal_histogram_normalized": _normalised_hist(pos, a["num_targets"].astype(np.int64)),
+        "temporal_histogram_normalized": _normalised_hist(target, a["num_targets"].astype(np.int64)),
         "closed_form_counts": expected,
         "cleaning": {"enabled": bool(cfg.clean), "remedies": cleaning, "modified_plans": plans},
         "files": files,

@@ -21,7 +21,8 @@ RGB image and the uncropped world-xyz point-cloud image, plus the low-dim state;
 
 and for both::
 
-    samples.npz             per-sample columns (obs index, action, kind, task, episode, frame, ...)
+    samples.npz             per-sample columns (obs index, action, kind, task, episode, frame, ...; see
+                            STORED_COLUMN_NAMES for the one column stored under another name)
     tables.json             string tables (tasks, episodes, instructions), the layout and the encoding
     manifest.json           tgm.core.io.write_manifest: bytes, counts, temporal histogram, cleaning reports, hashes
 
@@ -47,6 +48,20 @@ from tgm.data.episodes import CorruptEpisodeError
 
 FORMAT_VERSION = 2  # 2: observation layouts (per_camera_images | compact)
 LAYOUTS = ("per_camera_images", "compact")
+# In-memory column name -> its samples.npz member name, where they differ. The target keyframe index
+# (``SampleRef.target_keyframe``) is stored as "target_pos": renaming the member would change the file's bytes.
+STORED_COLUMN_NAMES = {"target_keyframe": "target_pos"}
+
+
+def stored_columns(columns: dict) -> dict:
+    """The sample columns under their samples.npz member names (order kept)."""
+    return {STORED_COLUMN_NAMES.get(k, k): v for k, v in columns.items()}
+
+
+def loaded_columns(members: dict) -> dict:
+    """samples.npz members under their in-memory column names (order kept)."""
+    names = {v: k for k, v in STORED_COLUMN_NAMES.items()}
+    return {names.get(k, k): v for k, v in members.items()}
 
 
 def resolve_layout(cfg: ReplayConfig) -> str:

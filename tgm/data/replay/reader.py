@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tgm.data.replay.format import LAYOUTS, decode_xyz
+from tgm.data.replay.format import LAYOUTS, decode_xyz, loaded_columns
 from tgm.data.replay.observations import cloud_from_images
 from tgm.data.sampling import (
     DEMO_AUG,
@@ -30,7 +30,7 @@ class ReplayBuffer:
         self.manifest = json.loads(mpath.read_text())
         self.tables = json.loads((self.root / "tables.json").read_text())
         with np.load(self.root / "samples.npz", allow_pickle=False) as z:
-            self.columns = {k: z[k] for k in z.files}
+            self.columns = loaded_columns({k: z[k] for k in z.files})
         self.strategy = self.tables["strategy"]
         self.encoding = self.tables["xyz_encoding"]
         self.bounds = tuple(self.tables["bounds"])
@@ -94,6 +94,8 @@ class ReplayBuffer:
                                  self.bounds)
 
     def __getitem__(self, i: int) -> dict:
+        """Sample ``i``: its cloud, instruction, action, kind, task, episode, frame, ``target_keyframe`` (the index
+        of the keyframe whose action labels it), ``num_targets`` (keyframes in its episode) and gripper state."""
         n = len(self)
         i = int(i)
         if i < 0:
@@ -112,7 +114,7 @@ class ReplayBuffer:
             "episode": self.tables["episodes"][e], "episode_index": e,
             "frame": int(col["frame"][i]),
             "variation": int(col["variation"][i]),
-            "target_pos": int(col["target_pos"][i]), "num_targets": int(col["num_targets"][i]),
+            "target_keyframe": int(col["target_keyframe"][i]), "num_targets": int(col["num_targets"][i]),
             "gripper_pose": col["gripper_pose"][i].astype(np.float32),
             "gripper_open": float(col["gripper_open"][i]),
         }
