@@ -36,7 +36,7 @@ def test_saliency_filter_removes_exactly_the_close_samples():
     samples = kp + da
     pos = ep.gripper_pose[:, :3]
     thr = 0.05
-    dist = {s: np.linalg.norm(pos[s.frame] - plan.actions[s.target, :3]) for s in da}
+    dist = {s: np.linalg.norm(pos[s.frame] - plan.actions[s.target_keyframe, :3]) for s in da}
     expected_removed = {s for s, d in dist.items() if d <= thr}
     assert 0 < len(expected_removed) < len(da)
     kept, rep = motion_saliency_filter(samples, pos, plan.actions, CFG.motion_saliency)
@@ -173,4 +173,4 @@ def test_clean_keyframes_pipeline_reports_every_remedy():
     assert np.all(np.diff(plan.frames) > 0)
     plan0, reports0 = clean_keyframes(ep, CFG, None)
     assert [r["status"] for r in reports0][0] == "skipped: no checker"
-    assert ReplayConfig().cleaning.clearance_offset.offset_m == 0.008
+    assert ReplayConfig().cleaning.clearance_offset.offset_m == 0.008   # the paper's 0.8 cm (Sec. III-A)

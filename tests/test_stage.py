@@ -22,8 +22,10 @@ def test_import_closure_includes_function_level_and_dynamic_imports():
     train = _rel(import_closure(TRAIN.module))
     # the in-training closed-loop check runs the simulator and the evaluator (imported inside functions)
     for f in ("tgm/train/loop.py", "tgm/sim/env.py", "tgm/evaluate/rollout.py", "tgm/data/pointcloud.py",
-              "tgm/data/cleaning.py", "tgm/sim/tasks/stack_cups.py", "tgm/config.py", "tgm/__init__.py"):
+              "tgm/data/replay/reader.py", "tgm/sim/tasks/stack_cups.py", "tgm/config.py", "tgm/__init__.py"):
         assert f in train, f
+    replay = _rel(import_closure(REPLAY.module))
+    assert {"tgm/data/cleaning.py", "tgm/data/sampling.py", "tgm/sim/checks.py"} <= replay
     demos = _rel(import_closure(DEMOS.module))
     assert "tgm/sim/tasks/meat_off_grill.py" in demos          # tasks are imported by name
     assert not any(f.startswith(("tgm/model/", "tgm/train/", "tgm/flows/")) for f in demos)

@@ -148,7 +148,7 @@ class ModelConfig(Strict):
     language_tokens: int = 4          # the pooled instruction embedding is projected to this many transformer tokens
     # per-token features of the instruction (the text encoder's word pieces, truncated to this many) as further
     # language tokens of the transformer and an attention-pooled FiLM condition (RVT feeds CLIP's tokens); 0: the
-    # pooled sentence embedding only (it barely tells "top drawer" from "bottom drawer", see encoders.py)
+    # pooled sentence embedding only (it barely tells "top drawer" from "bottom drawer": docs/decisions.md)
     text_tokens: int = 24
     # encoder widths per scale (strides stem_stride * 1, 2, 4); the transformer runs on the last width. Small
     # for CPU training speed (docs/decisions.md)

@@ -20,7 +20,7 @@ def run_demos(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) ->
 
 def run_replay(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) -> dict:
     """The replay of ``cfg.replay`` (its sampling strategy and cleaning) built from ``inputs["demos"]``."""
-    from tgm.data.replay import build_replay
+    from tgm.data.replay.build import build_replay
 
     return build_replay(inputs["demos"], cfg.replay, out)
 

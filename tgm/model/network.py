@@ -17,12 +17,8 @@ import torch.nn.functional as F
 
 from tgm.core.action import ROTATION_BINS
 from tgm.model.batch import PROPRIO_DIM
-from tgm.model.encoders import (
-    STREAM_CHANNELS,
-    ColorInversionBranch,
-    ConvBlock,
-    build_vision_encoder,
-)
+from tgm.model.color_inversion import STREAM_CHANNELS, ColorInversionBranch
+from tgm.model.encoders import ConvBlock, build_vision_encoder
 from tgm.model.render import RenderedViews, world_to_pixel
 
 N_VIEWS = 3
@@ -114,7 +110,7 @@ class StageNet(nn.Module):
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
 
     def forward(self, views: RenderedViews, text: torch.Tensor, proprio: torch.Tensor | None = None) -> dict:
-        """``text``: instruction features [B, 1 + T, D] (``tgm.model.encoders.instruction_features``: pooled row,
+        """``text``: instruction features [B, 1 + T, D] (``tgm.model.text.instruction_features``: pooled row,
         then token rows, zero rows = padding), or pooled embeddings [B, D] for ``text_tokens = 0``."""
         if text.dim() == 2:
             text = text[:, None]
@@ -128,7 +124,7 @@ class StageNet(nn.Module):
             raw = text[:, 1:1 + self.cfg.text_tokens]
             if raw.shape[1] == 0:
                 raise ValueError(f"model.text_tokens={self.cfg.text_tokens} needs token features; got pooled "
-                                 "embeddings only (use tgm.model.encoders.instruction_features)")
+                                 "embeddings only (use tgm.model.text.instruction_features)")
             mask = raw.abs().sum(-1) > 0                                        # [B, T]
             tok = self.token_proj(raw)                                          # [B, T, W]
             score = (tok @ self.token_query).masked_fill(~mask, float("-inf"))

@@ -48,7 +48,7 @@ def load_samples(buffer) -> list[dict]:
         out.append(make_sample(s["points"], s["rgb"], s["instruction"], s["action"], s["task"],
                                kind=s["kind"], episode=s["episode"], frame=s["frame"],
                                variation=s.get("variation", 0),
-                               gripper_open=s.get("gripper_open"), step=s.get("target_pos")))
+                               gripper_open=s.get("gripper_open"), step=s.get("target_keyframe")))
     return out
 
 
@@ -157,10 +157,10 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
 
     from tgm.augment.mixup import MixupPool
     from tgm.augment.pipeline import augment_for_training
-    from tgm.data.replay import ReplayBuffer
+    from tgm.data.replay.reader import ReplayBuffer
     from tgm.model.batch import collate
-    from tgm.model.encoders import build_text_encoder, instruction_features
     from tgm.model.policy import TGMPolicyNet
+    from tgm.model.text import build_text_encoder, instruction_features
     from tgm.sim.tasks import task_instructions
     from tgm.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 
