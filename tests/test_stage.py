@@ -8,7 +8,13 @@ from pathlib import Path
 import pytest
 
 from tgm.core.io import write_manifest
-from tgm.core.stage import PACKAGE_ROOT, Stage, code_hash, import_closure, input_identity
+from tgm.core.stage import (
+    PACKAGE_ROOT,
+    Stage,
+    code_hash,
+    import_closure,
+    input_identity,
+)
 from tgm.data.stage import DEMOS, REPLAY
 from tgm.evaluate.stage import EVALUATE
 from tgm.train.stage import TRAIN

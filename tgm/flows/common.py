@@ -9,7 +9,6 @@ the same inputs and code finds the finished folder (its manifest) and a changed 
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 

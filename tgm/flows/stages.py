@@ -5,7 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tgm.flows.common import project_home, stage_dir, text_cache_path, use_embedded_prefect
+from tgm.flows.common import (
+    project_home,
+    stage_dir,
+    text_cache_path,
+    use_embedded_prefect,
+)
 
 use_embedded_prefect()
 
