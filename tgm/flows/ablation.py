@@ -161,8 +161,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             inputs = {"policy": train_dirs[v]}
             key = EVALUATE.key(cfg_json, inputs, suite=suite, split=split, tasks=tasks)
             name = f"{v}-{suite}" + ("" if split == "test" else f"-{split}")
-            edir = out_dir(EVALUATE, name, key)
-            return key, edir, submit_stage(EVALUATE, cfg_json, inputs, edir, key, isolate, suite=suite, split=split,
+            folder = out_dir(EVALUATE, name, key)
+            return key, folder, submit_stage(EVALUATE, cfg_json, inputs, folder, key, isolate, suite=suite, split=split,
                                            tasks=tasks, workers=eval_workers)
 
         for v, fut in train_futs.items():
@@ -186,7 +186,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         for v, dark in train_split:
             eval_futs[(v, "rlbench", "train")] = submit_eval(v, "rlbench", "train", dark)
         success = {}
-        for (v, suite, split), (ek, edir, fut) in eval_futs.items():
+        for (v, suite, split), (key, folder, fut) in eval_futs.items():
             fut.wait()
             if not fut.state.is_completed():
                 failures[f"{v}/{suite}/{split}"] = f"evaluate failed: {fut.state.message}"
@@ -194,7 +194,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                 continue
             label = f"evaluate/{v}/{suite}" + ("" if split == "test" else f"/{split}")
             finish(label, fut)
-            res = log_evaluate(tracker, parent, edir, v, suite, ek, train_runs.get(v), fid, split=split,
+            res = log_evaluate(tracker, parent, folder, v, suite, key, train_runs.get(v), fid, split=split,
                                cached=status[label] == CACHED)
             if suite == "rlbench" and split == "test":
                 success[v] = res["success_avg"]
