@@ -1,5 +1,11 @@
-"""reports/: tables and plots compiled from a small SYNTHETIC study written through tgm.track into a temporary
-SQLite MLflow store. All numbers here are made-up test data."""
+"""reports/: a small study written by the REAL stage writers (``tgm.track.stages.log_*``, called as the ablation
+flow calls them) into a temporary SQLite MLflow store, read back by ``load_study`` and compiled into tables.
+
+The stage outputs are built in this file with the shapes the stages write (manifests of ``generate_demos``,
+``build_replay``, ``train_policy``; the evaluator's ``episodes.jsonl`` records), since running even the smallest
+real stages takes minutes. All numbers are made-up test data; the round-trip test checks that every cell
+``load_study`` returns equals what those outputs say.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,7 @@ import hashlib
 import io
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 from mlflow_helpers import fresh_store, template_db
@@ -15,67 +22,163 @@ from mlflow_helpers import fresh_store, template_db
 from tgm.reports import compile_report, load_study
 from tgm.reports.tables import MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
 from tgm.track import Tracker
+from tgm.track import contract as c
+from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
 
 pytestmark = pytest.mark.integration
-EXP = "synthetic-study"
+EXP = "writer-study"
 TASKS = ("close_jar", "setup_chess", "stack_cups")
-# synthetic per-variant success level (percent); wo_itm fails in training and has no results at all
-LEVEL = {"full": 80.0, "wo_ctm": 70.0, "wo_cib": 60.0, "depth_branch": 65.0, "baseline": 50.0,
-         "wo_motion_saliency": 72.0}
+EPISODES, REPEATS, STEPS = 10, 3, 90
+# per-variant evaluation level (percent, a multiple of 100 / EPISODES) and final training success (percent);
+# wo_itm fails while its training run is logged and has no results at all
+EVAL_LEVEL = {"full": 70, "wo_ctm": 60, "wo_cib": 40, "depth_branch": 50, "baseline": 30, "wo_motion_saliency": 60}
+TRAIN_LEVEL = {"full": 80, "wo_ctm": 70, "wo_cib": 60, "depth_branch": 65, "baseline": 50, "wo_motion_saliency": 72}
+COLOSSEUM = {"mo_color": -10, "all_factors": -20}   # setting -> level offset (quick's suite has no "none")
+REPLAYS = {"conventional": dict(bytes=40_000_000, keyframe=900, demo_aug=300, clean=False),
+           "optimized": dict(bytes=6_000_000, keyframe=150, demo_aug=300, clean=True)}
 
 
-def _reps(base: float, task_i: int) -> list[float]:
-    return [min(100.0, base + 4 * task_i + d) for d in (-2.0, 0.0, 2.0)]
+def rate(level: int, task_i: int, repeat: int) -> int:
+    """The planned success (percent) of one (task, repeat) cell."""
+    return max(0, min(100, level + 10 * task_i + 10 * (repeat - 1)))
 
 
-def _evaluate(t: Tracker, parent: str, variant: str, suite: str, setting: str, split: str, level: float):
-    rid = t.start_child(parent, "evaluate", f"evaluate/{variant}/{suite}/{setting}/{split}",
-                        tags={"variant": variant, "suite": suite, "setting": setting, "split": split})
-    metrics = {}
+# ----------------------------------------------------------------------------------- stage outputs
+def demos_manifest() -> dict:
+    return {"stage": "demos", "tasks": list(TASKS), "episodes_per_task": 4, "seed": 0, "perturbation": None,
+            "image_size": 64, "episodes": dict.fromkeys(TASKS, 4),
+            "failed_discarded": {t: i for i, t in enumerate(TASKS)},
+            "new_episodes": 12, "new_failures": 3, "bytes": 1_234_567, "wall_time_s": 12.5,
+            "content_hash": "demoshash", "config_hash": "cfg", "balance_variations": True,
+            "variations": {t: {"0": 2, "1": 2} for t in TASKS},
+            "heuristic_keyframe_agreement": {"precision": 0.9, "recall": 0.8}, "incomplete": {},
+            "flow_key": "dk", "stage_interval": [0.0, 1.0]}
+
+
+def replay_manifest(strategy: str) -> dict:
+    from tgm.config import ReplayConfig
+
+    r = REPLAYS[strategy]
+    kf, da = r["keyframe"], r["demo_aug"]
+    hist = [(kf // 5) * (1 + (strategy == "conventional") * k) for k in range(5)]
+    remedies = {}
+    if r["clean"]:   # build_replay reports every remedy only when cleaning is on
+        remedies = {rem: {"status": {"applied": 4}, "num_changed": n, "episodes_changed": min(n, 4), "per_episode": {}}
+                    for rem, n in (("motion_saliency", 12), ("ik_retreat", 3), ("via_points", 0),
+                                   ("curvature_peaks", 0), ("clearance_offset", 5))}
+    return {"stage": "replay", "format_version": 3, "strategy": strategy,
+            "config": ReplayConfig(strategy=strategy, clean=r["clean"]).model_dump(mode="json"),
+            "inputs": {"demos_dir": "/demos", "demos_hash": "demoshash", "episodes": 12, "checkers": None},
+            "content_hash": f"replay-{strategy}", "output_hash": "x", "bytes_on_disk": r["bytes"],
+            "bytes_observations": r["bytes"] // 2, "num_samples": kf + da, "num_observations": 400,
+            "num_unique_pairs": kf + da, "counts_per_kind": {"keyframe": kf, "demo_aug": da},
+            "counts_per_task": {t: (kf + da) // 3 for t in TASKS}, "temporal_histogram": hist,
+            "build_seconds": 3.25, "cleaning": {"enabled": r["clean"], "remedies": remedies, "modified_plans": {}},
+            "files": [], "flow_key": f"rk-{strategy}", "stage_interval": [1.0, 2.0]}
+
+
+def train_manifest(variant: str) -> dict:
+    level = TRAIN_LEVEL.get(variant, 0)
+    history = [{"step": s, "lr": 1e-3, "loss": round(2.0 / (1 + s), 5), "loss_heatmap1": 1.0,
+                "stage1_error_m": 0.05, "rotation_acc": 0.5} for s in range(0, STEPS, 10)]
+    curve = [{"step": s, "success": {"tasks": {t: level / 100 * s / STEPS for t in TASKS},
+                                     "variations": {t: {"0": level / 100 * s / STEPS} for t in TASKS}}}
+             for s in range(10, STEPS + 1, 10)]
+    history += curve
+    return {"stage": "train", "variant": variant, "preset": "smoke", "key": f"tk-{variant}", "complete": True,
+            "steps": STEPS, "resumed_from_step": 0, "policy": f"/nonexistent/{variant}/policy", "replay": "/replay",
+            "replay_content_hash": "rh", "replay_strategy": "conventional" if variant == "baseline" else "optimized",
+            "num_samples": 450, "wall_time_s": 180.0 if variant == "baseline" else 90.0, "samples_per_s": 40.0,
+            "final_metrics": {"loss": 0.1}, "history": history, "success_curve": curve,
+            "diagnosis": {t: {"task": t, "scenario": "healthy", "remedy": "none", "evidence": {}} for t in TASKS},
+            "device": "cpu", "parameters": 812_345, "flow_key": f"tk-{variant}", "stage_interval": [2.0, 3.0]}
+
+
+def episode_records(variant: str, suite: str, setting: str, split: str, level: int) -> list[dict]:
+    """The evaluator's records (``run_episode`` with ``_run_spec``'s meta): the first ``rate / 10`` of each
+    (task, repeat)'s EPISODES episodes succeed."""
+    recs = []
     for i, task in enumerate(TASKS):
-        for r, v in enumerate(_reps(level, i)):
-            metrics[f"success/{task}/repeat_{r}"] = v
-    t.log_metrics(rid, metrics)
-    t.end(rid)
+        for r in range(REPEATS):
+            wins = rate(level, i, r) * EPISODES // 100
+            for e in range(EPISODES):
+                ok = e < wins
+                recs.append({"suite": suite, "task": task, "setting": setting, "repeat": r, "episode": e,
+                             "seed": 1000 * r + e, "split": split, "worker_pid": 1, "variation": e % 2,
+                             "perturbation": None if setting == "none" else setting, "instruction": f"do {task}",
+                             "success": ok, "n_actions": 5, "failure_cause": None if ok else "timeout",
+                             "wall_time_s": 0.5, "cpu_time_s": 0.4, "rendered": False,
+                             "events": {"ik_failures": 0, "dropped": [], "wrong_object": [], "table_contacts": 0,
+                                        "object_contacts": 0}, "perturbation_log": {}, "attempts": 1})
+    return recs
 
 
-def build_study(uri: str) -> tuple[str, str]:
-    t = Tracker(uri, EXP)
-    old = t.start_parent("older-study")           # an earlier study that the default must not pick
-    t.end(old)
-    parent = t.start_parent("ablation-synthetic", params={"preset": "smoke"})
-    for strategy, size, kf, da in (("conventional", 40e6, 900, 300), ("optimized", 6e6, 150, 300)):
-        rid = t.start_child(parent, "replay", f"replay/{strategy}", tags={"strategy": strategy})
-        t.log_metrics(rid, {"bytes": size, "samples": kf + da, "samples/keyframe": kf, "samples/demo_aug": da,
-                            "cleaning/motion_saliency/num_changed": 12 if strategy == "optimized" else 0,
-                            "cleaning/motion_saliency/dropped": 12,
-                            "cleaning/ik_retreat/num_changed": 3})
-        t.log_dict(rid, {str(k): (kf // 5) * (1 + (strategy == "conventional") * k) for k in range(5)},
-                   "temporal_histogram.json")
-        t.end(rid)
-    for variant, level in LEVEL.items():
-        rid = t.start_child(parent, "train", f"train/{variant}", tags={"variant": variant, "hardware": "1xCPU"})
-        t.log_metric_series(rid, "loss", [(s, 2.0 / (1 + s)) for s in range(0, 100, 10)])
-        for task in TASKS:
-            t.log_metric_series(rid, f"train_success/{task}", [(s, level * s / 90) for s in range(0, 100, 10)])
-        t.log_metric_series(rid, "elapsed_s", [(s, s * (2.0 if variant == "baseline" else 1.0))
-                                               for s in range(0, 100, 10)])
-        t.log_metrics(rid, {"wall_time_s": 180.0 if variant == "baseline" else 90.0})
-        t.end(rid)
-    rid = t.start_child(parent, "train", "train/wo_itm", tags={"variant": "wo_itm"})
-    t.end(rid, "FAILED")
-    # a failed attempt before the successful retry of the same stage instance
-    rid = t.start_child(parent, "evaluate", "evaluate/full/rlbench/none/test",
-                        tags={"variant": "full", "suite": "rlbench", "setting": "none", "split": "test"})
-    t.log_metrics(rid, {"success/close_jar/repeat_0": 0.0})
-    t.end(rid, "FAILED")
-    for variant, level in LEVEL.items():
-        _evaluate(t, parent, variant, "rlbench", "none", "test", level)
+def write_eval_dir(root: Path, name: str, records: list[dict]) -> Path:
+    from tgm.evaluate.stats import summarize
+
+    d = root / name
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "episodes.jsonl").write_text("".join(json.dumps(r, sort_keys=True) + "\n" for r in records))
+    (d / "summary.json").write_text(json.dumps(summarize(records)))
+    return d
+
+
+class FailingTracker(Tracker):
+    """A tracker whose artifact upload fails: the writer's run ends FAILED after its metrics were logged."""
+
+    def log_dict(self, run_id, obj, artifact_file):
+        raise RuntimeError("artifact store unavailable")
+
+
+# ----------------------------------------------------------------------------------- the study
+def evaluation_dirs() -> list[tuple[str, str, str, dict[str, int]]]:
+    """(variant, suite, split, {setting: level}) of every evaluation folder the flow would log for this study."""
+    out = []
+    for variant, level in EVAL_LEVEL.items():
+        out.append((variant, "rlbench", "test", {"none": level}))
         if variant in ("full", "wo_cib", "depth_branch"):
-            _evaluate(t, parent, variant, "rlbench", "none", "train", level + 10)
+            out.append((variant, "rlbench", "train", {"none": level + 20}))
         if variant in ("full", "wo_ctm", "baseline"):
-            for k, setting in enumerate(("none", "mo_color", "all_factors")):
-                _evaluate(t, parent, variant, "colosseum", setting, "test", level - 10 * k)
+            out.append((variant, "colosseum", "test", {s: level + d for s, d in COLOSSEUM.items()}))
+    return out
+
+
+def planned_evaluations() -> list[tuple[str, str, str, str, int]]:
+    """(variant, suite, setting, split, level): one per evaluate run."""
+    return [(v, suite, setting, split, level) for v, suite, split, levels in evaluation_dirs()
+            for setting, level in levels.items()]
+
+
+def build_study(uri: str, work: Path) -> tuple[str, str]:
+    """An older study, then this one: demos, both replays, every variant's training (wo_itm's writer fails),
+    every planned evaluation (full's RLBench one after a failed first attempt with wrong numbers)."""
+    from tgm.config import load_config
+
+    t = Tracker(uri, EXP)
+    old = t.start_parent(c.study_run_name("older"))     # an earlier study that the default must not pick
+    t.end(old)
+    parent = t.start_parent(c.study_run_name("smoke"), params={"preset": "smoke"}, tags={"preset": "smoke"})
+    dm = demos_manifest()
+    log_demos(t, parent, dm, "dk", "flow-1", cached=False)
+    for strategy in REPLAYS:
+        log_replay(t, parent, replay_manifest(strategy), f"rk-{strategy}", dm["content_hash"], "flow-1")
+    train_runs = {}
+    cfg = load_config("smoke", "full").model_dump(mode="json")
+    for variant in EVAL_LEVEL:
+        train_runs[variant] = log_train(t, parent, train_manifest(variant), cfg, f"tk-{variant}", "rk", "flow-1",
+                                        register=False)
+    failing = FailingTracker(uri, EXP)
+    with pytest.raises(RuntimeError):
+        log_train(failing, parent, train_manifest("wo_itm"), cfg, "tk-wo_itm", "rk", "flow-1", register=False)
+    bad = write_eval_dir(work, "full-rlbench-bad", episode_records("full", "rlbench", "none", "test", -100))
+    with pytest.raises(RuntimeError):
+        log_evaluate(failing, parent, bad, "full", "rlbench", "ek", train_runs["full"], "flow-1")
+    for variant, suite, split, levels in evaluation_dirs():   # one folder per suite, all its settings
+        recs = [r for setting, level in levels.items() for r in episode_records(variant, suite, setting, split, level)]
+        edir = write_eval_dir(work, f"{variant}-{suite}-{split}", recs)
+        res = log_evaluate(t, parent, edir, variant, suite, "ek", train_runs[variant], "flow-1", split=split)
+        if (suite, split) == ("rlbench", "test"):
+            t.log_metrics(train_runs[variant], {c.SUCCESS_AVG: res["success_avg"]})
     t.end(parent)
     return parent, old
 
@@ -84,7 +187,7 @@ def build_study(uri: str) -> tuple[str, str]:
 def study(tmp_path_factory):
     base = tmp_path_factory.mktemp("reports")
     uri = fresh_store(template_db(tmp_path_factory), base / "store")
-    parent, old = build_study(uri)
+    parent, old = build_study(uri, base / "work")
     return uri, parent, old, base
 
 
@@ -93,6 +196,73 @@ def _digest(d):
             for p in sorted(d.rglob("*")) if p.is_file()}
 
 
+# ----------------------------------------------------------------------------------- round trip
+def test_round_trip_every_cell(study):
+    """What the writers logged is what the reader returns: every evaluation cell (per task, repeat, setting,
+    split), every training curve, every replay figure, the variants and the unfinished runs."""
+    uri, parent, _, _ = study
+    s = load_study(EXP, uri)
+    assert s.parent_id == parent and s.parent_name == "ablation/smoke"
+    assert sorted(s.variants) == sorted([*EVAL_LEVEL, "wo_itm"])
+    assert s.failed == ["train/wo_itm"]          # full's failed evaluation was retried: not listed
+
+    planned = planned_evaluations()
+    got = {(e.variant, e.suite, e.setting, e.split): e for e in s.evals}
+    assert set(got) == {p[:4] for p in planned}
+    for variant, suite, setting, split, level in planned:
+        e = got[(variant, suite, setting, split)]
+        assert e.run_name == c.evaluate_run_name(variant, suite, setting, split)
+        assert sorted(e.tasks) == list(TASKS)
+        for i, task in enumerate(TASKS):
+            cell = e.tasks[task]
+            assert cell.repeats == tuple(float(rate(level, i, r)) for r in range(REPEATS)), (e.run_name, task)
+            assert cell.n == REPEATS and cell.mean == pytest.approx(sum(cell.repeats) / REPEATS)
+
+    assert set(s.trains) == set(EVAL_LEVEL)
+    for variant in EVAL_LEVEL:
+        tm, tr = train_manifest(variant), s.trains[variant]
+        assert tr.hardware == "1xCPU core" and tr.strategy == tm["replay_strategy"]
+        assert tr.wall_time_s == tm["wall_time_s"]
+        assert tr.loss == [(h["step"], h["loss"]) for h in tm["history"] if "loss" in h]
+        curve = tm["success_curve"]
+        assert tr.elapsed == [(h["step"], pytest.approx(tm["wall_time_s"] * h["step"] / STEPS)) for h in curve]
+        assert sorted(tr.train_success) == list(TASKS)
+        for task in TASKS:
+            assert tr.train_success[task] == [(h["step"], pytest.approx(100 * h["success"]["tasks"][task]))
+                                              for h in curve]
+
+    assert set(s.replays) == set(REPLAYS)
+    for strategy, rr in s.replays.items():
+        m = replay_manifest(strategy)
+        expected = {c.BYTES: m["bytes_on_disk"], c.SAMPLES: m["num_samples"], "build_seconds": m["build_seconds"],
+                    **{c.samples_metric(k): n for k, n in m["counts_per_kind"].items()},
+                    **{c.cleaning_metric(r): v["num_changed"] for r, v in m["cleaning"]["remedies"].items()}}
+        assert rr.metrics == expected
+        assert rr.temporal_histogram == {str(i): float(v) for i, v in enumerate(m["temporal_histogram"])}
+
+
+def test_writers_log_the_contracts_names(study):
+    """Run names and tags of the writers' runs, and the metrics the reader does not parse."""
+    uri, parent, _, _ = study
+    t = Tracker(uri, EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent) if r.info.status == "FINISHED"}
+    assert {c.demos_run_name(), c.replay_run_name("optimized"), c.train_run_name("full"),
+            c.evaluate_run_name("full", "rlbench", "none", "train"),
+            c.evaluate_run_name("full", "colosseum", "mo_color")} <= set(runs)
+    demos = runs[c.demos_run_name()].data
+    dm = demos_manifest()
+    assert demos.metrics[c.episodes_metric("close_jar")] == 4 and demos.metrics[c.BYTES] == dm["bytes"]
+    assert demos.metrics[c.failed_discarded_metric("stack_cups")] == 2
+    assert demos.metrics[c.keyframe_agreement_metric("recall")] == pytest.approx(0.8)
+    full = runs[c.train_run_name("full")].data
+    assert full.tags["stage"] == "train" and full.tags["variant"] == "full" and full.tags["cached"] == "false"
+    assert full.tags[c.diagnosis_tag("setup_chess")] == "healthy" and full.metrics[c.SUCCESS_AVG] == 80.0
+    ev = runs[c.evaluate_run_name("full", "rlbench", "none", "train")].data
+    assert (ev.tags["suite"], ev.tags["setting"], ev.tags["split"]) == ("rlbench", "none", "train")
+    assert ev.metrics[c.success_metric("close_jar", 2)] == 100.0
+
+
+# ----------------------------------------------------------------------------------- tables
 def test_compile_and_regenerate_identically(study):
     uri, parent, _, base = study
     out = base / "out"
@@ -118,18 +288,18 @@ def test_table1_contents(study):
     for v in ("full", "wo_ctm", "wo_cib", "depth_branch", "baseline", "wo_itm"):
         assert f"| {v} |" in md
     assert PUBLISHED_LABEL in md and "| BridgeVLA |" in md and "| TGM-VLA |" in md
-    # full is best on every task in our block: its mean ± std (std over 3 repeats of ±2 = 2.0) is bold
+    # full is best on every task in our block: its mean ± std (repeats 10 points apart: std 10.0) is bold
     full_row = next(line for line in md.splitlines() if line.startswith("| full |"))
-    assert "**80.0 ± 2.0**" in full_row and "**84.0 ± 2.0**" in full_row and "1xCPU" in full_row
+    assert "**80.0 ± 10.0**" in full_row and "**70.0 ± 10.0**" in full_row and "1xCPU core" in full_row
     wo_itm = next(line for line in md.splitlines() if line.startswith("| wo_itm |"))
     assert wo_itm.count(MISSING) >= 4 and "**" not in wo_itm
     # the failed evaluate attempt (0 %) was superseded by the finished retry
     assert "| 0.0" not in full_row
     report = (out / "report.md").read_text()
-    assert "`train/wo_itm`" in report and "`evaluate/full/rlbench/none/test`" not in report
+    assert "`train/wo_itm`" in report and "`evaluate/full/rlbench/none`" not in report
     tex = (out / "tables/table1_rlbench.tex").read_text()
     assert all(r in tex for r in (r"\toprule", r"\midrule", r"\bottomrule"))
-    assert r"\textbf{80.0 $\pm$ 2.0}" in tex and r"\textit{published (RLBench/CoppeliaSim)}" in tex
+    assert r"\textbf{80.0 $\pm$ 10.0}" in tex and r"\textit{published (RLBench/CoppeliaSim)}" in tex
     rows = list(csv.DictReader(io.StringIO((out / "tables/table1_rlbench.csv").read_text())))
     pub = [r for r in rows if r["source"] == PUBLISHED_LABEL and r["row"] == "TGM-VLA" and r["column"] == "stack_cups"]
     assert pub and pub[0]["mean"] == "87.0000"
@@ -152,12 +322,13 @@ def test_other_tables(study):
     samp = (out / "tables/sampling_replay.md").read_text()
     assert "| conventional | 40.00 MB | 1,200 |" in samp and "15%" in samp and "411 GB" in samp
     tr = (out / "tables/sampling_training.md").read_text()
-    # baseline ends at 50 %: full reaches it at step 60 (elapsed 60 s); baseline itself at 90 steps x 2 s
+    # baseline ends at 50 %: full reaches it at step 60 (60 s of its 90 s); baseline itself at step 90 (180 s)
     assert "| full | optimized | 90 s | **80.0** | 60 s |" in tr
     assert "| baseline | conventional | 3.0 min | 50.0 | 3.0 min |" in tr
     cl = (out / "tables/cleaning_remedies.md").read_text()
-    assert "| motion_saliency | 0 | 12 | dropped=12 | +8.0 pts | 60% → 100% (put item in drawer) |" in cl
-    assert f"| via_points | {MISSING} | {MISSING} |" in cl
+    # the conventional replay ran without cleaning (no counts); full 80 % vs wo_motion_saliency 70 %
+    assert f"| motion_saliency | {MISSING} | 12 | {MISSING} | +10.0 pts | 60% → 100% (put item in drawer) |" in cl
+    assert f"| via_points | {MISSING} | 0 | {MISSING} |" in cl
 
 
 def test_latest_parent_by_default_and_missing_experiment(study):

@@ -42,6 +42,7 @@ from tgm.core.types import Checkers
 from .sampling import DEMO_AUG, SampleRef
 
 EXPERT, VIA_POINT, CURVATURE_PEAK = "expert", "via_point", "curvature_peak"
+REMEDIES = tuple(CleaningConfig.model_fields)   # the remedies' names (reports, metrics), in config order
 
 
 @dataclass

@@ -11,8 +11,10 @@ matplotlib.use("Agg")
 import matplotlib.colors  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 
+from tgm.reports.curves import avg_curve  # noqa: E402
 from tgm.reports.study import Study  # noqa: E402
-from tgm.reports.tables import SETTINGS, _avg_curve, ordered_variants  # noqa: E402
+from tgm.reports.tables import SETTINGS, ordered_variants  # noqa: E402
+from tgm.track.contract import BYTES, samples_metric  # noqa: E402
 
 DPI = 100
 _RC = {"figure.dpi": DPI, "savefig.dpi": DPI, "font.size": 9, "axes.grid": True, "grid.alpha": 0.3,
@@ -47,7 +49,7 @@ def training_curves(study: Study, path: Path) -> Path:
             tr = study.trains[v]
             if tr.loss:
                 a.plot(*zip(*tr.loss), label=v, lw=1.2, color=colors[v])
-            curve = _avg_curve(tr)
+            curve = avg_curve(tr)
             if curve:
                 b.plot(*zip(*curve), label=v, lw=1.2, marker="o", ms=3, color=colors[v])
         for ax, what, ylabel in ((a, "loss", "training loss"), (b, "train_success", "train success (%)")):
@@ -124,11 +126,11 @@ def replay_size(study: Study, path: Path) -> Path:
     with plt.rc_context(_RC):
         fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.6))
         if strategies:
-            mb = [study.replays[s].metrics.get("bytes", 0.0) / 2 ** 20 for s in strategies]
+            mb = [study.replays[s].metrics.get(BYTES, 0.0) / 2 ** 20 for s in strategies]
             a.bar(strategies, mb, color=["#888888", "#1f77b4"][: len(strategies)] * len(strategies))
             a.set_ylabel("replay size (MB)")
-            kf = [study.replays[s].metrics.get("samples/keyframe", 0.0) for s in strategies]
-            da = [study.replays[s].metrics.get("samples/demo_aug", 0.0) for s in strategies]
+            kf = [study.replays[s].metrics.get(samples_metric("keyframe"), 0.0) for s in strategies]
+            da = [study.replays[s].metrics.get(samples_metric("demo_aug"), 0.0) for s in strategies]
             b.bar(strategies, kf, label="keyframe")
             b.bar(strategies, da, bottom=kf, label="demo_aug")
             b.set_ylabel("samples")

@@ -1,21 +1,18 @@
 """Read one study (a parent run and its descendants) out of MLflow into plain Python data.
 
 Everything the reports show comes from here, so any tracking server holding the runs regenerates the tables.
-The naming contract this reader follows is documented at the top of ``reports/tables.py``.
+The names it parses are built and parsed in ``tgm.track.contract``.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import re
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-_REPEAT = re.compile(r"^success/(?P<task>[^/]+)/repeat_(?P<r>\d+)$")
-_SINGLE = re.compile(r"^success/(?P<task>[^/]+)$")
-_MEAN = re.compile(r"^success_mean/(?P<task>[^/]+)$")
+from tgm.track import contract as c
 
 
 @dataclass
@@ -69,13 +66,14 @@ class Study:
     replays: dict[str, ReplayResult] = field(default_factory=dict)
     failed: list[str] = field(default_factory=list)     # names of runs that did not finish
 
-    def eval(self, variant: str, suite: str, setting: str = "none", split: str = "test") -> EvalResult | None:
+    def eval(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION,
+             split: str = c.TEST_SPLIT) -> EvalResult | None:
         for e in self.evals:
             if (e.variant, e.suite, e.setting, e.split) == (variant, suite, setting, split):
                 return e
-        if suite == "colosseum" and setting == "none":
+        if suite == "colosseum" and setting == c.NO_PERTURBATION:
             # COLOSSEUM's unperturbed "RLBench" column is the RLBench-style suite's run (the same protocol)
-            return self.eval(variant, "rlbench", "none", split)
+            return self.eval(variant, "rlbench", c.NO_PERTURBATION, split)
         return None
 
 
@@ -107,20 +105,20 @@ def average_cells(cells: list[Cell | None]) -> Cell | None:
 
 
 def parse_success(metrics: dict[str, float]) -> dict[str, Cell]:
-    """Per-task cells from an evaluate run's metrics (contract in ``reports/tables.py``)."""
+    """Per-task cells from an evaluate run's metrics: per-repeat values if logged, else the summary forms."""
     reps: dict[str, dict[int, float]] = {}
     out: dict[str, Cell] = {}
     for k, v in metrics.items():
-        if m := _REPEAT.match(k):
-            reps.setdefault(m["task"], {})[int(m["r"])] = float(v)
+        if parsed := c.parse_success_metric(k):
+            task, repeat = parsed
+            reps.setdefault(task, {})[repeat] = float(v)
     for task, d in reps.items():
         out[task] = cell_from_values([d[r] for r in sorted(d)])
     for k, v in metrics.items():
-        if (m := _MEAN.match(k)) and m["task"] not in out:
-            t = m["task"]
-            out[t] = Cell(float(v), metrics.get(f"success_std/{t}"), int(metrics.get(f"success_n/{t}", 1)))
-        elif (m := _SINGLE.match(k)) and m["task"] not in out:
-            out[m["task"]] = Cell(float(v), None, 1, (float(v),))
+        if (t := c.parse_success_mean_metric(k)) and t not in out:
+            out[t] = Cell(float(v), metrics.get(c.success_std_metric(t)), int(metrics.get(c.success_n_metric(t), 1)))
+        elif (t := c.parse_single_success_metric(k)) and t not in out:
+            out[t] = Cell(float(v), None, 1, (float(v),))
     return dict(sorted(out.items()))
 
 
@@ -137,7 +135,7 @@ def _tag_or_param(run, key: str) -> str | None:
 
 
 def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None) -> Study:
-    from tgm.track.mlflow_store import PARENT_STAGE, Tracker
+    from tgm.track.mlflow_store import Tracker
 
     tracker = Tracker(tracking_uri, experiment, create=False)
     client = tracker.client
@@ -146,7 +144,7 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
     else:
         parent = tracker.latest_parent()
         if parent is None:
-            raise LookupError(f"experiment {experiment!r} has no study run (tag stage={PARENT_STAGE})")
+            raise LookupError(f"experiment {experiment!r} has no study run (tag stage={c.PARENT_STAGE})")
     runs, frontier = [], [parent.info.run_id]
     while frontier:                                   # every descendant, however deep the nesting
         kids = []
@@ -161,12 +159,10 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
     chosen: dict[tuple, object] = {}
     failed = []
     for r in runs:
-        tags = r.data.tags
-        stage, variant = tags.get("stage"), tags.get("variant")
+        key = c.instance_key(r.data.tags)
+        stage, variant = key[0], key[1]
         if variant and stage in ("train", "evaluate") and variant not in variants:
             variants.append(variant)
-        key = (stage, variant, tags.get("suite"), tags.get("setting", "none"), tags.get("split", "test"),
-               tags.get("strategy"))
         if r.info.status != "FINISHED":
             failed.append((key, r.info.run_name or r.info.run_id))
             continue
@@ -177,25 +173,25 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
         r = chosen[key]
         stage, variant, suite, setting, split, strategy = key
         if stage == "evaluate" and variant and suite:
-            study.evals.append(EvalResult(variant, suite, setting or "none", split or "test",
+            study.evals.append(EvalResult(variant, suite, setting or c.NO_PERTURBATION, split or c.TEST_SPLIT,
                                           parse_success(r.data.metrics), r.info.run_name or ""))
         elif stage == "train" and variant:
             m = r.data.metrics
-            tr = TrainResult(variant, hardware=_tag_or_param(r, "hardware"), wall_time_s=m.get("wall_time_s"),
+            tr = TrainResult(variant, hardware=_tag_or_param(r, "hardware"), wall_time_s=m.get(c.WALL_TIME),
                              strategy=_tag_or_param(r, "strategy"))
-            if "loss" in m:
-                tr.loss = _history(client, r.info.run_id, "loss")
-            if "elapsed_s" in m:
-                tr.elapsed = _history(client, r.info.run_id, "elapsed_s")
+            if c.LOSS in m:
+                tr.loss = _history(client, r.info.run_id, c.LOSS)
+            if c.ELAPSED in m:
+                tr.elapsed = _history(client, r.info.run_id, c.ELAPSED)
             for k in sorted(m):
-                if k.startswith("train_success/"):
-                    tr.train_success[k.split("/", 1)[1]] = _history(client, r.info.run_id, k)
+                if (task := c.parse_train_success_metric(k)) is not None:
+                    tr.train_success[task] = _history(client, r.info.run_id, k)
             study.trains[variant] = tr
         elif stage == "replay" and strategy:
             rr = ReplayResult(strategy, dict(sorted(r.data.metrics.items())))
             with tempfile.TemporaryDirectory() as d:
                 try:
-                    p = client.download_artifacts(r.info.run_id, "temporal_histogram.json", d)
+                    p = client.download_artifacts(r.info.run_id, c.HISTOGRAM_ARTIFACT, d)
                     rr.temporal_histogram = {str(k): float(v) for k, v in json.loads(Path(p).read_text()).items()}
                 except Exception:  # noqa: BLE001 - no histogram logged
                     pass

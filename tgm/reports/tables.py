@@ -1,53 +1,43 @@
-"""The paper's tables, compiled from MLflow alone, in Markdown, LaTeX (booktabs) and CSV.
-
-NAMING CONTRACT (what every stage must log so that ``reports`` can read it)
-===========================================================================
-All success figures are PERCENT (0-100). All runs of one study live in one experiment; the ablation flow's
-parent run has tag ``stage=study``; every stage run is a descendant through tag ``mlflow.parentRunId``
-(``tgm.track.Tracker.start_child`` sets both). Only FINISHED runs are read; when one stage instance has several
-runs (a retry), the latest finished one wins. A variant with runs but no finished result shows "—" (missing).
-
-evaluate runs   tags:    stage=evaluate, variant=<full|wo_ctm|...>, suite=<rlbench|colosseum>,
-                         setting=<none|mo_color|ro_color|...|all_factors> (``none`` = unperturbed),
-                         split=<test|train> (test = held-out seeds; train = training seeds)
-                metrics: success/<task>/repeat_<r>   one value per repeat r = 0, 1, ...  (preferred), or
-                         success_mean/<task>, success_std/<task> [, success_n/<task>], or success/<task>
-                run name: evaluate/<variant>/<suite>/<setting>[/<split>]
-train runs      tags:    stage=train, variant, [strategy=<conventional|optimized>]; tag or param hardware
-                         (e.g. "1xCPU (2 cores)"); run name train/<variant>
-                metrics: loss (by step), train_success/<task> (percent, by step), elapsed_s (wall seconds
-                         since the start of training, by step, at least where train_success is logged),
-                         wall_time_s (total), success_avg (mean test success, used to pick the champion)
-replay runs     tags:    stage=replay, strategy=<conventional|optimized>; run name replay/<strategy>
-                metrics: bytes, samples, samples/keyframe, samples/demo_aug,
-                         cleaning/<remedy>/num_changed (+ any cleaning/<remedy>/<count>), remedy in
-                         motion_saliency | ik_retreat | via_points | curvature_peaks | clearance_offset
-                artifact temporal_histogram.json: {"<keyframe position>": <sample count>, ...}
-remedy effect   optional: evaluate runs of variant wo_<remedy> (rlbench, none, test) give the measured
-                success change full - wo_<remedy>.
+"""The paper's tables, compiled from a ``Study`` (MLflow alone), in Markdown, LaTeX (booktabs) and CSV.
 
 Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III),
-sampling_replay + sampling_training (sampling efficiency), cleaning_remedies. Published rows (from
-``reference/``) are a separate block labelled "published (RLBench/CoppeliaSim)" and never mix with ours.
+sampling_replay + sampling_training (sampling efficiency), cleaning_remedies. Published rows (``reference``)
+are a separate block labelled "published (RLBench/CoppeliaSim)" and never mix with ours. The run and metric
+names the study was read from are in ``tgm.track.contract``.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
+from tgm.config import VARIANTS
+from tgm.data.cleaning import REMEDIES
+from tgm.reports.curves import avg_curve, time_to_reach
+from tgm.reports.reference import (
+    REMEDY_CLAIMS,
+    claim_text,
+    claims,
+    models_in_order,
+    published_cell,
+    read_reference,
+)
 from tgm.reports.study import Cell, Study, average_cells
+from tgm.sim.colors import DARK_TASKS
+from tgm.track.contract import (
+    BYTES,
+    SAMPLES,
+    cleaning_metric,
+    parse_cleaning_metric,
+    samples_metric,
+)
 
 MISSING = "—"
 PUBLISHED_LABEL = "published (RLBench/CoppeliaSim)"
 MEASURED_LABEL = "measured (this project, PyBullet suite)"
-VARIANT_ORDER = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")
-REMEDIES = ("motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset")
-DARK_TASKS = ("stack_cups", "setup_chess")
-CIB_VARIANTS = ("full", "wo_cib", "depth_branch")
+VARIANT_ORDER = VARIANTS
+CIB_VARIANTS = ("full", "wo_cib", "depth_branch")   # Table III's rows: colour inversion vs none vs depth branch
 # COLOSSEUM settings in the paper's column order; ``none`` is the unperturbed "RLBench" column.
 SETTINGS = {
     "all_factors": "All Perturbations", "mo_color": "MO-COLOR", "ro_color": "RO-COLOR",
@@ -56,48 +46,6 @@ SETTINGS = {
     "distractor": "Distractor", "background_texture": "Background Texture", "none": "RLBench",
     "camera_pose": "Camera Pose",
 }
-REMEDY_CLAIMS = {
-    "motion_saliency": "motion_saliency_filter_simple_tasks", "ik_retreat": "ik_retreat_open_drawer",
-    "via_points": "via_point_keyframes_empty_dishwasher", "curvature_peaks": "curvature_peak_keyframes_wipe_desk",
-    "clearance_offset": "clearance_offset_hockey",
-}
-_PACKAGED_REFERENCE = Path(__file__).resolve().parent / "reference"
-_SHARED_REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "reference"
-
-
-# ------------------------------------------------------------------------------------------ reference data
-def reference_dir() -> Path:
-    """``$TGM_REFERENCE_DIR``, else ``../shared/reference`` beside the repository, else the packaged copy."""
-    env = os.environ.get("TGM_REFERENCE_DIR")
-    if env:
-        return Path(env)
-    if (_SHARED_REFERENCE / "rlbench_published.csv").exists():
-        return _SHARED_REFERENCE
-    return _PACKAGED_REFERENCE
-
-
-def read_reference(name: str) -> list[dict[str, str]]:
-    path = reference_dir() / name
-    if not path.exists():
-        path = _PACKAGED_REFERENCE / name
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
-
-
-def _num(s: str | None) -> float | None:
-    return float(s) if s not in (None, "", "-") else None
-
-
-def _pub_cell(row: dict) -> Cell:
-    return Cell(float(row["success_mean"]), _num(row.get("success_std")))
-
-
-def _models_in_order(rows: list[dict], key: str = "model") -> list[str]:
-    seen: list[str] = []
-    for r in rows:
-        if r[key] not in seen:
-            seen.append(r[key])
-    return seen
 
 
 # ------------------------------------------------------------------------------------------ table model
@@ -296,8 +244,8 @@ def table1_rlbench(study: Study) -> Table:
     pub = read_reference("rlbench_published.csv")
     hw = {r["model"]: r["reported_hardware"] for r in read_reference("training_hardware_published.csv")}
     prow = []
-    for model in _models_in_order(pub):
-        by_task = {r["task"]: _pub_cell(r) for r in pub if r["model"] == model}
+    for model in models_in_order(pub):
+        by_task = {r["task"]: published_cell(r) for r in pub if r["model"] == model}
         h = hw.get(model)
         prow.append((model, [by_task.get("AVERAGE"), None if h in (None, "-") else h, None]
                      + [by_task.get(t) for t in tasks]))
@@ -330,8 +278,8 @@ def table2_colosseum(study: Study) -> Table:
         rows.append((v, [avg, sum(rk) / len(rk) if rk and len(rk) == len(settings) else None] + cells))
     pub = read_reference("colosseum_published.csv")
     prow = []
-    for model in _models_in_order(pub):
-        d = {r["setting"]: _pub_cell(r) for r in pub if r["model"] == model}
+    for model in models_in_order(pub):
+        d = {r["setting"]: published_cell(r) for r in pub if r["model"] == model}
         rank = d.get("AVG_RANK")
         prow.append((model, [d.get("AVERAGE"), rank.mean if rank else None]
                      + [d.get(SETTINGS.get(s, s)) for s in settings]))
@@ -345,6 +293,12 @@ def table2_colosseum(study: Study) -> Table:
 
 
 # ------------------------------------------------------------------------------------------ Table III
+def train_split_tasks(variant: str, tasks) -> list[str]:
+    """The tasks (of ``tasks``) on which ``variant`` is also evaluated on its training seeds for Table III;
+    empty when Table III has no such cell."""
+    return [t for t in tasks if t in DARK_TASKS] if variant in CIB_VARIANTS else []
+
+
 def table3_color_inversion(study: Study) -> Table:
     cols = [Column(t, group=split.capitalize()) for split in ("train", "test") for t in DARK_TASKS]
     rows = []
@@ -356,8 +310,8 @@ def table3_color_inversion(study: Study) -> Table:
         rows.append((v, cells))
     pub = read_reference("color_inversion_published.csv")
     prow = []
-    for model in _models_in_order(pub, "variant"):
-        d = {(r["split"], r["task"]): _pub_cell(r) for r in pub if r["variant"] == model}
+    for model in models_in_order(pub, "variant"):
+        d = {(r["split"], r["task"]): published_cell(r) for r in pub if r["variant"] == model}
         prow.append((model, [d.get((s, t)) for s in ("train", "test") for t in DARK_TASKS]))
     return Table("table3_color_inversion", "Table III: colour inversion branch on dark-object tasks",
                  "Success rate (%) on training seeds (Train) and held-out seeds (Test): full model (colour "
@@ -367,10 +321,6 @@ def table3_color_inversion(study: Study) -> Table:
 
 
 # ------------------------------------------------------------------------------------------ sampling
-def _claims() -> dict[str, dict]:
-    return {r["claim"]: r for r in read_reference("headline_claims.csv")}
-
-
 def sampling_replay(study: Study) -> Table:
     cols = [Column("Size", None), Column("Samples", None), Column("Keyframe samples", None),
             Column("Demo-aug samples", None), Column("Size vs conventional", None)]
@@ -380,16 +330,16 @@ def sampling_replay(study: Study) -> Table:
         if s not in strategies:
             strategies.append(s)
     conv = study.replays.get("conventional")
-    conv_b = conv.metrics.get("bytes") if conv else None
+    conv_b = conv.metrics.get(BYTES) if conv else None
     rows = []
     for s in strategies:
         r = study.replays.get(s)
         m = r.metrics if r else {}
-        b = m.get("bytes")
+        b = m.get(BYTES)
         ratio = f"{100 * b / conv_b:.0f}%" if b is not None and conv_b else None
-        rows.append((s, [fmt_bytes(b), _int(m.get("samples")), _int(m.get("samples/keyframe")),
-                         _int(m.get("samples/demo_aug")), ratio]))
-    c = _claims().get("replay_buffer_storage")
+        rows.append((s, [fmt_bytes(b), _int(m.get(SAMPLES)), _int(m.get(samples_metric("keyframe"))),
+                         _int(m.get(samples_metric("demo_aug"))), ratio]))
+    c = claims().get("replay_buffer_storage")
     prow = []
     if c:
         prow = [("conventional", [f"{c['baseline']} {c['unit']}", None, None, None, "100%"]),
@@ -405,55 +355,22 @@ def _int(v: float | None) -> int | None:
     return None if v is None else int(round(v))
 
 
-def _avg_curve(tr) -> list[tuple[int, float]]:
-    """Mean train success over tasks, at the steps where every task was logged."""
-    if tr is None or not tr.train_success:
-        return []
-    curves = [dict(c) for c in tr.train_success.values()]
-    steps = sorted(set.intersection(*(set(c) for c in curves)))
-    return [(s, sum(c[s] for c in curves) / len(curves)) for s in steps]
-
-
-def _elapsed_at(tr, step: int, last_step: int) -> float | None:
-    if tr.elapsed:
-        pts = tr.elapsed
-        for (s0, t0), (s1, t1) in zip(pts, pts[1:]):
-            if s0 <= step <= s1:
-                return t0 + (t1 - t0) * (step - s0) / max(1, s1 - s0)
-        if step <= pts[0][0]:
-            return pts[0][1] * step / max(1, pts[0][0])
-        return pts[-1][1]
-    if tr.wall_time_s is not None and last_step > 0:
-        return tr.wall_time_s * step / last_step
-    return None
-
-
-def time_to_reach(tr, target: float | None) -> float | None:
-    curve = _avg_curve(tr)
-    if target is None or not curve:
-        return None
-    for step, v in curve:
-        if v >= target - 1e-9:
-            return _elapsed_at(tr, step, curve[-1][0])
-    return None
-
-
 def sampling_training(study: Study) -> Table:
-    base_curve = _avg_curve(study.trains.get("baseline"))
+    base_curve = avg_curve(study.trains.get("baseline"))
     target = base_curve[-1][1] if base_curve else None
     cols = [Column("Replay", None), Column("Training wall time", None), Column("Final train success"),
             Column("Time to baseline's final success", None)]
     rows = []
     for v in ordered_variants(study.variants + list(study.trains)):
         tr = study.trains.get(v)
-        curve = _avg_curve(tr)
+        curve = avg_curve(tr)
         strategy = (tr.strategy if tr and tr.strategy else ("conventional" if v == "baseline" else "optimized"))
         reached = time_to_reach(tr, target) if tr else None
         reach_txt = fmt_duration(reached) if reached is not None else (
             "not reached" if tr and curve and target is not None else None)
         rows.append((v, [strategy, fmt_duration(tr.wall_time_s) if tr else None,
                          Cell(curve[-1][1]) if curve else None, reach_txt]))
-    c = _claims().get("training_time")
+    c = claims().get("training_time")
     prow = []
     if c:
         prow = [("baseline (conventional)", ["conventional", f"{c['baseline']} {c['unit']}", None, None]),
@@ -468,46 +385,39 @@ def sampling_training(study: Study) -> Table:
 
 # ------------------------------------------------------------------------------------------ cleaning
 def cleaning_remedies(study: Study) -> Table:
-    found = {k.split("/")[1] for r in study.replays.values() for k in r.metrics if k.startswith("cleaning/")}
-    remedies = [r for r in REMEDIES] + sorted(found - set(REMEDIES))
+    found = {p[0] for r in study.replays.values() for k in r.metrics if (p := parse_cleaning_metric(k))}
+    remedies = list(REMEDIES) + sorted(found - set(REMEDIES))
     cols = [Column("Changed (conventional)", None), Column("Changed (optimized)", None),
             Column("Other counts (optimized)", None), Column("Measured Δ success (full − wo_remedy)", None),
             Column("Published effect", None)]
     full = study.eval("full", "rlbench", "none", "test")
     full_avg = full.average() if full else None
-    claims = _claims()
+    published = claims()
     rows = []
     for rem in remedies:
         cells = []
         for s in ("conventional", "optimized"):
             r = study.replays.get(s)
-            cells.append(_int(r.metrics.get(f"cleaning/{rem}/num_changed")) if r else None)
+            cells.append(_int(r.metrics.get(cleaning_metric(rem))) if r else None)
         opt = study.replays.get("optimized")
         other = []
         if opt:
             for k, v in opt.metrics.items():
-                if k.startswith(f"cleaning/{rem}/") and not k.endswith("/num_changed"):
-                    other.append(f"{k.split('/', 2)[2]}={v:g}")
+                p = parse_cleaning_metric(k)
+                if p and p[0] == rem and p[1] != "num_changed":
+                    other.append(f"{p[1]}={v:g}")
         cells.append(", ".join(other) or None)
         wo = study.eval(f"wo_{rem}", "rlbench", "none", "test")
         wo_avg = wo.average() if wo else None
         cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
-        c = claims.get(REMEDY_CLAIMS.get(rem, ""))
-        cells.append(_claim_text(c) if c else None)
+        c = published.get(REMEDY_CLAIMS.get(rem, ""))
+        cells.append(claim_text(c) if c else None)
         rows.append((rem, cells))
     return Table("cleaning_remedies", "Data cleaning remedies and their effect",
                  "What each cleaning remedy changed in the replay buffers (our counts), the measured success change "
                  "when it is switched off (where a wo_<remedy> variant was evaluated), and the paper's reported "
                  "effect (published, RLBench/CoppeliaSim).",
                  "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)])
-
-
-def _claim_text(c: dict) -> str:
-    unit = c["unit"]
-    if unit.startswith("percent success"):
-        rest = unit[len("percent success"):].strip()
-        return f"{c['baseline']}% → {c['tgm_vla']}%" + (f" {rest}" if rest else "")
-    return f"{c['baseline']} → {c['tgm_vla']} ({unit})"
 
 
 ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, sampling_replay, sampling_training,

@@ -28,6 +28,7 @@ COLOR_NAMES: list[str] = list(COLORS)
 # Colours too close to the default table or to each other to be told apart reliably are still allowed: the
 # low-contrast cases (black, navy, maroon on a dark render background) are what the colour inversion targets.
 DARK_COLORS = ("black", "navy", "maroon", "gray", "green", "purple", "teal", "olive")
+DARK_TASKS = ("stack_cups", "setup_chess")   # the dark-object tasks (Table III: colour inversion)
 
 
 def rgba(name_or_rgb, alpha: float = 1.0) -> list[float]:

@@ -1,6 +1,6 @@
 """The one place in ``tgm`` that talks to MLflow.
 
-Conventions (see ``reports/tables.py`` for the metric/param naming contract the reports read):
+Conventions (the run, tag and metric names the reports read are in ``tgm.track.contract``):
 
 - One experiment per study; one *parent* run per ablation flow run (tag ``stage=study``); one *child* run per
   stage instance (tags ``stage`` in demos|replay|train|evaluate|report, ``variant``, ...), nested through the
@@ -26,17 +26,15 @@ import random
 import re
 import subprocess
 import tempfile
-import threading
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from tgm.track.contract import PARENT_STAGE, PARENT_TAG, STAGES
+
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 DEFAULT_EXPERIMENT = "tgm"
-STAGES = ("demos", "replay", "train", "evaluate", "report")
-PARENT_STAGE = "study"
-PARENT_TAG = "mlflow.parentRunId"
 REDACTED = "[redacted]"
 # MLflow 3's UI opens experiments without this tag on its GenAI "Overview" page (traces), not the runs table
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
@@ -249,12 +247,6 @@ class Tracker:
             if exp is None:
                 raise LookupError(f"no MLflow experiment {experiment!r} in {self.uri}")
             self.experiment_id = exp.experiment_id
-
-    @classmethod
-    def from_config(cls, cfg) -> "Tracker":
-        """From an ``ExperimentConfig`` (or its ``tracking`` section)."""
-        tracking = getattr(cfg, "tracking", cfg)
-        return cls(uri=tracking.uri, experiment=tracking.experiment)
 
     # -- experiments
     def ensure_experiment(self, name: str) -> str:
@@ -507,16 +499,3 @@ def _redact_tree(obj: Any) -> Any:
     if isinstance(obj, list):
         return [_redact_tree(v) for v in obj]
     return obj
-
-
-_lock = threading.Lock()
-_default: dict[tuple[str, str], Tracker] = {}
-
-
-def get_tracker(uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT) -> Tracker:
-    """A process-wide cached Tracker per (uri, experiment); MlflowClient is thread-safe for explicit ids."""
-    key = (resolve_tracking_uri(uri), experiment)
-    with _lock:
-        if key not in _default:
-            _default[key] = Tracker(key[0], experiment)
-        return _default[key]

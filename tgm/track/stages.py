@@ -1,4 +1,4 @@
-"""Stage manifests -> MLflow child runs, following the naming contract in ``reports/tables.py``.
+"""Stage manifests -> MLflow child runs, named as ``tgm.track.contract`` says.
 
 The flows call these after each stage (fresh or cached), so every ablation flow run's parent run holds a
 complete set of child runs and the tables compile from MLflow alone.
@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from tgm.track import contract as c
 from tgm.track.mlflow_store import Tracker
 
 HARDWARE_CPU = "1xCPU core"
@@ -20,15 +21,16 @@ def _common_tags(stage: str, key: str, flow_run_id: str | None, cached: bool, **
 
 
 def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=None, cached=False) -> str:
-    with tr.child(parent, "demos", "demos", params={k: manifest[k] for k in ("tasks", "episodes_per_task", "seed",
+    with tr.child(parent, "demos", c.demos_run_name(), params={k: manifest[k] for k in ("tasks", "episodes_per_task", "seed",
                                                                               "image_size")},
                   tags=_common_tags("demos", key, flow_run_id, cached)) as rid:
         tr.set_lineage(rid, input_hashes={"demos": manifest.get("content_hash", "")}, flow_run_id=flow_run_id,
                        stage="demos")
-        tr.log_metrics(rid, {"bytes": manifest.get("bytes", 0), "wall_time_s": manifest.get("wall_time_s", 0.0),
-                             **{f"episodes/{t}": n for t, n in manifest.get("episodes", {}).items()},
-                             **{f"failed_discarded/{t}": n for t, n in manifest.get("failed_discarded", {}).items()},
-                             **{f"keyframe_agreement/{k}": v
+        tr.log_metrics(rid, {c.BYTES: manifest.get("bytes", 0), c.WALL_TIME: manifest.get("wall_time_s", 0.0),
+                             **{c.episodes_metric(t): n for t, n in manifest.get("episodes", {}).items()},
+                             **{c.failed_discarded_metric(t): n
+                                for t, n in manifest.get("failed_discarded", {}).items()},
+                             **{c.keyframe_agreement_metric(k): v
                                 for k, v in manifest.get("heuristic_keyframe_agreement", {}).items()}})
         tr.log_dict(rid, manifest, "manifest.json")
     return rid
@@ -37,19 +39,19 @@ def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=No
 def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: str, flow_run_id=None,
                cached=False) -> str:
     strategy = manifest["strategy"]
-    with tr.child(parent, "replay", f"replay/{strategy}", tags=_common_tags("replay", key, flow_run_id, cached,
+    with tr.child(parent, "replay", c.replay_run_name(strategy), tags=_common_tags("replay", key, flow_run_id, cached,
                                                                                strategy=strategy)) as rid:
         tr.log_config(rid, manifest.get("config", {}))
         tr.set_lineage(rid, input_hashes={"demos": demos_hash}, flow_run_id=flow_run_id, stage="replay")
         kinds = manifest.get("counts_per_kind", {})
-        metrics = {"bytes": manifest.get("bytes_on_disk", 0), "samples": manifest.get("num_samples", 0),
+        metrics = {c.BYTES: manifest.get("bytes_on_disk", 0), c.SAMPLES: manifest.get("num_samples", 0),
                    "build_seconds": manifest.get("build_seconds", 0.0),
-                   **{f"samples/{k}": v for k, v in kinds.items()}}
+                   **{c.samples_metric(k): v for k, v in kinds.items()}}
         for remedy, rep in manifest.get("cleaning", {}).get("remedies", {}).items():
-            metrics[f"cleaning/{remedy}/num_changed"] = rep.get("num_changed", 0)
+            metrics[c.cleaning_metric(remedy)] = rep.get("num_changed", 0)
         tr.log_metrics(rid, metrics)
         hist = manifest.get("temporal_histogram", [])
-        tr.log_dict(rid, {str(i): int(v) for i, v in enumerate(hist)}, "temporal_histogram.json")
+        tr.log_dict(rid, {str(i): int(v) for i, v in enumerate(hist)}, c.HISTOGRAM_ARTIFACT)
         tr.log_dict(rid, manifest, "manifest.json")
     return rid
 
@@ -57,7 +59,7 @@ def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: s
 def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str, replay_key: str,
               flow_run_id=None, cached=False, register: bool = True) -> str:
     variant = manifest["variant"]
-    with tr.child(parent, "train", f"train/{variant}",
+    with tr.child(parent, "train", c.train_run_name(variant),
                   tags=_common_tags("train", key, flow_run_id, cached, variant=variant,
                                     strategy=manifest.get("replay_strategy"),
                                     hardware=f"{HARDWARE_CPU}" if manifest.get("device") == "cpu"
@@ -66,20 +68,20 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
         tr.set_lineage(rid, input_hashes={"replay": replay_key}, flow_run_id=flow_run_id, variant=variant,
                        stage="train")
         hist = manifest.get("history", [])
-        for name in ("loss", "loss_heatmap1", "stage1_error_m", "rotation_acc"):
+        for name in c.TRAIN_SERIES:
             pts = [(h["step"], h[name]) for h in hist if name in h]
             if pts:
                 tr.log_metric_series(rid, name, pts)
         wall, steps = manifest.get("wall_time_s", 0.0), max(1, manifest.get("steps", 1))
         for h in manifest.get("success_curve", []):
             for task, rate in h["success"]["tasks"].items():
-                tr.log_metrics(rid, {f"train_success/{task}": 100.0 * rate,
-                                     "elapsed_s": wall * h["step"] / steps}, step=h["step"])
+                tr.log_metrics(rid, {c.train_success_metric(task): 100.0 * rate,
+                                     c.ELAPSED: wall * h["step"] / steps}, step=h["step"])
         diagnosis = manifest.get("diagnosis") or {}
         if diagnosis:   # Scenario A/B/C per task (Sec. III-A), with its evidence as an artifact
-            tr.set_tags(rid, {f"diagnosis/{t}": d["scenario"] for t, d in diagnosis.items()})
+            tr.set_tags(rid, {c.diagnosis_tag(t): d["scenario"] for t, d in diagnosis.items()})
             tr.log_dict(rid, diagnosis, "diagnosis.json")
-        tr.log_metrics(rid, {"wall_time_s": wall, "samples_per_s": manifest.get("samples_per_s", 0.0),
+        tr.log_metrics(rid, {c.WALL_TIME: wall, "samples_per_s": manifest.get("samples_per_s", 0.0),
                              "parameters": manifest.get("parameters", 0)})
         tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, "manifest.json")
         if register and manifest.get("policy") and Path(manifest["policy"]).is_dir():
@@ -101,16 +103,15 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
     table = success_by_repeat(records, by=("task", "setting"))
     runs, averages = {}, []
     for setting, sub in table.groupby("setting"):
-        name = f"evaluate/{variant}/{suite}/{setting}" + ("" if split == "test" else f"/{split}")
-        with tr.child(parent, "evaluate", name,
+        with tr.child(parent, "evaluate", c.evaluate_run_name(variant, suite, setting, split),
                       tags=_common_tags("evaluate", key, flow_run_id, cached, variant=variant, suite=suite,
                                         setting=setting, split=split, train_run=train_run)) as rid:
             metrics = {}
             for _, row in sub.iterrows():
-                metrics[f"success/{row['task']}/repeat_{int(row['repeat'])}"] = float(row["success"])
+                metrics[c.success_metric(row["task"], int(row["repeat"]))] = float(row["success"])
             means = sub.groupby("task")["success"].mean()
-            metrics["success_avg"] = float(means.mean())
-            averages.append(metrics["success_avg"])
+            metrics[c.SUCCESS_AVG] = float(means.mean())
+            averages.append(metrics[c.SUCCESS_AVG])
             tr.log_metrics(rid, metrics)
             srec = [r for r in records if r.get("setting") == setting]
             tr.log_dict(rid, srec, "episodes.json")
