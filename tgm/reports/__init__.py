@@ -1,4 +1,4 @@
-"""The paper's tables and figures, compiled from MLflow alone (naming contract: ``reports/tables.py``)."""
+"""The paper's tables and figures, compiled from MLflow alone (the names they read: ``tgm.track.contract``)."""
 
 from tgm.reports.compile import compile_report, write_study
 from tgm.reports.study import Study, load_study

@@ -31,7 +31,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from tgm.track.contract import PARENT_STAGE, PARENT_TAG, STAGES
+from tgm.track.contract import PARENT_STAGE, PARENT_TAG, STAGES, SUCCESS_AVG
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 DEFAULT_EXPERIMENT = "tgm"
@@ -474,7 +474,7 @@ class Tracker:
         return _retry(self.client.create_model_version, name, source, run_id=run_id, tags=vtags)
 
     def set_champion(self, model_name: str = "tgm-policy", version: str | int | None = None,
-                     metric: str = "success_avg", variant: str = "full") -> str:
+                     metric: str = SUCCESS_AVG, variant: str = "full") -> str:
         """Alias ``champion`` on ``version``; without one, on the version (of a ``variant`` run) whose source
         run has the highest ``metric`` (ties: newest). Returns the version."""
         if version is None:

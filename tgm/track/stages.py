@@ -21,8 +21,8 @@ def _common_tags(stage: str, key: str, flow_run_id: str | None, cached: bool, **
 
 
 def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=None, cached=False) -> str:
-    with tr.child(parent, "demos", c.demos_run_name(), params={k: manifest[k] for k in ("tasks", "episodes_per_task", "seed",
-                                                                              "image_size")},
+    params = {k: manifest[k] for k in ("tasks", "episodes_per_task", "seed", "image_size")}
+    with tr.child(parent, "demos", c.demos_run_name(), params=params,
                   tags=_common_tags("demos", key, flow_run_id, cached)) as rid:
         tr.set_lineage(rid, input_hashes={"demos": manifest.get("content_hash", "")}, flow_run_id=flow_run_id,
                        stage="demos")
@@ -39,8 +39,8 @@ def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=No
 def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: str, flow_run_id=None,
                cached=False) -> str:
     strategy = manifest["strategy"]
-    with tr.child(parent, "replay", c.replay_run_name(strategy), tags=_common_tags("replay", key, flow_run_id, cached,
-                                                                               strategy=strategy)) as rid:
+    with tr.child(parent, "replay", c.replay_run_name(strategy),
+                  tags=_common_tags("replay", key, flow_run_id, cached, strategy=strategy)) as rid:
         tr.log_config(rid, manifest.get("config", {}))
         tr.set_lineage(rid, input_hashes={"demos": demos_hash}, flow_run_id=flow_run_id, stage="replay")
         kinds = manifest.get("counts_per_kind", {})
@@ -62,7 +62,7 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
     with tr.child(parent, "train", c.train_run_name(variant),
                   tags=_common_tags("train", key, flow_run_id, cached, variant=variant,
                                     strategy=manifest.get("replay_strategy"),
-                                    hardware=f"{HARDWARE_CPU}" if manifest.get("device") == "cpu"
+                                    hardware=HARDWARE_CPU if manifest.get("device") == "cpu"
                                     else manifest.get("device"))) as rid:
         tr.log_config(rid, cfg_dict)
         tr.set_lineage(rid, input_hashes={"replay": replay_key}, flow_run_id=flow_run_id, variant=variant,
@@ -93,7 +93,7 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
 
 
 def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, suite: str, key: str,
-                 train_run: str | None = None, flow_run_id=None, cached=False, split: str = "test") -> dict:
+                 train_run: str | None = None, flow_run_id=None, cached=False, split: str = c.TEST_SPLIT) -> dict:
     """One child run per (suite, setting): success per task and repeat (percent, as ``success_by_repeat``
     gives it), episode records attached."""
     from tgm.evaluate.stats import success_by_repeat
