@@ -175,11 +175,9 @@ def replay_build(
     _print_json(replay_summary(manifest))
 
 
-REMEDIES = ("motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset")
-
-
 def _apply_clean(cfg, names: list[str], strategy: str):
     from tgm.config import ConfigError
+    from tgm.data.cleaning import REMEDIES
 
     if not names:
         names = ["all"] if strategy == "optimized" else ["none"]

@@ -32,11 +32,9 @@ from prefect.runtime import flow_run  # noqa: E402
 from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
 from tgm.evaluate.stage import EVALUATE  # noqa: E402
 from tgm.flows.tasks import CACHED, RAN, report_task, submit_stage  # noqa: E402
+from tgm.reports.tables import train_split_tasks  # noqa: E402
+from tgm.track.contract import STAGES, SUCCESS_AVG, study_run_name, study_success_metric  # noqa: E402
 from tgm.train.stage import TRAIN  # noqa: E402
-
-STAGES = ("demos", "replay", "train", "evaluate", "report")
-DARK_TASKS = ("stack_cups", "setup_chess")          # Table III: the low-contrast tasks
-CIB_VARIANTS = ("full", "wo_cib", "depth_branch")   # Table III: colour inversion vs none vs depth branch
 
 
 class AblationParameterError(ValueError):
@@ -99,7 +97,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     experiment = experiment or f"tgm-{preset}"
     tracker = Tracker(tracking_uri or any_cfg.tracking.uri, experiment)
     fid = _flow_run_id()
-    parent = tracker.start_parent(f"ablation/{preset}", params={"preset": preset, "variants": list(cfgs),
+    parent = tracker.start_parent(study_run_name(preset), params={"preset": preset, "variants": list(cfgs),
                                                                 "tasks": any_cfg.demos.tasks},
                                   tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner})
     with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
@@ -179,8 +177,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             # for last keeps the final minutes from running on one core
             for suite in sorted(cfgs[v].eval.suites, key=lambda s: s != "colosseum"):
                 eval_futs[(v, suite, "test")] = submit_eval(v, suite)
-            dark = [t for t in cfgs[v].demos.tasks if t in DARK_TASKS]
-            if v in CIB_VARIANTS and dark:   # Table III also reports success on the training seeds
+            dark = train_split_tasks(v, cfgs[v].demos.tasks)
+            if dark:   # Table III also reports success on the training seeds
                 train_split.append((v, dark))
         # the short training-seed evaluations go last, so the final tasks of the pool are short
         for v, dark in train_split:
@@ -198,7 +196,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                                cached=status[label] == CACHED)
             if suite == "rlbench" and split == "test":
                 success[v] = res["success_avg"]
-                tracker.log_metrics(train_runs[v], {"success_avg": res["success_avg"] or 0.0})
+                tracker.log_metrics(train_runs[v], {SUCCESS_AVG: res["success_avg"] or 0.0})
         if "full" in success:
             try:
                 tracker.set_champion(variant="full")
@@ -216,7 +214,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         wall = time.perf_counter() - t0
         stage_s = _union_seconds(intervals, t_wall0)
         overhead = {"stage_time_s": stage_s, "orchestration_share": max(0.0, 1 - stage_s / wall) if wall else 0.0}
-        tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{f"success_avg/{v}": s for v, s in success.items()
+        tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{study_success_metric(v): s for v, s in success.items()
                                                               if s is not None}})
         tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
         tracker.end(parent, "FINISHED" if not failures else "FAILED" if len(failures) >= len(cfgs) else "FINISHED")
