@@ -16,6 +16,7 @@ from tgm.data.replay.reader import ReplayBuffer
 from tgm.data.sampling import (
     CyclicAlternatingSampler,
     TaskBalancedSampler,
+    TaskUniformSampler,
     UniformSampler,
     conventional_count,
     optimized_count,
@@ -162,7 +163,10 @@ def test_pools_and_samplers(built):
     draws = np.concatenate([bal.next_batch() for _ in range(30)])
     counts = np.bincount(opt.columns["task"][draws])
     assert counts.min() == counts.max()                      # every task drawn equally often
-    assert isinstance(conv.sampler(4, task_balance="task"), UniformSampler)   # the baseline stays uniform
+    conv_bal = conv.sampler(4, task_balance="task")          # the baseline honours task balance too (RVT-2's
+    assert isinstance(conv_bal, TaskUniformSampler)          # task-uniform draws)
+    counts = np.bincount(conv.columns["task"][np.concatenate([conv_bal.next_batch() for _ in range(30)])])
+    assert counts.min() == counts.max()
     assert len(opt.indices(task="task_b")) == opt.manifest["counts_per_task"]["task_b"]
     import pickle
     clone = pickle.loads(pickle.dumps(opt))

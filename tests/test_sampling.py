@@ -8,6 +8,7 @@ from tgm.data.sampling import (
     KEYFRAME,
     CyclicAlternatingSampler,
     TaskBalancedSampler,
+    TaskUniformSampler,
     UniformSampler,
     conventional_breakdown,
     conventional_count,
@@ -176,3 +177,35 @@ def test_pool_balance_splits_each_pool_among_its_tasks():
     assert np.bincount(tasks[ddraws], minlength=3).tolist() == [200, 200, 0]   # task 2 has no demo-aug frames
     with pytest.raises(ValueError, match="balance"):
         TaskBalancedSampler({KEYFRAME: kf}, tasks, 4, balance="sizes")
+
+
+def test_task_uniform_sampler_balances_the_conventional_replay_and_resumes():
+    # RVT-2's task-uniform draws: task 0 holds 40 samples, task 1 holds 8, task 2 holds 4 (in mixed order)
+    rng = np.random.default_rng(0)
+    tasks = rng.permutation(np.array([0] * 40 + [1] * 8 + [2] * 4))
+    mk = lambda seed=0: TaskUniformSampler(len(tasks), tasks, 5, seed=seed)  # noqa: E731
+    s = mk()
+    batches = [s.next_batch() for _ in range(60)]
+    draws = np.concatenate(batches)
+    assert np.bincount(tasks[draws]).tolist() == [100, 100, 100]          # equal shares whatever the task sizes
+    # within a task: epochs without replacement, so task 2's first 4 draws are its 4 samples
+    assert sorted(i for i in draws[tasks[draws] == 2][:4]) == sorted(np.flatnonzero(tasks == 2).tolist())
+    import json
+    r = mk()
+    first = [r.next_batch().tolist() for _ in range(13)]
+    state = json.loads(json.dumps(r.state_dict()))
+    assert state["kind"] == "task_uniform"
+    resumed = mk()
+    resumed.load_state_dict(state)
+    assert first + [resumed.next_batch().tolist() for _ in range(20)] == [b.tolist() for b in batches[:33]]
+    with pytest.raises(ValueError):
+        UniformSampler(len(tasks), 5).load_state_dict(state)              # a uniform run never resumes from it
+
+
+def test_uniform_sampler_without_balance_is_unchanged():
+    # task_balance "none" keeps the uniform draws bit for bit (the stream of epoch permutations seeded by
+    # (seed, pool 0, epoch)); this pins the first batches of seed 0
+    s = UniformSampler(10, 4, seed=0)
+    got = [s.next_batch().tolist() for _ in range(3)]
+    perm = [np.arange(10)[np.random.default_rng([0, 0, e]).permutation(10)] for e in range(2)]
+    assert sum(got, []) == np.concatenate(perm)[:12].tolist()

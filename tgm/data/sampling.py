@@ -41,7 +41,9 @@ in our quick preset) give 30-60%.
 
 Training consumes the pools through ``CyclicAlternatingSampler`` (batches alternate between the keyframe and
 demo-aug pools, ``keyframe_period`` then ``demo_aug_period`` batches per cycle); the conventional baseline uses
-``UniformSampler``. Both are reproducible by seed and resumable exactly through ``state_dict``.
+``UniformSampler``. ``train.task_balance`` is honoured by both alike: ``TaskBalancedSampler`` for the pools,
+``TaskUniformSampler`` (RVT-2's task-uniform draws) for the conventional replay. All are reproducible by seed and
+resumable exactly through ``state_dict``.
 """
 
 from __future__ import annotations
@@ -362,6 +364,26 @@ class UniformSampler(CyclicAlternatingSampler):
         super().__init__({"all": idx}, batch_size, {"all": 1}, seed, num_batches, shuffle)
 
 
+class TaskUniformSampler(TaskBalancedSampler):
+    """The conventional baseline's draws with tasks drawn equally often: RVT-2's ``sample_distribution_mode:
+    task_uniform`` (YARR's ``TaskUniformReplayBuffer``: a task uniformly, then a transition uniformly within it).
+
+    One pool of all samples, split by task: the slots of every batch go round-robin over the tasks and each task is
+    its own seeded epoch stream without replacement (``TaskBalancedSampler`` with a single pool), so every task gets
+    the same share of the draws, the same way the optimized variants' ``train.task_balance`` balances their pools;
+    YARR draws the same distribution at random (tasks with replacement, transitions with replacement), this is its
+    stratified, reproducible and exactly resumable form. With one pool ``balance`` "pool" and "task" coincide.
+    """
+
+    kind = "task_uniform"
+
+    def __init__(self, num_samples: int | Sequence[int], tasks: Sequence[int], batch_size: int, seed: int = 0,
+                 num_batches: int | None = None, shuffle: bool = True, balance: str = "pool"):
+        idx = np.arange(num_samples) if isinstance(num_samples, (int, np.integer)) else np.asarray(num_samples)
+        super().__init__({"all": idx}, tasks, batch_size, {"all": 1}, seed, num_batches, shuffle, balance)
+
+
 __all__ = ["KEYFRAME", "DEMO_AUG", "KINDS", "SampleRef", "next_keyframe", "conventional_samples",
            "conventional_count", "conventional_breakdown", "optimized_samples", "optimized_count",
-           "temporal_histogram", "CyclicAlternatingSampler", "TaskBalancedSampler", "UniformSampler"]
+           "temporal_histogram", "CyclicAlternatingSampler", "TaskBalancedSampler", "TaskUniformSampler",
+           "UniformSampler"]

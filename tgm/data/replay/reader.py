@@ -15,6 +15,7 @@ from tgm.data.sampling import (
     KEYFRAME,
     CyclicAlternatingSampler,
     TaskBalancedSampler,
+    TaskUniformSampler,
     UniformSampler,
 )
 
@@ -136,13 +137,19 @@ class ReplayBuffer:
                 strategy: str | None = None, task_balance: str = "none", keyframe_period: int = 1,
                 demo_aug_period: int = 1):
         """The training sampler: cyclic alternation between the keyframe and demo-aug pools for optimized
-        replays (``keyframe_period`` then ``demo_aug_period`` batches per cycle, ``train`` config; ``task_balance``
-        "pool" or "task": tasks drawn equally often, ``TaskBalancedSampler``), uniform over all samples for
-        conventional ones."""
+        replays (``keyframe_period`` then ``demo_aug_period`` batches per cycle, ``train`` config), uniform over all
+        samples for conventional ones. ``task_balance`` "pool" or "task" (the ``train`` config) draws tasks equally
+        often for either strategy: ``TaskBalancedSampler`` over the pools, ``TaskUniformSampler`` (RVT-2's
+        task-uniform draws) over the conventional replay's samples; "none" keeps the uniform draws."""
+        if task_balance not in ("none", "pool", "task"):
+            raise ValueError(f"task_balance must be 'none', 'pool' or 'task', got {task_balance!r}")
         cfg = self.manifest.get("config", {})
         seed = cfg.get("seed", 0) if seed is None else seed
         strategy = strategy or self.strategy
         if strategy == "conventional":
+            if task_balance != "none":
+                return TaskUniformSampler(len(self), self.columns["task"], batch_size, seed=seed,
+                                          num_batches=num_batches, balance=task_balance)
             return UniformSampler(len(self), batch_size, seed=seed, num_batches=num_batches)
         p = self.pools()
         if task_balance != "none":
