@@ -1,9 +1,14 @@
 """Training throughput: samples per second and peak memory of the training step, per preset's model config.
 
-    python benchmarks/train_throughput.py [--presets quick standard] [--steps 20] [--warmup 3] [--device cpu]
-                                          [--replay R] [--threads 1]
+    python benchmarks/train_throughput.py [--presets quick standard] [--configs full wo_cib 'full@model.x=y,...']
+                                          [--rounds 1] [--steps 20] [--warmup 3] [--device cpu] [--replay R]
+                                          [--threads 1]
 
-Prints ONE JSON line. Each (preset, device) is measured in its own spawned process, so its peak resident memory
+Prints ONE JSON line. ``--configs`` names the variants to measure (default: full), each optionally with overrides
+after ``@`` (comma-separated ``section.key=value``), so a design and its alternative run side by side in one call:
+``--configs full 'full@model.stream_fusion=stem' wo_cib``. ``--rounds`` repeats the whole list (interleaved, so a
+change of the machine's load hits every config alike) and ``summary`` gives each config's median over the rounds.
+Each (preset, config, device, round) is measured in its own spawned process, so its peak resident memory
 (``resource.getrusage(RUSAGE_SELF).ru_maxrss`` of that process: the model, the optimizer, the samples in memory
 and the autograd graph; on a GPU also ``torch.cuda.max_memory_allocated``) is its own. A step is the whole
 training step of ``tgm.train.loop``: cyclic sampler, task-guided mixup + SE(3) per sample, collate, both stages'
@@ -19,6 +24,7 @@ import json
 import multiprocessing as mp
 import os
 import resource
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -57,7 +63,13 @@ def _synthetic_samples(n: int, points: int, tokens: int, seed: int = 0) -> list[
     return out
 
 
-def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | None, threads: int, q) -> None:
+def _parse_config(spec: str) -> tuple[str, list[str]]:
+    variant, _, rest = spec.partition("@")
+    return variant, [o for o in rest.split(",") if o]
+
+
+def _measure(preset: str, spec: str, device: str, steps: int, warmup: int, replay: str | None, threads: int,
+             q) -> None:
     import numpy as np
     import torch
 
@@ -69,7 +81,8 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
     from tgm.train.loop import _optimizer
 
     torch.set_num_threads(threads)
-    cfg = load_config(preset, "full")
+    variant, overrides = _parse_config(spec)
+    cfg = load_config(preset, variant, overrides)
     bs = cfg.train.batch_size
     if replay:
         from tgm.data.replay.reader import ReplayBuffer
@@ -101,7 +114,7 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
         batch = collate([augment_for_training(pool, int(j), cfg.augment, rng) for j in next_batch()])
         batch = {k: (v.to(dev) if torch.is_tensor(v) else v) for k, v in batch.items()}
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=use_amp):
-            loss, _ = net.loss(batch)
+            loss, _ = net.loss(batch, detailed=i % 10 == 0)      # as tgm.train.loop: metrics every 10th step
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.train.grad_clip)
@@ -119,7 +132,8 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
         torch.cuda.synchronize()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     r = cfg.model.render
-    out = {"preset": preset, "device": device, "threads": threads, "batch_size": bs, "steps": steps,
+    out = {"preset": preset, "config": spec, "variant": variant, "overrides": overrides,
+           "color_stream": cfg.model.color_stream, "stream_fusion": cfg.model.stream_fusion, "device": device, "threads": threads, "batch_size": bs, "steps": steps,
            "image_size": r.image_size, "stage2_image_size": r.stage2_image_size, "widths": cfg.model.widths,
            "stem_stride": cfg.model.stem_stride, "max_points": cfg.replay.max_points,
            "parameters": sum(p.numel() for p in net.parameters()),
@@ -139,6 +153,9 @@ def _measure(preset: str, device: str, steps: int, warmup: int, replay: str | No
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs="+", default=["quick", "standard"])
+    ap.add_argument("--configs", nargs="+", default=["full"],
+                    help="variants, each optionally VARIANT@section.key=value,... (default: full)")
+    ap.add_argument("--rounds", type=int, default=1, help="repeat the list this often, interleaved")
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--device", nargs="+", default=None, help="default: cpu, plus cuda where available")
@@ -152,17 +169,33 @@ def main() -> None:
         devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     ctx = mp.get_context("spawn")
     results = []
+    for r in range(a.rounds):
+        for preset in a.presets:
+            for spec in a.configs:
+                for device in devices:
+                    q = ctx.Queue()
+                    p = ctx.Process(target=_measure,
+                                    args=(preset, spec, device, a.steps, a.warmup, a.replay, a.threads, q))
+                    p.start()
+                    try:
+                        results.append({**q.get(timeout=3600), "round": r})
+                    except Exception as e:  # noqa: BLE001
+                        results.append({"preset": preset, "config": spec, "device": device, "round": r,
+                                        "error": f"{type(e).__name__}: {e}"})
+                    p.join()
+    summary = []
     for preset in a.presets:
-        for device in devices:
-            q = ctx.Queue()
-            p = ctx.Process(target=_measure, args=(preset, device, a.steps, a.warmup, a.replay, a.threads, q))
-            p.start()
-            try:
-                results.append(q.get(timeout=3600))
-            except Exception as e:  # noqa: BLE001
-                results.append({"preset": preset, "device": device, "error": f"{type(e).__name__}: {e}"})
-            p.join()
-    print(json.dumps({"benchmark": "train_throughput", "results": results}))
+        for spec in a.configs:
+            for device in devices:
+                rs = [x for x in results if (x["preset"], x["config"], x["device"]) == (preset, spec, device)
+                      and "error" not in x]
+                if rs:
+                    summary.append({"preset": preset, "config": spec, "device": device, "rounds": len(rs),
+                                    **{k: round(float(statistics.median(x[k] for x in rs)), 4)
+                                       for k in ("samples_per_s", "cpu_bound_samples_per_s", "step_s",
+                                                 "step_cpu_s")},
+                                    "parameters": rs[0]["parameters"]})
+    print(json.dumps({"benchmark": "train_throughput", "summary": summary, "results": results}))
 
 
 if __name__ == "__main__":

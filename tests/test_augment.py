@@ -89,10 +89,17 @@ def test_task_guided_mixup_probabilities_and_pool():
     rng = np.random.default_rng(4)
     pool = MixupPool([_sample(rng, ins, 20, (0.0, 0.0, 0.1), task=ins) for ins in ["a", "a", "b", "c"]], rng)
     kinds = [pool.mix(0, MixupConfig(cross_task_prob=0.5, intra_task_prob=0.4)).get("mixup") for _ in range(2000)]
-    frac_cross = kinds.count("cross_task") / len(kinds)
-    frac_intra = kinds.count("intra_task") / len(kinds)
+    frac_cross = sum("cross_task" in (k or "") for k in kinds) / len(kinds)
+    frac_intra = sum("intra_task" in (k or "") for k in kinds) / len(kinds)
     assert frac_cross == pytest.approx(0.5, abs=0.04)
-    assert frac_intra == pytest.approx(0.5 * 0.4, abs=0.04)   # intra only when cross was not drawn
+    assert frac_intra == pytest.approx(0.4, abs=0.04)          # drawn independently of cross-task
+    assert kinds.count("intra_task+cross_task") / len(kinds) == pytest.approx(0.5 * 0.4, abs=0.03)
+    # switching one off leaves the other's rate unchanged (w/o CTM / w/o ITM)
+    for cfg, key, p in ((MixupConfig(cross_task=False, intra_task_prob=0.4), "intra_task", 0.4),
+                        (MixupConfig(intra_task=False, cross_task_prob=0.5), "cross_task", 0.5)):
+        ks = [pool.mix(0, cfg).get("mixup") for _ in range(2000)]
+        assert set(ks) <= {None, key}
+        assert ks.count(key) / len(ks) == pytest.approx(p, abs=0.04)
     off = MixupConfig(intra_task=False, cross_task=False)
     assert all(pool.mix(0, off).get("mixup") is None for _ in range(50))
     # sample 2 ("b") has no partner with the same instruction: intra-task is skipped, never self-mixed
@@ -100,6 +107,11 @@ def test_task_guided_mixup_probabilities_and_pool():
     assert pool.mix(2, only_intra).get("mixup") is None
     m = pool.mix(0, MixupConfig(cross_task_prob=1.0, cross_task_m=3))
     assert m["points"].shape[0] == 60 and m["instruction"] == "a"
+    # both drawn: the same-goal partner first (two targets), then the distractors of other tasks (no targets)
+    both = pool.mix(0, MixupConfig(intra_task_prob=1.0, cross_task_prob=1.0, cross_task_m=2))
+    assert both["mixup"] == "intra_task+cross_task" and both["points"].shape[0] == 60
+    assert both["instruction"] == "a" and both["extra_targets"].shape == (1, 3)
+    assert collate([both])["target_points"].shape == (1, 2, 3)
     # the draw order: task_guided_mixup calls the partner functions only for the mixup it applies
     calls = []
     task_guided_mixup(pool.samples[0], np.random.default_rng(0), MixupConfig(cross_task_prob=0.0, intra_task_prob=0.0),

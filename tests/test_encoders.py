@@ -57,3 +57,46 @@ def test_scratch_encoder_scales_and_film():
     assert all(torch.allclose(a, b) for a, b in zip(feats, same))
     torch.nn.init.normal_(enc.blocks[0].film.proj.weight)
     assert not torch.allclose(enc(x, torch.randn(2, 4))[0], feats[0])
+
+
+def _views(size=16, seed=0):
+    import numpy as np
+
+    from tgm.model.render import render_views
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([-0.3, -0.4, 0.0], [0.5, 0.4, 0.3], (400, 3)).astype(np.float32)
+    rgb = rng.integers(0, 60, (400, 3)).astype(np.uint8)          # dark objects
+    return render_views(torch.tensor(pts), torch.tensor(rgb), size=size, invert=True)
+
+
+def test_default_fusion_encodes_the_view_and_its_inverse_apart_then_fuses_every_scale():
+    """The paper's colour inversion branch (Sec. III-B): both streams through the whole shared encoder, a fusion
+    module on the encoded features; the depth branch is the same design with depth in place of the inverse."""
+    import torch.nn.functional as F
+
+    from tgm.model.color_inversion import ColorInversionBranch, color_streams
+
+    assert ModelConfig().stream_fusion == "all_scales"
+    views = _views()
+    enc = ScratchEncoder(8, [8, 16, 32], cond_dim=4, stem_stride=2)
+    branch = ColorInversionBranch(enc, "invert")
+    assert branch.fusion_mode == "all_scales"
+    cond = torch.randn(3, 4)
+    feats = branch(views, cond)
+    rgb, inv = color_streams(views, "invert")
+    a, b = enc(rgb, cond), enc(inv, cond)                            # each stream alone through the encoder
+    manual = [F.gelu(conv(torch.cat([x, y], 1))) for conv, x, y in zip(branch.fusion.fuse, a, b)]
+    assert len(feats) == 3
+    for f, m in zip(feats, manual):
+        assert torch.allclose(f, m, atol=1e-5)
+    # one encoder shared by the streams; the depth branch has exactly the same modules and parameter count
+    n = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    depth = ColorInversionBranch(ScratchEncoder(8, [8, 16, 32], cond_dim=4, stem_stride=2), "depth")
+    none = ColorInversionBranch(ScratchEncoder(8, [8, 16, 32], cond_dim=4, stem_stride=2), "none")
+    assert n(depth) == n(branch) and n(none) == n(enc) and none.fusion.fuse is None
+    assert [t.shape for t in depth(views, cond)] == [t.shape for t in feats]
+    # the cheaper stem fusion stays available: only the first block per stream
+    stem = ColorInversionBranch(enc, "invert", "stem")
+    sf = stem(views, cond)
+    assert [t.shape for t in sf] == [t.shape for t in feats] and len(stem.fusion.fuse) == 1

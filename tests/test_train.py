@@ -41,6 +41,9 @@ def test_killed_run_resumes_and_ends_with_the_same_weights(replay_dir, tmp_path,
     assert not (tmp_path / "split" / "policy").exists()
     resumed = train_policy(cfg, replay_dir, tmp_path / "split", progress=False)
     assert resumed["resumed_from_step"] == 3 and whole["resumed_from_step"] == 0
+    # the measured mixup rates count the whole run, resumed parts included (one task: no cross-task partners)
+    assert resumed["mixup_rates"] == whole["mixup_rates"] and whole["mixup_rates"]["samples"] == 12
+    assert whole["mixup_rates"]["cross_task"] == 0.0
     a, b = _weights(tmp_path / "whole"), _weights(tmp_path / "split")
     assert a.keys() == b.keys()
     for k in a:

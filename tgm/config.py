@@ -134,9 +134,12 @@ class RenderConfig(Strict):
 class ModelConfig(Strict):
     render: RenderConfig = RenderConfig()
     color_stream: Literal["invert", "depth", "none"] = "invert"   # second stream: CIB, depth branch, or none
-    # where the two colour streams meet: after the shared stem (the streams encoded apart by the stem's shared
-    # weights, then one encoder pass on the fused map) or at every encoder scale (twice the encoder's cost)
-    stream_fusion: Literal["stem", "all_scales"] = "stem"
+    # where the two colour streams meet. "all_scales" (the paper's design, Sec. III-B): each stream (the view and
+    # its inverse, or its depth for depth_branch) passes through the whole shared encoder and a fusion module
+    # (concat + 1x1 conv per scale) combines the encoded features before the transformer and the decoder's skips;
+    # twice the encoder's cost. "stem": only the shared first block runs per stream, the rest once on the fused
+    # map (close to early fusion; cheaper). The cost of each: docs/decisions.md
+    stream_fusion: Literal["all_scales", "stem"] = "all_scales"
     coarse_to_fine: bool = True
     vision_encoder: Literal["scratch", "sam2"] = "scratch"
     sam2_checkpoint: str | None = None

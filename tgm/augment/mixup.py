@@ -10,8 +10,15 @@ Both mixups concatenate point clouds; they differ in what happens to the target:
 * ``cross_task_mixup`` (Eq. 2): M samples with distinct instructions; L~ = L1 and H~ = H1: the others are
   distractors, so the model must read the instruction to find the target.
 
-``task_guided_mixup`` draws which one to apply: cross-task with ``cross_task_prob``; otherwise intra-task with
-``intra_task_prob``. These defaults (0.5, 0.4, M = 2) come from a public re-implementation, not the paper.
+``task_guided_mixup`` draws the two independently: intra-task with ``intra_task_prob`` and cross-task with
+``cross_task_prob``, so switching one off (the w/o ITM and w/o CTM ablations) leaves the other's per-sample rate
+unchanged. A sample that draws both gets both: its same-goal partner is concatenated first (Eq. 1, the two
+targets), then the M - 1 distractors of other tasks (Eq. 2, no targets on them), so the result has the intra
+target pair among distractors. (A public re-implementation draws cross-task first and intra-task only when
+cross-task was not drawn, which makes w/o CTM raise ITM's rate from (1 - p_cross) p_intra to p_intra.) The rates
+(``MixupConfig``) are not the paper's: it gives none; ``docs/decisions.md`` has the values' evidence. Training
+records the measured rate of each in its manifest (``mixup_rates``): below the configured one where the pool
+cannot supply partners.
 """
 
 from __future__ import annotations
@@ -54,29 +61,38 @@ def cross_task_mixup(samples: Sequence[Sample]) -> Sample:
         raise ValueError("cross-task mixup needs the other samples' instructions to differ from the first's")
     points, rgb = _concat(samples)
     out = dict(first)
-    out.update(points=points, rgb=rgb, mixup="cross_task")
+    out.update(points=points, rgb=rgb, mixup="+".join([*applied_mixups(first), "cross_task"]))
     return out
+
+
+def applied_mixups(sample: Sample) -> list[str]:
+    """The mixups a sample went through, in order: [], ["intra_task"], ["cross_task"] or both."""
+    return [m for m in str(sample.get("mixup") or "").split("+") if m]
 
 
 def task_guided_mixup(sample: Sample, rng: np.random.Generator, cfg,
                       intra_partner: Callable[[Sample], Sample | None],
                       cross_partners: Callable[[Sample, int], Sequence[Sample]]) -> Sample:
-    """Apply at most one mixup to ``sample`` as ``cfg`` (a ``MixupConfig``) says.
+    """Apply intra-task mixup with ``cfg.intra_task_prob`` and, independently, cross-task mixup with
+    ``cfg.cross_task_prob`` (``cfg`` a ``MixupConfig``); both when both are drawn (intra partner, then distractors).
 
-    ``intra_partner(sample)`` returns another sample with the same instruction (or None);
-    ``cross_partners(sample, k)`` returns up to k samples of other tasks (distinct from each other, if the
-    pool allows). Either mixup is skipped when the pool cannot supply partners.
+    Both uniforms are drawn for every sample whatever the switches say, so turning one mixup off changes neither
+    the other's rate nor its per-sample draw. ``intra_partner(sample)`` returns another sample with the same goal
+    (or None); ``cross_partners(sample, k)`` returns up to k samples of other tasks (distinct from each other, if
+    the pool allows); each is called only for a mixup that was drawn, and that mixup is skipped when the pool
+    cannot supply partners.
     """
-    if cfg.cross_task and rng.random() < cfg.cross_task_prob:
-        partners = list(cross_partners(sample, cfg.cross_task_m - 1))
-        if partners:
-            return cross_task_mixup([sample, *partners])
-        return sample
-    if cfg.intra_task and rng.random() < cfg.intra_task_prob:
+    u_intra, u_cross = rng.random(2)
+    out = sample
+    if cfg.intra_task and u_intra < cfg.intra_task_prob:
         partner = intra_partner(sample)
         if partner is not None:
-            return intra_task_mixup(sample, partner)
-    return sample
+            out = intra_task_mixup(sample, partner)
+    if cfg.cross_task and u_cross < cfg.cross_task_prob:
+        partners = list(cross_partners(sample, cfg.cross_task_m - 1))
+        if partners:
+            out = cross_task_mixup([out, *partners])
+    return out
 
 
 def goal_key(s: Sample) -> tuple:

@@ -2,9 +2,9 @@
 
 The RGB stream and a second stream (the inverted RGB views for CIB, the depth image replicated to three channels
 for the depth-branch ablation) go *separately* through the same shared encoder and their features are fused
-after encoding (concat + 1x1 conv). Inverted RGB as extra input channels of one encoder would be a different
-design (a first convolution can compute 255 - x itself); the paper's claim is about encoder features of dark
-patches, so the streams must be encoded apart.
+after encoding (concat + 1x1 conv per scale: ``model.stream_fusion="all_scales"``, the default). Inverted RGB as
+extra input channels of one encoder would be a different design (a first convolution can compute 255 - x itself);
+the paper's claim is about encoder features of dark patches, so the streams must be encoded apart.
 """
 
 from __future__ import annotations
@@ -59,15 +59,17 @@ class StreamFusion(nn.Module):
 class ColorInversionBranch(nn.Module):
     """Encodes every stream with the one shared encoder and fuses the features.
 
-    ``fusion="stem"`` (the default): the encoder's first block (the stem, shared weights) runs on each stream
-    separately, the two stems' features are fused (concat + 1x1 conv), and the rest of the encoder runs once on
-    the fused map. The streams are still encoded apart (never stacked as input channels of one convolution), but
-    only the stem's cost is paid twice. ``fusion="all_scales"``: the whole encoder runs on each stream and the
-    features are fused at every scale (twice the encoder cost). Encoders without a separable stem (SAM2) always
-    use ``all_scales``.
+    ``fusion="all_scales"`` (the default, the paper's design): the whole encoder (shared weights, as SAM2 is shared
+    in the paper) runs on each stream and the fusion module combines the encoded features at every scale the
+    network reads (the lowest one feeds the transformer, the others the decoder's skips); twice the encoder's
+    cost. ``fusion="stem"`` (cheaper, close to early fusion): only the encoder's first block runs on each stream
+    separately, the two stems' features are fused (concat + 1x1 conv) and the rest of the encoder runs once on the
+    fused map. Either way the streams are never stacked as input channels of one convolution. The depth branch
+    uses the same design with depth in place of the inverted view. Encoders without a separable stem (SAM2)
+    always use ``all_scales``.
     """
 
-    def __init__(self, encoder: VisionEncoder, color_stream: str, fusion: str = "stem"):
+    def __init__(self, encoder: VisionEncoder, color_stream: str, fusion: str = "all_scales"):
         super().__init__()
         self.encoder = encoder
         self.color_stream = color_stream

@@ -155,7 +155,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     """
     from tqdm import tqdm
 
-    from tgm.augment.mixup import MixupPool
+    from tgm.augment.mixup import MixupPool, applied_mixups
     from tgm.augment.pipeline import augment_for_training
     from tgm.data.replay.reader import ReplayBuffer
     from tgm.model.batch import collate
@@ -175,6 +175,9 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
         raise FileNotFoundError(f"{replay_dir} is not a replay folder (no manifest.json)")
     # resume only checkpoints of this very run (whether the stage is finished is the stage contract's question)
     key = hash_obj({"config": config_dict, "replay": replay_manifest.get("content_hash")})
+    done = read_manifest(out_dir)
+    if done is not None and done.get("complete") and done.get("key") == key and (out_dir / "policy").is_dir():
+        return done                      # this very run finished already: nothing to redo
     device = _select_device(tc.device)
     torch.manual_seed(tc.seed)
     t_start = time.perf_counter()
@@ -200,6 +203,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     sampler = buffer.sampler(tc.batch_size, seed=tc.seed, task_balance=tc.task_balance,
                              keyframe_period=tc.keyframe_period, demo_aug_period=tc.demo_aug_period)
     start, history, running, wall_before = 0, [], {}, 0.0
+    mixed = {"samples": 0, "intra_task": 0, "cross_task": 0, "both": 0}   # the measured mixup rates' counts
     ema = _ema_copy(net) if tc.ema_decay > 0 else None
     last = latest_checkpoint(ckpt_dir)
     if last is not None:
@@ -212,6 +216,7 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             history = extra.get("history", [])
             running = dict(meta.get("metrics", {}))
             wall_before = float(extra.get("wall_s", 0.0))
+            mixed.update(extra.get("mixup_counts", {}))
         else:  # a checkpoint of another config: start afresh
             net = TGMPolicyNet(cfg.model, text_dim=text_dim).to(device)
             opt = _optimizer(net, tc)
@@ -230,7 +235,8 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
     def checkpoint(step_done: int) -> None:
         save_checkpoint(ckpt_dir, step_done, net, config_dict, opt, metrics=running, ema=ema,
                         extra={"key": key, "sampler": sampler.state_dict(), "scheduler": sched.state_dict(),
-                               "history": history, "wall_s": wall_before + time.perf_counter() - t_start})
+                               "history": history, "wall_s": wall_before + time.perf_counter() - t_start,
+                               "mixup_counts": dict(mixed)})
         for old in sorted(ckpt_dir.glob("step_*.safetensors"))[:-2]:   # keep the last two
             old.unlink(missing_ok=True)
             old.with_suffix(".json").unlink(missing_ok=True)
@@ -241,6 +247,12 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
             rng = np.random.default_rng([tc.seed, step])
             pool.rng = rng
             batch_samples = [augment_for_training(pool, int(i), cfg.augment, rng) for i in idx]
+            for smp in batch_samples:
+                kinds = applied_mixups(smp)
+                mixed["samples"] += 1
+                mixed["intra_task"] += "intra_task" in kinds
+                mixed["cross_task"] += "cross_task" in kinds
+                mixed["both"] += len(kinds) == 2
             batch = collate(batch_samples)
             batch = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
             gen = torch.Generator().manual_seed(tc.seed * 1_000_003 + step)
@@ -296,10 +308,19 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
         "num_samples": len(samples), "wall_time_s": round(wall + wall_before, 2),
         "samples_per_s": round((tc.steps - start) * tc.batch_size / max(wall, 1e-9), 2),
         "final_metrics": {k: round(v, 5) for k, v in running.items()}, "history": history,
+        # the fraction of training samples each mixup was applied to (drawn independently; below the configured
+        # probability where the pool had no partner): over the whole run, resumed parts included
+        "mixup_rates": mixup_rates(mixed),
         "success_curve": success_curve, "diagnosis": _diagnosis(success_curve), "device": str(device), "parameters": sum(p.numel() for p in net.parameters()),
     }
     write_manifest(out_dir, manifest)
     return manifest
+
+
+def mixup_rates(counts: dict) -> dict:
+    n = max(1, int(counts["samples"]))
+    return {"intra_task": round(counts["intra_task"] / n, 4), "cross_task": round(counts["cross_task"] / n, 4),
+            "both": round(counts["both"] / n, 4), "samples": int(counts["samples"])}
 
 
 def _ema_copy(net):
