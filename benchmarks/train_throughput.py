@@ -23,6 +23,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import re
 import resource
 import statistics
 import sys
@@ -65,7 +66,7 @@ def _synthetic_samples(n: int, points: int, tokens: int, seed: int = 0) -> list[
 
 def _parse_config(spec: str) -> tuple[str, list[str]]:
     variant, _, rest = spec.partition("@")
-    return variant, [o for o in rest.split(",") if o]
+    return variant, [o for o in re.split(r",(?![^\[]*\])", rest) if o]     # commas inside [...] are the value's
 
 
 def _measure(preset: str, spec: str, device: str, steps: int, warmup: int, replay: str | None, threads: int,

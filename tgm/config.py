@@ -2,7 +2,8 @@
 
 One ``ExperimentConfig`` holds every stage's section. It is built as
 ``defaults (here) <- ablations/presets/<preset>.yaml <- ablations/variants/<variant>.yaml <- overrides``;
-presets state only scale, variants only their difference from ``full``. Any unknown key, at any depth, is an
+presets state only scale and shared hyperparameters (never a method choice, never a key a variant file sets:
+``tests/test_variants.py``), variants only their difference from ``full``. Any unknown key, at any depth, is an
 error that names the valid keys, so a typo never silently falls back to a default.
 """
 
@@ -127,7 +128,9 @@ class RenderConfig(Strict):
     image_size: int = 48
     stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels (docs/decisions.md)
     stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
-    stage2_noise_m: float = 0.03      # training: the crop is centred on the target plus uniform noise of this size
+    # training: the stage-2 crop is centred on the target plus uniform noise of this size (per axis). 6 cm: crops
+    # that often hold a neighbouring object, so stage 2 learns which one the instruction names (docs/decisions.md)
+    stage2_noise_m: float = 0.06
     heatmap_sigma_px: float = 1.5     # Gaussian target width, in pixels of each stage's views
 
 
@@ -174,8 +177,9 @@ class ModelConfig(Strict):
 
 
 class MixupConfig(Strict):
-    # intra / cross 0.2 / 0.2, below a public re-implementation's 0.4 / 0.5 (the paper preset's): heavier mixing
-    # slowed learning at CPU budgets (docs/decisions.md)
+    # intra / cross 0.2 / 0.2, each drawn independently per sample (tgm.augment.mixup.task_guided_mixup), in every
+    # preset; below a public re-implementation's 0.4 / 0.5: heavier mixing slowed learning at CPU budgets
+    # (docs/decisions.md)
     intra_task: bool = True
     intra_task_prob: float = 0.2
     cross_task: bool = True
@@ -205,13 +209,14 @@ class TrainConfig(Strict):
     # > 0: the saved policy is an exponential moving average of the weights with this decay per step (0: the
     # last weights). Checkpointed with the weights, so a resumed run ends the same.
     ema_decay: float = 0.0
-    # optimized replays, tasks drawn equally often in the keyframe / demo-aug alternation
-    # (tgm.data.sampling.TaskBalancedSampler): "pool" = within each pool, "task" = over all draws; "none" = uniform
-    # over each pool's samples
-    task_balance: Literal["none", "pool", "task"] = "none"
+    # tasks drawn equally often, a training choice every variant honours alike: optimized replays in the keyframe /
+    # demo-aug alternation (tgm.data.sampling.TaskBalancedSampler: "pool" = within each pool, "task" = over all
+    # draws), the conventional baseline's single pool task-uniformly as RVT-2 trains (TaskUniformSampler; "pool"
+    # and "task" coincide there); "none" = uniform over each pool's samples (docs/decisions.md)
+    task_balance: Literal["none", "pool", "task"] = "pool"
     # cyclic alternation of optimized replays: keyframe batches, then demo-aug batches, per cycle (sampler only:
-    # the replay is the same whatever they are)
-    keyframe_period: int = 1
+    # the replay is the same whatever they are); 2:1 (docs/decisions.md)
+    keyframe_period: int = 2
     demo_aug_period: int = 1
     seed: int = 0
     threads: int = 1

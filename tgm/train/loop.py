@@ -1,7 +1,8 @@
 """The training stage: the TGM-VLA network trained on a replay folder.
 
 Optimized replays are consumed through the cyclic alternating sampler (keyframe and demo-augmentation pools in
-turn, Sec. III-A); conventional replays through the uniform sampler (the baseline). Each step's randomness
+turn, Sec. III-A); conventional replays through the uniform sampler (the baseline), tasks drawn equally often in
+either as ``train.task_balance`` says (RVT-2's task-uniform draws for the baseline). Each step's randomness
 (mixup partners, SE(3) draw, stage-2 crop noise) is a pure function of (seed, step), and the sampler's state is
 checkpointed, so a run killed at any point and resumed from its last checkpoint ends with the same weights as
 an uninterrupted run of the same seed.
