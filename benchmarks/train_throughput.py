@@ -134,7 +134,8 @@ def _measure(preset: str, spec: str, device: str, steps: int, warmup: int, repla
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     r = cfg.model.render
     out = {"preset": preset, "config": spec, "variant": variant, "overrides": overrides,
-           "color_stream": cfg.model.color_stream, "stream_fusion": cfg.model.stream_fusion, "device": device, "threads": threads, "batch_size": bs, "steps": steps,
+           "color_stream": cfg.model.color_stream, "stream_fusion": cfg.model.stream_fusion,
+           "device": device, "threads": threads, "batch_size": bs, "steps": steps,
            "image_size": r.image_size, "stage2_image_size": r.stage2_image_size, "widths": cfg.model.widths,
            "stem_stride": cfg.model.stem_stride, "max_points": cfg.replay.max_points,
            "parameters": sum(p.numel() for p in net.parameters()),
