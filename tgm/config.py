@@ -2,7 +2,8 @@
 
 One ``ExperimentConfig`` holds every stage's section. It is built as
 ``defaults (here) <- ablations/presets/<preset>.yaml <- ablations/variants/<variant>.yaml <- overrides``;
-presets state only scale, variants only their difference from ``full``. Any unknown key, at any depth, is an
+presets state only scale and shared hyperparameters (never a method choice, never a key a variant file sets:
+``tests/test_variants.py``), variants only their difference from ``full``. Any unknown key, at any depth, is an
 error that names the valid keys, so a typo never silently falls back to a default.
 """
 
@@ -127,16 +128,21 @@ class RenderConfig(Strict):
     image_size: int = 48
     stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels (docs/decisions.md)
     stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
-    stage2_noise_m: float = 0.03      # training: the crop is centred on the target plus uniform noise of this size
+    # training: the stage-2 crop is centred on the target plus uniform noise of this size (per axis). 6 cm: crops
+    # that often hold a neighbouring object, so stage 2 learns which one the instruction names (docs/decisions.md)
+    stage2_noise_m: float = 0.06
     heatmap_sigma_px: float = 1.5     # Gaussian target width, in pixels of each stage's views
 
 
 class ModelConfig(Strict):
     render: RenderConfig = RenderConfig()
     color_stream: Literal["invert", "depth", "none"] = "invert"   # second stream: CIB, depth branch, or none
-    # where the two colour streams meet: after the shared stem (the streams encoded apart by the stem's shared
-    # weights, then one encoder pass on the fused map) or at every encoder scale (twice the encoder's cost)
-    stream_fusion: Literal["stem", "all_scales"] = "stem"
+    # where the two colour streams meet. "all_scales" (the paper's design, Sec. III-B): each stream (the view and
+    # its inverse, or its depth for depth_branch) passes through the whole shared encoder and a fusion module
+    # (concat + 1x1 conv per scale) combines the encoded features before the transformer and the decoder's skips;
+    # twice the encoder's cost. "stem": only the shared first block runs per stream, the rest once on the fused
+    # map (close to early fusion; cheaper). The cost of each: docs/decisions.md
+    stream_fusion: Literal["all_scales", "stem"] = "all_scales"
     coarse_to_fine: bool = True
     vision_encoder: Literal["scratch", "sam2"] = "scratch"
     sam2_checkpoint: str | None = None
@@ -171,8 +177,9 @@ class ModelConfig(Strict):
 
 
 class MixupConfig(Strict):
-    # intra / cross 0.2 / 0.2, below a public re-implementation's 0.4 / 0.5 (the paper preset's): heavier mixing
-    # slowed learning at CPU budgets (docs/decisions.md)
+    # intra / cross 0.2 / 0.2, each drawn independently per sample (tgm.augment.mixup.task_guided_mixup), in every
+    # preset; below a public re-implementation's 0.4 / 0.5: heavier mixing slowed learning at CPU budgets
+    # (docs/decisions.md)
     intra_task: bool = True
     intra_task_prob: float = 0.2
     cross_task: bool = True
@@ -202,13 +209,14 @@ class TrainConfig(Strict):
     # > 0: the saved policy is an exponential moving average of the weights with this decay per step (0: the
     # last weights). Checkpointed with the weights, so a resumed run ends the same.
     ema_decay: float = 0.0
-    # optimized replays, tasks drawn equally often in the keyframe / demo-aug alternation
-    # (tgm.data.sampling.TaskBalancedSampler): "pool" = within each pool, "task" = over all draws; "none" = uniform
-    # over each pool's samples
-    task_balance: Literal["none", "pool", "task"] = "none"
+    # tasks drawn equally often, a training choice every variant honours alike: optimized replays in the keyframe /
+    # demo-aug alternation (tgm.data.sampling.TaskBalancedSampler: "pool" = within each pool, "task" = over all
+    # draws), the conventional baseline's single pool task-uniformly as RVT-2 trains (TaskUniformSampler; "pool"
+    # and "task" coincide there); "none" = uniform over each pool's samples (docs/decisions.md)
+    task_balance: Literal["none", "pool", "task"] = "pool"
     # cyclic alternation of optimized replays: keyframe batches, then demo-aug batches, per cycle (sampler only:
-    # the replay is the same whatever they are)
-    keyframe_period: int = 1
+    # the replay is the same whatever they are); 2:1 (docs/decisions.md)
+    keyframe_period: int = 2
     demo_aug_period: int = 1
     seed: int = 0
     threads: int = 1
