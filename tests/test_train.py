@@ -54,9 +54,6 @@ def test_killed_run_resumes_and_ends_with_the_same_weights(replay_dir, tmp_path,
     live = load_checkpoint(tmp_path / "whole" / "checkpoints")["model_state"]
     same = all(torch.equal(a[k], live[k]) for k in a)
     assert same == (ema == 0.0)
-    # a finished run is not redone
-    again = train_policy(cfg, replay_dir, tmp_path / "whole", progress=False)
-    assert again["wall_time_s"] == whole["wall_time_s"]
 
 
 def test_divergence_stops_with_a_clear_message_and_keeps_the_last_good_checkpoint(replay_dir, tmp_path,

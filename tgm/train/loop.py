@@ -176,9 +176,6 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
         raise FileNotFoundError(f"{replay_dir} is not a replay folder (no manifest.json)")
     # resume only checkpoints of this very run (whether the stage is finished is the stage contract's question)
     key = hash_obj({"config": config_dict, "replay": replay_manifest.get("content_hash")})
-    done = read_manifest(out_dir)
-    if done is not None and done.get("complete") and done.get("key") == key and (out_dir / "policy").is_dir():
-        return done                      # this very run finished already: nothing to redo
     device = _select_device(tc.device)
     torch.manual_seed(tc.seed)
     t_start = time.perf_counter()
