@@ -81,6 +81,8 @@ def test_replay_build_and_compare(store, tmp_path):
     (["train", "--variant", "fulll", "--replay", "/tmp", "--out", "/tmp/x"], "valid variants"),
     (["eval", "--policy", "oracle", "--suite", "rlbenchh", "--out", "/tmp/x"], "valid: rlbench"),
     (["eval", "--policy", "oracle", "--max-actions", "0", "--out", "/tmp/x"], "--max-actions must be at least 1"),
+    (["eval", "--policy", "oracle", "--split", "validation", "--out", "/tmp/x"], "valid: train, val, test"),
+    (["eval", "--policy", "oracle", "--split", "TEST", "--out", "/tmp/x"], "--split: unknown split 'TEST'"),
 ])
 def test_bad_input_is_a_clear_error(args, message):
     p = tgm(*args, check=False)
@@ -94,3 +96,14 @@ def test_eval_caps_the_actions_per_episode(tmp_path):
     assert json.loads(p.stdout)["max_actions"] == 2
     records = [json.loads(line) for line in (tmp_path / "e" / "episodes.jsonl").read_text().splitlines()]
     assert len(records) == 2 and all(1 <= r["n_actions"] <= 2 for r in records)
+
+
+def test_eval_split_val_draws_validation_seeds(tmp_path):
+    from tgm.sim.seeds import split_of, val_seed
+
+    p = tgm("eval", "--policy", "random", "--tasks", "meat_off_grill", "--episodes", "2", "--repeats", "1",
+            "--workers", "1", "--max-actions", "1", "--split", "val", "--out", str(tmp_path / "e"))
+    assert json.loads(p.stdout)["split"] == "val"
+    records = [json.loads(line) for line in (tmp_path / "e" / "episodes.jsonl").read_text().splitlines()]
+    assert sorted(r["seed"] for r in records) == [val_seed(0, 0), val_seed(0, 1)]
+    assert {split_of(r["seed"]) for r in records} == {"val"} and {r["split"] for r in records} == {"val"}

@@ -257,9 +257,12 @@ def eval_cmd(
     max_actions: int = typer.Option(25, "--max-actions", help="keyframe actions per episode (RLBench: 25)"),
     out: Path = typer.Option(..., "--out"),
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
+    split: str = typer.Option("test", "--split", help="seed range: test (held-out seeds, the reported tables), val "
+                              "(validation seeds, for recipe choices) or train (the demos' own seeds)"),
+    seed: int = typer.Option(0, "--seed", help="--split train: the demos' first training seed"),
 ):
     """Closed-loop evaluation: per-episode records (JSON lines) + summary JSON; resumable."""
-    from tgm.evaluate.plan import EvaluationError
+    from tgm.evaluate.plan import EvaluationError, check_split
     from tgm.evaluate.policies import PolicyLoadError
     from tgm.evaluate.suites import evaluate
     from tgm.sim.perturb import UnknownPerturbationError
@@ -270,9 +273,13 @@ def eval_cmd(
     if max_actions < 1:
         _fail(f"--max-actions must be at least 1 (got {max_actions})")
     try:
+        check_split(split)
+    except EvaluationError as e:
+        _fail(f"--split: {e}")
+    try:
         summary = evaluate(policy, suite, _split(tasks) or None, _split(perturbations) or None, episodes=episodes,
                            repeats=repeats, workers=workers, out_dir=out, strip_episodes=_split(strips),
-                           max_actions=max_actions)
+                           max_actions=max_actions, split=split, train_first_seed=seed)
     except (EvaluationError, PolicyLoadError, UnknownTaskError, UnknownPerturbationError, ValueError) as e:
         _fail(str(e))
     _print_json(summary)

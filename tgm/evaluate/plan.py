@@ -1,7 +1,9 @@
 """Planning an evaluation: the suites and their perturbation settings, the episode specs, and strip selection.
 
 RLBench-style: per task, ``episodes`` episodes on test seeds (``tgm.sim.seeds.test_seed(repeat, episode)``,
-disjoint from training seeds), repeated ``repeats`` times with different seeds. COLOSSEUM-style: the same per
+disjoint from training and validation seeds), repeated ``repeats`` times with different seeds; ``split="val"``
+draws validation seeds (``val_seed``) instead, for recipe choices, and ``split="train"`` the demos' own seeds.
+COLOSSEUM-style: the same per
 perturbation setting ('none', the 12 factors, 'all_factors'); a perturbed episode keeps the seed, layout,
 variation and instruction of the unperturbed one. (task, factor) pairs in a task's ``unsupported_factors`` are
 skipped and reported. An episode is keyed by (suite, task, setting, repeat, seed) (``record_key``).
@@ -38,14 +40,23 @@ def resolve_settings(suite: str, perturbations=None) -> list[str]:
     return out
 
 
+def check_split(split: str) -> str:
+    """``split`` if it names a seed range (train, val, test), else an ``EvaluationError`` listing them."""
+    from tgm.sim.seeds import SPLITS
+
+    if split not in SPLITS:
+        raise EvaluationError(f"unknown split {split!r}; valid: {', '.join(SPLITS)}")
+    return split
+
+
 def plan_episodes(suite: str, tasks, settings, episodes: int, repeats: int, split: str = "test",
                   train_first_seed: int = 0) -> tuple[list[dict], list[dict]]:
-    """(episode specs, skipped (task, setting) pairs with reasons). ``split="test"`` draws held-out seeds;
+    """(episode specs, skipped (task, setting) pairs with reasons). ``split="test"`` draws the held-out test seeds
+    (the reported tables); ``split="val"`` the validation seeds (in-training checks, recipe choices);
     ``split="train"`` replays the training seeds (those the demos were generated from, from ``train_first_seed``)."""
-    from tgm.sim.seeds import test_seed, train_seeds
+    from tgm.sim.seeds import test_seed, train_seeds, val_seed
 
-    if split not in ("test", "train"):
-        raise EvaluationError(f"unknown split {split!r}; valid: test, train")
+    check_split(split)
     from tgm.sim.tasks import get_task
 
     specs, skipped = [], []
@@ -57,7 +68,7 @@ def plan_episodes(suite: str, tasks, settings, episodes: int, repeats: int, spli
                 continue
             for r in range(repeats):
                 for e in range(episodes):
-                    seed = (test_seed(r, e) if split == "test"
+                    seed = (test_seed(r, e) if split == "test" else val_seed(r, e) if split == "val"
                             else train_seeds(train_first_seed + r * episodes + e, 1)[0])
                     specs.append({"suite": suite, "task": task, "setting": setting, "repeat": r, "episode": e,
                                   "seed": seed, "split": split})

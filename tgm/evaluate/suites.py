@@ -21,6 +21,7 @@ from pathlib import Path
 from tgm.evaluate import stats
 from tgm.evaluate.plan import (
     EvaluationError,
+    check_split,
     plan_episodes,
     record_key,
     resolve_settings,
@@ -52,12 +53,15 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     and 'all_factors'); for rlbench the default is 'none'. ``render``: 'auto' (render cameras only if the policy
     needs observations: the oracle does not), 'always' or 'never'. ``strip_episodes``: selectors of episodes
     to save as PNG strips (see ``wants_strip``). ``limit``: run at most this many new episodes, then stop
-    (the summary covers what is recorded). Writes out_dir/episodes.jsonl, summary.json, manifest.json.
+    (the summary covers what is recorded). ``split``: the seed range, 'test' (the reported tables), 'val'
+    (recipe choices) or 'train' (the demos' seeds from ``train_first_seed``; ``tgm.sim.seeds``). Writes
+    out_dir/episodes.jsonl, summary.json, manifest.json.
     """
     from tgm.core.io import atomic_write_json, hash_obj, sha256_file, write_manifest
     from tgm.sim.tasks import available_tasks, check_tasks
 
     t_start = time.perf_counter()
+    check_split(split)
     if render not in ("auto", "always", "never"):
         raise EvaluationError("render must be 'auto', 'always' or 'never'")
     if start_method not in ("spawn", "forkserver"):
@@ -141,7 +145,8 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     records = [r for r in existing + new_records if record_key(r) in planned]
     summary = stats.summarize(records, ddof=ddof)
     summary.update({
-        "policy": policy_label, "suite": suite, "planned_tasks": tasks, "planned_settings": settings,
+        "policy": policy_label, "suite": suite, "split": split, "planned_tasks": tasks,
+        "planned_settings": settings,
         "episodes_per_repeat": episodes, "repeats": repeats, "max_actions": max_actions,
         "planned_episodes": n_planned, "recorded_episodes": len(records),
         "complete": len(records) == n_planned, "skipped": skipped,
@@ -152,7 +157,8 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     })
     atomic_write_json(out / "summary.json", summary)
     manifest = {
-        "stage": "evaluate", "policy": policy_label, "suite": suite, "tasks": tasks, "settings": settings,
+        "stage": "evaluate", "policy": policy_label, "suite": suite, "split": split, "tasks": tasks,
+        "settings": settings,
         "episodes": episodes, "repeats": repeats, "max_actions": max_actions, "image_size": image_size,
         "config_hash": hash_obj([policy_label, suite, tasks, settings, episodes, repeats, max_actions,
                                  image_size, env_kwargs["cameras"]]),
