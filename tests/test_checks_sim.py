@@ -69,9 +69,14 @@ def test_build_replay_with_sim_checkers(tmp_path):
     rem = m["cleaning"]["remedies"]
     assert rem["ik_retreat"]["status"] == {"applied": 1} and rem["via_points"]["status"] == {"applied": 1}
     assert m["inputs"]["checkers"] == "scene_checkers"
-    m2 = build(tmp_path / "d", cfg.model_copy(update={"checkers": "sim"}), tmp_path / "r2")
-    assert m2["cleaning"]["remedies"]["via_points"] == rem["via_points"]          # config default, same result
-    m3 = build(tmp_path / "d", cfg, tmp_path / "r3")
+
+    def untimed(r):
+        return {k: v for k, v in r.items() if k != "check_seconds"}
+
+    assert cfg.checkers == "sim"                                                   # the default: full runs all five
+    m2 = build(tmp_path / "d", cfg, tmp_path / "r2")
+    assert untimed(m2["cleaning"]["remedies"]["via_points"]) == untimed(rem["via_points"])   # same result
+    m3 = build(tmp_path / "d", cfg.model_copy(update={"checkers": "none"}), tmp_path / "r3")
     assert m3["cleaning"]["remedies"]["via_points"]["status"] == {"skipped: no checker": 1}
     # every inserted via-point is free of the scene on both sides, and the checkers are deterministic
     from tgm.data.episodes import EpisodeStore
@@ -83,3 +88,42 @@ def test_build_replay_with_sim_checkers(tmp_path):
         if "via" in change:
             assert not ck.segment_collides(np.asarray(change["from"]), np.asarray(change["via"]))
             assert not ck.segment_collides(np.asarray(change["via"]), np.asarray(change["to"]))
+
+
+def test_checkers_on_replay_reports_what_each_remedy_changed_and_its_seconds(tmp_path):
+    from tgm.config import SimConfig
+    from tgm.data.demos import generate_demos
+    from tgm.data.replay.build import build_replay, replay_summary
+    from tgm.sim.env import env_options
+
+    generate_demos(["open_drawer"], 1, tmp_path / "d", seed=0, workers=1, image_size=16, progress=False)
+    cfg = ReplayConfig(strategy="optimized", demo_aug_every=5, max_points=256)
+    opts = env_options(SimConfig(ik_iterations=60))
+    on = build_replay(tmp_path / "d", cfg, tmp_path / "on", sim_options=opts)
+    off = build_replay(tmp_path / "d", cfg.model_copy(update={"checkers": "none"}), tmp_path / "off")
+    s_on, s_off = replay_summary(on), replay_summary(off)
+    remedies = {"motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset"}
+    assert set(s_on["cleaning"]) == remedies == set(s_off["cleaning"])
+    for r in remedies:
+        assert s_on["cleaning"][r]["num_changed"] == on["cleaning"]["remedies"][r]["num_changed"] >= 0
+        assert s_on["cleaning"][r]["check_seconds"] >= 0.0
+    # the checkers ran: IK probes and sweeps take time, the scenes were rebuilt with the sim section's options
+    assert s_on["cleaning"]["ik_retreat"]["status"] == {"applied": 1}
+    assert s_on["cleaning"]["via_points"]["status"] == {"applied": 1}
+    assert s_on["cleaning"]["ik_retreat"]["check_seconds"] > 0.0 and s_on["checker_setup_seconds"] > 0.0
+    assert on["inputs"]["checker_env_options"] == opts and s_on["checkers"] == "scene_checkers"
+    assert scene_env("open_drawer", None, opts).world.robot is not None
+    # without them the two remedies are skipped and cost nothing; the identity of the two replays differs
+    assert s_off["cleaning"]["ik_retreat"]["status"] == {"skipped: no checker": 1}
+    assert s_off["cleaning"]["via_points"]["num_changed"] == 0 and s_off["checker_setup_seconds"] == 0.0
+    assert on["content_hash"] != off["content_hash"]
+
+
+def test_replay_stage_hashes_the_sim_section():
+    from tgm.config import load_config
+    from tgm.data.stage import REPLAY
+
+    assert "sim" in REPLAY.sections
+    a = load_config("smoke", "full").model_dump(mode="json")
+    b = load_config("smoke", "full", ["sim.ik_iterations=50"]).model_dump(mode="json")
+    assert REPLAY.key(a, {}) != REPLAY.key(b, {})

@@ -174,3 +174,33 @@ def test_clean_keyframes_pipeline_reports_every_remedy():
     plan0, reports0 = clean_keyframes(ep, CFG, None)
     assert [r["status"] for r in reports0][0] == "skipped: no checker"
     assert ReplayConfig().cleaning.clearance_offset.offset_m == 0.008   # the paper's 0.8 cm (Sec. III-A)
+
+
+# ---------------------------------------------------------------------------------- one remedy off per variant
+
+
+def _leaves(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_leaves(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+@pytest.mark.parametrize("preset", ["smoke", "quick"])
+def test_each_wo_remedy_variant_is_full_with_one_remedy_off(preset):
+    from tgm.config import REMEDY_VARIANTS, VARIANTS, load_config
+
+    assert VARIANTS[:6] == ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")
+    assert set(REMEDY_VARIANTS) <= set(VARIANTS)
+    full = _leaves(load_config(preset, "full").model_dump(mode="json"))
+    assert full["replay.checkers"] == "sim" and full["replay.clean"]       # full runs all five remedies
+    remedies = {"wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset"}
+    assert set(REMEDY_VARIANTS) == remedies
+    for v in REMEDY_VARIANTS:
+        cfg = _leaves(load_config(preset, v).model_dump(mode="json"))
+        diff = {k for k in full if k != "variant" and cfg[k] != full[k]}
+        assert diff == {f"replay.cleaning.{v[3:]}.enabled"}, (v, diff)
+        assert full[f"replay.cleaning.{v[3:]}.enabled"] is True and cfg[f"replay.cleaning.{v[3:]}.enabled"] is False

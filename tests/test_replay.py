@@ -22,8 +22,11 @@ from tgm.data.sampling import (
 )
 from tgm.data.synthetic import make_episode, top_down_camera, write_store
 
-CONV = ReplayConfig(strategy="conventional", clean=False, demo_aug_every=5, max_points=64, chunk_size=16)
-OPT = ReplayConfig(strategy="optimized", clean=True, demo_aug_every=5, max_points=64, chunk_size=16)
+# synthetic episodes have no simulator scene: no physics checkers (the sim ones: tests/test_checks_sim.py)
+CONV = ReplayConfig(strategy="conventional", clean=False, demo_aug_every=5, max_points=64, chunk_size=16,
+                    checkers="none")
+OPT = ReplayConfig(strategy="optimized", clean=True, demo_aug_every=5, max_points=64, chunk_size=16,
+                   checkers="none")
 
 
 @pytest.fixture(scope="module")
@@ -247,7 +250,7 @@ def test_optimized_storage_fraction_on_long_episodes(tmp_path):
     eps = [make_episode("long", s, keyframe_positions=kp, frames_per_segment=[20] * 10, size=16, cameras=4)
            for s in range(2)]
     write_store(tmp_path / "d", eps)
-    cfg = dict(demo_aug_every=10, max_points=256)
+    cfg = dict(demo_aug_every=10, max_points=256, checkers="none")
     mc = build_replay(tmp_path / "d", ReplayConfig(strategy="conventional", clean=False, **cfg), tmp_path / "c")
     mo = build_replay(tmp_path / "d", ReplayConfig(strategy="optimized", clean=True, **cfg), tmp_path / "o")
     assert mc["num_samples"] == 2 * sum(2 * (j + 1) for j in range(10))          # (L/N) K (K+1) / 2 per episode

@@ -16,7 +16,9 @@ from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
 PRESETS = ("smoke", "quick", "standard", "paper")
-VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")
+# the six of Tables I-III, then full with one Sec. III-A cleaning remedy off (the remedy table's measured column)
+REMEDY_VARIANTS = ("wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset")
+VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline", *REMEDY_VARIANTS)
 
 
 class ConfigError(ValueError):
@@ -117,8 +119,9 @@ class ReplayConfig(Strict):
     # conventional strategy, compact for the optimized one. Readers return the same sample dict for both.
     observation_layout: Literal["auto", "per_camera_images", "compact"] = "auto"
     # Physics checkers for the IK-retreat and via-point remedies when build_replay gets none: "sim" rebuilds
-    # each episode's PyBullet scene (tgm.sim.checks.scene_checkers); "none" skips those two remedies.
-    checkers: Literal["none", "sim"] = "none"
+    # each episode's PyBullet scene with the sim section's options (tgm.sim.checks.scene_checkers), so full runs
+    # all five remedies; "none" skips those two remedies (the replay manifest reports each remedy's seconds)
+    checkers: Literal["none", "sim"] = "sim"
 
 
 class RenderConfig(Strict):

@@ -30,6 +30,7 @@ The sample-level remedy runs after sampling:
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -377,18 +378,20 @@ def motion_saliency_filter(samples: Sequence[SampleRef], gripper_positions, targ
 
 
 def clean_keyframes(ep, cfg: CleaningConfig, checkers: Checkers | None = None) -> tuple[KeyframePlan, list[dict]]:
-    """Run remedies 1-4 on an episode's expert keyframes; return the plan and one report per remedy."""
+    """Run remedies 1-4 on an episode's expert keyframes; return the plan and one report per remedy (each with
+    the ``seconds`` the remedy took)."""
     checkers = checkers or Checkers()
     plan = KeyframePlan.from_episode(ep)
     reports = []
-    plan, r = ik_retreat(ep, plan, cfg.ik_retreat, checkers.ik_feasible)
-    reports.append(r)
-    plan, r = curvature_peak_keyframes(ep, plan, cfg.curvature_peaks)
-    reports.append(r)
-    plan, r = via_point_keyframes(ep, plan, cfg.via_points, checkers.segment_collides)
-    reports.append(r)
-    plan, r = clearance_offset(ep, plan, cfg.clearance_offset)
-    reports.append(r)
+    steps = ((ik_retreat, cfg.ik_retreat, (checkers.ik_feasible,)),
+             (curvature_peak_keyframes, cfg.curvature_peaks, ()),
+             (via_point_keyframes, cfg.via_points, (checkers.segment_collides,)),
+             (clearance_offset, cfg.clearance_offset, ()))
+    for remedy, remedy_cfg, extra in steps:
+        t0 = time.perf_counter()
+        plan, r = remedy(ep, plan, remedy_cfg, *extra)
+        r["seconds"] = time.perf_counter() - t0     # the remedy's own time, its checker queries included
+        reports.append(r)
     if np.any(np.diff(plan.frames) <= 0):
         raise AssertionError(f"cleaning produced non-increasing keyframe frames {plan.frames.tolist()}")
     return plan, reports

@@ -19,11 +19,14 @@ def run_demos(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) ->
 
 
 def run_replay(cfg, inputs: dict[str, Path], out: Path, progress: bool = True) -> dict:
-    """The replay of ``cfg.replay`` (its sampling strategy and cleaning) built from ``inputs["demos"]``."""
+    """The replay of ``cfg.replay`` (its sampling strategy and cleaning) built from ``inputs["demos"]``; the
+    simulator's checkers (``replay.checkers: sim``) rebuild each episode's scene with ``cfg.sim``'s options."""
     from tgm.data.replay.build import build_replay
+    from tgm.sim.env import env_options
 
-    return build_replay(inputs["demos"], cfg.replay, out)
+    return build_replay(inputs["demos"], cfg.replay, out, sim_options=env_options(cfg.sim))
 
 
 DEMOS = Stage("demos", run_demos, sections=("demos", "sim"))
-REPLAY = Stage("replay", run_replay, sections=("replay",))
+# sim: the IK-retreat and via-point checkers rebuild the demos' scenes with the sim section's options
+REPLAY = Stage("replay", run_replay, sections=("replay", "sim"))

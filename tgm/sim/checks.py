@@ -1,8 +1,9 @@
 """PyBullet checkers for the cleaning remedies (tgm.data.cleaning.Checkers): IK feasibility and swept collision.
 
-``scene_checkers(episode)`` rebuilds the episode's scene (a pure function of (task, seed, perturbation):
-``TgmEnv(task, perturbation=...).reset_state_only(seed)``, one cached env per (task, perturbation) in the
-process) and returns
+``scene_checkers(episode, env_options=...)`` rebuilds the episode's scene (a pure function of (task, seed,
+perturbation) and the simulator settings: ``TgmEnv(task, perturbation=..., **env_options).reset_state_only(seed)``
+with ``env_options = tgm.sim.env.env_options(cfg.sim)``, so IK runs with the configured iterations and rates; one
+cached env per (task, perturbation, options) in the process; nothing is ever rendered with it) and returns
 
 - ``ik_feasible(position, quat_xyzw)``: ``World.reachable`` with the arm reset to its rest pose first, so the
   answer does not depend on earlier queries (IK is seeded by the current joint state); a position below the
@@ -42,14 +43,17 @@ TABLE_TOLERANCE_M = 0.005
 GRASP_CONTACT_M = 0.02   # a body this close to the grasp frame when the gripper closes is the grasped one
 
 
-def scene_env(task: str, perturbation: str | None = None):
-    """The process's cached environment for (task, perturbation) (no rendering is ever done with it)."""
+def scene_env(task: str, perturbation: str | None = None, env_options: dict | None = None):
+    """The process's cached environment for (task, perturbation, env_options) (no rendering is ever done with
+    it, so the image size is always the smallest). ``env_options``: ``tgm.sim.env.env_options(cfg.sim)``;
+    None: ``TgmEnv``'s defaults."""
     from tgm.sim.env import TgmEnv
 
-    key = (task, perturbation or None)
+    opts = {k: v for k, v in (env_options or {}).items() if k not in ("image_size", "cameras")}
+    key = (task, perturbation or None, tuple(sorted(opts.items())))
     env = _ENVS.get(key)
     if env is None:
-        env = _ENVS[key] = TgmEnv(task, image_size=16, perturbation=perturbation or None)
+        env = _ENVS[key] = TgmEnv(task, image_size=16, perturbation=perturbation or None, **opts)
     return env
 
 
@@ -72,8 +76,8 @@ class SceneChecker:
 
     def __init__(self, ep, radius: float = RADIUS_M, step: float = STEP_M,
                  endpoint_margin: float = ENDPOINT_MARGIN_M, table_tolerance: float = TABLE_TOLERANCE_M,
-                 skip_intended_contact: bool = True):
-        self.env = scene_env(ep.task, ep.perturbation)
+                 skip_intended_contact: bool = True, env_options: dict | None = None):
+        self.env = scene_env(ep.task, ep.perturbation, env_options)
         self.env.reset_state_only(int(ep.seed))
         self.world = w = self.env.world
         self.c = w.c

@@ -81,15 +81,27 @@ def _resolve_checkers(checkers, ep) -> Checkers:
     raise TypeError(f"checkers must be None, a Checkers, a dict or a callable(episode), got {type(checkers)}")
 
 
+def _sim_checkers(env_options: dict | None):
+    """The simulator's checker factory (``tgm.sim.checks.scene_checkers``) with the run's environment options."""
+    from tgm.sim.checks import scene_checkers
+
+    def factory(ep):
+        return scene_checkers(ep, env_options=env_options)
+
+    factory.__qualname__ = factory.__name__ = "scene_checkers"
+    return factory
+
+
 def _merge_reports(agg: dict, episode: str, reports: list[dict]) -> None:
     for r in reports:
         a = agg.setdefault(r["remedy"], {"status": Counter(), "num_changed": 0, "episodes_changed": 0,
-                                         "per_episode": {}})
+                                         "check_seconds": 0.0, "per_episode": {}})
         a["status"][r["status"]] += 1
         a["num_changed"] += r["num_changed"]
+        a["check_seconds"] += float(r.get("seconds", 0.0))
         if r["num_changed"]:
             a["episodes_changed"] += 1
-            entry = {k: v for k, v in r.items() if k not in ("remedy", "status")}
+            entry = {k: v for k, v in r.items() if k not in ("remedy", "status", "seconds")}
             if len(entry.get("changes", [])) > 20:
                 entry["changes"] = entry["changes"][:20] + [f"... {len(r['changes']) - 20} more"]
             a["per_episode"][episode] = entry
@@ -112,11 +124,15 @@ def _normalised_hist(target: np.ndarray, num: np.ndarray) -> list[int]:
     return np.bincount(b, minlength=HIST_BINS).astype(int).tolist()
 
 
-def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
+def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None, sim_options: dict | None = None) -> dict:
     """Build a replay folder from the successful episodes of ``demos_dir``; return its manifest (JSON-able).
 
-    ``checkers``: None, a ``Checkers``, a dict of its fields, or a callable ``episode -> Checkers`` (for
-    scene-dependent collision checks). Raises ``ReplayBuildError`` for a missing folder / index / empty store
+    ``checkers``: None (``cfg.checkers`` decides), a ``Checkers``, a dict of its fields, a callable
+    ``episode -> Checkers`` (for scene-dependent collision checks), or "sim" / "none". ``sim_options``: the
+    environment options the simulator's checkers rebuild scenes with (``tgm.sim.env.env_options(cfg.sim)``; None:
+    the simulator's defaults). The manifest's ``cleaning.remedies.<remedy>`` reports ``num_changed`` and
+    ``check_seconds`` (time spent in that remedy, its checker queries included); ``cleaning.checker_setup_seconds``
+    is the time spent rebuilding the episodes' scenes for the checkers. Raises ``ReplayBuildError`` for a missing folder / index / empty store
     and ``CorruptEpisodeError`` naming the episode file for a missing, truncated or inconsistent episode.
     """
     t_start = time.perf_counter()
@@ -138,10 +154,10 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
     images = layout == "per_camera_images"
     if checkers is None and getattr(cfg, "checkers", "none") == "sim":
         checkers = "sim"
+    uses_sim = isinstance(checkers, str) and checkers == "sim" and cfg.clean
     if isinstance(checkers, str):
         if checkers == "sim":
-            from tgm.sim.checks import scene_checkers
-            checkers = scene_checkers
+            checkers = _sim_checkers(sim_options)
         elif checkers == "none":
             checkers = None
         else:
@@ -165,7 +181,7 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
         cleaning_agg: dict = {}
         plans: dict[str, dict] = {}
         expected = {"conventional_closed_form": 0, "optimized_closed_form": 0}
-        t_clouds = 0.0
+        t_clouds = t_setup = 0.0
         for entry in entries:
             name = entry["file"]
             ep = store.load(entry)  # CorruptEpisodeError names the file
@@ -177,7 +193,10 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
             if ep.instruction not in instructions:
                 instructions.append(ep.instruction)
             if cfg.clean:
-                plan, reports = clean_keyframes(ep, cfg.cleaning, _resolve_checkers(checkers, ep))
+                t0 = time.perf_counter()
+                ep_checkers = _resolve_checkers(checkers, ep)
+                t_setup += time.perf_counter() - t0
+                plan, reports = clean_keyframes(ep, cfg.cleaning, ep_checkers)
             else:
                 plan, reports = KeyframePlan.from_episode(ep), []
             frames = plan.frames.tolist()
@@ -189,9 +208,10 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
                 kf, da = optimized_samples(frames, ep.num_frames, cfg.demo_aug_every)
                 samples = kf + da
             if cfg.clean:
+                t0 = time.perf_counter()
                 samples, rep = motion_saliency_filter(samples, ep.gripper_pose[:, :3], plan.actions,
                                                       cfg.cleaning.motion_saliency)
-                reports.append(rep)
+                reports.append({**rep, "seconds": time.perf_counter() - t0})
             _merge_reports(cleaning_agg, name, reports)
             if any(plan.sources[j] != "expert" or plan.modified[j] for j in range(len(plan))):
                 plans[name] = plan.to_dict()
@@ -266,7 +286,8 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None) -> dict:
         atomic_write_json(tmp / "tables.json", tables)
         nbytes, files = _dir_bytes(tmp)
         manifest = _manifest(cfg, demos_dir, store, entries, arrays, tables, cleaning_agg, plans, expected,
-                             nbytes, files, checkers)
+                             nbytes, files, checkers, sim_options if uses_sim else None)
+        manifest["cleaning"]["checker_setup_seconds"] = round(t_setup, 3)
         manifest["storage"] = {
             "observation_layout": layout,
             "compressed": False,
@@ -316,7 +337,7 @@ def _checker_names(checkers) -> dict | str | None:
 
 
 def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, expected, nbytes, files,
-              checkers) -> dict:
+              checkers, sim_options: dict | None = None) -> dict:
     kinds = tables["kinds"]
     tasks = tables["tasks"]
     n = int(a["kind"].shape[0])
@@ -335,18 +356,21 @@ def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, ex
     cleaning = {}
     for remedy, agg in cleaning_agg.items():
         cleaning[remedy] = {"status": dict(agg["status"]), "num_changed": agg["num_changed"],
-                            "episodes_changed": agg["episodes_changed"], "per_episode": agg["per_episode"]}
+                            "episodes_changed": agg["episodes_changed"],
+                            "check_seconds": round(agg["check_seconds"], 3), "per_episode": agg["per_episode"]}
     demos_hash = store.content_hash()
     cfg_dump = cfg.model_dump(mode="json")
-    content_hash = hash_obj({"demos": demos_hash, "config": cfg_dump, "checkers": _checker_names(checkers),
-                             "format": FORMAT_VERSION})
+    ident = {"demos": demos_hash, "config": cfg_dump, "checkers": _checker_names(checkers), "format": FORMAT_VERSION}
+    if sim_options is not None:      # the scenes the simulator's checkers rebuilt
+        ident["sim_options"] = sim_options
+    content_hash = hash_obj(ident)
     return {
         "stage": "replay",
         "format_version": FORMAT_VERSION,
         "strategy": cfg.strategy,
         "config": cfg_dump,
         "inputs": {"demos_dir": str(demos_dir), "demos_hash": demos_hash, "episodes": len(entries),
-                   "checkers": _checker_names(checkers)},
+                   "checkers": _checker_names(checkers), "checker_env_options": sim_options},
         "content_hash": content_hash,
         "output_hash": hash_obj([f["sha256"] for f in files]),
         "bytes_on_disk": int(nbytes),
@@ -373,7 +397,17 @@ def replay_summary(manifest: dict) -> dict:
     keys = ("path", "strategy", "bytes_on_disk", "num_samples", "num_observations", "num_unique_pairs",
             "counts_per_kind", "counts_per_task", "temporal_histogram", "build_seconds", "content_hash")
     out = {k: manifest.get(k) for k in keys if k in manifest}
-    out["cleaning"] = {r: v["num_changed"] for r, v in manifest.get("cleaning", {}).get("remedies", {}).items()}
+    cleaning = manifest.get("cleaning", {})
+    # per remedy: what it changed (keyframes moved / inserted, samples removed), in how many episodes, how it ran
+    # (applied / skipped and why, per episode) and the seconds it took, its checker queries included
+    out["cleaning"] = {r: {"num_changed": v["num_changed"], "episodes_changed": v.get("episodes_changed", 0),
+                           "status": v.get("status", {}), "check_seconds": v.get("check_seconds")}
+                       for r, v in cleaning.get("remedies", {}).items()}
+    if "checker_setup_seconds" in cleaning:
+        out["checker_setup_seconds"] = cleaning["checker_setup_seconds"]
+    out["checkers"] = manifest.get("inputs", {}).get("checkers")
+    if "cloud_seconds" in manifest:
+        out["cloud_seconds"] = manifest["cloud_seconds"]
     if "storage" in manifest:
         out["observation_layout"] = manifest["storage"]["observation_layout"]
         out["observation_data_bytes_by_layout"] = manifest["storage"]["observation_data_bytes_by_layout"]
