@@ -80,3 +80,44 @@ def test_steps_values_curves_and_thresholds():
     assert diagnose({"t": (steps, vals)}, cfg=lenient)["t"].scenario == HEALTHY
     st = curve_stats((steps, vals), DiagnosticsConfig(smooth=1))
     assert st["peak"] == 1.0 and st["peak_step"] == 200
+
+
+def test_scenario_c_fires_from_validation_curves_with_three_checks():
+    # three checks (the least a preset runs): training seeds learned, validation seeds well below
+    r = diagnose({"stack_cups": [0.5, 1.0, 1.0]}, validation_curves={"stack_cups": [0.0, 0.0, 0.0]})["stack_cups"]
+    assert r.scenario == SCENARIO_C and r.evidence["held_out"] == "val" and r.evidence["gap"] == 1.0
+    assert r.evidence["validation"]["points"] == 3
+    same = diagnose({"stack_cups": [0.5, 1.0, 1.0]}, validation_curves={"stack_cups": [0.5, 1.0, 1.0]})
+    assert same["stack_cups"].scenario == HEALTHY
+    given = diagnose({"t": [0.5, 1.0, 1.0]}, test_success={"t": 0.9}, validation_curves={"t": [0.0] * 3})["t"]
+    assert given.scenario == HEALTHY and given.evidence["test"] == 0.9       # an explicit held-out rate wins
+
+
+def test_the_training_manifest_diagnosis_reads_validation_success():
+    from tgm.train.diagnostics import diagnosis_rows
+    from tgm.train.loop import _diagnosis
+
+    def check(step, train, val):
+        return {"step": step, "success": {"tasks": {"meat_off_grill": train}, "variations": {},
+                                          "val": {"tasks": {"meat_off_grill": val}, "variations": {}}}}
+
+    curve = [check(800, 1.0, 0.0), check(1600, 1.0, 0.0), check(2400, 1.0, 0.0)]
+    d = _diagnosis(curve)
+    assert d["meat_off_grill"]["scenario"] == SCENARIO_C
+    rows = diagnosis_rows(d)
+    assert rows == diagnosis_rows(diagnose({"meat_off_grill": [1.0] * 3},
+                                           validation_curves={"meat_off_grill": [0.0] * 3}))
+    assert rows[0]["scenario"] == "C" and rows[0]["held_out"] == 0.0 and rows[0]["held_out_split"] == "val"
+    json.dumps(rows)
+    # a check on validation seeds only: its curve is diagnosed, no gap to a held-out success
+    only_val = [{"step": s, "success": {"tasks": {}, "val": {"tasks": {"t": 1.0}}}} for s in (1, 2, 3)]
+    assert _diagnosis(only_val)["t"]["scenario"] == HEALTHY
+
+
+def test_every_preset_runs_enough_success_checks_for_a_diagnosis():
+    from tgm.config import PRESETS, load_config
+
+    for preset in PRESETS:
+        tc = load_config(preset, "full").train
+        assert tc.success_check_every > 0, preset
+        assert tc.steps // tc.success_check_every >= DiagnosticsConfig().min_points, preset

@@ -85,6 +85,18 @@ def test_in_training_success_check_feeds_the_diagnosis(replay_dir, tmp_path):
     rates = m["success_curve"][0]["success"]["tasks"]
     assert set(rates) == {"stack_blocks"} and 0.0 <= rates["stack_blocks"] <= 1.0
     assert m["diagnosis"]["stack_blocks"]["scenario"] in ("insufficient_data", "healthy", "A", "B", "C")
+    # the checks also run on validation seeds (never training or test ones), the same ones at every check
+    from tgm.sim.seeds import split_of
+
+    for h in m["success_curve"]:
+        val = h["success"]["val"]
+        assert set(val["tasks"]) == {"stack_blocks"} and 0.0 <= val["tasks"]["stack_blocks"] <= 1.0
+        assert [split_of(x) for x in val["seeds"]["stack_blocks"]] == ["val"]
+        assert h["success"]["episodes"] == 2 and h["success"]["seconds"] > 0
+    assert m["success_curve"][0]["success"]["val"]["seeds"] == m["success_curve"][1]["success"]["val"]["seeds"]
+    sc = m["success_checks"]
+    assert sc["checks"] == 2 and sc["seconds_per_check"] > 0
+    assert sc["diagnosis_table"][0]["task"] == "stack_blocks"
 
 
 def test_policy_folder_is_safetensors_and_json_only(replay_dir, tmp_path):
@@ -128,7 +140,9 @@ def test_lamb_minimises_a_quadratic_and_checkpoints_like_adamw():
 def test_success_check_action_cap_defaults_to_the_evaluation_one():
     from tgm.train.loop import ClosedLoopCheck
 
-    cfg = load_config("smoke", "full", ["eval.max_actions=9"])
+    cfg = load_config("smoke", "full", ["eval.max_actions=9", "train.success_check_max_actions=null"])
     assert ClosedLoopCheck(cfg, {}, {}).max_actions == 9
     cfg = load_config("smoke", "full", ["eval.max_actions=9", "train.success_check_max_actions=4"])
     assert ClosedLoopCheck(cfg, {}, {}).max_actions == 4
+    with pytest.raises(ValueError, match="test seeds are for the reported tables"):
+        ClosedLoopCheck(cfg, {}, {}, splits=("val", "test"))

@@ -6,10 +6,10 @@ demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40,
 # off the target, so they often hold both meats of meat_off_grill and stage 2 learns which one is named
 model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15, stage2_noise_m: 0.06}}
 # two keyframe batches per demo-aug batch, each pool split equally among its tasks, so open_drawer (no demo-aug
-# frames) is drawn as often as the others. A closed-loop check on one training seed per task every 1200 steps
-# (at most 12 actions: a diagnostic, not the evaluation) feeds the Scenario A/B/C diagnosis and the
-# time-to-baseline column of the sampling table
-train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 1200, success_check_every: 1200,
+# frames) is drawn as often as the others. Three closed-loop checks (every 800 steps), each on one training seed
+# and one validation seed per task (at most 12 actions: a diagnostic, not the evaluation), feed the Scenario
+# A/B/C diagnosis (three points, the least it reads) and the time-to-baseline column of the sampling table
+train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 800, success_check_every: 800,
         success_check_episodes: 1, success_check_max_actions: 12, task_balance: pool, keyframe_period: 2}
 # Evaluation sized to the 15-minute budget, with RLBench's 25 keyframe actions per episode (a policy's retries
 # after a missed grasp count, as in RLBench): 4 episodes x 2 repeats per task on the RLBench-style suite (Table I),

@@ -1,4 +1,6 @@
 # smoke: tests and CI, about a minute per stage. Scale only.
 demos: {tasks: [meat_off_grill], episodes_per_task: 5, workers: 2}
-train: {steps: 400, batch_size: 8, checkpoint_every: 100}
+# four closed-loop checks (one training and one validation seed, at most 6 actions each) for the diagnosis
+train: {steps: 400, batch_size: 8, checkpoint_every: 100, success_check_every: 100, success_check_episodes: 1,
+        success_check_max_actions: 6}
 eval: {episodes: 5, repeats: 1, perturbations: [distractor], workers: 2}

@@ -7,7 +7,10 @@
   variations sit at zero (their final success <= ``zero_tol``) although the task as a whole succeeds
   (overall final >= ``min_overall``). Remedy: respecify the keyframes.
 * **Scenario C - generalisation**: training is stable and high (final >= ``min_train``, no A or B) but the
-  test success is lower by at least ``gap``. Remedy: improve generalisation (augmentation, mixup, model).
+  held-out success is lower by at least ``gap``. Remedy: improve generalisation (augmentation, mixup, model).
+  The held-out success is the final of the validation-seed curve (``validation_curves``, the in-training checks
+  on ``tgm.sim.seeds.val_seed`` seeds) or a given ``test_success``; never the test seeds of the reported tables
+  during training.
 * **healthy**: none of the above. ``insufficient_data`` when a curve has fewer than ``min_points`` points.
 
 Precedence: A, then B, then C. Each result carries the numbers that decided it (``evidence``).
@@ -96,12 +99,21 @@ def curve_stats(curve, cfg: DiagnosticsConfig = DiagnosticsConfig()) -> dict:
 
 
 def diagnose_task(task: str, curve, variation_curves: Mapping | None = None, test_success: float | None = None,
-                  cfg: DiagnosticsConfig = DiagnosticsConfig()) -> TaskDiagnosis:
+                  cfg: DiagnosticsConfig = DiagnosticsConfig(), validation_curve=None) -> TaskDiagnosis:
+    """``validation_curve``: the task's success on validation seeds at the same checks; its final is the held-out
+    success of Scenario C (unless ``test_success`` is given)."""
     _, v = _values(curve)
     if v.size < cfg.min_points:
         return TaskDiagnosis(task, INSUFFICIENT, REMEDIES[INSUFFICIENT], {"points": int(v.size)})
     st = curve_stats(curve, cfg)
     ev: dict = {"train": st, "thresholds": asdict(cfg)}
+    if validation_curve is not None and _values(validation_curve)[1].size:
+        ev["validation"] = curve_stats(validation_curve, cfg)
+        if test_success is None:
+            test_success = ev["validation"]["final"]
+            ev["held_out"] = "val"
+    elif test_success is not None:
+        ev["held_out"] = "given"
     persistent = (st["decline"] >= cfg.decline and st["tail_max"] < st["peak"] - cfg.decline / 2
                   and st["slope_second_half_per_run"] <= 0.0)
     if persistent:
@@ -123,13 +135,32 @@ def diagnose_task(task: str, curve, variation_curves: Mapping | None = None, tes
 
 
 def diagnose(curves: Mapping[str, Sequence[float]], variation_curves: Mapping[str, Mapping] | None = None,
-             test_success: Mapping[str, float] | None = None, cfg: DiagnosticsConfig = DiagnosticsConfig()
-             ) -> dict[str, TaskDiagnosis]:
+             test_success: Mapping[str, float] | None = None, cfg: DiagnosticsConfig = DiagnosticsConfig(),
+             validation_curves: Mapping[str, Sequence[float]] | None = None) -> dict[str, TaskDiagnosis]:
     """Classify every task of ``curves`` (task -> training success curve); ``variation_curves``: task ->
-    variation -> curve; ``test_success``: task -> test success rate."""
+    variation -> curve; ``test_success``: task -> held-out success rate; ``validation_curves``: task -> success
+    curve on validation seeds (its final is the held-out success where ``test_success`` has none)."""
     variation_curves = variation_curves or {}
     test_success = test_success or {}
-    return {t: diagnose_task(t, c, variation_curves.get(t), test_success.get(t), cfg) for t, c in curves.items()}
+    validation_curves = validation_curves or {}
+    return {t: diagnose_task(t, c, variation_curves.get(t), test_success.get(t), cfg, validation_curves.get(t))
+            for t, c in curves.items()}
+
+
+def diagnosis_rows(result: Mapping) -> list[dict]:
+    """JSON-able rows (task, scenario, points, peak, final, decline, zero variations, held-out success and split,
+    gap, remedy), one per task, from ``diagnose``'s result or its ``asdict`` form (a training manifest's
+    ``diagnosis``)."""
+    rows = []
+    for t, d in result.items():
+        d = d if isinstance(d, Mapping) else asdict(d)
+        ev = d.get("evidence", {})
+        tr = ev.get("train", {})
+        rows.append({"task": t, "scenario": d["scenario"], "points": tr.get("points", ev.get("points")),
+                     "peak": tr.get("peak"), "final": tr.get("final"), "decline": tr.get("decline"),
+                     "variations_at_zero": ev.get("variations_at_zero", []), "held_out": ev.get("test"),
+                     "held_out_split": ev.get("held_out"), "gap": ev.get("gap"), "remedy": d["remedy"]})
+    return rows
 
 
 def diagnosis_table(result: Mapping[str, TaskDiagnosis]) -> list[dict]:
@@ -144,4 +175,5 @@ def diagnosis_table(result: Mapping[str, TaskDiagnosis]) -> list[dict]:
 
 
 __all__ = ["DiagnosticsConfig", "TaskDiagnosis", "diagnose", "diagnose_task", "curve_stats", "diagnosis_table",
+           "diagnosis_rows",
            "SCENARIO_A", "SCENARIO_B", "SCENARIO_C", "HEALTHY", "INSUFFICIENT", "REMEDIES"]
