@@ -5,10 +5,10 @@ demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40,
 # stage 2: a 0.15 m cube over 24 px (the default's 6 mm pixels, faster steps)
 model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15}}
 # (task balance, the keyframe / demo-aug periods and the stage-2 crop noise are method choices: defaults in
-# tgm/config.py, the same in every preset.) A closed-loop check on one training seed per task every 1200 steps
-# (at most 12 actions: a diagnostic, not the evaluation) feeds the Scenario A/B/C diagnosis and the
-# time-to-baseline column of the sampling table
-train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 1200, success_check_every: 1200,
+# tgm/config.py, the same in every preset.) Three closed-loop checks (every 800 steps), each on one training seed
+# and one validation seed per task (at most 12 actions: a diagnostic, not the evaluation), feed the Scenario
+# A/B/C diagnosis (three points, the least it reads) and the time-to-baseline column of the sampling table
+train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 800, success_check_every: 800,
         success_check_episodes: 1, success_check_max_actions: 12}
 # Evaluation sized to the 15-minute budget, with RLBench's 25 keyframe actions per episode (a policy's retries
 # after a missed grasp count, as in RLBench): 4 episodes x 2 repeats per task on the RLBench-style suite (Table I),
