@@ -164,12 +164,14 @@ def replay_build(
     extra = [f"replay.checkers={checkers}"] if checkers else []
     extra += [f"replay.observation_layout={layout}"] if layout else []
     try:
-        cfg = load_config(preset, "full", [f"replay.strategy={strategy}", *extra, *(overrides or [])]).replay
-        cfg = _apply_clean(cfg, _split(clean), strategy)
+        full = load_config(preset, "full", [f"replay.strategy={strategy}", *extra, *(overrides or [])])
+        cfg = _apply_clean(full.replay, _split(clean), strategy)
     except ConfigError as e:
         _fail(str(e))
+    from tgm.sim.env import env_options
+
     try:
-        manifest = build_replay(demos, cfg, out)
+        manifest = build_replay(demos, cfg, out, sim_options=env_options(full.sim))
     except (ReplayBuildError, CorruptEpisodeError) as e:
         _fail(str(e))
     _print_json(replay_summary(manifest))
@@ -212,7 +214,8 @@ def replay_compare(a: Path = typer.Argument(...), b: Path = typer.Argument(...),
 
 @app.command()
 def train(
-    variant: str = typer.Option("full", "--variant", help="full | wo_ctm | wo_itm | wo_cib | depth_branch | baseline"),
+    variant: str = typer.Option("full", "--variant", help="a variant file of ablations/variants: full, wo_ctm, wo_itm, wo_cib, "
+                                 "depth_branch, baseline, wo_<remedy>"),
     preset: str = typer.Option("quick", "--preset"),
     replay: Path = typer.Option(..., "--replay", help="replay folder (tgm replay build)"),
     out: Optional[Path] = typer.Option(None, "--out", help="run folder: checkpoints, policy/, manifest.json "

@@ -123,21 +123,25 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         demos = finish("demos", submit_stage(DEMOS, base, {}, demos_dir, demos_key, isolate))
         log_demos(tracker, parent, demos, demos_key, fid, cached=status["demos"] == CACHED)
 
-        # replays: the strategies the variants need
-        replay_of, replay_futs = {}, {}
+        # replays: one per distinct replay configuration; the first of a strategy is named by the strategy,
+        # another (a wo_<remedy> variant's) by the strategy and that variant
+        replay_of, replay_futs, replay_names = {}, {}, {}
         for v, cfg in cfgs.items():
             cfg_json = cfg.model_dump(mode="json")
             key = REPLAY.key(cfg_json, {"demos": demos_dir})
             replay_of[v] = key
             if key not in replay_futs:
-                rdir = out_dir(REPLAY, cfg.replay.strategy, key)
+                strategy = cfg.replay.strategy
+                name = strategy if strategy not in replay_names.values() else f"{strategy}-{v}"
+                replay_names[key] = name
+                rdir = out_dir(REPLAY, name, key)
                 replay_futs[key] = (rdir, submit_stage(REPLAY, cfg_json, {"demos": demos_dir}, rdir, key, isolate))
         replay_dirs = {}
         for key, (rdir, fut) in replay_futs.items():
-            strategy = cfgs[next(v for v, k in replay_of.items() if k == key)].replay.strategy
-            rm = finish(f"replay/{strategy}", fut)
+            label = f"replay/{replay_names[key]}"
+            rm = finish(label, fut)
             replay_dirs[key] = rdir
-            log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[f"replay/{strategy}"] == CACHED)
+            log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[label] == CACHED)
 
         # training: every variant in parallel (bounded pool)
         train_futs, train_keys, train_dirs = {}, {}, {}
