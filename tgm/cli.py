@@ -289,7 +289,8 @@ def eval_cmd(
 @app.command()
 def ablate(
     preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper"),
-    variants: Optional[List[str]] = typer.Option(None, "--variants", help="default: all six"),
+    variants: Optional[List[str]] = typer.Option(None, "--variants", help="default: the six of Tables I-III (full, wo_ctm, wo_itm, "
+                                                  "wo_cib, depth_branch, baseline); wo_<remedy> variants when named"),
     tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the preset's tasks"),
     seed: Optional[int] = typer.Option(None, "--seed", help="first training seed of the demos"),
     runner: str = typer.Option("local", "--runner", help="local | dask-local | dask://HOST:PORT"),

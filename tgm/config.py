@@ -19,7 +19,8 @@ ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
 PRESETS = ("smoke", "quick", "standard", "paper")
 # the six of Tables I-III, then full with one Sec. III-A cleaning remedy off (the remedy table's measured column)
 REMEDY_VARIANTS = ("wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset")
-VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline", *REMEDY_VARIANTS)
+MODEL_VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")   # Tables I-III; a study's default
+VARIANTS = (*MODEL_VARIANTS, *REMEDY_VARIANTS)
 
 
 class ConfigError(ValueError):

@@ -44,10 +44,10 @@ class AblationParameterError(ValueError):
 def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None, variant_overrides=None) -> dict:
     """Validate every parameter and build each variant's config before any work starts.
     ``overrides`` apply to every variant, ``variant_overrides`` ({variant: [key=value, ...]}) to one."""
-    from tgm.config import VARIANTS, ConfigError, load_config
+    from tgm.config import MODEL_VARIANTS, VARIANTS, ConfigError, load_config
     from tgm.sim.tasks import UnknownTaskError, check_tasks
 
-    variants = list(variants or VARIANTS)
+    variants = list(variants or MODEL_VARIANTS)   # the remedy variants run when named (--variants)
     unknown = [v for v in variants if v not in VARIANTS]
     if unknown:
         raise AblationParameterError(f"unknown variant(s) {unknown}; valid variants: {list(VARIANTS)}")
