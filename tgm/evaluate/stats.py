@@ -162,3 +162,165 @@ def _clean(obj):
         f = float(obj)
         return None if math.isnan(f) else round(f, 4)
     return obj
+
+
+# ----------------------------------------------------------------------------------------------------------
+# Intervals and paired tests. Rates and differences are in PERCENT like everything above; the intervals and
+# the test come from statsmodels, the bootstraps are numpy with a fixed seed (a report compiles to the same
+# bytes every time).
+# ----------------------------------------------------------------------------------------------------------
+ALPHA = 0.05                 # 95% intervals, two-sided tests
+POWER = 0.8                  # the power the "pairs that would settle it" figure is sized for
+BOOTSTRAP_SAMPLES = 4000
+BOOTSTRAP_SEED = 0
+REPRODUCED, CONTRADICTED, INCONCLUSIVE = "reproduced", "contradicted", "inconclusive at this size"
+
+
+def wilson_interval(successes: int, n: int, alpha: float = ALPHA) -> tuple[float, float]:
+    """The Wilson score interval of a success rate, in percent (statsmodels ``proportion_confint``,
+    ``method="wilson"``); (nan, nan) without episodes."""
+    if n <= 0:
+        return (math.nan, math.nan)
+    from statsmodels.stats.proportion import proportion_confint
+
+    lo, hi = proportion_confint(int(successes), int(n), alpha=alpha, method="wilson")
+    return (100.0 * float(lo), 100.0 * float(hi))
+
+
+def _value_groups(groups) -> list[tuple[np.ndarray, np.ndarray, int]]:
+    """Each non-empty group of values -> (distinct values, their frequencies, group size)."""
+    out = []
+    for g in groups:
+        v = np.asarray(list(g), float).ravel()
+        if v.size:
+            vals, counts = np.unique(v, return_counts=True)
+            out.append((vals, counts / v.size, int(v.size)))
+    return out
+
+
+def hierarchical_bootstrap(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
+                           seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """Percentile interval of the pooled mean of ``groups`` (one sequence of values per training seed, e.g.
+    0/1 episode outcomes or paired differences): each bootstrap sample draws as many groups as there are, with
+    replacement, then, within each drawn group, as many values as it holds, with replacement; the statistic is
+    the mean over every drawn value. With a single group this is the ordinary bootstrap over its values.
+
+    Drawing ``n_g`` values with replacement from a group is a multinomial draw over its distinct values, and a
+    group drawn ``m`` times contributes a multinomial draw of ``m * n_g``, which is how it is computed (exactly
+    that distribution, without a Python loop over samples). Returns (nan, nan) without values."""
+    gs = _value_groups(groups)
+    if not gs:
+        return (math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, len(gs), size=(n_boot, len(gs)))
+    times = np.stack([(picks == g).sum(axis=1) for g in range(len(gs))], axis=1)     # (n_boot, groups)
+    total, count = np.zeros(n_boot), np.zeros(n_boot)
+    for g, (vals, probs, size) in enumerate(gs):
+        draws = rng.multinomial(times[:, g] * size, probs)                            # (n_boot, values)
+        total += draws @ vals
+        count += times[:, g] * size
+    stat = total / count
+    lo, hi = np.quantile(stat, [alpha / 2, 1 - alpha / 2])
+    return (float(lo), float(hi))
+
+
+def success_interval(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
+                     seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """The 95% interval (percent) of a cell's success rate from its 0/1 episode outcomes, one group per training
+    seed: Wilson over the episodes with one training seed; with several, the hierarchical bootstrap (resample
+    seeds, then episodes within each), so the interval covers the training-seed variance too."""
+    gs = [np.asarray(list(g), float).ravel() for g in groups]
+    gs = [g for g in gs if g.size]
+    if not gs:
+        return (math.nan, math.nan)
+    if len(gs) == 1:
+        return wilson_interval(int(gs[0].sum()), int(gs[0].size), alpha)
+    lo, hi = hierarchical_bootstrap(gs, alpha, n_boot, seed)
+    return (100.0 * lo, 100.0 * hi)
+
+
+def mcnemar_exact(x, y) -> dict:
+    """Exact McNemar test (statsmodels ``mcnemar(..., exact=True)``) of paired 0/1 outcomes ``x`` (e.g. full)
+    and ``y`` (a variant): ``n``, ``n10`` (x succeeded, y failed), ``n01`` (x failed, y succeeded), ``pvalue``
+    (two-sided; 1.0 without discordant pairs)."""
+    from statsmodels.stats.contingency_tables import mcnemar
+
+    x, y = np.asarray(x, bool).ravel(), np.asarray(y, bool).ravel()
+    if x.shape != y.shape:
+        raise ValueError(f"paired outcomes of different lengths: {x.size} and {y.size}")
+    n11, n10 = int((x & y).sum()), int((x & ~y).sum())
+    n01, n00 = int((~x & y).sum()), int((~x & ~y).sum())
+    p = float(mcnemar([[n11, n10], [n01, n00]], exact=True).pvalue) if x.size else math.nan
+    return {"n": int(x.size), "n11": n11, "n10": n10, "n01": n01, "n00": n00, "pvalue": p}
+
+
+def pairs_to_settle(n10: int, n01: int, n: int, alpha: float = ALPHA, power: float = POWER) -> int | None:
+    """Paired episodes a McNemar test needs to detect the observed difference at level ``alpha`` with ``power``
+    (Connor 1987), taking the observed discordant rates as the truth:
+
+        p10 = n10 / n,  p01 = n01 / n,  psi = p10 + p01 (discordant rate),  delta = p10 - p01
+        N = (z_{1-alpha/2} * sqrt(psi) + z_{power} * sqrt(psi - delta^2))^2 / delta^2
+
+    rounded up, and at least ``n + 1`` (it is quoted only where the ``n`` pairs at hand did not settle the
+    question). None where no difference was observed (delta = 0: no size settles it at these rates). Training
+    seed variance is not in this formula; with several seeds it is a lower bound."""
+    if n <= 0 or n10 == n01:
+        return None
+    from scipy.stats import norm
+
+    p10, p01 = n10 / n, n01 / n
+    psi, delta = p10 + p01, p10 - p01
+    za, zb = norm.ppf(1 - alpha / 2), norm.ppf(power)
+    need = (za * math.sqrt(psi) + zb * math.sqrt(max(0.0, psi - delta * delta))) ** 2 / (delta * delta)
+    return max(int(math.ceil(need - 1e-9)), n + 1)
+
+
+def claim_verdict(ci: tuple[float, float], pvalue: float | None = None, alpha: float = ALPHA) -> str:
+    """The verdict on a claim "A beats B" from the 95% interval of (A - B), never from the point estimate:
+    entirely above 0 -> reproduced, entirely below 0 -> contradicted, else inconclusive at this size.
+
+    Where the exact paired test is given, a verdict also needs ``pvalue < alpha``: on a handful of pairs the
+    percentile bootstrap is too narrow (3 discordant pairs of 8, all one way: the bootstrap interval excludes 0,
+    the exact McNemar p is 0.25), and such a cell must read inconclusive."""
+    lo, hi = ci
+    if lo is None or hi is None or math.isnan(lo) or math.isnan(hi):
+        return INCONCLUSIVE
+    sure = pvalue is None or (not math.isnan(pvalue) and pvalue < alpha)
+    if lo > 0 and sure:
+        return REPRODUCED
+    if hi < 0 and sure:
+        return CONTRADICTED
+    return INCONCLUSIVE
+
+
+def paired_comparison(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
+                      seed: int = BOOTSTRAP_SEED) -> dict:
+    """Variant versus reference on shared evaluation seeds. ``groups``: one ``(x, y)`` per training seed, the
+    reference's (x, e.g. full) and the variant's (y) 0/1 outcomes on the same episodes, in the same order.
+
+    Returns ``n`` (pairs), ``x_rate``/``y_rate`` (percent), ``diff`` = y - x (points) with its 95% ``ci``
+    (the paired bootstrap: training seeds, then pairs within each; over pairs alone with one seed), the exact
+    McNemar test of all pairs pooled (``pvalue``, ``n10``, ``n01``), ``verdict`` on the claim "x beats y"
+    (``claim_verdict`` of x - y) and ``n_needed`` (``pairs_to_settle``, only when inconclusive)."""
+    xs, ys, diffs = [], [], []
+    for x, y in groups:
+        x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+        if x.shape != y.shape:
+            raise ValueError(f"paired outcomes of different lengths: {x.size} and {y.size}")
+        if x.size:
+            xs.append(x)
+            ys.append(y)
+            diffs.append(y - x)
+    if not xs:
+        return {"n": 0, "x_rate": math.nan, "y_rate": math.nan, "diff": math.nan, "ci": (math.nan, math.nan),
+                "pvalue": math.nan, "n10": 0, "n01": 0, "verdict": INCONCLUSIVE, "n_needed": None, "groups": 0}
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    test = mcnemar_exact(x, y)
+    lo, hi = hierarchical_bootstrap(diffs, alpha, n_boot, seed)
+    ci = (100.0 * lo, 100.0 * hi)
+    verdict = claim_verdict((-ci[1], -ci[0]), test["pvalue"], alpha)
+    return {"n": test["n"], "x_rate": 100.0 * float(x.mean()), "y_rate": 100.0 * float(y.mean()),
+            "diff": 100.0 * float((y - x).mean()), "ci": ci, "pvalue": test["pvalue"], "n10": test["n10"],
+            "n01": test["n01"], "verdict": verdict, "groups": len(xs),
+            "n_needed": pairs_to_settle(test["n10"], test["n01"], test["n"], alpha) if verdict == INCONCLUSIVE
+            else None}
