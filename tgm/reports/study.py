@@ -11,30 +11,66 @@ import math
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 from tgm.track import contract as c
 
 
 @dataclass
 class Cell:
-    """A success figure: mean and std (percent) over ``n`` repeats; ``repeats`` when the raw values are known."""
+    """A success figure: mean and std (percent) over ``n`` repeats (over every repeat of every training seed);
+    ``repeats`` when the raw values are known. Where the per-episode outcomes are known (``outcomes``: one tuple
+    of 0/1 per training seed), ``ci`` is their 95% interval (percent; ``cell_interval``) and ``episodes`` their
+    count."""
     mean: float
     std: float | None = None
     n: int = 1
     repeats: tuple[float, ...] = ()
+    ci: tuple[float, float] | None = None
+    episodes: int | None = None
+    outcomes: tuple[tuple[int, ...], ...] = ()
+
+
+class Outcome(NamedTuple):
+    """One evaluated episode, as the evaluate run's ``outcomes.json`` (or ``episodes.json``) says."""
+    train_seed: int
+    task: str
+    setting: str
+    repeat: int
+    episode: int | None
+    seed: int
+    success: bool
 
 
 @dataclass
 class EvalResult:
+    """One (variant, suite, setting, split), pooled over the training seeds it was evaluated for."""
     variant: str
     suite: str
     setting: str
     split: str
     tasks: dict[str, Cell]
-    run_name: str = ""
+    run_name: str = ""                         # the run of the lowest training seed
+    train_seeds: tuple[int, ...] = (c.DEFAULT_TRAIN_SEED,)
+    outcomes: tuple[Outcome, ...] = ()         # every episode of every training seed; empty for stores without
+    run_names: tuple[str, ...] = ()
 
     def average(self) -> Cell | None:
         return average_cells(list(self.tasks.values()))
+
+    def paired_outcomes(self) -> dict[int, dict[tuple, bool]]:
+        """{train seed: {(task, setting, evaluation seed, occurrence): success}}: the key two variants' episodes
+        are paired by (``occurrence`` numbers an evaluation seed met more than once, in (repeat, episode)
+        order)."""
+        out: dict[int, dict[tuple, bool]] = {}
+        for o in sorted(self.outcomes, key=lambda o: (o.train_seed, o.task, o.setting, o.repeat,
+                                                        -1 if o.episode is None else o.episode, o.seed)):
+            d = out.setdefault(o.train_seed, {})
+            k = 0
+            while (o.task, o.setting, o.seed, k) in d:
+                k += 1
+            d[(o.task, o.setting, o.seed, k)] = o.success
+        return out
 
 
 @dataclass
@@ -46,6 +82,8 @@ class TrainResult:
     loss: list[tuple[int, float]] = field(default_factory=list)
     elapsed: list[tuple[int, float]] = field(default_factory=list)
     train_success: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
+    train_seed: int = c.DEFAULT_TRAIN_SEED
+    diagnosis: dict[str, str] = field(default_factory=dict)       # task -> Scenario (tags diagnosis/<task>)
 
 
 @dataclass
@@ -65,6 +103,27 @@ class Study:
     trains: dict[str, TrainResult] = field(default_factory=dict)
     replays: dict[str, ReplayResult] = field(default_factory=dict)
     failed: list[str] = field(default_factory=list)     # names of runs that did not finish
+    train_runs: dict[tuple[str, int], TrainResult] = field(default_factory=dict)   # (variant, train seed) -> run
+    warnings: list[str] = field(default_factory=list)   # e.g. outcomes that disagree with a run's metrics
+
+    def train_seeds(self, variant: str) -> list[int]:
+        return sorted(s for v, s in self.train_runs if v == variant)
+
+    def paired(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION, split: str = c.TEST_SPLIT,
+               reference: str = "full") -> list[tuple[list[int], list[int]]]:
+        """The reference's and the variant's 0/1 outcomes on their shared episodes, one (reference, variant)
+        pair of lists per training seed both were evaluated for: paired by (train seed, task, setting,
+        evaluation seed). Empty when either has no outcomes."""
+        a, b = self.eval(reference, suite, setting, split), self.eval(variant, suite, setting, split)
+        if a is None or b is None:
+            return []
+        pa, pb = a.paired_outcomes(), b.paired_outcomes()
+        groups = []
+        for seed in sorted(set(pa) & set(pb)):
+            keys = sorted(set(pa[seed]) & set(pb[seed]))
+            if keys:
+                groups.append(([int(pa[seed][k]) for k in keys], [int(pb[seed][k]) for k in keys]))
+        return groups
 
     def eval(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION,
              split: str = c.TEST_SPLIT) -> EvalResult | None:
@@ -88,20 +147,47 @@ def cell_from_values(values: list[float]) -> Cell:
     return Cell(sum(values) / len(values), _std(values), len(values), tuple(values))
 
 
+def cell_interval(groups) -> tuple[float, float] | None:
+    """The 95% interval (percent) of a cell's episodes, one group of 0/1 outcomes per training seed
+    (``tgm.evaluate.stats.success_interval``: Wilson with one seed, the seeds-then-episodes bootstrap with
+    several); None without outcomes."""
+    from tgm.evaluate.stats import success_interval
+
+    if not groups or not any(len(g) for g in groups):
+        return None
+    lo, hi = success_interval(groups)
+    return (lo, hi)
+
+
+def with_outcomes(cell: Cell, groups) -> Cell:
+    """``cell`` with its per-episode outcomes (one sequence of 0/1 per training seed) and their interval."""
+    groups = tuple(tuple(int(bool(x)) for x in g) for g in groups)
+    cell.outcomes, cell.episodes, cell.ci = groups, sum(len(g) for g in groups), cell_interval(groups)
+    return cell
+
+
 def average_cells(cells: list[Cell | None]) -> Cell | None:
     """Average over tasks (or settings). With the raw repeats of every cell (same count), the std is taken
     over the per-repeat averages; otherwise it is the root mean square of the cells' stds. Any missing cell
-    makes the average missing (an average over a different task set would mislead)."""
+    makes the average missing (an average over a different task set would mislead). Where every cell has its
+    outcomes for the same number of training seeds, the average's interval is that of their episodes pooled
+    per seed."""
     if not cells or any(c is None for c in cells):
         return None
     n_rep = {len(c.repeats) for c in cells}
     if len(n_rep) == 1 and 0 not in n_rep:
         per_rep = [sum(c.repeats[i] for c in cells) / len(cells) for i in range(n_rep.pop())]
-        return cell_from_values(per_rep)
-    mean = sum(c.mean for c in cells) / len(cells)
-    stds = [c.std for c in cells if c.std is not None]
-    std = math.sqrt(sum(s * s for s in stds) / len(stds)) if len(stds) == len(cells) else None
-    return Cell(mean, std, min(c.n for c in cells))
+        out = cell_from_values(per_rep)
+    else:
+        mean = sum(c.mean for c in cells) / len(cells)
+        stds = [c.std for c in cells if c.std is not None]
+        std = math.sqrt(sum(s * s for s in stds) / len(stds)) if len(stds) == len(cells) else None
+        out = Cell(mean, std, min(c.n for c in cells))
+    n_groups = {len(c.outcomes) for c in cells}
+    if len(n_groups) == 1 and 0 not in n_groups:
+        k = n_groups.pop()
+        with_outcomes(out, [tuple(x for c in cells for x in c.outcomes[i]) for i in range(k)])
+    return out
 
 
 def parse_success(metrics: dict[str, float]) -> dict[str, Cell]:
@@ -132,6 +218,67 @@ def _history(client, run_id: str, key: str) -> list[tuple[int, float]]:
 
 def _tag_or_param(run, key: str) -> str | None:
     return run.data.tags.get(key) or run.data.params.get(key)
+
+
+def _artifact_json(client, run_id: str, name: str):
+    """The parsed JSON artifact ``name`` of a run; None where it was not logged."""
+    with tempfile.TemporaryDirectory() as d:
+        try:
+            p = client.download_artifacts(run_id, name, d)
+            return json.loads(Path(p).read_text())
+        except Exception:  # noqa: BLE001 - not logged (older stores, failed uploads)
+            return None
+
+
+def _outcomes(client, run, train_seed: int) -> list[Outcome]:
+    """The per-episode outcomes of an evaluate run: ``outcomes.json``, else the records of ``episodes.json``."""
+    for name in (c.OUTCOMES_ARTIFACT, c.EPISODES_ARTIFACT):
+        obj = _artifact_json(client, run.info.run_id, name)
+        if obj is not None:
+            return [Outcome(train_seed, o["task"], o["setting"], o["repeat"], o["episode"], o["seed"], o["success"])
+                    for o in c.parse_outcomes(obj)]
+    return []
+
+
+def _agrees(cell: Cell, outcomes: list[Outcome]) -> bool:
+    """Whether the outcomes give the cell's per-repeat rates (where the metrics have them), else its mean."""
+    by_rep: dict[int, list[bool]] = {}
+    for o in outcomes:
+        by_rep.setdefault(o.repeat, []).append(o.success)
+    rates = [100.0 * sum(v) / len(v) for _, v in sorted(by_rep.items())]
+    if len(cell.repeats) == len(rates):
+        return all(abs(a - b) < 1e-6 for a, b in zip(rates, cell.repeats))
+    return abs(sum(rates) / len(rates) - cell.mean) < 1e-6
+
+
+def merge_seeds(per_seed: dict[int, dict[str, Cell]], outcomes: list[Outcome], label: str = "",
+                warnings: list[str] | None = None) -> dict[str, Cell]:
+    """Per-task cells of one evaluation over its training seeds (``per_seed``: seed -> the cells its metrics
+    give): the repeats of every seed together (mean ± std over all of them), and the episodes of every seed
+    (one group per seed) for the interval. A task's interval is left out where a seed has no outcomes for it,
+    or where the outcomes disagree with the metrics (noted in ``warnings``)."""
+    seeds = sorted(per_seed)
+    tasks = sorted({t for cells in per_seed.values() for t in cells})
+    out: dict[str, Cell] = {}
+    for task in tasks:
+        cells = [per_seed[s][task] for s in seeds if task in per_seed[s]]
+        if len(cells) == 1:
+            cell = cells[0]
+        elif all(cl.repeats for cl in cells):
+            cell = cell_from_values([x for cl in cells for x in cl.repeats])
+        else:
+            cell = cell_from_values([cl.mean for cl in cells])
+        have = [s for s in seeds if task in per_seed[s]]
+        mine = {s: [o for o in outcomes if o.train_seed == s and o.task == task] for s in have}
+        if have and all(mine.values()):
+            bad = [s for s in have if not _agrees(per_seed[s][task], mine[s])]
+            if not bad:
+                with_outcomes(cell, [[o.success for o in mine[s]] for s in have])
+            elif warnings is not None:
+                warnings.append(f"{label} {task}: the episode outcomes of training seed(s) {bad} disagree with "
+                                "the run's success metrics; no interval shown")
+        out[task] = cell
+    return out
 
 
 def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None) -> Study:
@@ -169,16 +316,18 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
         chosen[key] = r
     unfinished = sorted({name for key, name in failed if key not in chosen})   # retried successfully: not listed
     study = Study(experiment, parent.info.run_id, parent.info.run_name, variants, failed=unfinished)
+    evals: dict[tuple, dict[int, object]] = {}        # (variant, suite, setting, split) -> {train seed: run}
     for key in sorted(chosen, key=lambda k: tuple(str(x) for x in k)):
         r = chosen[key]
-        stage, variant, suite, setting, split, strategy = key
+        stage, variant, suite, setting, split, strategy, train_seed = key
         if stage == "evaluate" and variant and suite:
-            study.evals.append(EvalResult(variant, suite, setting or c.NO_PERTURBATION, split or c.TEST_SPLIT,
-                                          parse_success(r.data.metrics), r.info.run_name or ""))
+            evals.setdefault((variant, suite, setting or c.NO_PERTURBATION, split or c.TEST_SPLIT), {})[train_seed] = r
         elif stage == "train" and variant:
             m = r.data.metrics
             tr = TrainResult(variant, hardware=_tag_or_param(r, "hardware"), wall_time_s=m.get(c.WALL_TIME),
-                             strategy=_tag_or_param(r, "strategy"))
+                             strategy=_tag_or_param(r, "strategy"), train_seed=train_seed,
+                             diagnosis={t: v for k, v in sorted(r.data.tags.items())
+                                        if (t := c.parse_diagnosis_tag(k))})
             if c.LOSS in m:
                 tr.loss = _history(client, r.info.run_id, c.LOSS)
             if c.ELAPSED in m:
@@ -186,14 +335,21 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
             for k in sorted(m):
                 if (task := c.parse_train_success_metric(k)) is not None:
                     tr.train_success[task] = _history(client, r.info.run_id, k)
-            study.trains[variant] = tr
+            study.train_runs[(variant, train_seed)] = tr
         elif stage == "replay" and strategy:
             rr = ReplayResult(strategy, dict(sorted(r.data.metrics.items())))
-            with tempfile.TemporaryDirectory() as d:
-                try:
-                    p = client.download_artifacts(r.info.run_id, c.HISTOGRAM_ARTIFACT, d)
-                    rr.temporal_histogram = {str(k): float(v) for k, v in json.loads(Path(p).read_text()).items()}
-                except Exception:  # noqa: BLE001 - no histogram logged
-                    pass
+            hist = _artifact_json(client, r.info.run_id, c.HISTOGRAM_ARTIFACT)
+            if isinstance(hist, dict):
+                rr.temporal_histogram = {str(k): float(v) for k, v in hist.items()}
             study.replays[strategy] = rr
+    for (variant, seed), tr in sorted(study.train_runs.items()):
+        study.trains.setdefault(variant, tr)          # the tables' training figures: the lowest training seed
+    for (variant, suite, setting, split), by_seed in sorted(evals.items()):
+        seeds = sorted(by_seed)
+        outcomes = [o for s in seeds for o in _outcomes(client, by_seed[s], s)]
+        per_seed = {s: parse_success(by_seed[s].data.metrics) for s in seeds}
+        names = tuple(by_seed[s].info.run_name or "" for s in seeds)
+        tasks = merge_seeds(per_seed, outcomes, names[0], study.warnings)
+        study.evals.append(EvalResult(variant, suite, setting, split, tasks, names[0], tuple(seeds),
+                                      tuple(outcomes), names))
     return study

@@ -10,12 +10,19 @@ has several runs (a retry), the latest finished one wins. A variant with runs bu
 evaluate runs   tags:    stage=evaluate, variant=<full|wo_ctm|...>, suite=<rlbench|colosseum>,
                          setting=<none|mo_color|ro_color|...|all_factors> (``none`` = unperturbed),
                          split=<test|train> (test = held-out seeds; train = training seeds)
+                         train_seed=<k> (the training seed of the policy evaluated; absent = 0)
                 metrics: success/<task>/repeat_<r>   one value per repeat r = 0, 1, ...  (written), or, read
                          only: success_mean/<task>, success_std/<task> [, success_n/<task>], or success/<task>;
                          success_avg (mean over tasks of the per-task mean)
-                run name: evaluate/<variant>/<suite>/<setting>[/<split> unless test]
-train runs      tags:    stage=train, variant, [strategy=<conventional|optimized>]; tag or param hardware
-                         (e.g. "1xCPU core"); diagnosis/<task> (Scenario A/B/C); run name train/<variant>
+                artifacts: outcomes.json  the per-episode outcomes, compact (``outcomes_payload``):
+                         {"fields": ["task", "setting", "repeat", "episode", "seed", "success"],
+                          "rows": [["close_jar", "none", 0, 0, 1000, 1], ...]}   (success 0/1)
+                         episodes.json  the evaluator's full records (read for the outcomes where a run has no
+                         outcomes.json)
+                run name: evaluate/<variant>/<suite>/<setting>[/<split> unless test][/seed<k> unless k = 0]
+train runs      tags:    stage=train, variant, train_seed=<k> (absent = 0), [strategy=<conventional|optimized>];
+                         tag or param hardware (e.g. "1xCPU core"); diagnosis/<task> (Scenario A/B/C);
+                         run name train/<variant>[/seed<k> unless k = 0]
                 metrics: loss, loss_heatmap1, stage1_error_m, rotation_acc (by step), train_success/<task>
                          (percent, by step), elapsed_s (wall seconds since the start of training, by step, where
                          train_success is logged), wall_time_s (total), samples_per_s, parameters,
@@ -30,6 +37,9 @@ study run       run name ablation/<preset>; metrics wall_time_s, stage_time_s, o
                          success_avg/<variant>; tag failures
 remedy effect   optional: evaluate runs of variant wo_<remedy> (rlbench, none, test) give the measured
                 success change full - wo_<remedy>.
+training seeds  runs of one variant with different train_seed tags are one variant trained on several seeds: the
+                reader pools their episodes per cell, and pairs variant and full by (train seed, task, setting,
+                evaluation seed). All variants of a study are evaluated on the same evaluation seeds.
 """
 
 from __future__ import annotations
@@ -43,6 +53,11 @@ NO_PERTURBATION = "none"          # the ``setting`` of an unperturbed evaluation
 TEST_SPLIT = "test"               # held-out seeds; "train" = the training seeds
 TRAIN_SPLIT = "train"
 HISTOGRAM_ARTIFACT = "temporal_histogram.json"
+OUTCOMES_ARTIFACT = "outcomes.json"       # evaluate runs: the per-episode outcomes, compact
+EPISODES_ARTIFACT = "episodes.json"       # evaluate runs: the evaluator's full episode records
+OUTCOME_FIELDS = ("task", "setting", "repeat", "episode", "seed", "success")
+TRAIN_SEED_TAG = "train_seed"             # train and evaluate runs; absent = DEFAULT_TRAIN_SEED
+DEFAULT_TRAIN_SEED = 0
 
 # metric names without parameters
 SUCCESS_AVG = "success_avg"
@@ -67,25 +82,70 @@ def replay_run_name(strategy: str) -> str:
     return f"replay/{strategy}"
 
 
-def train_run_name(variant: str) -> str:
-    return f"train/{variant}"
+def _seed_suffix(train_seed: int) -> str:
+    return "" if int(train_seed) == DEFAULT_TRAIN_SEED else f"/seed{int(train_seed)}"
 
 
-def evaluate_run_name(variant: str, suite: str, setting: str, split: str = TEST_SPLIT) -> str:
-    return f"evaluate/{variant}/{suite}/{setting}" + ("" if split == TEST_SPLIT else f"/{split}")
+def train_run_name(variant: str, train_seed: int = DEFAULT_TRAIN_SEED) -> str:
+    """``train/<variant>``, and ``train/<variant>/seed<k>`` for a training seed k other than 0."""
+    return f"train/{variant}" + _seed_suffix(train_seed)
+
+
+def evaluate_run_name(variant: str, suite: str, setting: str, split: str = TEST_SPLIT,
+                      train_seed: int = DEFAULT_TRAIN_SEED) -> str:
+    return (f"evaluate/{variant}/{suite}/{setting}" + ("" if split == TEST_SPLIT else f"/{split}")
+            + _seed_suffix(train_seed))
+
+
+def train_seed_of(tags: dict) -> int:
+    """The ``train_seed`` tag of a run; runs from before the tag (or with an unreadable one) are seed 0."""
+    try:
+        return int(tags.get(TRAIN_SEED_TAG, DEFAULT_TRAIN_SEED))
+    except (TypeError, ValueError):
+        return DEFAULT_TRAIN_SEED
 
 
 def instance_key(tags: dict) -> tuple:
-    """The stage instance a run belongs to: (stage, variant, suite, setting, split, strategy); a retry of the
-    same instance has the same key."""
+    """The stage instance a run belongs to: (stage, variant, suite, setting, split, strategy, train_seed); a
+    retry of the same instance has the same key."""
     return (tags.get("stage"), tags.get("variant"), tags.get("suite"), tags.get("setting", NO_PERTURBATION),
-            tags.get("split", TEST_SPLIT), tags.get("strategy"))
+            tags.get("split", TEST_SPLIT), tags.get("strategy"), train_seed_of(tags))
 
 
 # ----------------------------------------------------------------------------------------------- evaluate
 _REPEAT = re.compile(r"^success/(?P<task>[^/]+)/repeat_(?P<r>\d+)$")
 _SINGLE = re.compile(r"^success/(?P<task>[^/]+)$")
 _MEAN = re.compile(r"^success_mean/(?P<task>[^/]+)$")
+
+
+def outcomes_payload(records) -> dict:
+    """Episode records -> the ``outcomes.json`` body: one row per episode, fields ``OUTCOME_FIELDS``, sorted."""
+    rows = []
+    for r in records:
+        setting = r.get("setting") or r.get("perturbation") or NO_PERTURBATION
+        episode = r.get("episode")
+        rows.append([str(r["task"]), str(setting), int(r.get("repeat", 0)),
+                     None if episode is None else int(episode), int(r["seed"]), int(bool(r["success"]))])
+    rows.sort(key=lambda row: (row[0], row[1], row[2], -1 if row[3] is None else row[3], row[4]))
+    return {"fields": list(OUTCOME_FIELDS), "rows": rows}
+
+
+def parse_outcomes(obj) -> list[dict]:
+    """An ``outcomes.json`` body, or an ``episodes.json`` list of full records -> one dict per episode with the
+    keys ``OUTCOME_FIELDS`` (``success`` a bool, ``episode`` None where the record had none)."""
+    if isinstance(obj, dict):
+        fields = list(obj.get("fields", OUTCOME_FIELDS))
+        out = [dict(zip(fields, row)) for row in obj.get("rows", [])]
+    else:
+        out = [{f: r.get(f) for f in OUTCOME_FIELDS} | {"setting": r.get("setting") or r.get("perturbation")}
+               for r in obj]
+    for o in out:
+        o["setting"] = o.get("setting") or NO_PERTURBATION
+        o["repeat"] = int(o.get("repeat") or 0)
+        o["seed"] = int(o["seed"])
+        o["episode"] = None if o.get("episode") is None else int(o["episode"])
+        o["success"] = bool(o["success"])
+    return out
 
 
 def success_metric(task: str, repeat: int) -> str:
@@ -140,6 +200,11 @@ def parse_train_success_metric(name: str) -> str | None:
 
 def diagnosis_tag(task: str) -> str:
     return f"diagnosis/{task}"
+
+
+def parse_diagnosis_tag(name: str) -> str | None:
+    """``diagnosis/<task>`` -> task; None for any other tag."""
+    return name.split("/", 1)[1] if name.startswith("diagnosis/") and name.count("/") == 1 else None
 
 
 # ----------------------------------------------------------------------------------------------- replay

@@ -57,10 +57,13 @@ def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: s
 
 
 def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str, replay_key: str,
-              flow_run_id=None, cached=False, register: bool = True) -> str:
+              flow_run_id=None, cached=False, register: bool = True, train_seed: int = c.DEFAULT_TRAIN_SEED) -> str:
+    """One train run per (variant, training seed): ``train/<variant>`` for seed 0, ``train/<variant>/seed<k>``
+    otherwise, tagged ``train_seed``."""
     variant = manifest["variant"]
-    with tr.child(parent, "train", c.train_run_name(variant),
+    with tr.child(parent, "train", c.train_run_name(variant, train_seed),
                   tags=_common_tags("train", key, flow_run_id, cached, variant=variant,
+                                    **{c.TRAIN_SEED_TAG: str(int(train_seed))},
                                     strategy=manifest.get("replay_strategy"),
                                     hardware=HARDWARE_CPU if manifest.get("device") == "cpu"
                                     else manifest.get("device"))) as rid:
@@ -86,16 +89,19 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
         tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, "manifest.json")
         if register and manifest.get("policy") and Path(manifest["policy"]).is_dir():
             try:
-                tr.register_policy(rid, manifest["policy"], tags={"variant": variant})
+                tr.register_policy(rid, manifest["policy"],
+                                   tags={"variant": variant, c.TRAIN_SEED_TAG: str(int(train_seed))})
             except Exception as e:  # noqa: BLE001 - the registry is a convenience, never a reason to fail
                 tr.set_tags(rid, {"model_registry_error": str(e)[:250]})
     return rid
 
 
 def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, suite: str, key: str,
-                 train_run: str | None = None, flow_run_id=None, cached=False, split: str = c.TEST_SPLIT) -> dict:
-    """One child run per (suite, setting): success per task and repeat (percent, as ``success_by_repeat``
-    gives it), episode records attached."""
+                 train_run: str | None = None, flow_run_id=None, cached=False, split: str = c.TEST_SPLIT,
+                 train_seed: int = c.DEFAULT_TRAIN_SEED) -> dict:
+    """One child run per (suite, setting) of the policy trained on ``train_seed``: success per task and repeat
+    (percent, as ``success_by_repeat`` gives it), the per-episode outcomes (``outcomes.json``) and the full
+    episode records (``episodes.json``) attached."""
     from tgm.evaluate.stats import success_by_repeat
 
     eval_dir = Path(eval_dir)
@@ -103,9 +109,10 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
     table = success_by_repeat(records, by=("task", "setting"))
     runs, averages = {}, []
     for setting, sub in table.groupby("setting"):
-        with tr.child(parent, "evaluate", c.evaluate_run_name(variant, suite, setting, split),
+        with tr.child(parent, "evaluate", c.evaluate_run_name(variant, suite, setting, split, train_seed),
                       tags=_common_tags("evaluate", key, flow_run_id, cached, variant=variant, suite=suite,
-                                        setting=setting, split=split, train_run=train_run)) as rid:
+                                        setting=setting, split=split, train_run=train_run,
+                                        **{c.TRAIN_SEED_TAG: str(int(train_seed))})) as rid:
             metrics = {}
             for _, row in sub.iterrows():
                 metrics[c.success_metric(row["task"], int(row["repeat"]))] = float(row["success"])
@@ -113,8 +120,9 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
             metrics[c.SUCCESS_AVG] = float(means.mean())
             averages.append(metrics[c.SUCCESS_AVG])
             tr.log_metrics(rid, metrics)
-            srec = [r for r in records if r.get("setting") == setting]
-            tr.log_dict(rid, srec, "episodes.json")
+            srec = [r for r in records if (r.get("setting") or r.get("perturbation") or c.NO_PERTURBATION) == setting]
+            tr.log_dict(rid, c.outcomes_payload(srec), c.OUTCOMES_ARTIFACT)
+            tr.log_dict(rid, srec, c.EPISODES_ARTIFACT)
             runs[setting] = rid
     summary = eval_dir / "summary.json"
     if summary.exists() and runs:
