@@ -23,6 +23,12 @@ def write_study(study: Study, out_dir: str | Path) -> dict[str, Path]:
     md_all = [f"# Report: {study.parent_name or study.parent_id} (experiment {study.experiment})", "",
               f"Study run: `{study.parent_id}`. Variants: {', '.join(tables.ordered_variants(study.variants)) or '—'}.",
               ""]
+    seeds = {v: study.train_seeds(v) for v in study.variants if len(study.train_seeds(v)) > 1}
+    if seeds:
+        md_all += ["Training seeds: " + "; ".join(f"{v}: {', '.join(map(str, s))}" for v, s in seeds.items())
+                   + " (cells pool their episodes; intervals resample seeds, then episodes).", ""]
+    if study.warnings:
+        md_all += ["Warnings:", ""] + [f"- {w}" for w in study.warnings] + [""]
     if study.failed:
         md_all += [f"Unfinished runs (their cells are marked {tables.MISSING}): "
                    + ", ".join(f"`{n}`" for n in study.failed), ""]

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import matplotlib
@@ -65,13 +66,29 @@ def training_curves(study: Study, path: Path) -> Path:
         return _save(fig, path)
 
 
+def error_bar(c) -> tuple[float, float]:
+    """The (low, high) end of a bar's error bar, within 0-100: the cell's 95% interval where it has one, else
+    mean ± std (clipped); none (both at the mean) for a cell without either, or a missing cell (at 0)."""
+    if c is None:
+        return (0.0, 0.0)
+    if c.ci is not None and not any(math.isnan(x) for x in c.ci):
+        lo, hi = c.ci
+    elif c.std is not None:
+        lo, hi = c.mean - c.std, c.mean + c.std
+    else:
+        lo = hi = c.mean
+    lo, hi = max(0.0, min(lo, c.mean)), min(100.0, max(hi, c.mean))
+    return (lo, hi)
+
+
 def _grouped_bars(ax, groups: list[str], series: dict[str, list], ylabel: str, colors: dict[str, str]) -> None:
     n = max(1, len(series))
     width = 0.8 / n
     for i, (name, cells) in enumerate(series.items()):
         xs = [g + (i - (n - 1) / 2) * width for g in range(len(groups))]
         means = [c.mean if c else 0.0 for c in cells]
-        errs = [(c.std or 0.0) if c else 0.0 for c in cells]
+        lows, highs = zip(*(error_bar(c) for c in cells)) if cells else ((), ())
+        errs = [[m - lo for m, lo in zip(means, lows)], [hi - m for m, hi in zip(means, highs)]]
         ax.bar(xs, means, width, yerr=errs, capsize=2, label=name, error_kw={"lw": 0.8}, color=colors.get(name))
         for x, c in zip(xs, cells):
             if c is None:
@@ -94,7 +111,7 @@ def task_bars(study: Study, path: Path) -> Path:
             _grouped_bars(ax, tasks, series, "success (%)", variant_colors(study))
         else:
             _no_data(ax, "RLBench-style evaluations")
-        ax.set_title("Success per task (mean ± std over repeats)")
+        ax.set_title("Success per task (mean, 95% interval over episodes)")
         fig.tight_layout()
         return _save(fig, path)
 
@@ -116,7 +133,7 @@ def setting_bars(study: Study, path: Path) -> Path:
             _grouped_bars(ax, [SETTINGS.get(s, s) for s in settings], series, "success (%)", variant_colors(study))
         else:
             _no_data(ax, "COLOSSEUM-style evaluations")
-        ax.set_title("Success per perturbation setting (task average)")
+        ax.set_title("Success per perturbation setting (task average, 95% interval)")
         fig.tight_layout()
         return _save(fig, path)
 

@@ -282,8 +282,12 @@ def merge_seeds(per_seed: dict[int, dict[str, Cell]], outcomes: list[Outcome], l
 
 
 def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None) -> Study:
+    import os
+
     from tgm.track.mlflow_store import Tracker
 
+    # one artifact download per evaluate run: no progress bar for each on stderr
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     tracker = Tracker(tracking_uri, experiment, create=False)
     client = tracker.client
     if parent_run_id:

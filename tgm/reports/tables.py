@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from dataclasses import dataclass, field
 
 from tgm.config import VARIANTS
 from tgm.data.cleaning import REMEDIES
+from tgm.evaluate.stats import INCONCLUSIVE, paired_comparison
 from tgm.reports.curves import avg_curve, time_to_reach
 from tgm.reports.reference import (
     REMEDY_CLAIMS,
@@ -23,7 +25,7 @@ from tgm.reports.reference import (
     published_cell,
     read_reference,
 )
-from tgm.reports.study import Cell, Study, average_cells
+from tgm.reports.study import Cell, Study, average_cells, cell_interval
 from tgm.sim.colors import DARK_TASKS
 from tgm.track.contract import (
     BYTES,
@@ -34,6 +36,8 @@ from tgm.track.contract import (
 )
 
 MISSING = "—"
+INTERVAL_NOTE = ("[a, b]: 95% interval of the success rate over the cell's episodes (Wilson; with several training "
+                 "seeds a bootstrap over seeds, then episodes within each).")
 PUBLISHED_LABEL = "published (RLBench/CoppeliaSim)"
 MEASURED_LABEL = "measured (this project, PyBullet suite)"
 VARIANT_ORDER = VARIANTS
@@ -89,21 +93,40 @@ class Table:
         return mask
 
 
+@dataclass(frozen=True)
+class Stat:
+    """A number shown as ``text`` (e.g. a p-value as "<0.001"); the CSV keeps the number."""
+    value: float
+    text: str
+
+
 def _value(c) -> float | None:
     if isinstance(c, Cell):
         return c.mean
+    if isinstance(c, Stat):
+        return c.value
     if isinstance(c, (int, float)) and not isinstance(c, bool):
         return float(c)
     return None
 
 
+def _has_ci(c: Cell) -> bool:
+    return c.ci is not None and not any(math.isnan(x) for x in c.ci)
+
+
 def fmt(c, latex: bool = False) -> str:
+    """A cell as shown: ``62.5 ± 17.7 [40.1, 80.2]`` (mean ± std over repeats, then the 95% interval)."""
     if c is None:
         return "--" if latex else MISSING
+    if isinstance(c, Stat):
+        return _latex_escape(c.text) if latex else c.text
     if isinstance(c, Cell):
-        if c.std is None:
-            return f"{c.mean:.1f}"
-        return f"{c.mean:.1f} $\\pm$ {c.std:.1f}" if latex else f"{c.mean:.1f} ± {c.std:.1f}"
+        txt = f"{c.mean:.1f}"
+        if c.std is not None:
+            txt += f" $\\pm$ {c.std:.1f}" if latex else f" ± {c.std:.1f}"
+        if _has_ci(c):
+            txt += f" [{c.ci[0]:.1f}, {c.ci[1]:.1f}]"
+        return txt
     if isinstance(c, float):
         return f"{c:.2f}" if abs(c) < 10 else f"{c:.1f}"
     if isinstance(c, int):
@@ -175,17 +198,24 @@ def to_csv(t: Table) -> str:
     """Long format: one line per cell, with ``source`` (measured or published), the bold flag and the shown text."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["table", "source", "row", "column", "mean", "std", "n", "best", "text"])
+    w.writerow(["table", "source", "row", "column", "mean", "std", "ci_low", "ci_high", "n_episodes", "n", "best",
+                "text"])
     for block in t.blocks:
         for (label, cells), bold in zip(block.rows, t.bold_mask(block)):
             for col, c, b in zip(_col_headers(t), cells, bold):
+                lo = hi = ne = ""
                 if isinstance(c, Cell):
                     mean, std, n = f"{c.mean:.4f}", "" if c.std is None else f"{c.std:.4f}", c.n
+                    if _has_ci(c):
+                        lo, hi = f"{c.ci[0]:.4f}", f"{c.ci[1]:.4f}"
+                    ne = "" if c.episodes is None else c.episodes
+                elif isinstance(c, Stat):
+                    mean, std, n = f"{c.value:.6g}", "", ""
                 elif _value(c) is not None:
                     mean, std, n = f"{_value(c):.4f}", "", ""
                 else:
                     mean, std, n = "", "", ""
-                w.writerow([t.key, block.label, label, col, mean, std, n, int(b), fmt(c)])
+                w.writerow([t.key, block.label, label, col, mean, std, lo, hi, ne, n, int(b), fmt(c)])
     return buf.getvalue()
 
 
@@ -250,12 +280,13 @@ def table1_rlbench(study: Study) -> Table:
         prow.append((model, [by_task.get("AVERAGE"), None if h in (None, "-") else h, None]
                      + [by_task.get(t) for t in tasks]))
     return Table("table1_rlbench", "Table I: multi-task success on the RLBench-style suite",
-                 "Success rate (%) per task, mean ± std over evaluation repeats; best of each block in bold. "
+                 "Success rate (%) per task, mean ± std over evaluation repeats [95% interval over the episodes]; "
+                 "best of each block (by the mean) in bold. "
                  "Published rows were measured on RLBench in CoppeliaSim, ours on this project's PyBullet "
                  "suite: compare within a block, not across.",
                  "Model", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
                  notes=["Published Avg. success is the paper's average over its 18 RLBench tasks.",
-                        f"{MISSING}: no finished run (failed or not run)."])
+                        INTERVAL_NOTE, f"{MISSING}: no finished run (failed or not run)."])
 
 
 # ------------------------------------------------------------------------------------------ Table II
@@ -273,7 +304,7 @@ def table2_colosseum(study: Study) -> Table:
     rows = []
     for v in variants:
         cells = [grid[v][s] for s in settings]
-        avg = Cell(sum(c.mean for c in cells) / len(cells)) if cells and all(cells) else None
+        avg = average_cells(cells) if cells else None
         rk = [ranks[s][v] for s in settings if v in ranks[s]]
         rows.append((v, [avg, sum(rk) / len(rk) if rk and len(rk) == len(settings) else None] + cells))
     pub = read_reference("colosseum_published.csv")
@@ -284,12 +315,13 @@ def table2_colosseum(study: Study) -> Table:
         prow.append((model, [d.get("AVERAGE"), rank.mean if rank else None]
                      + [d.get(SETTINGS.get(s, s)) for s in settings]))
     return Table("table2_colosseum", "Table II: generalisation under COLOSSEUM-style perturbations",
-                 "Success rate (%) per perturbation setting (task average, mean ± std over repeats), their "
-                 "average and the average rank across settings (lower is better); best of each block in bold.",
+                 "Success rate (%) per perturbation setting (task average, mean ± std over repeats [95% interval "
+                 "over the episodes]), their average and the average rank across settings (lower is better; ranked "
+                 "by the mean); best of each block in bold.",
                  "Model", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
                  notes=["RLBench column = the unperturbed setting (none).",
                         "Published Average and Avg. rank are the paper's, over its 14 settings and 6 models.",
-                        f"{MISSING}: no finished run."])
+                        INTERVAL_NOTE, f"{MISSING}: no finished run."])
 
 
 # ------------------------------------------------------------------------------------------ Table III
@@ -317,7 +349,8 @@ def table3_color_inversion(study: Study) -> Table:
                  "Success rate (%) on training seeds (Train) and held-out seeds (Test): full model (colour "
                  "inversion branch) vs without it (wo_cib) vs a depth branch in its place.",
                  "Variant", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
-                 notes=["Published: 'Ours' = TGM-VLA, 'w/o CIB' = without the colour inversion branch."])
+                 notes=["Published: 'Ours' = TGM-VLA, 'w/o CIB' = without the colour inversion branch.",
+                        INTERVAL_NOTE])
 
 
 # ------------------------------------------------------------------------------------------ sampling
@@ -409,7 +442,12 @@ def cleaning_remedies(study: Study) -> Table:
         cells.append(", ".join(other) or None)
         wo = study.eval(f"wo_{rem}", "rlbench", "none", "test")
         wo_avg = wo.average() if wo else None
-        cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
+        pairs = study.paired(f"wo_{rem}", "rlbench")
+        if pairs:          # full - wo_<remedy> on the shared episodes, its interval and the verdict
+            r = paired_comparison(pairs)
+            cells.append(f"{-r['diff']:+.1f} pts [{-r['ci'][1]:.1f}, {-r['ci'][0]:.1f}], {verdict_text(r)}")
+        else:
+            cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
         c = published.get(REMEDY_CLAIMS.get(rem, ""))
         cells.append(claim_text(c) if c else None)
         rows.append((rem, cells))
@@ -417,11 +455,114 @@ def cleaning_remedies(study: Study) -> Table:
                  "What each cleaning remedy changed in the replay buffers (our counts), the measured success change "
                  "when it is switched off (where a wo_<remedy> variant was evaluated), and the paper's reported "
                  "effect (published, RLBench/CoppeliaSim).",
-                 "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)])
+                 "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)],
+                 notes=["Measured Δ: full − wo_<remedy> on their shared episodes (RLBench-style suite), its 95% "
+                        "paired-bootstrap interval and the verdict on the claim that the remedy helps (see "
+                        "paired_vs_full)."])
 
 
-ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, sampling_replay, sampling_training,
-              cleaning_remedies)
+# ------------------------------------------------------------------------------------------ paired vs full
+def verdict_text(r: dict) -> str:
+    """The verdict of a ``paired_comparison``, with the paired episodes that would settle an open one."""
+    if r["verdict"] != INCONCLUSIVE:
+        return r["verdict"]
+    if r["n_needed"] is None:
+        return f"{INCONCLUSIVE} (no difference observed)"
+    return f"{INCONCLUSIVE} (~{r['n_needed']:,} paired episodes would settle it)"
+
+
+def fmt_p(p: float) -> Stat | None:
+    if p is None or math.isnan(p):
+        return None
+    return Stat(p, "<0.001" if p < 0.001 else f"{p:.3f}")
+
+
+def paired_blocks(study: Study) -> list[tuple[str, str]]:
+    """The (suite, setting) of every held-out evaluation, RLBench-style first, then COLOSSEUM in the paper's order
+    (its unperturbed column is the RLBench-style run, so it is not repeated)."""
+    have = {(e.suite, e.setting) for e in study.evals if e.split == "test"}
+    out = [("rlbench", s) for s in SETTINGS if ("rlbench", s) in have]
+    out += sorted(k for k in have if k[0] == "rlbench" and k[1] not in SETTINGS)
+    col = [s for s in SETTINGS if ("colosseum", s) in have and s != "none"]
+    col += sorted(k[1] for k in have if k[0] == "colosseum" and k[1] not in SETTINGS)
+    return out + [("colosseum", s) for s in col] + sorted(k for k in have if k[0] not in ("rlbench", "colosseum"))
+
+
+def table_paired_vs_full(study: Study) -> Table:
+    cols = [Column("Claim", None), Column("Pairs", None), Column("full %", None), Column("Variant %", None),
+            Column("Δ (variant − full) [95% CI]", None), Column("McNemar exact p", None), Column("Verdict", None)]
+    variants = [v for v in ordered_variants(study.variants + [e.variant for e in study.evals]) if v != "full"]
+    blocks = []
+    evaluated = {e.variant for e in study.evals}
+    for suite, setting in paired_blocks(study):
+        rows = []
+        for v in variants:
+            if v in evaluated and study.eval(v, suite, setting) is None:
+                continue          # evaluated, just not here; a variant without any result is listed as missing
+            pairs = study.paired(v, suite, setting)
+            if not pairs:
+                rows.append((v, [f"full > {v}", None, None, None, None, None, None]))
+                continue
+            r = paired_comparison(pairs)
+            xs = tuple(tuple(x) for x, _ in pairs)
+            ys = tuple(tuple(y) for _, y in pairs)
+            full_cell = Cell(r["x_rate"], None, len(pairs), episodes=r["n"], ci=cell_interval(xs))
+            var_cell = Cell(r["y_rate"], None, len(pairs), episodes=r["n"], ci=cell_interval(ys))
+            diff = Cell(r["diff"], None, len(pairs), episodes=r["n"], ci=r["ci"])
+            rows.append((v, [f"full > {v}", r["n"], full_cell, var_cell, diff, fmt_p(r["pvalue"]),
+                             verdict_text(r)]))
+        seeds = sorted({s for e in study.evals for s in e.train_seeds})
+        label = f"{suite} / {SETTINGS.get(setting, setting)} ({setting})"
+        if len(seeds) > 1:
+            label += f", training seeds {', '.join(map(str, seeds))}"
+        blocks.append(Block(label, rows))
+    return Table("paired_vs_full", "The paper's claims, variant versus full on shared evaluation seeds",
+                 "Each variant against the full model on the episodes both were evaluated on, paired by (training "
+                 "seed, task, setting, evaluation seed), pooled over tasks: success of each (95% interval), the "
+                 "difference variant − full with its 95% paired-bootstrap interval, the exact McNemar test, and "
+                 "the verdict on the paper's claim that full beats the variant.",
+                 "Variant", cols, blocks,
+                 notes=["Verdict from the interval of full − variant, never the point estimate: entirely above 0 -> "
+                        "reproduced, entirely below 0 -> contradicted (both also need McNemar p < 0.05, which the "
+                        "bootstrap alone overstates on a handful of pairs), else inconclusive at this size, with the "
+                        "paired episodes a McNemar test would need at 80% power for the observed discordant rates.",
+                        "Difference interval: bootstrap over training seeds, then pairs within each (4000 samples, "
+                        "fixed seed); over pairs alone with one training seed.",
+                        f"{MISSING}: no shared episodes (no finished run, or a store without episode outcomes)."])
+
+
+# ------------------------------------------------------------------------------------------ diagnosis
+def _scenario(v: str) -> str:
+    return f"Scenario {v}" if v in ("A", "B", "C") else v
+
+
+def table_diagnosis(study: Study) -> Table:
+    trains = sorted(study.train_runs.items())
+    tasks = sorted({t for _, tr in trains for t in tr.diagnosis})
+    rows = []
+    for v in ordered_variants(study.variants + [k[0] for k, _ in trains]):
+        by_seed = {seed: tr.diagnosis for (var, seed), tr in trains if var == v}
+        cells = []
+        for t in tasks:
+            got = {seed: d[t] for seed, d in by_seed.items() if t in d}
+            if not got:
+                cells.append(None)
+            elif len(set(got.values())) == 1:
+                cells.append(_scenario(next(iter(got.values()))))
+            else:
+                cells.append(", ".join(f"{_scenario(d)} (seed {seed})" for seed, d in sorted(got.items())))
+        rows.append((v, cells))
+    return Table("diagnosis", "Training diagnosis per task (Sec. III-A)",
+                 "The Scenario each variant's training success curve shows per task: A = erroneous samples "
+                 "(persistent decline; clean the data), B = ineffective keyframes (variations stuck at zero), "
+                 "C = generalisation gap (train high, test lower), healthy = none of these.",
+                 "Variant", [Column(t, None) for t in tasks], [Block(MEASURED_LABEL, rows)],
+                 notes=["Read from the training runs' diagnosis/<task> tags; where training seeds disagree, each "
+                        "seed's scenario is listed.", f"{MISSING}: no finished training run or no diagnosis."])
+
+
+ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, table_paired_vs_full, sampling_replay,
+              sampling_training, cleaning_remedies, table_diagnosis)
 
 
 def build_tables(study: Study) -> list[Table]:
