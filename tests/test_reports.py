@@ -14,13 +14,18 @@ import hashlib
 import io
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 from mlflow_helpers import fresh_store, template_db
 
+from statsmodels.stats.contingency_tables import mcnemar
+from statsmodels.stats.proportion import proportion_confint
+
+from tgm.evaluate.stats import INCONCLUSIVE, REPRODUCED, paired_comparison, pairs_to_settle, success_interval
 from tgm.reports import compile_report, load_study
-from tgm.reports.tables import MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
+from tgm.reports.tables import MEASURED_LABEL, MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
 from tgm.track import Tracker
 from tgm.track import contract as c
 from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
@@ -219,7 +224,9 @@ def test_round_trip_every_cell(study):
             assert cell.n == REPEATS and cell.mean == pytest.approx(sum(cell.repeats) / REPEATS)
 
     assert set(s.trains) == set(EVAL_LEVEL)
+    assert {tr.train_seed for tr in s.trains.values()} == {0} and s.warnings == []
     for variant in EVAL_LEVEL:
+        assert s.trains[variant].diagnosis == dict.fromkeys(TASKS, "healthy")
         tm, tr = train_manifest(variant), s.trains[variant]
         assert tr.hardware == "1xCPU core" and tr.strategy == tm["replay_strategy"]
         assert tr.wall_time_s == tm["wall_time_s"]
@@ -239,6 +246,89 @@ def test_round_trip_every_cell(study):
                     **{c.cleaning_metric(r): v["num_changed"] for r, v in m["cleaning"]["remedies"].items()}}
         assert rr.metrics == expected
         assert rr.temporal_histogram == {str(i): float(v) for i, v in enumerate(m["temporal_histogram"])}
+
+
+def _records_in_mlflow(t: Tracker, run) -> list[dict]:
+    """The episode records an evaluate run holds (its ``episodes.json``), downloaded straight from MLflow."""
+    with tempfile.TemporaryDirectory() as d:
+        return json.loads(Path(t.client.download_artifacts(run.info.run_id, c.EPISODES_ARTIFACT, d)).read_text())
+
+
+def test_cell_intervals_against_the_records_in_mlflow(study):
+    """Every cell's interval and episode count, computed directly from the episode records in MLflow (statsmodels'
+    Wilson interval of its successes); the compact outcomes artifact says what the records say."""
+    uri, parent, _, _ = study
+    s = load_study(EXP, uri)
+    t = Tracker(uri, EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent) if r.info.status == "FINISHED"}
+    for variant, suite, setting, split, _ in planned_evaluations():
+        run = runs[c.evaluate_run_name(variant, suite, setting, split)]
+        recs = _records_in_mlflow(t, run)
+        with tempfile.TemporaryDirectory() as d:
+            compact = json.loads(Path(t.client.download_artifacts(run.info.run_id, c.OUTCOMES_ARTIFACT, d)).read_text())
+        assert c.parse_outcomes(compact) == c.parse_outcomes(recs)
+        e = s.eval(variant, suite, setting, split)
+        for task in TASKS:
+            mine = [r for r in recs if r["task"] == task]
+            k, n = sum(r["success"] for r in mine), len(mine)
+            lo, hi = proportion_confint(k, n, alpha=0.05, method="wilson")
+            cell = e.tasks[task]
+            assert cell.episodes == n == EPISODES * REPEATS
+            assert cell.ci == pytest.approx((100 * lo, 100 * hi)), (run.info.run_name, task)
+        avg = e.average()
+        k = sum(r["success"] for r in recs)
+        assert avg.ci == pytest.approx(tuple(100 * x for x in proportion_confint(k, len(recs), method="wilson")))
+
+
+def test_paired_table_against_the_records_in_mlflow(study):
+    """paired_vs_full: each variant's pairs with full on shared (task, setting, seed), the difference, the paired
+    bootstrap interval, the exact McNemar p (statsmodels, on the table of the records) and the verdict."""
+    uri, parent, _, base = study
+    out = base / "paired"
+    compile_report(EXP, out, tracking_uri=uri)
+    rows = list(csv.DictReader(io.StringIO((out / "tables/paired_vs_full.csv").read_text())))
+    t = Tracker(uri, EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent) if r.info.status == "FINISHED"}
+    full = {(r["task"], r["setting"], r["seed"]): r["success"]
+            for r in _records_in_mlflow(t, runs[c.evaluate_run_name("full", "rlbench", "none")])}
+    for variant in ("wo_ctm", "wo_cib", "depth_branch", "baseline", "wo_motion_saliency"):
+        var = {(r["task"], r["setting"], r["seed"]): r["success"]
+               for r in _records_in_mlflow(t, runs[c.evaluate_run_name(variant, "rlbench", "none")])}
+        keys = sorted(set(full) & set(var))
+        x, y = [int(full[k]) for k in keys], [int(var[k]) for k in keys]
+        n10 = sum(a and not b for a, b in zip(x, y))
+        n01 = sum(b and not a for a, b in zip(x, y))
+        n11 = sum(a and b for a, b in zip(x, y))
+        p = mcnemar([[n11, n10], [n01, len(keys) - n11 - n10 - n01]], exact=True).pvalue
+        direct = paired_comparison([(x, y)])
+        got = {r["column"]: r for r in rows if r["row"] == variant and r["source"].startswith("rlbench")}
+        assert int(got["Pairs"]["text"]) == len(keys) == EPISODES * REPEATS * len(TASKS)
+        d = got["Δ (variant − full) [95% CI]"]
+        assert float(d["mean"]) == pytest.approx(100 * (sum(y) - sum(x)) / len(keys), abs=1e-4)
+        assert (float(d["ci_low"]), float(d["ci_high"])) == pytest.approx(direct["ci"], abs=1e-4)
+        assert float(got["McNemar exact p"]["mean"]) == pytest.approx(p, rel=1e-5)
+        assert got["Verdict"]["text"] == REPRODUCED       # full is ahead on every (task, repeat)
+        assert float(d["ci_high"]) < 0
+    md = (out / "tables/paired_vs_full.md").read_text()
+    assert "**rlbench / RLBench (none)**" in md and "**colosseum / MO-COLOR (mo_color)**" in md
+    assert f"| wo_itm | full > wo_itm | {MISSING} |" in md           # failed: listed as missing
+    colosseum = md.split("**colosseum / MO-COLOR (mo_color)**")[1]
+    assert "| wo_cib |" not in colosseum                             # evaluated, just not on COLOSSEUM
+    assert r"\label{tab:paired_vs_full}" in (out / "tables/paired_vs_full.tex").read_text()
+    diag = (out / "tables/diagnosis.md").read_text()
+    assert "| full | healthy | healthy | healthy |" in diag and f"| wo_itm | {MISSING} |" in diag
+    assert "### Training diagnosis per task" in (out / "report.md").read_text()
+
+
+def test_error_bars_are_the_interval_within_0_100():
+    from tgm.reports.plots import error_bar
+    from tgm.reports.study import Cell
+
+    assert error_bar(Cell(62.5, 17.7, ci=(40.1, 80.2))) == (40.1, 80.2)
+    assert error_bar(Cell(95.0, 10.0)) == (85.0, 100.0)                 # no interval: mean ± std, clipped
+    assert error_bar(Cell(5.0, 10.0)) == (0.0, 15.0)
+    assert error_bar(Cell(0.0, 0.0, ci=(0.0, 32.4))) == (0.0, 32.4)
+    assert error_bar(None) == (0.0, 0.0) and error_bar(Cell(50.0)) == (50.0, 50.0)
 
 
 def test_writers_log_the_contracts_names(study):
@@ -290,7 +380,10 @@ def test_table1_contents(study):
     assert PUBLISHED_LABEL in md and "| BridgeVLA |" in md and "| TGM-VLA |" in md
     # full is best on every task in our block: its mean ± std (repeats 10 points apart: std 10.0) is bold
     full_row = next(line for line in md.splitlines() if line.startswith("| full |"))
-    assert "**80.0 ± 10.0**" in full_row and "**70.0 ± 10.0**" in full_row and "1xCPU core" in full_row
+    assert "**80.0 ± 10.0 [" in full_row and "**70.0 ± 10.0 [" in full_row and "1xCPU core" in full_row
+    # close_jar: 21 of 30 episodes: the Wilson interval beside mean ± std
+    lo, hi = proportion_confint(21, 30, method="wilson")
+    assert f"**70.0 ± 10.0 [{100 * lo:.1f}, {100 * hi:.1f}]**" in full_row
     wo_itm = next(line for line in md.splitlines() if line.startswith("| wo_itm |"))
     assert wo_itm.count(MISSING) >= 4 and "**" not in wo_itm
     # the failed evaluate attempt (0 %) was superseded by the finished retry
@@ -299,12 +392,15 @@ def test_table1_contents(study):
     assert "`train/wo_itm`" in report and "`evaluate/full/rlbench/none`" not in report
     tex = (out / "tables/table1_rlbench.tex").read_text()
     assert all(r in tex for r in (r"\toprule", r"\midrule", r"\bottomrule"))
-    assert r"\textbf{80.0 $\pm$ 10.0}" in tex and r"\textit{published (RLBench/CoppeliaSim)}" in tex
+    assert r"\textbf{80.0 $\pm$ 10.0 [" in tex and r"\textit{published (RLBench/CoppeliaSim)}" in tex
     rows = list(csv.DictReader(io.StringIO((out / "tables/table1_rlbench.csv").read_text())))
     pub = [r for r in rows if r["source"] == PUBLISHED_LABEL and r["row"] == "TGM-VLA" and r["column"] == "stack_cups"]
     assert pub and pub[0]["mean"] == "87.0000"
     miss = [r for r in rows if r["row"] == "wo_itm" and r["column"] == "close_jar"]
-    assert miss[0]["text"] == MISSING and miss[0]["mean"] == ""
+    assert miss[0]["text"] == MISSING and miss[0]["mean"] == "" and miss[0]["ci_low"] == ""
+    cj = next(r for r in rows if (r["source"], r["row"], r["column"]) == (MEASURED_LABEL, "full", "close_jar"))
+    assert (float(cj["mean"]), float(cj["std"]), int(cj["n_episodes"]), int(cj["n"])) == (70.0, 10.0, 30, REPEATS)
+    assert (float(cj["ci_low"]), float(cj["ci_high"])) == pytest.approx((100 * lo, 100 * hi), abs=1e-4)
 
 
 def test_other_tables(study):
@@ -327,7 +423,10 @@ def test_other_tables(study):
     assert "| baseline | conventional | 3.0 min | 50.0 | 3.0 min |" in tr
     cl = (out / "tables/cleaning_remedies.md").read_text()
     # the conventional replay ran without cleaning (no counts); full 80 % vs wo_motion_saliency 70 %
-    assert f"| motion_saliency | {MISSING} | 12 | {MISSING} | +10.0 pts | 60% → 100% (put item in drawer) |" in cl
+    paired = paired_comparison(load_study(EXP, uri).paired("wo_motion_saliency", "rlbench"))
+    assert paired["verdict"] == REPRODUCED
+    assert (f"| motion_saliency | {MISSING} | 12 | {MISSING} | +10.0 pts [{-paired['ci'][1]:.1f}, "
+            f"{-paired['ci'][0]:.1f}], reproduced | 60% → 100% (put item in drawer) |") in cl
     assert f"| via_points | {MISSING} | 0 | {MISSING} |" in cl
 
 
