@@ -36,6 +36,9 @@ def test_names_are_the_stored_ones():
         ("success_avg", "wall_time_s", "elapsed_s", "loss", "bytes", "samples")
     assert c.TRAIN_SERIES == ("loss", "loss_heatmap1", "stage1_error_m", "rotation_acc")
     assert c.HISTOGRAM_ARTIFACT == "temporal_histogram.json"
+    assert (c.OUTCOMES_ARTIFACT, c.EPISODES_ARTIFACT) == ("outcomes.json", "episodes.json")
+    assert c.OUTCOME_FIELDS == ("task", "setting", "repeat", "episode", "seed", "success")
+    assert (c.TRAIN_SEED_TAG, c.DEFAULT_TRAIN_SEED) == ("train_seed", 0)
     assert (c.PARENT_STAGE, c.PARENT_TAG) == ("study", "mlflow.parentRunId")
     assert c.STAGES == ("demos", "replay", "train", "evaluate", "report")
 
@@ -64,9 +67,39 @@ def test_parsers_reject_other_names():
 
 def test_instance_key_defaults():
     assert c.instance_key({"stage": "evaluate", "variant": "full", "suite": "rlbench"}) == \
-        ("evaluate", "full", "rlbench", "none", "test", None)
+        ("evaluate", "full", "rlbench", "none", "test", None, 0)
     assert c.instance_key({"stage": "replay", "strategy": "optimized"}) == \
-        ("replay", None, None, "none", "test", "optimized")
+        ("replay", None, None, "none", "test", "optimized", 0)
+    assert c.instance_key({"stage": "train", "variant": "full", "train_seed": "2"})[-1] == 2
+
+
+def test_training_seed_names():
+    """Seed 0 keeps the names stores hold already; other seeds get a suffix, and a tag the reader groups by."""
+    assert c.train_run_name("full", 0) == "train/full" and c.train_run_name("full", 2) == "train/full/seed2"
+    assert c.evaluate_run_name("full", "rlbench", "none", "test", 1) == "evaluate/full/rlbench/none/seed1"
+    assert c.evaluate_run_name("full", "rlbench", "none", "train", 3) == "evaluate/full/rlbench/none/train/seed3"
+    assert c.evaluate_run_name("full", "colosseum", "mo_color", train_seed=0) == "evaluate/full/colosseum/mo_color"
+    assert c.train_seed_of({}) == 0 and c.train_seed_of({"train_seed": "4"}) == 4
+    assert c.train_seed_of({"train_seed": "x"}) == 0
+    assert c.parse_diagnosis_tag(c.diagnosis_tag("close_jar")) == "close_jar"
+    assert c.parse_diagnosis_tag("diagnosis") is None and c.parse_diagnosis_tag("variant") is None
+
+
+def test_outcomes_round_trip():
+    recs = [{"task": "b", "setting": "none", "repeat": 1, "episode": 0, "seed": 7, "success": True, "events": {}},
+            {"task": "a", "perturbation": "mo_color", "repeat": 0, "episode": 1, "seed": 3, "success": False},
+            {"task": "a", "setting": "mo_color", "repeat": 0, "episode": 0, "seed": 2, "success": 1}]
+    body = c.outcomes_payload(recs)
+    assert body == {"fields": list(c.OUTCOME_FIELDS),
+                    "rows": [["a", "mo_color", 0, 0, 2, 1], ["a", "mo_color", 0, 1, 3, 0], ["b", "none", 1, 0, 7, 1]]}
+    parsed = c.parse_outcomes(body)
+    assert parsed[2] == {"task": "b", "setting": "none", "repeat": 1, "episode": 0, "seed": 7, "success": True}
+    # the full records (episodes.json) parse to the same outcomes
+    def key(o):
+        return (o["task"], o["seed"])
+
+    assert sorted(c.parse_outcomes(recs), key=key) == sorted(parsed, key=key)
+    assert c.parse_outcomes([{"task": "a", "seed": 1, "success": False}])[0]["setting"] == "none"
 
 
 def test_writers_and_reader_build_no_names_themselves():

@@ -19,13 +19,24 @@ from pathlib import Path
 
 import pytest
 from mlflow_helpers import fresh_store, template_db
-
 from statsmodels.stats.contingency_tables import mcnemar
 from statsmodels.stats.proportion import proportion_confint
 
-from tgm.evaluate.stats import INCONCLUSIVE, REPRODUCED, paired_comparison, pairs_to_settle, success_interval
+from tgm.evaluate.stats import (
+    INCONCLUSIVE,
+    REPRODUCED,
+    paired_comparison,
+    pairs_to_settle,
+    success_interval,
+)
 from tgm.reports import compile_report, load_study
-from tgm.reports.tables import MEASURED_LABEL, MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
+from tgm.reports.tables import (
+    MEASURED_LABEL,
+    MISSING,
+    PUBLISHED_LABEL,
+    table1_rlbench,
+    to_markdown,
+)
 from tgm.track import Tracker
 from tgm.track import contract as c
 from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
@@ -303,7 +314,7 @@ def test_paired_table_against_the_records_in_mlflow(study):
         direct = paired_comparison([(x, y)])
         got = {r["column"]: r for r in rows if r["row"] == variant and r["source"].startswith("rlbench")}
         assert int(got["Pairs"]["text"]) == len(keys) == EPISODES * REPEATS * len(TASKS)
-        d = got["Δ (variant − full) [95% CI]"]
+        d = got["Δ (variant - full) [95% CI]"]
         assert float(d["mean"]) == pytest.approx(100 * (sum(y) - sum(x)) / len(keys), abs=1e-4)
         assert (float(d["ci_low"]), float(d["ci_high"])) == pytest.approx(direct["ci"], abs=1e-4)
         assert float(got["McNemar exact p"]["mean"]) == pytest.approx(p, rel=1e-5)
@@ -314,7 +325,8 @@ def test_paired_table_against_the_records_in_mlflow(study):
     assert f"| wo_itm | full > wo_itm | {MISSING} |" in md           # failed: listed as missing
     colosseum = md.split("**colosseum / MO-COLOR (mo_color)**")[1]
     assert "| wo_cib |" not in colosseum                             # evaluated, just not on COLOSSEUM
-    assert r"\label{tab:paired_vs_full}" in (out / "tables/paired_vs_full.tex").read_text()
+    tex = (out / "tables/paired_vs_full.tex").read_text()
+    assert r"\label{tab:paired_vs_full}" in tex and r"full $>$ wo\_ctm" in tex and r"$<$0.001" in tex
     diag = (out / "tables/diagnosis.md").read_text()
     assert "| full | healthy | healthy | healthy |" in diag and f"| wo_itm | {MISSING} |" in diag
     assert "### Training diagnosis per task" in (out / "report.md").read_text()
@@ -455,3 +467,101 @@ def test_command_line(study, capsys):
     assert main(["--experiment", EXP, "--out", str(base / "cli"), "--tracking-uri", uri]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert "tables/table2_colosseum.tex" in printed and (base / "cli" / "report.md").exists()
+
+
+# ----------------------------------------------------------------------------------- training seeds
+SEED_EXP = "writer-seeds"
+SEED_LEVEL = {"full": {0: 70, 1: 50, 2: 60}, "wo_ctm": {0: 60, 1: 60, 2: 50}}   # variant -> train seed -> level
+
+
+def build_seed_study(uri: str, work: Path) -> str:
+    """full and wo_ctm trained on seeds 0, 1, 2 (real writers, ``train_seed``); wo_cib and baseline as stores
+    from before the tag: runs without ``train_seed``, wo_cib with only ``episodes.json``, baseline with metrics
+    alone (no per-episode outcomes at all)."""
+    from tgm.config import load_config
+
+    t = Tracker(uri, SEED_EXP)
+    parent = t.start_parent(c.study_run_name("seeds"))
+    cfg = load_config("smoke", "full").model_dump(mode="json")
+    for variant, levels in SEED_LEVEL.items():
+        for seed, level in levels.items():
+            tm = train_manifest(variant)
+            if seed == 1 and variant == "full":
+                tm["diagnosis"]["stack_cups"]["scenario"] = "A"
+            tr = log_train(t, parent, tm, cfg, f"tk-{variant}-{seed}", "rk", "flow-2", register=False, train_seed=seed)
+            edir = write_eval_dir(work, f"{variant}-s{seed}", episode_records(variant, "rlbench", "none", "test", level))
+            log_evaluate(t, parent, edir, variant, "rlbench", "ek", tr, "flow-2", train_seed=seed)
+    for variant, level, artifact in (("wo_cib", 40, True), ("baseline", 30, False)):
+        recs = episode_records(variant, "rlbench", "none", "test", level)
+        with t.child(parent, "train", c.train_run_name(variant), tags={"stage": "train", "variant": variant}) as rid:
+            t.set_tags(rid, {c.diagnosis_tag("close_jar"): "B"})
+        with t.child(parent, "evaluate", c.evaluate_run_name(variant, "rlbench", "none"),
+                     tags={"stage": "evaluate", "variant": variant, "suite": "rlbench", "setting": "none",
+                           "split": "test"}) as rid:
+            t.log_metrics(rid, {c.success_metric(task, r): float(rate(level, i, r))
+                                for i, task in enumerate(TASKS) for r in range(REPEATS)})
+            if artifact:
+                t.log_dict(rid, recs, c.EPISODES_ARTIFACT)
+    t.end(parent)
+    return parent
+
+
+@pytest.fixture(scope="module")
+def seed_study(study):
+    uri, _, _, base = study
+    return uri, build_seed_study(uri, base / "seed-work"), base
+
+
+def test_training_seeds_pool_and_old_stores_read(seed_study):
+    uri, parent, _ = seed_study
+    s = load_study(SEED_EXP, uri)
+    t = Tracker(uri, SEED_EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent)}
+    assert {"train/full", "train/full/seed1", "train/full/seed2", "evaluate/full/rlbench/none",
+            "evaluate/full/rlbench/none/seed1", "evaluate/wo_ctm/rlbench/none/seed2"} <= set(runs)
+    assert runs["train/full/seed2"].data.tags[c.TRAIN_SEED_TAG] == "2"
+    assert s.train_seeds("full") == [0, 1, 2] and s.train_seeds("wo_cib") == [0]
+    full = s.eval("full", "rlbench")
+    assert full.train_seeds == (0, 1, 2) and full.run_name == "evaluate/full/rlbench/none"
+    assert full.run_names == ("evaluate/full/rlbench/none", "evaluate/full/rlbench/none/seed1",
+                              "evaluate/full/rlbench/none/seed2")
+    for i, task in enumerate(TASKS):
+        cell = full.tasks[task]
+        assert cell.repeats == tuple(float(rate(SEED_LEVEL["full"][k], i, r)) for k in range(3) for r in range(REPEATS))
+        assert cell.episodes == 3 * REPEATS * EPISODES
+        # the hierarchical interval, from the records in MLflow grouped by training seed
+        groups = [[rec["success"] for rec in _records_in_mlflow(t, runs[c.evaluate_run_name("full", "rlbench", "none",
+                                                                                            train_seed=k)])
+                   if rec["task"] == task] for k in range(3)]
+        assert cell.ci == pytest.approx(success_interval(groups))
+    # before the tag: seed 0, outcomes from episodes.json; without any outcomes: no interval, no pairs
+    wo_cib = s.eval("wo_cib", "rlbench").tasks["close_jar"]
+    assert wo_cib.ci == pytest.approx(tuple(100 * x for x in proportion_confint(12, 30, method="wilson")))
+    base_cell = s.eval("baseline", "rlbench").tasks["close_jar"]
+    assert base_cell.ci is None and base_cell.mean == pytest.approx(30.0) and s.paired("baseline", "rlbench") == []
+    assert s.trains["wo_cib"].diagnosis == {"close_jar": "B"} and s.warnings == []
+
+
+def test_training_seeds_in_the_tables(seed_study):
+    uri, _, base = seed_study
+    out = base / "seed-out"
+    compile_report(SEED_EXP, out, tracking_uri=uri)
+    s = load_study(SEED_EXP, uri)
+    groups = s.paired("wo_ctm", "rlbench")
+    assert len(groups) == 3 and all(len(x) == len(y) == REPEATS * EPISODES * len(TASKS) for x, y in groups)
+    r = paired_comparison(groups)
+    # seed 0 and 2: full one episode ahead per (task, repeat); seed 1: behind by one
+    assert (r["n"], r["n10"], r["n01"]) == (270, 18, 9) and r["verdict"] == INCONCLUSIVE
+    assert r["pvalue"] == pytest.approx(mcnemar([[0, 18], [9, 0]], exact=True).pvalue)
+    need = pairs_to_settle(18, 9, 270)
+    assert need > 270
+    md = (out / "tables/paired_vs_full.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| wo_ctm |"))
+    assert f"inconclusive at this size (~{need:,} paired episodes would settle it)" in row
+    assert f"[{r['ci'][0]:.1f}, {r['ci'][1]:.1f}]" in row and "training seeds 0, 1, 2" in md
+    assert f"| baseline | full > baseline | {MISSING} |" in md
+    diag = (out / "tables/diagnosis.md").read_text()
+    assert "| full | healthy | healthy | healthy (seed 0), Scenario A (seed 1), healthy (seed 2) |" in diag
+    assert f"| wo_cib | Scenario B | {MISSING} | {MISSING} |" in diag
+    report = (out / "report.md").read_text()
+    assert "Training seeds: full: 0, 1, 2; wo_ctm: 0, 1, 2" in report

@@ -272,7 +272,7 @@ def pairs_to_settle(n10: int, n01: int, n: int, alpha: float = ALPHA, power: flo
     psi, delta = p10 + p01, p10 - p01
     za, zb = norm.ppf(1 - alpha / 2), norm.ppf(power)
     need = (za * math.sqrt(psi) + zb * math.sqrt(max(0.0, psi - delta * delta))) ** 2 / (delta * delta)
-    return max(int(math.ceil(need - 1e-9)), n + 1)
+    return max(math.ceil(need - 1e-9), n + 1)
 
 
 def claim_verdict(ci: tuple[float, float], pvalue: float | None = None, alpha: float = ALPHA) -> str:

@@ -136,7 +136,8 @@ def fmt(c, latex: bool = False) -> str:
 
 def _latex_escape(s: str) -> str:
     for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
-                 ("$", r"\$"), ("—", "--"), ("±", r"$\pm$"), ("→", r"$\rightarrow$"), ("Δ", r"$\Delta$")):
+                 ("$", r"\$"), ("—", "--"), ("±", r"$\pm$"), ("→", r"$\rightarrow$"), ("Δ", r"$\Delta$"),
+                 ("−", "-"), ("~", r"$\sim$"), ("<", r"$<$"), (">", r"$>$")):
         s = s.replace(a, b)
     return s
 
@@ -456,9 +457,9 @@ def cleaning_remedies(study: Study) -> Table:
                  "when it is switched off (where a wo_<remedy> variant was evaluated), and the paper's reported "
                  "effect (published, RLBench/CoppeliaSim).",
                  "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)],
-                 notes=["Measured Δ: full − wo_<remedy> on their shared episodes (RLBench-style suite), its 95% "
-                        "paired-bootstrap interval and the verdict on the claim that the remedy helps (see "
-                        "paired_vs_full)."])
+                 notes=[("Measured Δ: full − wo_<remedy> on their shared episodes (RLBench-style suite), its 95% "
+                         "paired-bootstrap interval and the verdict on the claim that the remedy helps (see "
+                         "paired_vs_full).")])
 
 
 # ------------------------------------------------------------------------------------------ paired vs full
@@ -490,7 +491,7 @@ def paired_blocks(study: Study) -> list[tuple[str, str]]:
 
 def table_paired_vs_full(study: Study) -> Table:
     cols = [Column("Claim", None), Column("Pairs", None), Column("full %", None), Column("Variant %", None),
-            Column("Δ (variant − full) [95% CI]", None), Column("McNemar exact p", None), Column("Verdict", None)]
+            Column("Δ (variant - full) [95% CI]", None), Column("McNemar exact p", None), Column("Verdict", None)]
     variants = [v for v in ordered_variants(study.variants + [e.variant for e in study.evals]) if v != "full"]
     blocks = []
     evaluated = {e.variant for e in study.evals}
@@ -522,12 +523,12 @@ def table_paired_vs_full(study: Study) -> Table:
                  "difference variant − full with its 95% paired-bootstrap interval, the exact McNemar test, and "
                  "the verdict on the paper's claim that full beats the variant.",
                  "Variant", cols, blocks,
-                 notes=["Verdict from the interval of full − variant, never the point estimate: entirely above 0 -> "
-                        "reproduced, entirely below 0 -> contradicted (both also need McNemar p < 0.05, which the "
-                        "bootstrap alone overstates on a handful of pairs), else inconclusive at this size, with the "
-                        "paired episodes a McNemar test would need at 80% power for the observed discordant rates.",
-                        "Difference interval: bootstrap over training seeds, then pairs within each (4000 samples, "
-                        "fixed seed); over pairs alone with one training seed.",
+                 notes=[("Verdict from the interval of full − variant, never the point estimate: entirely above 0 "
+                         "-> reproduced, entirely below 0 -> contradicted (both also need McNemar p < 0.05, which the "
+                         "bootstrap alone overstates on a handful of pairs), else inconclusive at this size, with the "
+                         "paired episodes a McNemar test would need at 80% power for the observed discordant rates."),
+                        ("Difference interval: bootstrap over training seeds, then pairs within each (4000 samples, "
+                         "fixed seed); over pairs alone with one training seed."),
                         f"{MISSING}: no shared episodes (no finished run, or a store without episode outcomes)."])
 
 
@@ -557,8 +558,8 @@ def table_diagnosis(study: Study) -> Table:
                  "(persistent decline; clean the data), B = ineffective keyframes (variations stuck at zero), "
                  "C = generalisation gap (train high, test lower), healthy = none of these.",
                  "Variant", [Column(t, None) for t in tasks], [Block(MEASURED_LABEL, rows)],
-                 notes=["Read from the training runs' diagnosis/<task> tags; where training seeds disagree, each "
-                        "seed's scenario is listed.", f"{MISSING}: no finished training run or no diagnosis."])
+                 notes=[("Read from the training runs' diagnosis/<task> tags; where training seeds disagree, each "
+                         "seed's scenario is listed."), f"{MISSING}: no finished training run or no diagnosis."])
 
 
 ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, table_paired_vs_full, sampling_replay,
