@@ -14,13 +14,29 @@ import hashlib
 import io
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 from mlflow_helpers import fresh_store, template_db
+from statsmodels.stats.contingency_tables import mcnemar
+from statsmodels.stats.proportion import proportion_confint
 
+from tgm.evaluate.stats import (
+    INCONCLUSIVE,
+    REPRODUCED,
+    paired_comparison,
+    pairs_to_settle,
+    success_interval,
+)
 from tgm.reports import compile_report, load_study
-from tgm.reports.tables import MISSING, PUBLISHED_LABEL, table1_rlbench, to_markdown
+from tgm.reports.tables import (
+    MEASURED_LABEL,
+    MISSING,
+    PUBLISHED_LABEL,
+    table1_rlbench,
+    to_markdown,
+)
 from tgm.track import Tracker
 from tgm.track import contract as c
 from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
@@ -219,7 +235,9 @@ def test_round_trip_every_cell(study):
             assert cell.n == REPEATS and cell.mean == pytest.approx(sum(cell.repeats) / REPEATS)
 
     assert set(s.trains) == set(EVAL_LEVEL)
+    assert {tr.train_seed for tr in s.trains.values()} == {0} and s.warnings == []
     for variant in EVAL_LEVEL:
+        assert s.trains[variant].diagnosis == dict.fromkeys(TASKS, "healthy")
         tm, tr = train_manifest(variant), s.trains[variant]
         assert tr.hardware == "1xCPU core" and tr.strategy == tm["replay_strategy"]
         assert tr.wall_time_s == tm["wall_time_s"]
@@ -239,6 +257,90 @@ def test_round_trip_every_cell(study):
                     **{c.cleaning_metric(r): v["num_changed"] for r, v in m["cleaning"]["remedies"].items()}}
         assert rr.metrics == expected
         assert rr.temporal_histogram == {str(i): float(v) for i, v in enumerate(m["temporal_histogram"])}
+
+
+def _records_in_mlflow(t: Tracker, run) -> list[dict]:
+    """The episode records an evaluate run holds (its ``episodes.json``), downloaded straight from MLflow."""
+    with tempfile.TemporaryDirectory() as d:
+        return json.loads(Path(t.client.download_artifacts(run.info.run_id, c.EPISODES_ARTIFACT, d)).read_text())
+
+
+def test_cell_intervals_against_the_records_in_mlflow(study):
+    """Every cell's interval and episode count, computed directly from the episode records in MLflow (statsmodels'
+    Wilson interval of its successes); the compact outcomes artifact says what the records say."""
+    uri, parent, _, _ = study
+    s = load_study(EXP, uri)
+    t = Tracker(uri, EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent) if r.info.status == "FINISHED"}
+    for variant, suite, setting, split, _ in planned_evaluations():
+        run = runs[c.evaluate_run_name(variant, suite, setting, split)]
+        recs = _records_in_mlflow(t, run)
+        with tempfile.TemporaryDirectory() as d:
+            compact = json.loads(Path(t.client.download_artifacts(run.info.run_id, c.OUTCOMES_ARTIFACT, d)).read_text())
+        assert c.parse_outcomes(compact) == c.parse_outcomes(recs)
+        e = s.eval(variant, suite, setting, split)
+        for task in TASKS:
+            mine = [r for r in recs if r["task"] == task]
+            k, n = sum(r["success"] for r in mine), len(mine)
+            lo, hi = proportion_confint(k, n, alpha=0.05, method="wilson")
+            cell = e.tasks[task]
+            assert cell.episodes == n == EPISODES * REPEATS
+            assert cell.ci == pytest.approx((100 * lo, 100 * hi)), (run.info.run_name, task)
+        avg = e.average()
+        k = sum(r["success"] for r in recs)
+        assert avg.ci == pytest.approx(tuple(100 * x for x in proportion_confint(k, len(recs), method="wilson")))
+
+
+def test_paired_table_against_the_records_in_mlflow(study):
+    """paired_vs_full: each variant's pairs with full on shared (task, setting, seed), the difference, the paired
+    bootstrap interval, the exact McNemar p (statsmodels, on the table of the records) and the verdict."""
+    uri, parent, _, base = study
+    out = base / "paired"
+    compile_report(EXP, out, tracking_uri=uri)
+    rows = list(csv.DictReader(io.StringIO((out / "tables/paired_vs_full.csv").read_text())))
+    t = Tracker(uri, EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent) if r.info.status == "FINISHED"}
+    full = {(r["task"], r["setting"], r["seed"]): r["success"]
+            for r in _records_in_mlflow(t, runs[c.evaluate_run_name("full", "rlbench", "none")])}
+    for variant in ("wo_ctm", "wo_cib", "depth_branch", "baseline", "wo_motion_saliency"):
+        var = {(r["task"], r["setting"], r["seed"]): r["success"]
+               for r in _records_in_mlflow(t, runs[c.evaluate_run_name(variant, "rlbench", "none")])}
+        keys = sorted(set(full) & set(var))
+        x, y = [int(full[k]) for k in keys], [int(var[k]) for k in keys]
+        n10 = sum(a and not b for a, b in zip(x, y))
+        n01 = sum(b and not a for a, b in zip(x, y))
+        n11 = sum(a and b for a, b in zip(x, y))
+        p = mcnemar([[n11, n10], [n01, len(keys) - n11 - n10 - n01]], exact=True).pvalue
+        direct = paired_comparison([(x, y)])
+        got = {r["column"]: r for r in rows if r["row"] == variant and r["source"].startswith("rlbench")}
+        assert int(got["Pairs"]["text"]) == len(keys) == EPISODES * REPEATS * len(TASKS)
+        d = got["Δ (variant - full) [95% CI]"]
+        assert float(d["mean"]) == pytest.approx(100 * (sum(y) - sum(x)) / len(keys), abs=1e-4)
+        assert (float(d["ci_low"]), float(d["ci_high"])) == pytest.approx(direct["ci"], abs=1e-4)
+        assert float(got["McNemar exact p"]["mean"]) == pytest.approx(p, rel=1e-5)
+        assert got["Verdict"]["text"] == REPRODUCED       # full is ahead on every (task, repeat)
+        assert float(d["ci_high"]) < 0
+    md = (out / "tables/paired_vs_full.md").read_text()
+    assert "**rlbench / RLBench (none)**" in md and "**colosseum / MO-COLOR (mo_color)**" in md
+    assert f"| wo_itm | full > wo_itm | {MISSING} |" in md           # failed: listed as missing
+    colosseum = md.split("**colosseum / MO-COLOR (mo_color)**")[1]
+    assert "| wo_cib |" not in colosseum                             # evaluated, just not on COLOSSEUM
+    tex = (out / "tables/paired_vs_full.tex").read_text()
+    assert r"\label{tab:paired_vs_full}" in tex and r"full $>$ wo\_ctm" in tex and r"$<$0.001" in tex
+    diag = (out / "tables/diagnosis.md").read_text()
+    assert "| full | healthy | healthy | healthy |" in diag and f"| wo_itm | {MISSING} |" in diag
+    assert "### Training diagnosis per task" in (out / "report.md").read_text()
+
+
+def test_error_bars_are_the_interval_within_0_100():
+    from tgm.reports.plots import error_bar
+    from tgm.reports.study import Cell
+
+    assert error_bar(Cell(62.5, 17.7, ci=(40.1, 80.2))) == (40.1, 80.2)
+    assert error_bar(Cell(95.0, 10.0)) == (85.0, 100.0)                 # no interval: mean ± std, clipped
+    assert error_bar(Cell(5.0, 10.0)) == (0.0, 15.0)
+    assert error_bar(Cell(0.0, 0.0, ci=(0.0, 32.4))) == (0.0, 32.4)
+    assert error_bar(None) == (0.0, 0.0) and error_bar(Cell(50.0)) == (50.0, 50.0)
 
 
 def test_writers_log_the_contracts_names(study):
@@ -290,7 +392,10 @@ def test_table1_contents(study):
     assert PUBLISHED_LABEL in md and "| BridgeVLA |" in md and "| TGM-VLA |" in md
     # full is best on every task in our block: its mean ± std (repeats 10 points apart: std 10.0) is bold
     full_row = next(line for line in md.splitlines() if line.startswith("| full |"))
-    assert "**80.0 ± 10.0**" in full_row and "**70.0 ± 10.0**" in full_row and "1xCPU core" in full_row
+    assert "**80.0 ± 10.0 [" in full_row and "**70.0 ± 10.0 [" in full_row and "1xCPU core" in full_row
+    # close_jar: 21 of 30 episodes: the Wilson interval beside mean ± std
+    lo, hi = proportion_confint(21, 30, method="wilson")
+    assert f"**70.0 ± 10.0 [{100 * lo:.1f}, {100 * hi:.1f}]**" in full_row
     wo_itm = next(line for line in md.splitlines() if line.startswith("| wo_itm |"))
     assert wo_itm.count(MISSING) >= 4 and "**" not in wo_itm
     # the failed evaluate attempt (0 %) was superseded by the finished retry
@@ -299,12 +404,15 @@ def test_table1_contents(study):
     assert "`train/wo_itm`" in report and "`evaluate/full/rlbench/none`" not in report
     tex = (out / "tables/table1_rlbench.tex").read_text()
     assert all(r in tex for r in (r"\toprule", r"\midrule", r"\bottomrule"))
-    assert r"\textbf{80.0 $\pm$ 10.0}" in tex and r"\textit{published (RLBench/CoppeliaSim)}" in tex
+    assert r"\textbf{80.0 $\pm$ 10.0 [" in tex and r"\textit{published (RLBench/CoppeliaSim)}" in tex
     rows = list(csv.DictReader(io.StringIO((out / "tables/table1_rlbench.csv").read_text())))
     pub = [r for r in rows if r["source"] == PUBLISHED_LABEL and r["row"] == "TGM-VLA" and r["column"] == "stack_cups"]
     assert pub and pub[0]["mean"] == "87.0000"
     miss = [r for r in rows if r["row"] == "wo_itm" and r["column"] == "close_jar"]
-    assert miss[0]["text"] == MISSING and miss[0]["mean"] == ""
+    assert miss[0]["text"] == MISSING and miss[0]["mean"] == "" and miss[0]["ci_low"] == ""
+    cj = next(r for r in rows if (r["source"], r["row"], r["column"]) == (MEASURED_LABEL, "full", "close_jar"))
+    assert (float(cj["mean"]), float(cj["std"]), int(cj["n_episodes"]), int(cj["n"])) == (70.0, 10.0, 30, REPEATS)
+    assert (float(cj["ci_low"]), float(cj["ci_high"])) == pytest.approx((100 * lo, 100 * hi), abs=1e-4)
 
 
 def test_other_tables(study):
@@ -327,7 +435,10 @@ def test_other_tables(study):
     assert "| baseline | conventional | 3.0 min | 50.0 | 3.0 min |" in tr
     cl = (out / "tables/cleaning_remedies.md").read_text()
     # the conventional replay ran without cleaning (no counts); full 80 % vs wo_motion_saliency 70 %
-    assert f"| motion_saliency | {MISSING} | 12 | {MISSING} | +10.0 pts | 60% → 100% (put item in drawer) |" in cl
+    paired = paired_comparison(load_study(EXP, uri).paired("wo_motion_saliency", "rlbench"))
+    assert paired["verdict"] == REPRODUCED
+    assert (f"| motion_saliency | {MISSING} | 12 | {MISSING} | +10.0 pts [{-paired['ci'][1]:.1f}, "
+            f"{-paired['ci'][0]:.1f}], reproduced | 60% → 100% (put item in drawer) |") in cl
     assert f"| via_points | {MISSING} | 0 | {MISSING} |" in cl
 
 
@@ -356,3 +467,101 @@ def test_command_line(study, capsys):
     assert main(["--experiment", EXP, "--out", str(base / "cli"), "--tracking-uri", uri]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert "tables/table2_colosseum.tex" in printed and (base / "cli" / "report.md").exists()
+
+
+# ----------------------------------------------------------------------------------- training seeds
+SEED_EXP = "writer-seeds"
+SEED_LEVEL = {"full": {0: 70, 1: 50, 2: 60}, "wo_ctm": {0: 60, 1: 60, 2: 50}}   # variant -> train seed -> level
+
+
+def build_seed_study(uri: str, work: Path) -> str:
+    """full and wo_ctm trained on seeds 0, 1, 2 (real writers, ``train_seed``); wo_cib and baseline as stores
+    from before the tag: runs without ``train_seed``, wo_cib with only ``episodes.json``, baseline with metrics
+    alone (no per-episode outcomes at all)."""
+    from tgm.config import load_config
+
+    t = Tracker(uri, SEED_EXP)
+    parent = t.start_parent(c.study_run_name("seeds"))
+    cfg = load_config("smoke", "full").model_dump(mode="json")
+    for variant, levels in SEED_LEVEL.items():
+        for seed, level in levels.items():
+            tm = train_manifest(variant)
+            if seed == 1 and variant == "full":
+                tm["diagnosis"]["stack_cups"]["scenario"] = "A"
+            tr = log_train(t, parent, tm, cfg, f"tk-{variant}-{seed}", "rk", "flow-2", register=False, train_seed=seed)
+            edir = write_eval_dir(work, f"{variant}-s{seed}", episode_records(variant, "rlbench", "none", "test", level))
+            log_evaluate(t, parent, edir, variant, "rlbench", "ek", tr, "flow-2", train_seed=seed)
+    for variant, level, artifact in (("wo_cib", 40, True), ("baseline", 30, False)):
+        recs = episode_records(variant, "rlbench", "none", "test", level)
+        with t.child(parent, "train", c.train_run_name(variant), tags={"stage": "train", "variant": variant}) as rid:
+            t.set_tags(rid, {c.diagnosis_tag("close_jar"): "B"})
+        with t.child(parent, "evaluate", c.evaluate_run_name(variant, "rlbench", "none"),
+                     tags={"stage": "evaluate", "variant": variant, "suite": "rlbench", "setting": "none",
+                           "split": "test"}) as rid:
+            t.log_metrics(rid, {c.success_metric(task, r): float(rate(level, i, r))
+                                for i, task in enumerate(TASKS) for r in range(REPEATS)})
+            if artifact:
+                t.log_dict(rid, recs, c.EPISODES_ARTIFACT)
+    t.end(parent)
+    return parent
+
+
+@pytest.fixture(scope="module")
+def seed_study(study):
+    uri, _, _, base = study
+    return uri, build_seed_study(uri, base / "seed-work"), base
+
+
+def test_training_seeds_pool_and_old_stores_read(seed_study):
+    uri, parent, _ = seed_study
+    s = load_study(SEED_EXP, uri)
+    t = Tracker(uri, SEED_EXP)
+    runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent)}
+    assert {"train/full", "train/full/seed1", "train/full/seed2", "evaluate/full/rlbench/none",
+            "evaluate/full/rlbench/none/seed1", "evaluate/wo_ctm/rlbench/none/seed2"} <= set(runs)
+    assert runs["train/full/seed2"].data.tags[c.TRAIN_SEED_TAG] == "2"
+    assert s.train_seeds("full") == [0, 1, 2] and s.train_seeds("wo_cib") == [0]
+    full = s.eval("full", "rlbench")
+    assert full.train_seeds == (0, 1, 2) and full.run_name == "evaluate/full/rlbench/none"
+    assert full.run_names == ("evaluate/full/rlbench/none", "evaluate/full/rlbench/none/seed1",
+                              "evaluate/full/rlbench/none/seed2")
+    for i, task in enumerate(TASKS):
+        cell = full.tasks[task]
+        assert cell.repeats == tuple(float(rate(SEED_LEVEL["full"][k], i, r)) for k in range(3) for r in range(REPEATS))
+        assert cell.episodes == 3 * REPEATS * EPISODES
+        # the hierarchical interval, from the records in MLflow grouped by training seed
+        groups = [[rec["success"] for rec in _records_in_mlflow(t, runs[c.evaluate_run_name("full", "rlbench", "none",
+                                                                                            train_seed=k)])
+                   if rec["task"] == task] for k in range(3)]
+        assert cell.ci == pytest.approx(success_interval(groups))
+    # before the tag: seed 0, outcomes from episodes.json; without any outcomes: no interval, no pairs
+    wo_cib = s.eval("wo_cib", "rlbench").tasks["close_jar"]
+    assert wo_cib.ci == pytest.approx(tuple(100 * x for x in proportion_confint(12, 30, method="wilson")))
+    base_cell = s.eval("baseline", "rlbench").tasks["close_jar"]
+    assert base_cell.ci is None and base_cell.mean == pytest.approx(30.0) and s.paired("baseline", "rlbench") == []
+    assert s.trains["wo_cib"].diagnosis == {"close_jar": "B"} and s.warnings == []
+
+
+def test_training_seeds_in_the_tables(seed_study):
+    uri, _, base = seed_study
+    out = base / "seed-out"
+    compile_report(SEED_EXP, out, tracking_uri=uri)
+    s = load_study(SEED_EXP, uri)
+    groups = s.paired("wo_ctm", "rlbench")
+    assert len(groups) == 3 and all(len(x) == len(y) == REPEATS * EPISODES * len(TASKS) for x, y in groups)
+    r = paired_comparison(groups)
+    # seed 0 and 2: full one episode ahead per (task, repeat); seed 1: behind by one
+    assert (r["n"], r["n10"], r["n01"]) == (270, 18, 9) and r["verdict"] == INCONCLUSIVE
+    assert r["pvalue"] == pytest.approx(mcnemar([[0, 18], [9, 0]], exact=True).pvalue)
+    need = pairs_to_settle(18, 9, 270)
+    assert need > 270
+    md = (out / "tables/paired_vs_full.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| wo_ctm |"))
+    assert f"inconclusive at this size (~{need:,} paired episodes would settle it)" in row
+    assert f"[{r['ci'][0]:.1f}, {r['ci'][1]:.1f}]" in row and "training seeds 0, 1, 2" in md
+    assert f"| baseline | full > baseline | {MISSING} |" in md
+    diag = (out / "tables/diagnosis.md").read_text()
+    assert "| full | healthy | healthy | healthy (seed 0), Scenario A (seed 1), healthy (seed 2) |" in diag
+    assert f"| wo_cib | Scenario B | {MISSING} | {MISSING} |" in diag
+    report = (out / "report.md").read_text()
+    assert "Training seeds: full: 0, 1, 2; wo_ctm: 0, 1, 2" in report
