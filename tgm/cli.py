@@ -290,13 +290,21 @@ def ablate(
     variant_set: Optional[List[str]] = typer.Option(None, "--set-variant",
                                                     help="override for one variant: VARIANT:key=value"),
     work_dir: Optional[Path] = typer.Option(None, "--work-dir", help="stage outputs (default: .tgm/work)"),
+    train_seeds: Optional[List[str]] = typer.Option(None, "--train-seeds",
+                                                    help="train every variant on each seed, e.g. 0,1,2 "
+                                                         "(tables pool the seeds; CIs cover seed variance)"),
 ):
     """Run the whole study as a Prefect flow: demos, replays, training of every variant, both evaluation
     suites, and the paper's tables compiled from MLflow. Reruns reuse every finished stage."""
     from tgm.flows.common import use_embedded_prefect
 
     use_embedded_prefect()
-    from tgm.flows.ablation import AblationParameterError, plan, run_ablation
+    from tgm.flows.ablation import (
+        AblationParameterError,
+        check_train_seeds,
+        plan,
+        run_ablation,
+    )
 
     vo: dict[str, list[str]] = {}
     for item in variant_set or []:
@@ -305,12 +313,18 @@ def ablate(
             _fail(f"--set-variant {item!r} must look like VARIANT:section.key=value")
         vo.setdefault(v, []).append(kv)
     try:
-        plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides, vo)
+        seeds = [int(x) for x in _split(train_seeds)] or None
+    except ValueError:
+        _fail(f"--train-seeds takes integers, e.g. 0,1,2; got {train_seeds}")
+    try:
+        cfgs = plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides, vo)
+        check_train_seeds(seeds, next(iter(cfgs.values())).train.seed)
     except AblationParameterError as e:
         _fail(str(e))
     try:
         res = run_ablation(preset, _split(variants) or None, _split(tasks) or None, seed, tracking_uri, experiment,
-                           runner, _split(refresh) or None, overrides, vo, str(work_dir) if work_dir else None)
+                           runner, _split(refresh) or None, overrides, vo, str(work_dir) if work_dir else None,
+                           train_seeds=seeds)
     except (AblationParameterError, ValueError) as e:
         _fail(str(e))
     _print_json(res)

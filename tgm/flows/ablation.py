@@ -68,6 +68,13 @@ def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None, var
     return cfgs
 
 
+def check_train_seeds(train_seeds, default: int) -> list[int]:
+    seeds = [int(default)] if not train_seeds else [int(x) for x in train_seeds]
+    if any(x < 0 for x in seeds) or len(set(seeds)) != len(seeds):
+        raise AblationParameterError(f"training seeds must be distinct and >= 0, got {seeds}")
+    return seeds
+
+
 def _flow_run_id() -> str | None:
     try:
         return str(flow_run.id) if flow_run.id else None
@@ -79,8 +86,10 @@ def _flow_run_id() -> str | None:
 def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: list[str] | None = None,
              seeds: int | None = None, tracking_uri: str | None = None, experiment: str | None = None,
              runner: str = "local", refresh: list[str] | None = None, overrides: list[str] | None = None,
-             variant_overrides: dict[str, list[str]] | None = None, work_dir: str | None = None) -> dict:
-    """Run (or resume) the study. ``refresh``: stages to recompute (demos, replay, train, evaluate)."""
+             variant_overrides: dict[str, list[str]] | None = None, work_dir: str | None = None,
+             train_seeds: list[int] | None = None) -> dict:
+    """Run (or resume) the study. ``refresh``: stages to recompute (demos, replay, train, evaluate);
+    ``train_seeds``: train every variant once per seed (default: the config's ``train.seed``)."""
     from tgm.track import Tracker
     from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
 
@@ -94,11 +103,13 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         raise AblationParameterError(f"unknown stage(s) to refresh {sorted(bad)}; valid: {list(STAGES)}")
     work = Path(work_dir) if work_dir else project_home() / "work"
     any_cfg = next(iter(cfgs.values()))
+    seeds_list = check_train_seeds(train_seeds, any_cfg.train.seed)
     experiment = experiment or f"tgm-{preset}"
     tracker = Tracker(tracking_uri or any_cfg.tracking.uri, experiment)
     fid = _flow_run_id()
     parent = tracker.start_parent(study_run_name(preset), params={"preset": preset, "variants": list(cfgs),
-                                                                "tasks": any_cfg.demos.tasks},
+                                                                "tasks": any_cfg.demos.tasks,
+                                                                "train_seeds": seeds_list},
                                   tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner})
     with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
         isolate = runner == "local"
@@ -139,64 +150,68 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             replay_dirs[key] = rdir
             log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[f"replay/{strategy}"] == CACHED)
 
-        # training: every variant in parallel (bounded pool)
+        # training: every variant on every training seed, in parallel (bounded pool)
+        runs = {(v, seed): _with_train_seed(cfg, seed) for v, cfg in cfgs.items() for seed in seeds_list}
         train_futs, train_keys, train_dirs = {}, {}, {}
         text_cache = str(text_cache_path(work))
-        for v, cfg in cfgs.items():
+        for (v, seed), cfg in runs.items():
             cfg_json = cfg.model_dump(mode="json")
             inputs = {"replay": replay_dirs[replay_of[v]]}
-            train_keys[v] = TRAIN.key(cfg_json, inputs)
-            train_dirs[v] = out_dir(TRAIN, v, train_keys[v])
-            train_futs[v] = submit_stage(TRAIN, cfg_json, inputs, train_dirs[v], train_keys[v], isolate,
-                                         text_cache=text_cache)
-        # evaluation: each trained variant on both suites; evaluation workers share the cores with the pool
-        eval_workers = max(1, cores() // max(1, min(len(cfgs), cores())))
+            train_keys[v, seed] = TRAIN.key(cfg_json, inputs)
+            train_dirs[v, seed] = out_dir(TRAIN, v + _seed_suffix(seed, "-s"), train_keys[v, seed])
+            train_futs[v, seed] = submit_stage(TRAIN, cfg_json, inputs, train_dirs[v, seed], train_keys[v, seed],
+                                               isolate, text_cache=text_cache)
+        # evaluation: each trained policy on both suites; evaluation workers share the cores with the pool
+        eval_workers = max(1, cores() // max(1, min(len(runs), cores())))
         eval_futs, failures, train_split = {}, {}, []
         train_runs = {}
 
-        def submit_eval(v, suite, split="test", tasks=None):
-            cfg_json = cfgs[v].model_dump(mode="json")
-            inputs = {"policy": train_dirs[v]}
+        def submit_eval(v, seed, suite, split="test", tasks=None):
+            cfg_json = runs[v, seed].model_dump(mode="json")
+            inputs = {"policy": train_dirs[v, seed]}
             key = EVALUATE.key(cfg_json, inputs, suite=suite, split=split, tasks=tasks)
-            name = f"{v}-{suite}" + ("" if split == "test" else f"-{split}")
+            name = f"{v}{_seed_suffix(seed, '-s')}-{suite}" + ("" if split == "test" else f"-{split}")
             folder = out_dir(EVALUATE, name, key)
-            return key, folder, submit_stage(EVALUATE, cfg_json, inputs, folder, key, isolate, suite=suite, split=split,
-                                           tasks=tasks, workers=eval_workers)
+            return key, folder, submit_stage(EVALUATE, cfg_json, inputs, folder, key, isolate, suite=suite,
+                                             split=split, tasks=tasks, workers=eval_workers)
 
-        for v, fut in train_futs.items():
+        for (v, seed), fut in train_futs.items():
+            label = f"train/{v}" + _seed_suffix(seed)
             fut.wait()
             if not fut.state.is_completed():
-                failures[v] = f"train failed: {fut.state.message}"
-                log.error(f"variant {v} failed in training; its cells will be marked missing ({fut.state.message})")
+                failures[label] = f"train failed: {fut.state.message}"
+                log.error(f"{label} failed in training; its cells will be marked missing ({fut.state.message})")
                 continue
-            tm = finish(f"train/{v}", fut)
-            fresh = status[f"train/{v}"] == RAN   # a cached policy is registered already: don't add versions
-            train_runs[v] = log_train(tracker, parent, tm, cfgs[v].model_dump(mode="json"), train_keys[v],
-                                      replay_of[v], fid, cached=not fresh, register=fresh)
+            tm = finish(label, fut)
+            fresh = status[label] == RAN   # a cached policy is registered already: don't add versions
+            train_runs[v, seed] = log_train(tracker, parent, tm, runs[v, seed].model_dump(mode="json"),
+                                            train_keys[v, seed], replay_of[v], fid, cached=not fresh,
+                                            register=fresh and seed == seeds_list[0], train_seed=seed)
             # the long COLOSSEUM evaluation first: the pool runs tasks in submission order, and a short one left
             # for last keeps the final minutes from running on one core
             for suite in sorted(cfgs[v].eval.suites, key=lambda s: s != "colosseum"):
-                eval_futs[(v, suite, "test")] = submit_eval(v, suite)
+                eval_futs[v, seed, suite, "test"] = submit_eval(v, seed, suite)
             dark = train_split_tasks(v, cfgs[v].demos.tasks)
             if dark:   # Table III also reports success on the training seeds
-                train_split.append((v, dark))
+                train_split.append((v, seed, dark))
         # the short training-seed evaluations go last, so the final tasks of the pool are short
-        for v, dark in train_split:
-            eval_futs[(v, "rlbench", "train")] = submit_eval(v, "rlbench", "train", dark)
-        success = {}
-        for (v, suite, split), (key, folder, fut) in eval_futs.items():
+        for v, seed, dark in train_split:
+            eval_futs[v, seed, "rlbench", "train"] = submit_eval(v, seed, "rlbench", "train", dark)
+        per_seed: dict[str, list[float]] = {}
+        for (v, seed, suite, split), (key, folder, fut) in eval_futs.items():
+            label = f"evaluate/{v}/{suite}" + ("" if split == "test" else f"/{split}") + _seed_suffix(seed)
             fut.wait()
             if not fut.state.is_completed():
-                failures[f"{v}/{suite}/{split}"] = f"evaluate failed: {fut.state.message}"
-                log.error(f"evaluation {v}/{suite}/{split} failed; its cells will be marked missing")
+                failures[label] = f"evaluate failed: {fut.state.message}"
+                log.error(f"{label} failed; its cells will be marked missing")
                 continue
-            label = f"evaluate/{v}/{suite}" + ("" if split == "test" else f"/{split}")
             finish(label, fut)
-            res = log_evaluate(tracker, parent, folder, v, suite, key, train_runs.get(v), fid, split=split,
-                               cached=status[label] == CACHED)
-            if suite == "rlbench" and split == "test":
-                success[v] = res["success_avg"]
-                tracker.log_metrics(train_runs[v], {SUCCESS_AVG: res["success_avg"] or 0.0})
+            res = log_evaluate(tracker, parent, folder, v, suite, key, train_runs.get((v, seed)), fid, split=split,
+                               cached=status[label] == CACHED, train_seed=seed)
+            if suite == "rlbench" and split == "test" and res["success_avg"] is not None:
+                per_seed.setdefault(v, []).append(res["success_avg"])
+                tracker.log_metrics(train_runs[v, seed], {SUCCESS_AVG: res["success_avg"]})
+        success = {v: sum(xs) / len(xs) for v, xs in per_seed.items()}   # mean over training seeds
         if "full" in success:
             try:
                 tracker.set_champion(variant="full")
@@ -217,13 +232,22 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{study_success_metric(v): s for v, s in success.items()
                                                               if s is not None}})
         tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
-        tracker.end(parent, "FINISHED" if not failures else "FAILED" if len(failures) >= len(cfgs) else "FINISHED")
+        tracker.end(parent, "FAILED" if failures and len(failures) >= len(runs) else "FINISHED")
         print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
               f"({wall:.0f} s)")
         return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
                 "stages": status, **overhead,
                 "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
                 "tracking_uri": tracker.uri}
+
+
+def _seed_suffix(seed: int, sep: str = "/seed") -> str:
+    """Names of the first training seed's stages stay as with one seed; later seeds add ``/seed<k>``."""
+    return "" if seed == 0 else f"{sep}{seed}"
+
+
+def _with_train_seed(cfg, seed: int):
+    return cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": int(seed)})})
 
 
 def _union_seconds(intervals, since: float) -> float:
@@ -238,14 +262,16 @@ def _union_seconds(intervals, since: float) -> float:
 
 
 def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, tracking_uri=None, experiment=None,
-                 runner: str = "local", refresh=None, overrides=None, variant_overrides=None, work_dir=None) -> dict:
+                 runner: str = "local", refresh=None, overrides=None, variant_overrides=None, work_dir=None,
+                 train_seeds=None) -> dict:
     """Validate, then run the flow on the chosen task runner (the CLI's ``tgm ablate``)."""
     cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before any work
-    task_runner = make_task_runner(runner, max_workers=len(cfgs))
+    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values())).train.seed))
+    task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
     return ablation.with_options(task_runner=task_runner)(
         preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
         experiment=experiment, runner=runner, refresh=refresh, overrides=overrides,
-        variant_overrides=variant_overrides, work_dir=work_dir)
+        variant_overrides=variant_overrides, work_dir=work_dir, train_seeds=train_seeds)
 
 
 @flow(name="report", log_prints=True)
