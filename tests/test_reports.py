@@ -254,7 +254,9 @@ def test_round_trip_every_cell(study):
         m = replay_manifest(strategy)
         expected = {c.BYTES: m["bytes_on_disk"], c.SAMPLES: m["num_samples"], "build_seconds": m["build_seconds"],
                     **{c.samples_metric(k): n for k, n in m["counts_per_kind"].items()},
-                    **{c.cleaning_metric(r): v["num_changed"] for r, v in m["cleaning"]["remedies"].items()}}
+                    **{c.cleaning_metric(r): v["num_changed"] for r, v in m["cleaning"]["remedies"].items()},
+                    **{c.cleaning_metric(r, k): v[k] for r, v in m["cleaning"]["remedies"].items()
+                       for k in ("episodes_changed", "check_seconds") if k in v}}
         assert rr.metrics == expected
         assert rr.temporal_histogram == {str(i): float(v) for i, v in enumerate(m["temporal_histogram"])}
 
@@ -437,9 +439,9 @@ def test_other_tables(study):
     # the conventional replay ran without cleaning (no counts); full 80 % vs wo_motion_saliency 70 %
     paired = paired_comparison(load_study(EXP, uri).paired("wo_motion_saliency", "rlbench"))
     assert paired["verdict"] == REPRODUCED
-    assert (f"| motion_saliency | {MISSING} | 12 | {MISSING} | +10.0 pts [{-paired['ci'][1]:.1f}, "
+    assert (f"| motion_saliency | {MISSING} | 12 | episodes_changed=4 | +10.0 pts [{-paired['ci'][1]:.1f}, "
             f"{-paired['ci'][0]:.1f}], reproduced | 60% → 100% (put item in drawer) |") in cl
-    assert f"| via_points | {MISSING} | 0 | {MISSING} |" in cl
+    assert f"| via_points | {MISSING} | 0 | episodes_changed=0 |" in cl
 
 
 def test_latest_parent_by_default_and_missing_experiment(study):

@@ -136,7 +136,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
 
         # replays: one per distinct replay configuration; the first of a strategy is named by the strategy,
         # another (a wo_<remedy> variant's) by the strategy and that variant
-        replay_of, replay_futs, replay_names = {}, {}, {}
+        replay_of, replay_futs, replay_names, replay_for = {}, {}, {}, {}
         for v, cfg in cfgs.items():
             cfg_json = cfg.model_dump(mode="json")
             key = REPLAY.key(cfg_json, {"demos": demos_dir})
@@ -145,6 +145,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                 strategy = cfg.replay.strategy
                 name = strategy if strategy not in replay_names.values() else f"{strategy}-{v}"
                 replay_names[key] = name
+                replay_for[key] = None if name == strategy else v
                 rdir = out_dir(REPLAY, name, key)
                 replay_futs[key] = (rdir, submit_stage(REPLAY, cfg_json, {"demos": demos_dir}, rdir, key, isolate))
         replay_dirs = {}
@@ -152,7 +153,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             label = f"replay/{replay_names[key]}"
             rm = finish(label, fut)
             replay_dirs[key] = rdir
-            log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[label] == CACHED)
+            log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[label] == CACHED,
+                       name=replay_names[key], variant=replay_for[key])
 
         # training: every variant on every training seed, in parallel (bounded pool)
         runs = {(v, seed): _with_train_seed(cfg, seed) for v, cfg in cfgs.items() for seed in seeds_list}

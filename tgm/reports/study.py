@@ -345,7 +345,7 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
             hist = _artifact_json(client, r.info.run_id, c.HISTOGRAM_ARTIFACT)
             if isinstance(hist, dict):
                 rr.temporal_histogram = {str(k): float(v) for k, v in hist.items()}
-            study.replays[strategy] = rr
+            study.replays[strategy if not variant else f"{strategy}-{variant}"] = rr
     for (variant, seed), tr in sorted(study.train_runs.items()):
         study.trains.setdefault(variant, tr)          # the tables' training figures: the lowest training seed
     for (variant, suite, setting, split), by_seed in sorted(evals.items()):

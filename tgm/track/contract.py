@@ -67,6 +67,7 @@ LOSS = "loss"
 TRAIN_SERIES = ("loss", "loss_heatmap1", "stage1_error_m", "rotation_acc")   # training curves, by step
 BYTES = "bytes"
 SAMPLES = "samples"
+CHECKER_SETUP_SECONDS = "checker_setup_seconds"   # a replay's simulator scene rebuilds for the physics checks
 
 
 # ----------------------------------------------------------------------------------------------- run names
@@ -192,6 +193,11 @@ def study_success_metric(variant: str) -> str:
 # ----------------------------------------------------------------------------------------------- train
 def train_success_metric(task: str) -> str:
     return f"train_success/{task}"
+
+
+def val_success_metric(task: str) -> str:
+    """In-training closed-loop success on validation seeds (the held-out side of the Scenario C diagnosis)."""
+    return f"val_success/{task}"
 
 
 def parse_train_success_metric(name: str) -> str | None:

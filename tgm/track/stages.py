@@ -37,18 +37,27 @@ def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=No
 
 
 def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: str, flow_run_id=None,
-               cached=False) -> str:
+               cached=False, name: str | None = None, variant: str | None = None) -> str:
+    """One run per replay: ``replay/<strategy>``, or ``replay/<name>`` tagged with the ``variant`` it was built
+    for when a study has several replays of one strategy (the wo_<remedy> variants)."""
     strategy = manifest["strategy"]
-    with tr.child(parent, "replay", c.replay_run_name(strategy),
-                  tags=_common_tags("replay", key, flow_run_id, cached, strategy=strategy)) as rid:
+    extra = {"variant": variant} if variant else {}
+    with tr.child(parent, "replay", c.replay_run_name(name or strategy),
+                  tags=_common_tags("replay", key, flow_run_id, cached, strategy=strategy, **extra)) as rid:
         tr.log_config(rid, manifest.get("config", {}))
         tr.set_lineage(rid, input_hashes={"demos": demos_hash}, flow_run_id=flow_run_id, stage="replay")
         kinds = manifest.get("counts_per_kind", {})
         metrics = {c.BYTES: manifest.get("bytes_on_disk", 0), c.SAMPLES: manifest.get("num_samples", 0),
                    "build_seconds": manifest.get("build_seconds", 0.0),
                    **{c.samples_metric(k): v for k, v in kinds.items()}}
-        for remedy, rep in manifest.get("cleaning", {}).get("remedies", {}).items():
+        cleaning = manifest.get("cleaning", {})
+        for remedy, rep in cleaning.get("remedies", {}).items():
             metrics[c.cleaning_metric(remedy)] = rep.get("num_changed", 0)
+            for count in ("episodes_changed", "check_seconds"):
+                if count in rep:
+                    metrics[c.cleaning_metric(remedy, count)] = rep[count]
+        if "checker_setup_seconds" in cleaning:
+            metrics[c.CHECKER_SETUP_SECONDS] = cleaning["checker_setup_seconds"]
         tr.log_metrics(rid, metrics)
         hist = manifest.get("temporal_histogram", [])
         tr.log_dict(rid, {str(i): int(v) for i, v in enumerate(hist)}, c.HISTOGRAM_ARTIFACT)
@@ -80,6 +89,8 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
             for task, rate in h["success"]["tasks"].items():
                 tr.log_metrics(rid, {c.train_success_metric(task): 100.0 * rate,
                                      c.ELAPSED: wall * h["step"] / steps}, step=h["step"])
+            for task, rate in h["success"].get("val", {}).get("tasks", {}).items():
+                tr.log_metrics(rid, {c.val_success_metric(task): 100.0 * rate}, step=h["step"])
         diagnosis = manifest.get("diagnosis") or {}
         if diagnosis:   # Scenario A/B/C per task (Sec. III-A), with its evidence as an artifact
             tr.set_tags(rid, {c.diagnosis_tag(t): d["scenario"] for t, d in diagnosis.items()})
