@@ -567,3 +567,12 @@ def test_training_seeds_in_the_tables(seed_study):
     assert f"| wo_cib | Scenario B | {MISSING} | {MISSING} |" in diag
     report = (out / "report.md").read_text()
     assert "Training seeds: full: 0, 1, 2; wo_ctm: 0, 1, 2" in report
+
+
+def test_table1_lists_tasks_in_the_papers_column_order():
+    from tgm.reports.reference import read_reference
+    from tgm.reports.tables import paper_task_order
+
+    pub = read_reference("rlbench_published.csv")
+    got = paper_task_order(["stack_cups", "light_bulb_in", "close_jar", "wipe_desk", "meat_off_grill"], pub)
+    assert got == ["close_jar", "meat_off_grill", "light_bulb_in", "stack_cups", "wipe_desk"]   # Screw Bulb: column 12

@@ -261,9 +261,16 @@ def _rank(values: dict[str, float | None]) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------------------------ Table I
+def paper_task_order(tasks, pub: list[dict]) -> list[str]:
+    """``tasks`` in the column order of the paper's Table I (its published rows), then any others by name."""
+    order = {t: i for i, t in enumerate(dict.fromkeys(r["task"] for r in pub if r["task"] != "AVERAGE"))}
+    return sorted(set(tasks), key=lambda t: (order.get(t, len(order)), t))
+
+
 def table1_rlbench(study: Study) -> Table:
     evals = {e.variant: e for e in study.evals if (e.suite, e.setting, e.split) == ("rlbench", "none", "test")}
-    tasks = sorted({t for e in evals.values() for t in e.tasks})
+    pub = read_reference("rlbench_published.csv")
+    tasks = paper_task_order({t for e in evals.values() for t in e.tasks}, pub)
     cols = [Column("Avg. success"), Column("Training hardware", None), Column("Wall time", None)]
     cols += [Column(t) for t in tasks]
     rows = []
@@ -272,7 +279,6 @@ def table1_rlbench(study: Study) -> Table:
         cells = [e.tasks.get(t) if e else None for t in tasks]
         rows.append((v, [average_cells(cells) if tasks else None, tr.hardware if tr else None,
                          fmt_duration(tr.wall_time_s) if tr else None] + cells))
-    pub = read_reference("rlbench_published.csv")
     hw = {r["model"]: r["reported_hardware"] for r in read_reference("training_hardware_published.csv")}
     prow = []
     for model in models_in_order(pub):
