@@ -107,3 +107,15 @@ def test_eval_split_val_draws_validation_seeds(tmp_path):
     records = [json.loads(line) for line in (tmp_path / "e" / "episodes.jsonl").read_text().splitlines()]
     assert sorted(r["seed"] for r in records) == [val_seed(0, 0), val_seed(0, 1)]
     assert {split_of(r["seed"]) for r in records} == {"val"} and {r["split"] for r in records} == {"val"}
+
+
+def test_tasks_names_the_paper_column_or_section_of_every_task():
+    import json as _json
+
+    proc = subprocess.run([sys.executable, "-m", "tgm.cli", "tasks", "--json"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rows = _json.loads(proc.stdout[proc.stdout.index("["):])
+    by = {r["task"]: r.get("paper") for r in rows if r["available"]}
+    assert by["stack_cups"] == "Table I: Stack Cups" and by["setup_chess"].startswith("Table III")
+    assert all(v and v != "-" for v in by.values()), by

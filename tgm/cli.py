@@ -37,7 +37,7 @@ def _print_json(obj) -> None:
 @app.command()
 def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable output")):
     """List the tasks with their variations and example instructions."""
-    from tgm.sim.tasks import TASK_NAMES, get_task
+    from tgm.sim.tasks import TASK_NAMES, get_task, paper_source
 
     rows = []
     for name in TASK_NAMES:
@@ -46,7 +46,7 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable o
         except ModuleNotFoundError:
             rows.append({"task": name, "available": False})
             continue
-        rows.append({"task": name, "available": True, "variations": t.n_variations,
+        rows.append({"task": name, "available": True, "paper": paper_source(name), "variations": t.n_variations,
                      "examples": t.instructions(0)[:3],
                      "unsupported_factors": dict(t.unsupported_factors)})
     if as_json:
@@ -56,13 +56,13 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable o
     from rich.table import Table
 
     table = Table(title="tgm tasks")
-    for col in ("task", "variations", "example instructions (variation 0)", "factors not applicable"):
+    for col in ("task", "paper", "variations", "example instructions (variation 0)", "factors not applicable"):
         table.add_column(col)
     for r in rows:
         if not r["available"]:
-            table.add_row(r["task"], "-", "(not available)", "")
+            table.add_row(r["task"], "-", "-", "(not available)", "")
             continue
-        table.add_row(r["task"], str(r["variations"]), "\n".join(r["examples"]),
+        table.add_row(r["task"], r["paper"], str(r["variations"]), "\n".join(r["examples"]),
                       ", ".join(r["unsupported_factors"]) or "-")
     Console().print(table)
 
@@ -80,7 +80,7 @@ def demos_generate(
 ):
     """Record expert demonstrations (atomic per-episode files + index; reruns skip valid episodes)."""
     from tgm.config import ConfigError, load_config
-    from tgm.data.demos import generate_demos
+    from tgm.data.demos import demo_options, generate_demos
 
     try:
         cfg = load_config(preset or "smoke")
@@ -88,11 +88,11 @@ def demos_generate(
         _fail(str(e))
     d = cfg.demos
     episodes = episodes if episodes is not None else d.episodes_per_task
+    opts = {**demo_options(d, cfg.sim), "workers": workers or d.workers, "seed": d.seed if seed is None else seed}
+    if image_size:
+        opts["image_size"] = image_size
     try:
-        manifest = generate_demos(_split(tasks) or d.tasks, episodes, out, seed=d.seed if seed is None else seed,
-                                  workers=workers or d.workers, perturbation=perturbation,
-                                  image_size=image_size or cfg.sim.image_size,
-                                  balance_variations=d.balance_variations)
+        manifest = generate_demos(_split(tasks) or d.tasks, episodes, out, perturbation=perturbation, **opts)
     except ValueError as e:
         _fail(str(e))
     _print_json(manifest)

@@ -12,6 +12,28 @@ TASK_NAMES = (
     "turn_tap", "put_money_in_safe", "setup_chess", "wipe_desk",
 )
 
+# Where each task comes from in the paper: its Table I column (in the table's order), or the section it serves.
+TABLE1_COLUMNS = {
+    "close_jar": "Close Jar", "drag_stick": "Drag Stick", "insert_onto_square_peg": "Insert Peg",
+    "meat_off_grill": "Meat off Grill", "open_drawer": "Open Drawer", "place_cups": "Place Cups",
+    "place_wine_at_rack_location": "Place Wine", "push_buttons": "Push Buttons",
+    "put_groceries_in_cupboard": "Put in Cupboard", "put_item_in_drawer": "Put in Drawer",
+    "put_money_in_safe": "Put in Safe", "light_bulb_in": "Screw Bulb", "slide_block_to_color_target": "Slide Block",
+    "place_shape_in_shape_sorter": "Sort Shape", "stack_blocks": "Stack Blocks", "stack_cups": "Stack Cups",
+    "sweep_to_dustpan_of_size": "Sweep to Dustpan", "turn_tap": "Turn Tap",
+}
+OTHER_SOURCES = {
+    "setup_chess": "Table III (colour inversion, dark objects)",
+    "wipe_desk": "Sec. III-A (curvature-peak keyframes)",
+    "hockey": "Sec. III-A (clearance offset)",
+    "empty_dishwasher": "Sec. III-A (via-point keyframes)",
+}
+
+
+def paper_source(name: str) -> str:
+    """``Table I: <column>`` or the paper section a task serves."""
+    return f"Table I: {TABLE1_COLUMNS[name]}" if name in TABLE1_COLUMNS else OTHER_SOURCES.get(name, "-")
+
 
 class UnknownTaskError(ValueError):
     pass
