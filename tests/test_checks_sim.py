@@ -37,11 +37,28 @@ def test_ik_and_segment_checks_in_a_real_scene():
     assert sc.ik_feasible([0.1, 0.0, -0.02], DOWN)                     # in the table: asked at the floor
     block = w.objects["block_0"]
     bp, _ = w.pose("block_0")
-    # straight through a block at its height: collides; the same line 30 cm up: free
-    a, b = bp + [-0.2, 0.0, 0.0], bp + [0.2, 0.0, 0.0]
-    assert sc.segment_collides(a, b)
-    assert "block_0" in sc.obstacles(a, b)
-    assert not sc.segment_collides(a + [0, 0, 0.3], b + [0, 0, 0.3])
+    # the motion layer lifts 6 cm over the 4.5 cm block: the planned path is free, the straight line is not
+    a, b = bp + [-0.2, 0.0, 0.01], bp + [0.2, 0.0, 0.01]
+    line = SceneChecker(ep, path="straight")
+    assert line.segment_collides(a, b) and "block_0" in line.obstacles(a, b)
+    assert not line.segment_collides(a + [0, 0, 0.3], b + [0, 0, 0.3])
+    assert not sc.segment_collides(a, b) and not sc.obstacles(a, b)
+    pts, along = sc.sweep(a, b)
+    assert pts[:, 2].max() == pytest.approx(bp[2] + 0.07) and along[-1] == pytest.approx(0.4 + 2 * 0.06)
+    # a wall taller than the lift between the two ends: the planned path collides too
+    import pybullet as pb
+
+    half = [0.01, 0.1, 0.15]
+    wall = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=sc.c), -1,
+                              [float(bp[0]) + 0.1, float(bp[1]), 0.15], physicsClientId=sc.c)
+    sc.bodies.append(wall)
+    try:
+        assert sc.segment_collides(a, b) and str(wall) in sc.obstacles(a, b)
+    finally:
+        sc.bodies.remove(wall)
+        pb.removeBody(wall, physicsClientId=sc.c)
+    with pytest.raises(ValueError, match="planned"):
+        SceneChecker(ep, path="curved")
     # ending on the block (a grasp) is not a collision with it; skimming the table top is not either
     far = bp + [0.0, 0.0, 0.25]
     assert "block_0" not in sc.obstacles(far, bp)
@@ -51,10 +68,10 @@ def test_ik_and_segment_checks_in_a_real_scene():
     sc2 = SceneChecker(_fake_episode(grasp=bp))
     assert [t[:3] for t in sc2._timeline] == [(5, None, block.body)]
     assert sc2.state_at(2) is None and sc2.state_at(10) == block.body
-    hit = sc.obstacles(a, b)
-    assert sc2.segment_collides(a, b, carried=None)
-    if hit == ["block_0"]:
-        assert not sc2.segment_collides(a, b, carried=block.body)
+    sc3 = SceneChecker(_fake_episode(grasp=bp), path="straight")
+    assert sc3.segment_collides(a, b, carried=None)
+    if line.obstacles(a, b) == ["block_0"]:
+        assert not sc3.segment_collides(a, b, carried=block.body)
     assert scene_env("stack_blocks") is sc.env                         # one env per (task, perturbation)
 
 

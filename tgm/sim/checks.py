@@ -10,7 +10,9 @@ cached env per (task, perturbation, options) in the process; nothing is ever ren
   workspace floor (z < -0.005, in the table) is asked at the floor: the -z probe of a keyframe on the table is
   a table question, not a kinematic limit (without this every grasp 1.5 cm above the table "retreats");
 - ``segment_collides(p0, p1)``: a sphere of ``radius`` (default 0.04 m, the gripper's bounding volume around the
-  grasp frame) swept along the straight segment in ``step`` increments, tested with ``getClosestPoints`` on a
+  grasp frame) swept in ``step`` increments along the path the motion layer executes between the two targets
+  (``tgm.sim.world.motion_waypoints``: the lifted approach of a collision-aware motion; the remedy is for the
+  motions that this low-level planner does not keep free; ``path="straight"`` sweeps the line), tested with ``getClosestPoints`` on a
   temporary collision-only probe body against every scene body except the robot and the object carried at that
   time. Keyframes legitimately touch things (a grasp, a push, a handle, the table), so: the sphere is not tested
   within ``endpoint_margin`` of either end; a body link the sphere already touches at either endpoint (the
@@ -33,6 +35,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.core.types import Checkers
+from tgm.sim.world import motion_waypoints
 
 _ENVS: dict = {}
 
@@ -40,6 +43,7 @@ RADIUS_M = 0.04
 STEP_M = 0.01
 ENDPOINT_MARGIN_M = 0.03
 TABLE_TOLERANCE_M = 0.005
+_NO_TURN = np.array([0.0, 0.0, 0.0, 1.0])   # the sweep follows positions only
 GRASP_CONTACT_M = 0.02   # a body this close to the grasp frame when the gripper closes is the grasped one
 
 
@@ -76,13 +80,16 @@ class SceneChecker:
 
     def __init__(self, ep, radius: float = RADIUS_M, step: float = STEP_M,
                  endpoint_margin: float = ENDPOINT_MARGIN_M, table_tolerance: float = TABLE_TOLERANCE_M,
-                 skip_intended_contact: bool = True, env_options: dict | None = None):
+                 skip_intended_contact: bool = True, env_options: dict | None = None, path: str = "planned"):
         self.env = scene_env(ep.task, ep.perturbation, env_options)
         self.env.reset_state_only(int(ep.seed))
         self.world = w = self.env.world
         self.c = w.c
         self.radius, self.step, self.margin, self.table_tol = radius, step, endpoint_margin, table_tolerance
         self.skip_intended = skip_intended_contact
+        if path not in ("planned", "straight"):
+            raise ValueError(f"path must be 'planned' or 'straight', got {path!r}")
+        self.path = path
         self.pos = np.asarray(ep.gripper_pose[:, :3], np.float64)
         self.quat = np.asarray(ep.gripper_pose[:, 3:7], np.float64)
         self.open = np.asarray(ep.gripper_open).reshape(-1) > 0.5
@@ -188,31 +195,47 @@ class SceneChecker:
         j = int(np.argmin(d))
         return bool(d[j] < 0.01 and self.kf_ignore[j])
 
+    def sweep(self, p0, p1) -> tuple[np.ndarray, np.ndarray]:
+        """Points every ``step`` along the path the motion layer executes from p0 to p1 (``path="planned"``:
+        ``motion_waypoints``' lifted approach; ``"straight"``: the line) and their arc length from p0."""
+        corners = [p0]
+        if self.path == "planned":
+            corners += [w[0] for w in motion_waypoints(p0, _NO_TURN, p1, _NO_TURN, False)]
+        else:
+            corners.append(p1)
+        pts, along, done = [p0[None]], [np.zeros(1)], 0.0
+        for a, b in zip(corners[:-1], corners[1:]):
+            length = float(np.linalg.norm(b - a))
+            ts = np.linspace(0.0, 1.0, max(1, int(np.ceil(length / self.step))) + 1)[1:]
+            pts.append(a[None] + ts[:, None] * (b - a)[None])
+            along.append(done + ts * length)
+            done += length
+        return np.concatenate(pts), np.concatenate(along)
+
+    def _obstacle_points(self, p0, p1):
+        """(others, touched, points of the sweep outside the endpoint margins) for the motion p0 -> p1."""
+        carried = self.state_at(self.frame_of(p0))
+        others = [b for b in self.bodies if b != carried]
+        touched = self._touched_links(p0, others) | self._touched_links(p1, others)
+        pts, along = self.sweep(p0, p1)
+        keep = (along >= self.margin) & (along <= along[-1] - self.margin)
+        return others, touched, pts, pts[keep]
+
     def segment_collides(self, p0, p1, carried: int | None | str = "auto") -> bool:
         self.queries["segments"] += 1
         p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
         if self.skip_intended and self.intended_contact(p1):
             self.queries["intended_contact"] += 1
             return False
-        if carried == "auto":
-            carried = self.state_at(self.frame_of(p0))
-        length = float(np.linalg.norm(p1 - p0))
-        n = max(1, int(np.ceil(length / self.step)))
-        ts = np.linspace(0.0, 1.0, n + 1)
-        pts = p0[None] + ts[:, None] * (p1 - p0)[None]
-        # the table: only where the segment itself goes below the lower endpoint / the table top
+        others, touched, pts, inner = self._obstacle_points(p0, p1)
+        if carried != "auto":
+            others = [b for b in self.bodies if b != carried]
+            touched = self._touched_links(p0, others) | self._touched_links(p1, others)
+        # the table: only where the path itself goes below the lower endpoint / the table top
         floor_z = min(min(p0[2], p1[2]), 0.0) - self.table_tol
-        if np.any(pts[:, 2] < floor_z):
+        if np.any(pts[:, 2] < floor_z) or any(self._hits(p, others, touched) for p in inner):
             self.queries["collisions"] += 1
             return True
-        along = ts * length
-        keep = (along >= self.margin) & (along <= length - self.margin)
-        others = [b for b in self.bodies if b != carried]
-        touched = self._touched_links(p0, others) | self._touched_links(p1, others)
-        for p in pts[keep]:
-            if self._hits(p, others, touched):
-                self.queries["collisions"] += 1
-                return True
         return False
 
     def _contacts(self, p, bodies, table_band: bool = True):
@@ -231,18 +254,14 @@ class SceneChecker:
     def obstacles(self, p0, p1) -> list[str]:
         """Names of the bodies (``name`` or ``name/link``) the sweep from p0 to p1 hits (diagnostics)."""
         p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
-        carried = self.state_at(self.frame_of(p0))
         names = {o.body: n for n, o in self.world.objects.items()}
-        others = [b for b in self.bodies if b != carried]
-        touched = self._touched_links(p0, others) | self._touched_links(p1, others)
-        length = float(np.linalg.norm(p1 - p0))
+        others, touched, _, inner = self._obstacle_points(p0, p1)
         out = []
-        for t in np.linspace(0.0, 1.0, max(1, int(np.ceil(length / self.step))) + 1):
-            if self.margin <= t * length <= length - self.margin:
-                for b, link in self._contacts(p0 + t * (p1 - p0), others):
-                    n = names.get(b, str(b)) + ("" if link == -1 else f"/{link}")
-                    if (b, link) not in touched and n not in out:
-                        out.append(n)
+        for p in inner:
+            for b, link in self._contacts(p, others):
+                n = names.get(b, str(b)) + ("" if link == -1 else f"/{link}")
+                if (b, link) not in touched and n not in out:
+                    out.append(n)
         return out
 
     def checkers(self) -> Checkers:

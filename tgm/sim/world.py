@@ -39,6 +39,24 @@ class Obj:
     semantic_color: bool = False    # the instruction names this colour: colour perturbations leave it alone
 
 
+
+def motion_waypoints(start, start_q, position, quaternion, ignore_collisions: bool) -> list[tuple]:
+    """The motion layer's path from the grasp pose (start, start_q) to a target: [(position, quaternion)], the
+    target last. A lifted approach (up, across, down, 6 cm above the higher end) when collisions are not
+    ignored and the move is not a short one; a straight path otherwise."""
+    start = np.asarray(start)
+    waypoints = []
+    if not ignore_collisions:
+        lift = max(start[2], position[2]) + 0.06
+        horizontal = np.linalg.norm(np.asarray(position[:2]) - start[:2])
+        if horizontal > 0.03:
+            if lift - start[2] > 0.01:
+                waypoints.append((np.array([start[0], start[1], lift]), start_q))
+            if lift - position[2] > 0.01:
+                waypoints.append((np.array([position[0], position[1], lift]), np.asarray(quaternion)))
+    waypoints.append((np.asarray(position, float), np.asarray(quaternion, float)))
+    return waypoints
+
 class World:
     def __init__(self, image_size: int = 128, camera_names=cams.CAMERA_NAMES, control_hz: float = 5.0,
                  physics_hz: float = 240.0, ik_iterations: int = 100):
@@ -241,16 +259,7 @@ class World:
         if not self.reachable(position, quaternion):
             return MotionResult(False, float("inf"), ik_failed=True)
         start, start_q = self.robot.grasp_pose()
-        waypoints = []
-        if not ignore_collisions:
-            lift = max(start[2], position[2]) + 0.06
-            horizontal = np.linalg.norm(np.asarray(position[:2]) - start[:2])
-            if horizontal > 0.03:
-                if lift - start[2] > 0.01:
-                    waypoints.append((np.array([start[0], start[1], lift]), start_q))
-                if lift - position[2] > 0.01:
-                    waypoints.append((np.array([position[0], position[1], lift]), np.asarray(quaternion)))
-        waypoints.append((np.asarray(position, float), np.asarray(quaternion, float)))
+        waypoints = motion_waypoints(start, start_q, position, quaternion, ignore_collisions)
         collided = False
         p0, q0 = start, start_q
         substeps = 4
