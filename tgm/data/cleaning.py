@@ -9,7 +9,7 @@ Keyframe-level remedies edit an episode's ``KeyframePlan`` (frames at which keyf
    first), taking that point's frame and orientation and keeping the keyframe's gripper / collision flags.
 2. ``curvature_peak_keyframes`` (only for the configured tasks, e.g. wipe_desk): intermediate keyframes at the
    turning-angle peaks of the expert path between keyframes.
-3. ``via_point_keyframes``: where the straight motion between two consecutive targets collides
+3. ``via_point_keyframes``: where the motion the robot executes between two consecutive targets collides
    (``segment_collides``), insert one collision-free via-point keyframe: the highest demonstrated frame in
    between whose two sub-segments are free, else a synthetic point lifted ``clearance_m`` (then 2x, 4x) above
    the higher end (at the midpoint, then above either end), attached to the nearest in-between frame.
