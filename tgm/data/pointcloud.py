@@ -39,7 +39,11 @@ def depth_to_points(depth, intrinsics, extrinsic, pixel_offset=(0.0, 1.0)) -> np
 
 def crop_mask(xyz: np.ndarray, bounds=SCENE_BOUNDS) -> np.ndarray:
     b = np.asarray(bounds, dtype=np.float32)
-    return np.all(np.isfinite(xyz), axis=1) & np.all(xyz >= b[:3], axis=1) & np.all(xyz <= b[3:], axis=1)
+    # per-column comparisons (NaN and +-inf fail them, so no separate finiteness test): 4x fewer passes
+    m = (xyz[:, 0] >= b[0]) & (xyz[:, 0] <= b[3])
+    m &= (xyz[:, 1] >= b[1]) & (xyz[:, 1] <= b[4])
+    m &= (xyz[:, 2] >= b[2]) & (xyz[:, 2] <= b[5])
+    return m
 
 
 def fuse_cameras(rgb, depth, intrinsics, extrinsics, bounds=SCENE_BOUNDS, pixel_offset=(0.0, 1.0)

@@ -147,12 +147,14 @@ class TGMPolicyNet(nn.Module):
                  "batch_index": torch.zeros(len(pts), dtype=torch.int64), "batch_size": 1,
                  "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32))[None],
                  "proprio": torch.from_numpy(proprio_features(gripper_open, step)).reshape(1, -1)}
-        was_training = self.training
-        self.eval()
-        try:
+        if self.training:   # switching modes walks every module: only when needed (callers keep eval mode)
+            self.eval()
+            try:
+                a = self.predict_batch(batch)[0].numpy().astype(np.float32)
+            finally:
+                self.train()
+        else:
             a = self.predict_batch(batch)[0].numpy().astype(np.float32)
-        finally:
-            self.train(was_training)
         assert a.shape == (ACTION_DIM,)
         return a
 
