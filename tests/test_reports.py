@@ -440,7 +440,8 @@ def test_other_tables(study):
     paired = paired_comparison(load_study(EXP, uri).paired("wo_motion_saliency", "rlbench"))
     assert paired["verdict"] == REPRODUCED
     assert (f"| motion_saliency | {MISSING} | 12 | episodes_changed=4 | +10.0 pts [{-paired['ci'][1]:.1f}, "
-            f"{-paired['ci'][0]:.1f}], reproduced | 60% → 100% (put item in drawer) |") in cl
+            f"{-paired['ci'][0]:.1f}] all tasks (put_item_in_drawer not evaluated), reproduced | 60% → 100% "
+            "(put item in drawer) |") in cl
     assert f"| via_points | {MISSING} | 0 | episodes_changed=0 |" in cl
 
 

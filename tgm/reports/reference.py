@@ -17,6 +17,10 @@ REMEDY_CLAIMS = {
     "via_points": "via_point_keyframes_empty_dishwasher", "curvature_peaks": "curvature_peak_keyframes_wipe_desk",
     "clearance_offset": "clearance_offset_hockey",
 }
+REMEDY_TASKS = {   # the task each remedy's claim is measured on (Sec. III-A)
+    "motion_saliency": "put_item_in_drawer", "ik_retreat": "open_drawer", "via_points": "empty_dishwasher",
+    "curvature_peaks": "wipe_desk", "clearance_offset": "hockey",
+}
 
 
 def reference_dir() -> Path:

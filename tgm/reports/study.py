@@ -110,17 +110,17 @@ class Study:
         return sorted(s for v, s in self.train_runs if v == variant)
 
     def paired(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION, split: str = c.TEST_SPLIT,
-               reference: str = "full") -> list[tuple[list[int], list[int]]]:
-        """The reference's and the variant's 0/1 outcomes on their shared episodes, one (reference, variant)
-        pair of lists per training seed both were evaluated for: paired by (train seed, task, setting,
-        evaluation seed). Empty when either has no outcomes."""
+               reference: str = "full", tasks=None) -> list[tuple[list[int], list[int]]]:
+        """The reference's and the variant's 0/1 outcomes on their shared episodes (of ``tasks`` only, when
+        given), one (reference, variant) pair of lists per training seed both were evaluated for: paired by
+        (train seed, task, setting, evaluation seed). Empty when either has no outcomes."""
         a, b = self.eval(reference, suite, setting, split), self.eval(variant, suite, setting, split)
         if a is None or b is None:
             return []
         pa, pb = a.paired_outcomes(), b.paired_outcomes()
         groups = []
         for seed in sorted(set(pa) & set(pb)):
-            keys = sorted(set(pa[seed]) & set(pb[seed]))
+            keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if tasks is None or k[0] in tasks)
             if keys:
                 groups.append(([int(pa[seed][k]) for k in keys], [int(pb[seed][k]) for k in keys]))
         return groups

@@ -19,6 +19,7 @@ from tgm.evaluate.stats import INCONCLUSIVE, paired_comparison
 from tgm.reports.curves import avg_curve, time_to_reach
 from tgm.reports.reference import (
     REMEDY_CLAIMS,
+    REMEDY_TASKS,
     claim_text,
     claims,
     models_in_order,
@@ -449,10 +450,15 @@ def cleaning_remedies(study: Study) -> Table:
         cells.append(", ".join(other) or None)
         wo = study.eval(f"wo_{rem}", "rlbench", "none", "test")
         wo_avg = wo.average() if wo else None
-        pairs = study.paired(f"wo_{rem}", "rlbench")
+        target = REMEDY_TASKS.get(rem)
+        pairs = study.paired(f"wo_{rem}", "rlbench", tasks={target})
+        where = f"on {target}"
+        if not pairs:      # the remedy's own task not in the study: every shared task
+            pairs, where = study.paired(f"wo_{rem}", "rlbench"), f"all tasks ({target} not evaluated)"
         if pairs:          # full - wo_<remedy> on the shared episodes, its interval and the verdict
             r = paired_comparison(pairs)
-            cells.append(f"{-r['diff']:+.1f} pts [{-r['ci'][1]:.1f}, {-r['ci'][0]:.1f}], {verdict_text(r)}")
+            d, lo, hi = (0.0 - x for x in (r["diff"], r["ci"][1], r["ci"][0]))   # 0.0 - x: never "-0.0"
+            cells.append(f"{d:+.1f} pts [{lo:.1f}, {hi:.1f}] {where}, {verdict_text(r)}")
         else:
             cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
         c = published.get(REMEDY_CLAIMS.get(rem, ""))
@@ -463,7 +469,8 @@ def cleaning_remedies(study: Study) -> Table:
                  "when it is switched off (where a wo_<remedy> variant was evaluated), and the paper's reported "
                  "effect (published, RLBench/CoppeliaSim).",
                  "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)],
-                 notes=[("Measured Δ: full − wo_<remedy> on their shared episodes (RLBench-style suite), its 95% "
+                 notes=[("Measured Δ: full − wo_<remedy> on their shared episodes of the remedy's own task where the "
+                         "study evaluated it, else of every task (RLBench-style suite), its 95% "
                          "paired-bootstrap interval and the verdict on the claim that the remedy helps (see "
                          "paired_vs_full).")])
 
