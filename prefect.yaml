@@ -10,6 +10,12 @@ prefect-version: 3.9.4
 build: null
 push: null
 
+# A worker started in any folder first changes to the repository this file was deployed from ($PWD when
+# `prefect deploy` ran), so the entrypoints and the project's embedded defaults (<repo>/.tgm) resolve there.
+pull:
+  - prefect.deployments.steps.set_working_directory:
+      directory: "{{ $PWD }}"
+
 deployments:
   - name: tgm
     entrypoint: tgm/flows/ablation.py:ablation
@@ -19,6 +25,12 @@ deployments:
     work_pool:
       name: tgm-process
       work_queue_name: default
+      # the flow run's environment: unbuffered logs; add MLFLOW_TRACKING_URI (a shared server) or TGM_HOME (where
+      # the stage folders and the default SQLite store live) here; without them the worker's own environment
+      # and <repo>/.tgm apply
+      job_variables:
+        env:
+          PYTHONUNBUFFERED: "1"
   - name: tgm
     entrypoint: tgm/flows/ablation.py:report
     description: "Regenerate the paper's tables and plots from the MLflow store"
@@ -27,3 +39,6 @@ deployments:
     work_pool:
       name: tgm-process
       work_queue_name: default
+      job_variables:
+        env:
+          PYTHONUNBUFFERED: "1"

@@ -362,13 +362,17 @@ def report(
 
 @app.command()
 def ui(experiment: str = typer.Option("tgm-quick", "--experiment"),
-       tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+       tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", envvar="MLFLOW_TRACKING_URI",
+                                                  help="MLflow store or server (http(s)://: its UI is used)"),
        port: int = typer.Option(5000, "--port"), host: str = typer.Option("127.0.0.1", "--host")):
-    """Start the MLflow UI on the project's store and print the URL of the study's runs (Ctrl-C stops it)."""
+    """Start the MLflow UI on the project's store and print the URL of the study's runs (Ctrl-C stops it); on
+    an http(s) tracking server, print the study's URL there."""
     from tgm.track.ui import start_ui, stop_ui
 
     proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment, parent_run_id="latest")
     typer.echo(url)
+    if proc is None:          # a tracking server serves its own UI
+        return
     try:
         proc.wait()
     except KeyboardInterrupt:

@@ -139,7 +139,8 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     want_frames = strip_path is not None
     observe = bool(render or want_frames)
     if observe:
-        obs, info = env.reset(seed)
+        obs, info = env.reset(seed=int(seed))
+        obs = env.stack(obs)
     else:
         env.reset_state_only(seed)
         info, obs = env.info(), proprio_observation(env)
@@ -161,8 +162,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
                 action = Action.from_array(action)
             obs, _, terminated, truncated, step_info = env.step(action, observe=observe)
             n_actions += 1
-            if not observe:
-                obs = proprio_observation(env)
+            obs = env.stack(obs) if observe else proprio_observation(env)
             dropped += step_info.get("dropped", [])
             for name in world.grasped_objects():
                 if is_wrong_object(env.task, world, name):
@@ -173,8 +173,9 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
                 frames.append(_front_frame(obs, strip_camera))
                 grip = "open" if action.gripper_open else "closed"
                 captions.append(f"{n_actions}: {grip}{' OK' if step_info['success'] else ''}")
-            if terminated:
+            if terminated:        # success, or a failure no later action can undo (an unreachable pose)
                 success = bool(step_info["success"])
+                cause = None if success else step_info.get("failure_cause")
                 break
             if truncated:
                 cause = step_info.get("failure_cause", "timeout")

@@ -89,7 +89,28 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
              variant_overrides: dict[str, list[str]] | None = None, work_dir: str | None = None,
              train_seeds: list[int] | None = None) -> dict:
     """Run (or resume) the study. ``refresh``: stages to recompute (demos, replay, train, evaluate);
-    ``train_seeds``: train every variant once per seed (default: the config's ``train.seed``)."""
+    ``train_seeds``: train every variant once per seed (default: the config's ``train.seed``); ``runner``: the
+    task runner the stages run on (``make_task_runner``). A Prefect flow's task runner is fixed when it starts,
+    so this flow, the deployments' entrypoint and the CLI's alike, builds it from ``runner`` and runs the
+    stages in the ``study`` subflow on it: a deployment run honours every parameter the CLI path does."""
+    cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before any work
+    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values())).train.seed))
+    task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
+    return study.with_options(task_runner=task_runner)(
+        preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
+        experiment=experiment, runner=runner, refresh=refresh, overrides=overrides,
+        variant_overrides=variant_overrides, work_dir=work_dir, train_seeds=train_seeds,
+        flow_run_id=_flow_run_id())
+
+
+@flow(name="study", log_prints=True)
+def study(preset: str = "quick", variants: list[str] | None = None, tasks: list[str] | None = None,
+          seeds: int | None = None, tracking_uri: str | None = None, experiment: str | None = None,
+          runner: str = "local", refresh: list[str] | None = None, overrides: list[str] | None = None,
+          variant_overrides: dict[str, list[str]] | None = None, work_dir: str | None = None,
+          train_seeds: list[int] | None = None, flow_run_id: str | None = None) -> dict:
+    """The stages of ``ablation`` on the task runner it was given; ``flow_run_id``: the ``ablation`` flow run
+    the MLflow runs are tagged with."""
     from tgm.track import Tracker
     from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
 
@@ -106,7 +127,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     seeds_list = check_train_seeds(train_seeds, any_cfg.train.seed)
     experiment = experiment or f"tgm-{preset}"
     tracker = Tracker(tracking_uri or any_cfg.tracking.uri, experiment)
-    fid = _flow_run_id()
+    fid = flow_run_id or _flow_run_id()
     parent = tracker.start_parent(study_run_name(preset), params={"preset": preset, "variants": list(cfgs),
                                                                 "tasks": any_cfg.demos.tasks,
                                                                 "train_seeds": seeds_list},
@@ -270,14 +291,12 @@ def _union_seconds(intervals, since: float) -> float:
 def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, tracking_uri=None, experiment=None,
                  runner: str = "local", refresh=None, overrides=None, variant_overrides=None, work_dir=None,
                  train_seeds=None) -> dict:
-    """Validate, then run the flow on the chosen task runner (the CLI's ``tgm ablate``)."""
-    cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before any work
-    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values())).train.seed))
-    task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
-    return ablation.with_options(task_runner=task_runner)(
-        preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
-        experiment=experiment, runner=runner, refresh=refresh, overrides=overrides,
-        variant_overrides=variant_overrides, work_dir=work_dir, train_seeds=train_seeds)
+    """Validate, then run the flow (the CLI's ``tgm ablate``; the same flow a deployment runs)."""
+    plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before Prefect starts
+    make_task_runner(runner, max_workers=1)
+    return ablation(preset=preset, variants=variants, tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
+                    experiment=experiment, runner=runner, refresh=refresh, overrides=overrides,
+                    variant_overrides=variant_overrides, work_dir=work_dir, train_seeds=train_seeds)
 
 
 @flow(name="report", log_prints=True)

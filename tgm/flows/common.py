@@ -21,9 +21,37 @@ def project_home() -> Path:
     return state_dir()
 
 
+_USER_PREFECT_VARIABLES = ("PREFECT_API_URL", "PREFECT_HOME", "PREFECT_PROFILE", "PREFECT_PROFILES_PATH",
+                           "PREFECT_API_KEY")
+
+
+def user_prefect_configuration() -> str | None:
+    """What Prefect configuration the user has, if any: a ``PREFECT_*`` variable that chooses the server or
+    profile, or a profiles file (``~/.prefect/profiles.toml``, written by ``prefect config set`` and
+    ``prefect cloud login``) whose active profile sets anything. None: nothing is configured."""
+    for name in _USER_PREFECT_VARIABLES:
+        if os.environ.get(name):
+            return f"${name}"
+    path = Path("~/.prefect/profiles.toml").expanduser()
+    if not path.is_file():
+        return None
+    try:
+        import tomllib
+
+        data = tomllib.loads(path.read_text())
+    except Exception:  # noqa: BLE001 - Python 3.10 has no tomllib; an unreadable file is still the user's
+        return str(path)
+    active = data.get("active") or "ephemeral"
+    settings = (data.get("profiles") or {}).get(active) or {}
+    return f"{path} (profile {active!r})" if settings or active != "ephemeral" else None
+
+
 def use_embedded_prefect() -> None:
-    """Prefect's ephemeral server and result storage under the project's folder, unless the user points
-    Prefect elsewhere (``PREFECT_API_URL`` / ``PREFECT_HOME`` already set). Call before importing prefect."""
+    """Prefect's ephemeral server and result storage under the project's folder, but only when the user has no
+    Prefect configuration of their own (``user_prefect_configuration``): a configured API URL, profile or
+    Prefect Cloud login is used as it is, with none of these defaults. Call before importing prefect."""
+    if user_prefect_configuration() is not None:
+        return
     home = project_home()
     (home / "prefect" / "storage").mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("PREFECT_HOME", str(home / "prefect"))

@@ -1,38 +1,127 @@
-"""A gymnasium-style environment: ``reset(seed)`` and ``step(keyframe_action)``.
+"""The simulator as a ``gymnasium.Env``: ``reset(*, seed=None, options=None) -> (obs, info)`` and
+``step(keyframe_action) -> (obs, reward, terminated, truncated, info)``.
 
-One step executes one 8D keyframe action (tgm.core.action) through IK and the motion layer of
-``tgm.sim.world``. The episode is a pure function of (task, seed, perturbation): the layout and variation
-come from ``default_rng(seed)``, the perturbation from its own stream, so a perturbed episode keeps the
-unperturbed episode's variation and instruction.
+One step executes one 8D keyframe action (tgm.core.action: position, extrinsic xyz Euler angles, gripper open,
+ignore collisions) through IK and the motion layer of ``tgm.sim.world``. The episode is a pure function of
+(task, seed, perturbation): the layout and variation come from ``default_rng(seed)``, the perturbation from its
+own stream, so a perturbed episode keeps the unperturbed episode's variation and instruction.
+
+The observation is a ``Dict``: ``<camera>_rgb`` (H, W, 3) uint8 and ``<camera>_depth`` (H, W) metric float32 per
+camera (RLBench's names), ``intrinsics`` (C, 3, 3) and camera-to-world ``extrinsics`` (C, 4, 4) in OpenCV axes in
+camera order, ``gripper_pose`` (xyz + quaternion xyzw), ``gripper_open`` (1,), ``joint_positions`` and
+``joint_velocities`` (9,), and the ``instruction`` (``Text``). ``stack_observation`` gives the stacked layout
+the recorder and the policies use. Success ends an episode (``terminated``, reward 1); so does an IK failure
+(``terminated``, reward 0, ``info["failure_cause"] = "ik_failure"``); running out of actions is ``truncated``.
+Every task is registered as ``tgm/<CamelName>-v0`` (``tgm.sim.registration``).
 """
 
 from __future__ import annotations
 
+import string
 import time
 
+import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
-from tgm.core.action import Action
+from tgm.core.action import ACTION_DIM, Action
 from tgm.sim.tasks import get_task
-from tgm.sim.world import World
+from tgm.sim.world import WORKSPACE, World
+
+N_JOINTS = 9            # 7 arm joints and 2 fingers (tgm.sim.robot.ARM_JOINTS + FINGER_JOINTS)
+INSTRUCTION_CHARSET = string.ascii_letters + string.digits + string.punctuation + " "
+INSTRUCTION_MAX_LENGTH = 256
 
 
-class TgmEnv:
+def observation_space(camera_names, image_size: int) -> spaces.Dict:
+    """The ``Dict`` observation space of an environment with these cameras and square image size."""
+    n, s = len(camera_names), int(image_size)
+    inf = np.inf
+    cams = {}
+    for name in camera_names:
+        cams[f"{name}_rgb"] = spaces.Box(0, 255, (s, s, 3), np.uint8)
+        cams[f"{name}_depth"] = spaces.Box(0.0, inf, (s, s), np.float32)
+    return spaces.Dict({
+        **cams,
+        "intrinsics": spaces.Box(-inf, inf, (n, 3, 3), np.float32),
+        "extrinsics": spaces.Box(-inf, inf, (n, 4, 4), np.float32),
+        "gripper_pose": spaces.Box(-inf, inf, (7,), np.float32),
+        "gripper_open": spaces.Box(0.0, 1.0, (1,), np.float32),
+        "joint_positions": spaces.Box(-inf, inf, (N_JOINTS,), np.float32),
+        "joint_velocities": spaces.Box(-inf, inf, (N_JOINTS,), np.float32),
+        "instruction": spaces.Text(INSTRUCTION_MAX_LENGTH, charset=INSTRUCTION_CHARSET),
+    })
+
+
+def action_space() -> spaces.Box:
+    """The 8-D keyframe action: position in the reachable workspace (m), Euler angles (rad), gripper open and
+    ignore collisions (> 0.5 = true)."""
+    lo, hi = np.asarray(WORKSPACE[0]), np.asarray(WORKSPACE[1])
+    low = np.concatenate([lo, [-np.pi] * 3, [0.0, 0.0]]).astype(np.float32)
+    high = np.concatenate([hi, [np.pi] * 3, [1.0, 1.0]]).astype(np.float32)
+    assert low.shape == (ACTION_DIM,)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
+def gym_observation(stacked: dict, instruction: str) -> dict:
+    """``World.observe``'s stacked arrays -> the ``observation_space`` dict (per-camera images)."""
+    out = {}
+    for i, name in enumerate(stacked["camera_names"]):
+        out[f"{name}_rgb"] = np.ascontiguousarray(stacked["rgb"][i])
+        out[f"{name}_depth"] = np.ascontiguousarray(stacked["depth"][i], dtype=np.float32)
+    out["intrinsics"] = np.asarray(stacked["intrinsics"], np.float32)
+    out["extrinsics"] = np.asarray(stacked["extrinsics"], np.float32)
+    out["gripper_pose"] = np.asarray(stacked["gripper_pose"], np.float32)
+    out["gripper_open"] = np.asarray([stacked["gripper_open"]], np.float32)
+    out["joint_positions"] = np.asarray(stacked["joint_positions"], np.float32)
+    out["joint_velocities"] = np.asarray(stacked["joint_velocities"], np.float32)
+    out["instruction"] = str(instruction)
+    return out
+
+
+def stack_observation(obs: dict, camera_names) -> dict:
+    """A ``gym_observation`` dict -> the stacked layout (``rgb`` [C,H,W,3], ``depth`` [C,H,W], ``camera_names``,
+    scalar ``gripper_open``) that the episode recorder and the policies read."""
+    names = list(camera_names)
+    return {"rgb": np.stack([obs[f"{n}_rgb"] for n in names]), "depth": np.stack([obs[f"{n}_depth"] for n in names]),
+            "intrinsics": obs["intrinsics"], "extrinsics": obs["extrinsics"], "camera_names": names,
+            "gripper_pose": obs["gripper_pose"], "gripper_open": np.float32(obs["gripper_open"][0]),
+            "joint_positions": obs["joint_positions"], "joint_velocities": obs["joint_velocities"],
+            "instruction": obs["instruction"]}
+
+
+class TgmEnv(gym.Env):
+    """One task (optionally under a COLOSSEUM perturbation factor) as a gymnasium environment."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+
     def __init__(self, task: str, image_size: int = 128, cameras=None, perturbation: str | None = None,
                  max_actions: int = 25, control_hz: float = 5.0, physics_hz: float = 240.0,
-                 ik_iterations: int = 100, world: World | None = None):
+                 ik_iterations: int = 100, world: World | None = None, render_mode: str | None = None,
+                 render_camera: str = "front"):
         from tgm.sim import perturb
         from tgm.sim.cameras import CAMERA_NAMES
 
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r}; valid: {self.metadata['render_modes']}")
         self.task_name = task
         self.task = get_task(task)
         self.perturbation = perturb.check_factor(perturbation) if perturbation else None
         self.max_actions = max_actions
         self.world = world or World(image_size, cameras or CAMERA_NAMES, control_hz, physics_hz, ik_iterations)
+        self.render_mode = render_mode
+        self.render_camera = render_camera
+        self.observation_space = observation_space(self.world.camera_names, self.world.image_size)
+        self.action_space = action_space()
         self.seed: int | None = None
         self.n_actions = 0
 
-    def reset(self, seed: int):
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Build the episode of ``seed`` (without a seed: one drawn from the environment's generator, itself
+        seeded by the last explicit seed). ``options`` is accepted and unused: an episode is its seed."""
+        super().reset(seed=seed)
+        if seed is None:
+            seed = int(self.np_random.integers(0, 2**31 - 1))
         self.reset_state_only(seed)
         return self.observe(), self.info()
 
@@ -59,15 +148,34 @@ class TgmEnv:
                 "perturbation": self.perturbation, "n_actions": self.n_actions}
 
     def observe(self) -> dict:
-        obs = self.world.observe()
-        obs["instruction"] = self.instruction
-        return obs
+        """Render every camera: an element of ``observation_space``."""
+        return gym_observation(self.world.observe(), self.instruction)
+
+    def stack(self, obs: dict) -> dict:
+        """``stack_observation`` with this environment's cameras."""
+        return stack_observation(obs, self.world.camera_names)
+
+    def render(self):
+        """``rgb_array``: the ``render_camera`` image (H, W, 3) uint8 of the current scene."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
+            return None
+        if self.seed is None:
+            raise gym.error.ResetNeeded("call reset() before render()")
+        from tgm.sim import cameras as cams
+
+        if self.render_camera == "wrist":
+            pose = cams.wrist_pose(*self.world.robot.link_pose(8))
+        else:
+            pose = self.world.camera_poses[self.render_camera]
+        rgb, _, _, _ = cams.render(self.world.c, pose, self.world.image_size, light_color=self.world.light_color)
+        return np.ascontiguousarray(rgb)
 
     def step(self, action, observe: bool = True):
         """Execute one keyframe action. Returns obs, reward, terminated, truncated, info (with
-        ``failure_cause`` once the episode ends unsuccessfully)."""
+        ``failure_cause`` once the episode ends unsuccessfully). ``observe=False`` skips rendering (obs None)."""
         if self.seed is None:
-            raise RuntimeError("call reset(seed) before step()")
+            raise gym.error.ResetNeeded("call reset() before step()")
         a = action if isinstance(action, Action) else Action.from_array(action)
         grasped_before = set(self.world.grasped_objects())
         t0 = time.perf_counter()
@@ -80,12 +188,12 @@ class TgmEnv:
         terminated = success
         truncated = False
         if not success:
-            if result.ik_failed:
-                truncated, info["failure_cause"] = True, "ik_failure"
+            if result.ik_failed:          # the episode failed: no later action can undo an unreachable pose
+                terminated, info["failure_cause"] = True, "ik_failure"
             elif self.n_actions >= self.max_actions:
                 truncated, info["failure_cause"] = True, "timeout"
             # an object that was held and is no longer held although the gripper stayed closed was dropped
-            if not truncated and not a.gripper_open:
+            if not (terminated or truncated) and not a.gripper_open:
                 dropped = grasped_before - set(self.world.grasped_objects())
                 if dropped:
                     info["dropped"] = sorted(dropped)

@@ -22,7 +22,8 @@ FRAME_KEYS = ("rgb", "depth", "extrinsics", "gripper_pose", "gripper_open", "joi
 def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episode, dict]:
     """Run the expert for ``seed``; returns the episode (``success`` says whether to keep it) and stats."""
     t0 = time.perf_counter()
-    obs, info = env.reset(seed)
+    obs, info = env.reset(seed=int(seed))
+    obs = env.stack(obs)
     frames = [obs]
     world = env.world
     world.recorder = lambda: frames.append(world.observe())

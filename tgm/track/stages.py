@@ -26,6 +26,8 @@ def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=No
                   tags=_common_tags("demos", key, flow_run_id, cached)) as rid:
         tr.set_lineage(rid, input_hashes={"demos": manifest.get("content_hash", "")}, flow_run_id=flow_run_id,
                        stage="demos")
+        tr.log_dataset(rid, "demos", manifest.get("content_hash", ""), context="output",
+                       profile={"episodes": manifest.get("episodes", {})})
         tr.log_metrics(rid, {c.BYTES: manifest.get("bytes", 0), c.WALL_TIME: manifest.get("wall_time_s", 0.0),
                              **{c.episodes_metric(t): n for t, n in manifest.get("episodes", {}).items()},
                              **{c.failed_discarded_metric(t): n
@@ -46,6 +48,9 @@ def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: s
                   tags=_common_tags("replay", key, flow_run_id, cached, strategy=strategy, **extra)) as rid:
         tr.log_config(rid, manifest.get("config", {}))
         tr.set_lineage(rid, input_hashes={"demos": demos_hash}, flow_run_id=flow_run_id, stage="replay")
+        tr.log_dataset(rid, "demos", demos_hash, context="training")
+        tr.log_dataset(rid, c.replay_run_name(name or strategy), manifest.get("content_hash", ""), context="output",
+                       profile={"samples": manifest.get("num_samples", 0)})
         kinds = manifest.get("counts_per_kind", {})
         metrics = {c.BYTES: manifest.get("bytes_on_disk", 0), c.SAMPLES: manifest.get("num_samples", 0),
                    "build_seconds": manifest.get("build_seconds", 0.0),
@@ -79,6 +84,8 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
         tr.log_config(rid, cfg_dict)
         tr.set_lineage(rid, input_hashes={"replay": replay_key}, flow_run_id=flow_run_id, variant=variant,
                        stage="train")
+        tr.log_dataset(rid, c.replay_run_name(manifest.get("replay_strategy") or "replay"),
+                       manifest.get("replay_content_hash") or replay_key, context="training")
         hist = manifest.get("history", [])
         for name in c.TRAIN_SERIES:
             pts = [(h["step"], h[name]) for h in hist if name in h]

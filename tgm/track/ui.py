@@ -38,7 +38,7 @@ def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None =
              experiment: str = DEFAULT_EXPERIMENT, parent_run_id: str | None = None, timeout_s: float = 90.0,
              log_file: str | Path | None = None):
     """Start ``mlflow ui`` on ``uri`` (default: the project's store), wait until it answers, and return
-    ``(process, url)``. ``url`` is the experiment's runs table ``http://HOST:PORT/#/experiments/<id>/runs``
+    ``(process, url)``; on a tracking server (``http(s)://``) start nothing and return ``(None, url on it)``. ``url`` is the experiment's runs table ``http://HOST:PORT/#/experiments/<id>/runs``
     (MLflow 3.18 opens a bare ``#/experiments/<id>`` on its GenAI trace "Overview", and the runs table folds
     child runs under their parent); with ``parent_run_id`` (a run id, or ``"latest"`` for the latest study) it
     is that study run's page, ``#/experiments/<id>/runs/<parent>``, which lists every stage run by name.
@@ -51,6 +51,8 @@ def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None =
     if parent_run_id == "latest":
         latest = tracker.latest_parent()
         parent_run_id = latest.info.run_id if latest else None
+    if is_server_uri(uri):                               # a tracking server has its own UI: no process to start
+        return None, study_url(uri.rstrip("/"), exp_id, parent_run_id)
     port = port or free_port(host)
     cmd = _mlflow_cmd() + ["ui", "--workers", "1", "--host", host, "--port", str(port),
                            "--backend-store-uri", uri]
@@ -75,13 +77,22 @@ def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None =
             stop_ui(proc)
             raise TimeoutError(f"mlflow ui did not answer on {base} within {timeout_s:.0f} s")
         time.sleep(0.3)
+    return proc, study_url(base, exp_id, parent_run_id)
+
+
+def is_server_uri(uri: str) -> bool:
+    """An MLflow tracking server (``http(s)://``), whose UI is already served, rather than a store to open."""
+    return uri.startswith(("http://", "https://"))
+
+
+def study_url(base: str, exp_id: str, parent_run_id: str | None = None) -> str:
     url = f"{base}/#/experiments/{exp_id}/runs"
-    return proc, (f"{url}/{parent_run_id}" if parent_run_id else url)
+    return f"{url}/{parent_run_id}" if parent_run_id else url
 
 
-def stop_ui(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+def stop_ui(proc: subprocess.Popen | None, timeout_s: float = 10.0) -> None:
     """Stop the UI started by :func:`start_ui` (its own process group: the server and its worker)."""
-    if proc.poll() is not None:
+    if proc is None or proc.poll() is not None:
         return
     try:
         os.killpg(proc.pid, signal.SIGTERM)

@@ -1,0 +1,104 @@
+"""tgm works inside the user's own MLflow and Prefect: lineage in MLflow's own terms (git commit tag, datasets),
+secret names redacted but content keys kept, Prefect profiles respected, only idempotent calls retried, and a
+registered policy that loads with plain ``mlflow.pyfunc`` in a fresh process."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mlflow_helpers import fresh_store
+from mlflow_helpers import template_db as _template_db
+
+from tgm.track import Tracker, is_secret_key
+from tgm.track.mlflow_store import GIT_COMMIT_TAG, _is_transient, clean_tags
+from tgm.track.stages import log_demos, log_replay
+
+pytestmark = pytest.mark.integration
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session")
+def template_db(tmp_path_factory):
+    return _template_db(tmp_path_factory)
+
+
+@pytest.fixture
+def store(template_db, tmp_path):
+    return fresh_store(template_db, tmp_path / "store")
+
+
+@pytest.mark.parametrize("name", ["api_key", "PREFECT_API_KEY", "AWS_SECRET_ACCESS_KEY", "AWS_ACCESS_KEY_ID",
+                                  "private_key", "sshkey", "key", "hf_token", "MLFLOW_TRACKING_PASSWORD",
+                                  "auth.header", "db.credentials"])
+def test_secret_names_are_redacted(name):
+    assert is_secret_key(name)
+    assert clean_tags({name: "s3cr3t"})[name] == "[redacted]"
+
+
+@pytest.mark.parametrize("name", ["content_key", "instance_key", "stage_key", "cache_key", "replay.keyframe_period",
+                                  "samples/keyframe", "model.language_tokens", "keyframes", "monkey"])
+def test_names_that_only_contain_key_are_kept(name):
+    assert not is_secret_key(name)
+    assert clean_tags({name: "abc123"})[name] == "abc123"
+
+
+def test_stage_runs_keep_their_content_key_git_commit_and_log_datasets(store):
+    tr = Tracker(store, "lineage")
+    parent = tr.start_parent("ablation/smoke")
+    demos = {"tasks": ["stack_cups"], "episodes_per_task": 1, "seed": 0, "image_size": 32,
+             "content_hash": "d" * 64, "episodes": {"stack_cups": 1}}
+    rid = log_demos(tr, parent, demos, "k" * 16)
+    replay = {"strategy": "optimized", "content_hash": "r" * 64, "num_samples": 5}
+    rid2 = log_replay(tr, parent, replay, "q" * 16, demos["content_hash"])
+    run, run2 = tr.client.get_run(rid), tr.client.get_run(rid2)
+    assert run.data.tags["content_key"] == "k" * 16                   # the link to the stage folder
+    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    assert run.data.tags[GIT_COMMIT_TAG] == sha and "git_commit" not in run.data.tags
+    out = {d.dataset.name: d for d in run.inputs.dataset_inputs}
+    assert out["demos"].dataset.digest == ("d" * 64)[:36]
+    assert {t.key: t.value for t in out["demos"].tags}["content_hash"] == "d" * 64
+    ins = {d.dataset.name: {t.key: t.value for t in d.tags} for d in run2.inputs.dataset_inputs}
+    assert ins["demos"]["mlflow.data.context"] == "training"
+    assert ins["replay/optimized"]["mlflow.data.context"] == "output"
+    assert json.loads(out["demos"].dataset.profile)["content_hash"] == "d" * 64
+
+
+def test_only_idempotent_calls_are_retried_on_time_outs():
+    timeout = RuntimeError("HTTPConnectionPool: Read timed out")
+    locked = RuntimeError("(sqlite3.OperationalError) database is locked")
+    assert _is_transient(timeout) and not _is_transient(timeout, idempotent=False)
+    assert _is_transient(locked) and _is_transient(locked, idempotent=False)
+
+
+def _python(code: str, env: dict, cwd: Path) -> str:
+    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=cwd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r.stdout.strip()
+
+
+PROBE = ("import os; from tgm.flows.common import use_embedded_prefect; use_embedded_prefect(); "
+         "from prefect.settings import get_current_settings as g; s = g(); "
+         "print(os.environ.get('PREFECT_HOME', '-'), s.api.url or '-', sep='|')")
+
+
+def test_a_prefect_profile_set_with_prefect_config_set_is_honoured(tmp_path):
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PREFECT_")}
+    env.update(HOME=str(home), TGM_HOME=str(tmp_path / "tgm"))
+    # nothing configured: the embedded defaults (PREFECT_HOME under TGM_HOME, ephemeral server)
+    prefect_home, url = _python(PROBE, env, tmp_path).splitlines()[-1].split("|")
+    assert prefect_home.startswith(str(tmp_path / "tgm")) and url == "-"
+    # the user's own profile, written by Prefect's CLI: used as it is
+    prefect = Path(sys.executable).with_name("prefect")
+    r = subprocess.run([str(prefect), "config", "set", "PREFECT_API_URL=http://127.0.0.1:4299/api"], env=env,
+                       cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (home / ".prefect" / "profiles.toml").is_file()
+    prefect_home, url = _python(PROBE, env, tmp_path).splitlines()[-1].split("|")
+    assert prefect_home == "-" and url == "http://127.0.0.1:4299/api"

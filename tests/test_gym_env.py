@@ -1,0 +1,71 @@
+"""tgm.sim.TgmEnv is a gymnasium environment: gymnasium's own checker passes for every registered task, the
+registry builds it with keyword arguments, wrappers wrap it, and an IK failure ends an episode as a failure."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tgm.sim  # noqa: F401 - registers the tasks
+from tgm.sim.env import TgmEnv
+from tgm.sim.registration import env_id, register_envs
+from tgm.sim.tasks import TASK_NAMES, available_tasks
+
+pytestmark = pytest.mark.integration
+SMALL = {"image_size": 32}
+
+
+def test_every_task_is_registered_under_its_camel_case_id():
+    ids = register_envs()
+    assert env_id("stack_cups") == "tgm/StackCups-v0"
+    assert env_id("slide_block_to_color_target") == "tgm/SlideBlockToColorTarget-v0"
+    assert set(ids) == {env_id(t) for t in TASK_NAMES} and set(ids) <= set(gym.registry)
+
+
+@pytest.mark.parametrize("task", available_tasks())
+def test_gymnasium_check_env_passes(task):
+    env = gym.make(env_id(task), render_mode="rgb_array", **SMALL)
+    try:
+        check_env(env.unwrapped)        # spaces, reset seeding and options, step determinism, render, close
+    finally:
+        env.close()
+
+
+def test_make_passes_keyword_arguments_and_reset_follows_the_api():
+    env = gym.make("tgm/StackCups-v0", perturbation="distractor", render_mode="rgb_array", **SMALL)
+    base = env.unwrapped
+    assert isinstance(base, TgmEnv) and base.perturbation == "distractor"
+    obs, info = env.reset(seed=7)
+    assert env.observation_space.contains(obs)
+    assert obs["front_rgb"].shape == (32, 32, 3) and obs["wrist_depth"].shape == (32, 32)
+    assert obs["intrinsics"].shape == (4, 3, 3) and obs["extrinsics"].shape == (4, 4, 4)
+    assert obs["instruction"] == info["instruction"] and info["seed"] == 7
+    again, _ = env.reset(seed=7)
+    assert np.array_equal(again["front_rgb"], obs["front_rgb"])   # an episode is a pure function of its seed
+    frame = env.render()
+    assert frame.shape == (32, 32, 3) and frame.dtype == np.uint8
+    stacked = base.stack(obs)
+    assert stacked["rgb"].shape == (4, 32, 32, 3) and stacked["camera_names"] == list(base.world.camera_names)
+    env.close()
+
+
+def test_an_unreachable_pose_terminates_the_episode_as_a_failure():
+    env = gym.make("tgm/StackCups-v0", **SMALL)
+    env.reset(seed=0)
+    far = np.array([2.0, 2.0, 2.0, np.pi, 0.0, 0.0, 1.0, 0.0], np.float32)   # outside the workspace
+    obs, reward, terminated, truncated, info = env.step(far)
+    assert terminated and not truncated and reward == 0.0
+    assert info["failure_cause"] == "ik_failure" and info["success"] is False
+    env.close()
+
+
+def test_wrappers_and_running_out_of_actions_truncate():
+    env = gym.wrappers.TimeLimit(gym.make("tgm/OpenDrawer-v0", **SMALL), max_episode_steps=1)
+    _, info = env.reset(seed=3)
+    home = env.unwrapped.world.robot.grasp_pose()
+    stay = np.array([*home[0], np.pi, 0.0, 0.0, 1.0, 0.0], np.float32)
+    _, _, terminated, truncated, _ = env.step(stay)
+    assert truncated and not terminated
+    env.close()
