@@ -102,3 +102,56 @@ def test_a_prefect_profile_set_with_prefect_config_set_is_honoured(tmp_path):
     assert (home / ".prefect" / "profiles.toml").is_file()
     prefect_home, url = _python(PROBE, env, tmp_path).splitlines()[-1].split("|")
     assert prefect_home == "-" and url == "http://127.0.0.1:4299/api"
+
+
+FRESH_PREDICT = """
+import json, sys
+import numpy as np
+import mlflow.pyfunc
+model = mlflow.pyfunc.load_model("models:/tgm-policy@champion")
+k = np.array([[16, 0, 8], [0, 16, 8], [0, 0, 1]], np.float32)
+ext = np.eye(4, dtype=np.float32); ext[:3, :3] = np.diag([1.0, -1.0, -1.0]); ext[2, 3] = 0.5
+obs = {"rgb": np.full((1, 4, 16, 16, 3), 128, np.uint8), "depth": np.full((1, 4, 16, 16), 0.5, np.float32),
+       "intrinsics": np.tile(k, (1, 4, 1, 1)), "extrinsics": np.tile(ext, (1, 4, 1, 1)),
+       "gripper_open": np.ones((1, 1), np.float32)}
+action = model.predict(obs, params={"instruction": "stack the cups"})
+import tgm
+print(json.dumps({"type": type(action).__name__, "shape": list(np.shape(action)), "dtype": str(action.dtype),
+                  "finite": bool(np.isfinite(action).all()), "tgm": tgm.__file__,
+                  "inputs": model.metadata.get_input_schema().input_names()}))
+"""
+
+
+def test_the_registered_champion_loads_with_plain_pyfunc_in_a_fresh_process(store, tmp_path):
+    import numpy as np
+
+    from tgm.config import ModelConfig
+    from tgm.model.policy import TGMPolicyNet
+    from tgm.track.mlflow_store import policy_requirements
+    from tgm.train.loop import save_policy
+
+    cfg = ModelConfig(widths=[8, 16], render={"image_size": 16, "stage2_image_size": 16}, transformer_layers=2)
+    net = TGMPolicyNet(cfg)
+
+    class _Study:           # what save_policy reads of an ExperimentConfig
+        def model_dump(self, mode="json"):
+            return {"model": cfg.model_dump(mode="json"), "replay": {"max_points": 512}}
+
+    emb = {"stack the cups": np.zeros((1 + cfg.text_tokens, net.text_dim), np.float32)}
+    ckpt = save_policy(tmp_path / "ckpt", net, _Study(), emb)
+    tr = Tracker(store, "models")
+    parent = tr.start_parent("p")
+    rid = tr.start_child(parent, "train", "train/full", tags={"variant": "full"})
+    tr.log_metrics(rid, {"success_avg": 50.0})
+    tr.register_policy(rid, ckpt)
+    tr.end(rid)
+    tr.set_champion("tgm-policy")
+    reqs = policy_requirements()
+    assert not any(r.split("==")[0] == "tgm" for r in reqs) and any(r.startswith("torch") for r in reqs)
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MLFLOW_")}
+    env.update(MLFLOW_TRACKING_URI=store, MLFLOW_REGISTRY_URI=store)
+    out = json.loads(_python(FRESH_PREDICT, env, tmp_path).splitlines()[-1])
+    assert out["type"] == "ndarray" and out["shape"] == [1, 8] and out["dtype"] == "float32" and out["finite"]
+    assert "/code/tgm/" in out["tgm"]                  # the project's code came with the model (code_paths)
+    assert out["inputs"] == ["rgb", "depth", "intrinsics", "extrinsics", "gripper_open"]

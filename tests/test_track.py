@@ -173,31 +173,4 @@ def test_register_policy_and_champion(store, tmp_path, monkeypatch):
     arts = tracker.client.list_artifacts(rid, "policy/artifacts/" + ckpt.name)
     assert {Path(a.path).name for a in arts} == {"config.json", "model.safetensors"}
 
-    # the registered model loads through pyfunc and defers to load_checkpoint_policy (a stand-in here)
-    import sys
-    import types
-
-    import mlflow.pyfunc
-
-    fake = types.ModuleType("tgm.model.policy")
-    loaded = []
-
-    class _P:
-        def act(self, obs, instruction):
-            return [obs, instruction]
-
-    def load_checkpoint_policy(path):
-        loaded.append(Path(path))
-        return _P()
-
-    fake.load_checkpoint_policy = load_checkpoint_policy
-    import pytest as _pytest
-    mp_ = _pytest.MonkeyPatch()
-    mp_.setitem(sys.modules, "tgm.model.policy", fake)
-    try:
-        model = mlflow.pyfunc.load_model("models:/tgm-policy@champion")
-        assert loaded == []                                   # lazy: nothing loaded before predict
-        assert model.predict([{"observation": 1, "instruction": "stack"}]) == [[1, "stack"]]
-        assert (loaded[0] / "model.safetensors").exists()
-    finally:
-        mp_.undo()
+    # loading and predicting: tests/test_ecosystem.py, in a fresh process (code_paths replaces tgm modules)

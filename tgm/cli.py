@@ -136,6 +136,23 @@ def demos_show(store: Path = typer.Argument(...), episode: int = typer.Option(0,
     typer.echo(str(path))
 
 
+@demos_app.command("export")
+def demos_export(store: Path = typer.Argument(..., help="demo store folder"),
+                 fmt: str = typer.Option(..., "--format", help="lerobot (a LeRobotDataset folder, LeRobot 0.4.x) | "
+                                         "robomimic (one HDF5 file)"),
+                 out: Path = typer.Option(..., "--out", help="dataset folder (lerobot) or .hdf5 file (robomimic)")):
+    """Export the successful demos for LeRobot or robomimic: every frame's cameras, depth and state, the next
+    keyframe's action, a keyframe flag and the instruction."""
+    from tgm.data.export import ExportError, export_demos
+
+    if not store.exists():
+        _fail(f"no such demo store: {store}")
+    try:
+        _print_json(export_demos(store, out, fmt))
+    except ExportError as e:
+        _fail(str(e))
+
+
 @replay_app.command("build")
 def replay_build(
     demos: Path = typer.Option(..., "--demos", help="demo store folder"),

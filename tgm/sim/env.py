@@ -183,8 +183,10 @@ class TgmEnv(gym.Env):
         self.n_actions += 1
         success = bool(self.task.success(self.world))
         info = self.info()
+        # the info is a function of (seed, actions) alone (gymnasium's determinism check); wall time is kept aside
+        self.last_step_seconds = time.perf_counter() - t0
         info["motion"] = {"reached": result.reached, "error_m": result.position_error_m,
-                          "ik_failed": result.ik_failed, "seconds": time.perf_counter() - t0}
+                          "ik_failed": result.ik_failed}
         terminated = success
         truncated = False
         if not success:
