@@ -79,6 +79,7 @@ class TGMPolicyModel(mlflow.pyfunc.PythonModel):
         instruction = (params or {}).get("instruction", "")
         out = []
         for row in _rows(model_input):
+            self.policy.reset({"seed": 0})             # each observation on its own: a deterministic prediction
             if "observation" in row:                       # {"observation": {...}, "instruction": str} rows
                 obs, text = row["observation"], row.get("instruction", instruction)
             else:
