@@ -9,12 +9,55 @@ from typing import List, Optional
 
 import typer
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="TGM-VLA: simulated benchmark, policy, ablations and paper tables.")
 demos_app = typer.Typer(no_args_is_help=True, help="Generate, verify and look at expert demonstrations.")
 app.add_typer(demos_app, name="demos")
 replay_app = typer.Typer(no_args_is_help=True, help="Build and compare replay buffers (Sec. III-A).")
 app.add_typer(replay_app, name="replay")
+
+
+def _names(values):
+    """A shell-completion callback offering ``values`` (a function returning names)."""
+    def complete(incomplete: str):
+        return [v for v in values() if v.startswith(incomplete.split(",")[-1])]
+    return complete
+
+
+def _task_names():
+    from tgm.sim.tasks import TASK_NAMES
+    return list(TASK_NAMES)
+
+
+def _variant_names():
+    from tgm.config import VARIANTS
+    return list(VARIANTS)
+
+
+def _preset_names():
+    from tgm.config import PRESETS
+    return list(PRESETS)
+
+
+def _version(value: bool):
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            v = version("tgm-vla")
+        except PackageNotFoundError:
+            from tgm import __version__ as v
+        typer.echo(f"tgm {v}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and exit")):
+    """TGM-VLA: simulated benchmark, policy, ablations and paper tables."""
+
+
+TRACKING_HELP = "MLflow tracking URI: a store or an http(s) server (default: the project's SQLite store)"
 
 
 def _fail(msg: str, code: int = 2):
@@ -55,8 +98,16 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable o
     from rich.console import Console
     from rich.table import Table
 
+    if not sys.stdout.isatty():   # a pipe: one tab-separated line per task, nothing cut (--json for all of it)
+        for r in rows:
+            ex = r.get("examples") or ["(not available)"]
+            typer.echo("\t".join([r["task"], r.get("paper", "-"), str(r.get("variations", "-")), ex[0],
+                                  ",".join(r.get("unsupported_factors", {})) or "-"]))
+        return
     table = Table(title="tgm tasks")
-    for col in ("task", "paper", "variations", "example instructions (variation 0)", "factors not applicable"):
+    width = max(len(r["task"]) for r in rows)
+    table.add_column("task", no_wrap=True, min_width=width)   # names are copied and grepped: never cut
+    for col in ("paper", "variations", "example instructions (variation 0)", "factors not applicable"):
         table.add_column(col)
     for r in rows:
         if not r["available"]:
@@ -70,13 +121,15 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable o
 @demos_app.command("generate")
 def demos_generate(
     out: Path = typer.Option(..., "--out", help="demo store folder"),
-    preset: Optional[str] = typer.Option(None, "--preset", help="take tasks/episodes/seed/workers from a preset"),
-    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="task names (repeat or comma-separate)"),
+    preset: Optional[str] = typer.Option(None, "--preset", help="take tasks/episodes/seed/workers from a preset",
+                                         autocompletion=_names(_preset_names)),
+    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="task names (repeat or comma-separate)",
+                                              autocompletion=_names(_task_names)),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="successful demos per task"),
     seed: Optional[int] = typer.Option(None, "--seed", help="first training seed"),
     perturbation: Optional[str] = typer.Option(None, "--perturbation", help="COLOSSEUM factor"),
     workers: Optional[int] = typer.Option(None, "--workers", help="worker processes (at most the core count)"),
-    image_size: Optional[int] = typer.Option(None, "--image-size"),
+    image_size: Optional[int] = typer.Option(None, "--image-size", help="square camera image size in pixels"),
 ):
     """Record expert demonstrations (atomic per-episode files + index; reruns skip valid episodes)."""
     from tgm.config import ConfigError, load_config
@@ -115,7 +168,8 @@ def demos_verify(store: Path = typer.Argument(..., help="demo store folder")):
 
 
 @demos_app.command("show")
-def demos_show(store: Path = typer.Argument(...), episode: int = typer.Option(0, "--episode", "-e"),
+def demos_show(store: Path = typer.Argument(..., help="demo store folder"),
+               episode: int = typer.Option(0, "--episode", "-e", help="index of the episode in the store"),
                out: Optional[Path] = typer.Option(None, "--out", help="PNG path")):
     """Write a PNG sheet of the four cameras at each keyframe of episode I (index order)."""
     from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
@@ -161,7 +215,8 @@ def replay_build(
     clean: Optional[List[str]] = typer.Option(
         None, "--clean", help="cleaning remedies to apply: all, none, or names (motion_saliency, ik_retreat, "
         "via_points, curvature_peaks, clearance_offset); default: all for optimized, none for conventional"),
-    preset: str = typer.Option("quick", "--preset"),
+    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper",
+                               autocompletion=_names(_preset_names)),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. replay.demo_aug_every=5"),
     checkers: Optional[str] = typer.Option(None, "--checkers", help="physics checkers for the IK-retreat and "
                                            "via-point remedies: sim (rebuild each episode's PyBullet scene) or "
@@ -212,7 +267,8 @@ def _apply_clean(cfg, names: list[str], strategy: str):
 
 
 @replay_app.command("compare")
-def replay_compare(a: Path = typer.Argument(...), b: Path = typer.Argument(...),
+def replay_compare(a: Path = typer.Argument(..., help="first replay folder"),
+                   b: Path = typer.Argument(..., help="second replay folder"),
                    png: Optional[Path] = typer.Option(None, "--png", help="histogram PNG (default: beside B)")):
     """Print a comparison table of two replays and write a PNG of their temporal histograms."""
     from tgm.data.replay.build import ReplayBuildError
@@ -231,9 +287,10 @@ def replay_compare(a: Path = typer.Argument(...), b: Path = typer.Argument(...),
 
 @app.command()
 def train(
-    variant: str = typer.Option("full", "--variant", help="a variant file of ablations/variants: full, wo_ctm, wo_itm, wo_cib, "
-                                 "depth_branch, baseline, wo_<remedy>"),
-    preset: str = typer.Option("quick", "--preset"),
+    variant: str = typer.Option("full", "--variant", help="a variant file of tgm/ablations/variants: full, wo_ctm, wo_itm, wo_cib, "
+                                 "depth_branch, baseline, wo_<remedy>", autocompletion=_names(_variant_names)),
+    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper",
+                               autocompletion=_names(_preset_names)),
     replay: Path = typer.Option(..., "--replay", help="replay folder (tgm replay build)"),
     out: Optional[Path] = typer.Option(None, "--out", help="run folder: checkpoints, policy/, manifest.json "
                                        "(default: the content-keyed folder `tgm ablate` uses, so each reuses the other's)"),
@@ -267,13 +324,14 @@ def train(
 def eval_cmd(
     policy: str = typer.Option(..., "--policy", help="CHECKPOINT folder | oracle | random"),
     suite: str = typer.Option("rlbench", "--suite", help="rlbench | colosseum"),
-    tasks: Optional[List[str]] = typer.Option(None, "--tasks"),
+    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the suite's tasks",
+                                              autocompletion=_names(_task_names)),
     perturbations: Optional[List[str]] = typer.Option(None, "--perturbations", help="colosseum settings"),
-    episodes: int = typer.Option(25, "--episodes"),
-    repeats: int = typer.Option(4, "--repeats"),
-    workers: int = typer.Option(2, "--workers"),
+    episodes: int = typer.Option(25, "--episodes", help="episodes per task and setting in each repeat"),
+    repeats: int = typer.Option(4, "--repeats", help="evaluation repeats (the tables' mean and std are over them)"),
+    workers: int = typer.Option(2, "--workers", help="simulator worker processes"),
     max_actions: int = typer.Option(25, "--max-actions", help="keyframe actions per episode (RLBench: 25)"),
-    out: Path = typer.Option(..., "--out"),
+    out: Path = typer.Option(..., "--out", help="evaluation folder (episodes.jsonl, summary.json)"),
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
     split: str = typer.Option("test", "--split", help="seed range: test (held-out seeds, the reported tables), val "
                               "(validation seeds, for recipe choices) or train (the demos' own seeds)"),
@@ -305,14 +363,17 @@ def eval_cmd(
 
 @app.command()
 def ablate(
-    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper"),
+    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper",
+                               autocompletion=_names(_preset_names)),
     variants: Optional[List[str]] = typer.Option(None, "--variants", help="default: the six of Tables I-III (full, wo_ctm, wo_itm, "
-                                                  "wo_cib, depth_branch, baseline); wo_<remedy> variants when named"),
-    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the preset's tasks"),
+                                                  "wo_cib, depth_branch, baseline); wo_<remedy> variants when named",
+                                                  autocompletion=_names(_variant_names)),
+    tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the preset's tasks",
+                                              autocompletion=_names(_task_names)),
     seed: Optional[int] = typer.Option(None, "--seed", help="first training seed of the demos"),
     runner: str = typer.Option("local", "--runner", help="local | dask-local | dask://HOST:PORT"),
     refresh: Optional[List[str]] = typer.Option(None, "--refresh", help="stages to recompute"),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", help="MLflow store (default: project SQLite)"),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", envvar="MLFLOW_TRACKING_URI", help=TRACKING_HELP),
     experiment: Optional[str] = typer.Option(None, "--experiment", help="default: tgm-<preset>"),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override for every variant"),
     variant_set: Optional[List[str]] = typer.Option(None, "--set-variant",
@@ -362,9 +423,9 @@ def ablate(
 
 @app.command()
 def report(
-    experiment: str = typer.Option("tgm-quick", "--experiment"),
-    out: Path = typer.Option(..., "--out"),
-    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
+    experiment: str = typer.Option("tgm-quick", "--experiment", help="the study's MLflow experiment"),
+    out: Path = typer.Option(..., "--out", help="folder for the tables and plots"),
+    tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", envvar="MLFLOW_TRACKING_URI", help=TRACKING_HELP),
     parent_run: Optional[str] = typer.Option(None, "--parent-run", help="default: the latest ablation run"),
 ):
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files)."""
@@ -378,10 +439,11 @@ def report(
 
 
 @app.command()
-def ui(experiment: str = typer.Option("tgm-quick", "--experiment"),
+def ui(experiment: str = typer.Option("tgm-quick", "--experiment", help="the study's MLflow experiment"),
        tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", envvar="MLFLOW_TRACKING_URI",
                                                   help="MLflow store or server (http(s)://: its UI is used)"),
-       port: int = typer.Option(5000, "--port"), host: str = typer.Option("127.0.0.1", "--host")):
+       port: int = typer.Option(5000, "--port", help="port of the local UI"),
+       host: str = typer.Option("127.0.0.1", "--host", help="address the local UI listens on")):
     """Start the MLflow UI on the project's store and print the URL of the study's runs (Ctrl-C stops it); on
     an http(s) tracking server, print the study's URL there."""
     from tgm.track.ui import start_ui, stop_ui

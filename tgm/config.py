@@ -1,7 +1,7 @@
 """Typed configuration with strict keys.
 
 One ``ExperimentConfig`` holds every stage's section. It is built as
-``defaults (here) <- ablations/presets/<preset>.yaml <- ablations/variants/<variant>.yaml <- overrides``;
+``defaults (here) <- tgm/ablations/presets/<preset>.yaml <- tgm/ablations/variants/<variant>.yaml <- overrides``;
 presets state only scale and shared hyperparameters (never a method choice, never a key a variant file sets:
 ``tests/test_variants.py``), variants only their difference from ``full``. Any unknown key, at any depth, is an
 error that names the valid keys, so a typo never silently falls back to a default.
@@ -15,7 +15,7 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
+ABLATIONS_DIR = Path(__file__).resolve().parent / "ablations"   # inside the package: a wheel ships them
 PRESETS = ("smoke", "quick", "standard", "paper")
 # the six of Tables I-III, then full with one Sec. III-A cleaning remedy off (the remedy table's measured column)
 REMEDY_VARIANTS = ("wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset")

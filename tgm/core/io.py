@@ -82,10 +82,16 @@ def read_manifest(out_dir: str | Path) -> dict | None:
 
 def state_dir() -> Path:
     """Where the embedded defaults live (MLflow's SQLite store, Prefect's home, stage outputs):
-    ``$TGM_HOME/.tgm`` when TGM_HOME is set, else ``<repository>/.tgm``."""
+    ``$TGM_HOME/.tgm`` when TGM_HOME is set, else ``<repository>/.tgm`` in a source checkout, else (an installed
+    wheel: never inside the install tree) the user data folder ``$XDG_DATA_HOME/tgm`` (``~/.local/share/tgm``)."""
     root = os.environ.get("TGM_HOME")
-    base = Path(root).expanduser().resolve() if root else Path(__file__).resolve().parents[2]
-    return base / ".tgm"
+    if root:
+        return Path(root).expanduser().resolve() / ".tgm"
+    repo = Path(__file__).resolve().parents[2]
+    if (repo / "pyproject.toml").is_file() and (repo / "tgm" / "__init__.py").is_file():
+        return repo / ".tgm"
+    data = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
+    return Path(data).expanduser().resolve() / "tgm"
 
 
 def cache_dir(*parts: str) -> Path:

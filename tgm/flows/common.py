@@ -42,8 +42,9 @@ def user_prefect_configuration() -> str | None:
     except Exception:  # noqa: BLE001 - Python 3.10 has no tomllib; an unreadable file is still the user's
         return str(path)
     active = data.get("active") or "ephemeral"
-    settings = (data.get("profiles") or {}).get(active) or {}
-    return f"{path} (profile {active!r})" if settings or active != "ephemeral" else None
+    settings = dict((data.get("profiles") or {}).get(active) or {})
+    settings.pop("PREFECT_SERVER_ALLOW_EPHEMERAL_MODE", None)    # Prefect's own default profile says only this
+    return f"{path} (profile {active!r})" if settings or active not in ("ephemeral", "default") else None
 
 
 def use_embedded_prefect() -> None:
