@@ -69,3 +69,52 @@ def test_wrappers_and_running_out_of_actions_truncate():
     _, _, terminated, truncated, _ = env.step(stay)
     assert truncated and not terminated
     env.close()
+
+
+def _opencv_points(depth, k, cam_to_world):
+    """Textbook OpenCV back-projection (no project code): x = (u - cx) z / fx, y = (v - cy) z / fy."""
+    h, w = depth.shape
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    z = depth.astype(np.float64)
+    cam = np.stack([(uu - k[0, 2]) * z / k[0, 0], (vv - k[1, 2]) * z / k[1, 1], z], -1).reshape(-1, 3)
+    return cam @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
+
+
+def _on_a_body(env, pts, tol=0.004):
+    """Whether each point lies in the axis-aligned box PyBullet reports for some body or link (tol m)."""
+    import pybullet as pb
+
+    c = env.world.c
+    boxes = []
+    for b in range(pb.getNumBodies(physicsClientId=c)):
+        body = pb.getBodyUniqueId(b, physicsClientId=c)
+        if body == env.world.table:
+            continue
+        for link in range(-1, pb.getNumJoints(body, physicsClientId=c)):
+            lo, hi = pb.getAABB(body, link, physicsClientId=c)
+            boxes.append((np.asarray(lo) - tol, np.asarray(hi) + tol))
+    inside = np.zeros(len(pts), bool)
+    for lo, hi in boxes:
+        inside |= np.all((pts >= lo) & (pts <= hi), axis=1)
+    return inside
+
+
+@pytest.mark.parametrize("task", ["stack_cups", "open_drawer", "close_jar"])
+def test_recorded_intrinsics_are_exact_opencv_intrinsics(task):
+    env = gym.make(env_id(task), image_size=128).unwrapped
+    obs, _ = env.reset(seed=1)
+    for c, cam in enumerate(env.world.camera_names):
+        if cam == "wrist":
+            continue
+        k, e = obs["intrinsics"][c], obs["extrinsics"][c]
+        pts = _opencv_points(obs[f"{cam}_depth"], k, e)
+        above = pts[(pts[:, 2] > 0.01) & (np.abs(pts[:, 0]) < 0.6) & (np.abs(pts[:, 1]) < 0.6)]
+        on = _on_a_body(env, above).mean()
+        assert on > 0.97, f"{task}/{cam}: {100 * (1 - on):.1f}% of above-table points off every body"
+        # the same depth with the principal point at the image centre (the renderer's offset left out) misses
+        shifted = k.copy()
+        shifted[0, 2], shifted[1, 2] = 64.0, 64.0
+        pts = _opencv_points(obs[f"{cam}_depth"], shifted, e)
+        above = pts[(pts[:, 2] > 0.01) & (np.abs(pts[:, 0]) < 0.6) & (np.abs(pts[:, 1]) < 0.6)]
+        assert _on_a_body(env, above).mean() < on
+    env.close()

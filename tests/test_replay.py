@@ -54,10 +54,10 @@ def test_pointcloud_backprojection_pixel_offset():
     p = depth_to_points(depth, k, e).reshape(8, 8, 3)
     np.testing.assert_allclose(p[..., 2], 0.0, atol=1e-6)
     f = k[0, 0]
-    # pixel (u=3, v=2) back-projects at (3 + 0, 2 + 1): x_cam = (3 - 4)/f, y_cam = (3 - 4)/f; world y = -y_cam
-    np.testing.assert_allclose(p[2, 3, :2], [0.1 + (3 - 4) / f, -(3 - 4) / f], atol=1e-6)
+    # OpenCV: pixel (u=3, v=2) back-projects at x_cam = (3 - cx)/f, y_cam = (2 - cy)/f (cx = 4, cy = 3); y = -y_cam
+    np.testing.assert_allclose(p[2, 3, :2], [0.1 + (3 - 4) / f, -(2 - 3) / f], atol=1e-6)
     half = depth_to_points(depth, k, e, pixel_offset=(0.5, 0.5)).reshape(8, 8, 3)
-    np.testing.assert_allclose(half[2, 3, :2], [0.1 + (3.5 - 4) / f, -(2.5 - 4) / f], atol=1e-6)
+    np.testing.assert_allclose(half[2, 3, :2], [0.1 + (3.5 - 4) / f, -(2.5 - 3) / f], atol=1e-6)
     depth[0, 0] = 0.0
     depth[0, 1] = np.nan
     rgb = np.full((1, 8, 8, 3), 7, np.uint8)

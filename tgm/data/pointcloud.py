@@ -2,8 +2,9 @@
 
 Cameras follow the Episode contract: ``intrinsics`` [3,3] pinhole, ``extrinsic`` [4,4] camera-to-world with
 OpenCV axes (x right, y down, z forward), depth metric along the optical axis. Pixel (u, v) (column, row) is
-back-projected at ``(u + pixel_offset[0], v + pixel_offset[1])``; PyBullet's TinyRenderer has its pixel centres
-at (u + 0, v + 1) (ARCHITECTURE.md), so that is the default; use (0.5, 0.5) for an ideal camera.
+back-projected at ``(u + pixel_offset[0], v + pixel_offset[1])``, default (0, 0): the OpenCV convention, which the
+recorded intrinsics follow exactly (TinyRenderer's (0, +1) pixel-centre offset is folded into their principal
+point, ``tgm.sim.cameras``).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 from tgm.core.bounds import SCENE_BOUNDS
 
 
-def depth_to_points(depth, intrinsics, extrinsic, pixel_offset=(0.0, 1.0)) -> np.ndarray:
+def depth_to_points(depth, intrinsics, extrinsic, pixel_offset=(0.0, 0.0)) -> np.ndarray:
     """Back-project a metric depth image [H, W] into world points [H*W, 3] (float32, row-major pixel order).
 
     ``x_cam = (u + ou - cx) * z / fx``, ``y_cam = (v + ov - cy) * z / fy``, ``z_cam = z``; then
@@ -42,7 +43,7 @@ def crop_mask(xyz: np.ndarray, bounds=SCENE_BOUNDS) -> np.ndarray:
     return np.all(np.isfinite(xyz), axis=1) & np.all(xyz >= b[:3], axis=1) & np.all(xyz <= b[3:], axis=1)
 
 
-def fuse_cameras(rgb, depth, intrinsics, extrinsics, bounds=SCENE_BOUNDS, pixel_offset=(0.0, 1.0)
+def fuse_cameras(rgb, depth, intrinsics, extrinsics, bounds=SCENE_BOUNDS, pixel_offset=(0.0, 0.0)
                  ) -> tuple[np.ndarray, np.ndarray]:
     """Fuse the cameras of one frame: rgb [C,H,W,3], depth [C,H,W], intrinsics [C,3,3], extrinsics [C,4,4].
 

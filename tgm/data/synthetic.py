@@ -12,9 +12,10 @@ from tgm.data.episodes import EpisodeStore
 
 def top_down_camera(center_xy=(0.1, 0.0), height: float = 1.2, size: int = 8, fov_deg: float = 50.0):
     """(intrinsics [3,3], camera-to-world [4,4]) of a camera at ``height`` looking straight down (OpenCV
-    axes: image x = world +x, image y (down) = world -y, optical axis = world -z)."""
+    axes: image x = world +x, image y (down) = world -y, optical axis = world -z), with the simulator cameras'
+    principal point (``tgm.sim.cameras.intrinsics``: cy = size/2 - 1)."""
     f = size / (2 * np.tan(np.radians(fov_deg) / 2))
-    k = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1]], np.float32)
+    k = np.array([[f, 0, size / 2], [0, f, size / 2 - 1], [0, 0, 1]], np.float32)
     e = np.eye(4, dtype=np.float32)
     e[:3, :3] = np.array([[1, 0, 0], [0, -1, 0], [0, 0, -1]], np.float32)
     e[:3, 3] = (center_xy[0], center_xy[1], height)

@@ -1,7 +1,8 @@
 """The four RLBench-style RGB-D cameras: front, left_shoulder, right_shoulder, wrist.
 
-TinyRenderer's pixel centres are at (u + 0, v + 1) rather than (u + 0.5, v + 0.5) (docs/decisions.md): the
-recorded intrinsics use the usual cx = W/2, cy = H/2 and ``PIXEL_OFFSET`` says where a pixel's ray passes.
+TinyRenderer's pixel centres are at (u + 0, v + 1) rather than (u + 0.5, v + 0.5) (docs/decisions.md,
+``PIXEL_OFFSET``): the recorded intrinsics fold that offset into the principal point (cx = W/2 - 0, cy = H/2 - 1),
+so they are exact in the OpenCV pinhole convention, ``x = (u - cx) z / fx`` for pixel column u (Open3D, OpenCV).
 Extrinsics are camera-to-world in OpenCV axes (x right, y down, z forward); depth is metric along z.
 """
 
@@ -35,8 +36,10 @@ class CameraPose:
 
 
 def intrinsics(size: int, fov_deg: float) -> np.ndarray:
+    """OpenCV pinhole intrinsics of a square render: the renderer's pixel offset is in the principal point."""
     f = size / (2.0 * np.tan(np.deg2rad(fov_deg) / 2.0))
-    return np.array([[f, 0, size / 2.0], [0, f, size / 2.0], [0, 0, 1]], np.float32)
+    cx, cy = size / 2.0 - PIXEL_OFFSET[0], size / 2.0 - PIXEL_OFFSET[1]
+    return np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]], np.float32)
 
 
 def view_matrix(pose: CameraPose) -> list[float]:
