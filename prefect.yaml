@@ -10,15 +10,16 @@ prefect-version: 3.9.4
 build: null
 push: null
 
-# A worker started in any folder first changes to the repository this file was deployed from ($PWD when
-# `prefect deploy` ran), so the entrypoints and the project's embedded defaults (<repo>/.tgm) resolve there.
-pull:
-  - prefect.deployments.steps.set_working_directory:
-      directory: "{{ $PWD }}"
+# The entrypoints are module paths of the installed package (tgm.flows.ablation.<flow>), so a worker started in
+# any folder, on any machine where tgm is installed, loads the flows: there is no code to pull. (A templated
+# set_working_directory such as "{{ $PWD }}" would be resolved at run time in the worker's environment, and
+# Prefect's default pull step is the absolute folder `prefect deploy` ran in.) State goes where tgm puts it
+# (TGM_HOME, the checkout's .tgm/, or the user data folder); set TGM_HOME or MLFLOW_TRACKING_URI in job_variables.
+pull: []
 
 deployments:
   - name: tgm
-    entrypoint: tgm/flows/ablation.py:ablation
+    entrypoint: tgm.flows.ablation.ablation
     description: "TGM-VLA ablation: demos -> replays -> train every variant -> RLBench/COLOSSEUM evaluation -> tables"
     parameters:
       preset: quick
@@ -32,7 +33,7 @@ deployments:
         env:
           PYTHONUNBUFFERED: "1"
   - name: tgm
-    entrypoint: tgm/flows/ablation.py:report
+    entrypoint: tgm.flows.ablation.report
     description: "Regenerate the paper's tables and plots from the MLflow store"
     parameters:
       experiment: tgm-quick

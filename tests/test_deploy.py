@@ -61,10 +61,11 @@ def test_prefect_deploy_and_deployment_run_against_a_real_server(tmp_path):
         prefect("work-pool", "create", "tgm-process", "--type", "process")
         out = prefect("deploy", "--all")
         assert "ablation/tgm" in out and "report/tgm" in out
-        worker = subprocess.Popen([str(BIN / "prefect"), "worker", "start", "--pool", "tgm-process"], cwd=ROOT,
+        # the worker runs in a folder of its own: the flows load from the installed package
+        worker = subprocess.Popen([str(BIN / "prefect"), "worker", "start", "--pool", "tgm-process"], cwd=tmp_path,
                                   env=env, stdout=open(tmp_path / "worker.log", "w"), stderr=subprocess.STDOUT,
                                   start_new_session=True)
-        params = {"preset": "smoke", "variants": ["full"], "experiment": "tgm-deploy-test",
+        params = {"preset": "smoke", "variants": ["full"], "experiment": "tgm-deploy-test", "runner": "dask-local",
                   "overrides": ["demos.episodes_per_task=2", "train.steps=4", "train.checkpoint_every=4",
                                 "train.warmup_steps=1", "eval.episodes=1", "eval.repeats=1", "eval.workers=1",
                                 "eval.suites=[rlbench]"]}
@@ -75,8 +76,10 @@ def test_prefect_deploy_and_deployment_run_against_a_real_server(tmp_path):
 
         client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'home' / '.tgm' / 'mlflow.db'}")
         exp = client.get_experiment_by_name("tgm-deploy-test")
-        names = {r.info.run_name for r in client.search_runs([exp.experiment_id], max_results=100)}
-        assert {"ablation/smoke", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= names
+        runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id], max_results=100)}
+        assert {"ablation/smoke", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= set(runs)
+        # the deployment run honoured the runner parameter, as `tgm ablate --runner dask-local` does
+        assert runs["ablation/smoke"].data.tags["task_runner"] == "DaskTaskRunner"
     finally:
         for p in (worker, server):
             if p is not None:

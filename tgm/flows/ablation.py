@@ -75,6 +75,14 @@ def check_train_seeds(train_seeds, default: int) -> list[int]:
     return seeds
 
 
+def _task_runner_name() -> str | None:
+    """The class of the task runner the stages run on (``ThreadPoolTaskRunner``, ``DaskTaskRunner``)."""
+    from prefect.context import FlowRunContext
+
+    ctx = FlowRunContext.get()
+    return type(ctx.task_runner).__name__ if ctx is not None and ctx.task_runner is not None else None
+
+
 def _flow_run_id() -> str | None:
     try:
         return str(flow_run.id) if flow_run.id else None
@@ -131,7 +139,8 @@ def study(preset: str = "quick", variants: list[str] | None = None, tasks: list[
     parent = tracker.start_parent(study_run_name(preset), params={"preset": preset, "variants": list(cfgs),
                                                                 "tasks": any_cfg.demos.tasks,
                                                                 "train_seeds": seeds_list},
-                                  tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner})
+                                  tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner,
+                                        "task_runner": _task_runner_name()})
     with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
         isolate = runner == "local"
         status: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
