@@ -67,7 +67,8 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
         assert name in runs, f"missing MLflow run {name}; have {sorted(runs)}"
         assert runs[name].info.status == "FINISHED"
     train = runs["train/full"]
-    assert train.data.tags["variant"] == "full" and train.data.tags["git_commit"]
+    assert train.data.tags["variant"] == "full" and train.data.tags["mlflow.source.git.commit"]
+    assert train.data.tags["content_key"] != "[redacted]" and train.inputs.dataset_inputs   # lineage kept
     assert "loss" in train.data.metrics and "model.color_stream" in train.data.params
     assert any(k.startswith("train_success/") for k in train.data.metrics)    # the in-training check
     assert any(k.startswith("diagnosis/") for k in train.data.tags)           # and its Scenario A/B/C
