@@ -86,8 +86,9 @@ def test_same_seed_gives_byte_identical_episode():
 def test_each_perturbation_visibly_changes_the_observation(factor):
     clean = TgmEnv("stack_blocks", image_size=64)
     pert = TgmEnv("stack_blocks", image_size=64, perturbation=factor)
-    o1, i1 = clean.reset(11)
-    o2, i2 = pert.reset(11)
+    o1, i1 = clean.reset(seed=11)
+    o2, i2 = pert.reset(seed=11)
+    o1, o2 = clean.stack(o1), pert.stack(o2)
     assert i1["instruction"] == i2["instruction"] and i1["variation"] == i2["variation"]
     diff = np.abs(o1["rgb"][:3].astype(int) - o2["rgb"][:3].astype(int)).mean()
     assert diff > 0.2, f"{factor} changed the static cameras by only {diff:.3f} grey levels"
@@ -109,7 +110,7 @@ def test_step_before_reset_is_a_clear_error():
 
 def test_env_step_executes_one_keyframe_action_and_reports_success():
     env = TgmEnv("stack_blocks", image_size=32)
-    obs, info = env.reset(5)
+    obs, info = env.reset(seed=5)
     assert not env.task.success(env.world)
     done = False
     for action in env.expert_actions():
@@ -119,11 +120,11 @@ def test_env_step_executes_one_keyframe_action_and_reports_success():
     assert env.n_actions <= 25
 
 
-def test_unreachable_action_is_an_ik_failure():
+def test_unreachable_action_is_an_ik_failure_that_ends_the_episode():
     env = TgmEnv("stack_blocks", image_size=32)
-    env.reset(1)
+    env.reset(seed=1)
     _, _, done, truncated, info = env.step(np.array([2.0, 0, 0.3, np.pi, 0, 0, 1, 0]), observe=False)
-    assert truncated and not done and info["failure_cause"] == "ik_failure"
+    assert done and not truncated and info["failure_cause"] == "ik_failure" and not info["success"]
 
 
 def test_env_options_carry_the_sim_config_and_its_defaults_are_the_envs():
@@ -144,8 +145,9 @@ def test_env_options_carry_the_sim_config_and_its_defaults_are_the_envs():
     try:
         w = env.world
         assert w.camera_names == ["front", "wrist"] and w.steps_per_frame == 48 and w.control_hz == 10.0
-        obs, _ = env.reset(0)
+        obs, _ = env.reset(seed=0)
         assert w.physics_hz == 480 and w.ik_iterations == 7 and w.robot.ik_iterations == 7
+        obs = env.stack(obs)
         assert obs["camera_names"] == ["front", "wrist"] and obs["rgb"].shape == (2, 16, 16, 3)
     finally:
         env.close()

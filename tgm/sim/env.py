@@ -33,6 +33,10 @@ INSTRUCTION_CHARSET = string.ascii_letters + string.digits + string.punctuation 
 INSTRUCTION_MAX_LENGTH = 256
 
 
+class ResetNeededError(gym.error.ResetNeeded, RuntimeError):
+    """``step`` or ``render`` before ``reset``."""
+
+
 def observation_space(camera_names, image_size: int) -> spaces.Dict:
     """The ``Dict`` observation space of an environment with these cameras and square image size."""
     n, s = len(camera_names), int(image_size)
@@ -161,7 +165,7 @@ class TgmEnv(gym.Env):
             gym.logger.warn("render() called without a render_mode; make the env with render_mode='rgb_array'")
             return None
         if self.seed is None:
-            raise gym.error.ResetNeeded("call reset() before render()")
+            raise ResetNeededError("call reset() before render()")
         from tgm.sim import cameras as cams
 
         if self.render_camera == "wrist":
@@ -175,7 +179,7 @@ class TgmEnv(gym.Env):
         """Execute one keyframe action. Returns obs, reward, terminated, truncated, info (with
         ``failure_cause`` once the episode ends unsuccessfully). ``observe=False`` skips rendering (obs None)."""
         if self.seed is None:
-            raise gym.error.ResetNeeded("call reset() before step()")
+            raise ResetNeededError("call reset() before step()")
         a = action if isinstance(action, Action) else Action.from_array(action)
         grasped_before = set(self.world.grasped_objects())
         t0 = time.perf_counter()
