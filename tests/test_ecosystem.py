@@ -155,3 +155,19 @@ def test_the_registered_champion_loads_with_plain_pyfunc_in_a_fresh_process(stor
     assert out["type"] == "ndarray" and out["shape"] == [1, 8] and out["dtype"] == "float32" and out["finite"]
     assert "/code/tgm/" in out["tgm"]                  # the project's code came with the model (code_paths)
     assert out["inputs"] == ["rgb", "depth", "intrinsics", "extrinsics", "gripper_open"]
+
+
+def test_cli_version_env_vars_in_help_and_tasks_uncut_in_a_pipe():
+    from tgm.sim.tasks import TASK_NAMES
+
+    def cli(*args):
+        env = {**os.environ, "COLUMNS": "80"}
+        r = subprocess.run([sys.executable, "-m", "tgm.cli", *args], cwd=ROOT, env=env, capture_output=True,
+                           text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return r.stdout
+
+    assert cli("--version").startswith("tgm ")
+    assert "MLFLOW_TRACKING_URI" in cli("ablate", "--help").replace("\n", " ").replace("│", "")
+    lines = cli("tasks").splitlines()                      # stdout is a pipe here
+    assert [line.split("\t")[0] for line in lines] == list(TASK_NAMES)
