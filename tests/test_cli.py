@@ -74,20 +74,46 @@ def test_replay_build_and_compare(store, tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["demos", "generate", "--tasks", "stack_blokcs", "--out", "/tmp/x"], "valid tasks"),
     (["demos", "generate", "--perturbation", "mo_colour", "--out", "/tmp/x"], "valid: "),
-    (["demos", "generate", "--preset", "quik", "--out", "/tmp/x"], "valid presets"),
+    (["demos", "generate", "--preset", "quik", "--out", "/tmp/x"],
+     "Invalid value for '--preset': Value error, 'quik' is not one of 'smoke', 'quick', 'standard', 'paper'."),
+    (["demos", "export", "/tmp", "--format", "zarr", "--out", "/tmp/x"],
+     "Invalid value for '--format': Value error, 'zarr' is not one of 'lerobot', 'robomimic'."),
     (["replay", "build", "--demos", "/nonexistent", "--out", "/tmp/x"], "/nonexistent"),
-    (["replay", "build", "--demos", "/tmp", "--strategy", "fancy", "--out", "/tmp/x"], "valid: conventional"),
+    (["replay", "build", "--demos", "/tmp", "--strategy", "fancy", "--out", "/tmp/x"],
+     "Invalid value for '--strategy': Value error, 'fancy' is not one of 'conventional', 'optimized'."),
+    (["replay", "build", "--demos", "/tmp", "--checkers", "pybullet", "--out", "/tmp/x"],
+     "Invalid value for '--checkers': Value error, 'pybullet' is not one of 'sim', 'none'."),
     (["train", "--replay", "/nonexistent", "--out", "/tmp/x"], "not a replay folder"),
-    (["train", "--variant", "fulll", "--replay", "/tmp", "--out", "/tmp/x"], "valid variants"),
-    (["eval", "--policy", "oracle", "--suite", "rlbenchh", "--out", "/tmp/x"], "valid: rlbench"),
+    (["train", "--variant", "fulll", "--replay", "/tmp", "--out", "/tmp/x"],
+     "Invalid value for '--variant': Value error, 'fulll' is not one of 'full', 'wo_ctm', 'wo_itm', 'wo_cib', "
+     "'depth_branch', 'baseline', 'wo_motion_saliency'"),
+    (["eval", "--policy", "oracle", "--suite", "rlbenchh", "--out", "/tmp/x"],
+     "Invalid value for '--suite': Value error, 'rlbenchh' is not one of 'rlbench', 'colosseum'."),
     (["eval", "--policy", "oracle", "--max-actions", "0", "--out", "/tmp/x"], "--max-actions must be at least 1"),
-    (["eval", "--policy", "oracle", "--split", "validation", "--out", "/tmp/x"], "valid: train, val, test"),
-    (["eval", "--policy", "oracle", "--split", "TEST", "--out", "/tmp/x"], "--split: unknown split 'TEST'"),
+    (["eval", "--policy", "oracle", "--split", "validation", "--out", "/tmp/x"],
+     "Invalid value for '--split': Value error, 'validation' is not one of 'train', 'val', 'test'."),
+    (["eval", "--policy", "oracle", "--split", "TEST", "--out", "/tmp/x"],
+     "Invalid value for '--split': Value error, 'TEST' is not one of 'train', 'val', 'test'."),
+    (["ablate", "--preset", "smoke", "--runner", "ray"],
+     "Invalid value for '--runner': 'ray' is not one of local, dask-local, dask://HOST:PORT"),
+    (["ablate", "--preset", "smok"], "'smok' is not one of 'smoke', 'quick', 'standard', 'paper'."),
 ])
 def test_bad_input_is_a_clear_error(args, message):
+    """Choices are typer choice types (Literal): rejected before any work (exit 2, nothing written), the message
+    naming every valid value, on one line (click's plain error, not a wrapped box, so it can be grepped)."""
     p = tgm(*args, check=False)
     assert p.returncode == 2, p.stderr
-    assert message in p.stderr
+    assert message in p.stderr, p.stderr
+
+
+def test_help_lists_the_choices_and_completion_offers_them():
+    p = tgm("eval", "--help")
+    assert "<rlbench|colosseum>" in p.stdout and "<train|val|test>" in p.stdout
+    assert "<local|dask-local|dask://HOST:PORT>" in tgm("ablate", "--help").stdout
+    env = {**os.environ, "_TGM_COMPLETE": "complete_bash", "COMP_WORDS": "tgm train --preset ", "COMP_CWORD": "3"}
+    c = subprocess.run([str(Path(sys.executable).parent / "tgm")], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert c.stdout.split() == ["smoke", "quick", "standard", "paper"], c.stdout + c.stderr
 
 
 def test_eval_caps_the_actions_per_episode(tmp_path):

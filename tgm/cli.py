@@ -5,15 +5,17 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import List, Optional
+from typing import List, Literal, Optional
 
 import typer
 
-app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False,
+# rich_markup_mode=None: click's plain one-line errors (a bad choice names every valid value on one line that a
+# script or grep can read; rich's error box wraps it at the terminal width)
+app = typer.Typer(add_completion=True, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None,
                   help="TGM-VLA: simulated benchmark, policy, ablations and paper tables.")
-demos_app = typer.Typer(no_args_is_help=True, help="Generate, verify and look at expert demonstrations.")
+demos_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Generate, verify and look at expert demonstrations.")
 app.add_typer(demos_app, name="demos")
-replay_app = typer.Typer(no_args_is_help=True, help="Build and compare replay buffers (Sec. III-A).")
+replay_app = typer.Typer(no_args_is_help=True, rich_markup_mode=None, help="Build and compare replay buffers (Sec. III-A).")
 app.add_typer(replay_app, name="replay")
 
 
@@ -34,11 +36,6 @@ def _variant_names():
     return list(VARIANTS)
 
 
-def _preset_names():
-    from tgm.config import PRESETS
-    return list(PRESETS)
-
-
 def _version(value: bool):
     if value:
         from importlib.metadata import PackageNotFoundError, version
@@ -55,6 +52,27 @@ def _version(value: bool):
 def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                        help="print the version and exit")):
     """TGM-VLA: simulated benchmark, policy, ablations and paper tables."""
+
+
+# the choices: Literal types, so typer checks them before any work, lists them in --help and completes them
+from tgm.config import PRESETS, VARIANTS  # noqa: E402  (constants; tgm.config loads no preset at import)
+
+Preset = Literal[PRESETS]
+Variant = Literal[VARIANTS]
+Suite = Literal["rlbench", "colosseum"]
+Split = Literal["train", "val", "test"]
+Strategy = Literal["conventional", "optimized"]
+Checkers = Literal["sim", "none"]
+Layout = Literal["auto", "per_camera_images", "compact"]
+ExportFormat = Literal["lerobot", "robomimic"]
+RUNNERS = "local, dask-local, dask://HOST:PORT"
+
+
+def _runner(value: str) -> str:
+    """--runner: local, dask-local or dask://HOST:PORT (a free-form address, so a checked string, not a Literal)."""
+    if value in ("local", "dask-local") or (value.startswith(("dask://", "tcp://")) and ":" in value.split("://", 1)[1]):
+        return value
+    raise typer.BadParameter(f"{value!r} is not one of {RUNNERS}")
 
 
 TRACKING_HELP = "MLflow tracking URI: a store or an http(s) server (default: the project's SQLite store)"
@@ -121,8 +139,8 @@ def tasks(as_json: bool = typer.Option(False, "--json", help="machine-readable o
 @demos_app.command("generate")
 def demos_generate(
     out: Path = typer.Option(..., "--out", help="demo store folder"),
-    preset: Optional[str] = typer.Option(None, "--preset", help="take tasks/episodes/seed/workers from a preset",
-                                         autocompletion=_names(_preset_names)),
+    preset: Optional[Preset] = typer.Option(None, "--preset", help="take tasks/episodes/seed/workers from a preset "
+                                            "(default: smoke's)"),
     tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="task names (repeat or comma-separate)",
                                               autocompletion=_names(_task_names)),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="successful demos per task"),
@@ -192,7 +210,7 @@ def demos_show(store: Path = typer.Argument(..., help="demo store folder"),
 
 @demos_app.command("export")
 def demos_export(store: Path = typer.Argument(..., help="demo store folder"),
-                 fmt: str = typer.Option(..., "--format", help="lerobot (a LeRobotDataset folder, LeRobot 0.4.x) | "
+                 fmt: ExportFormat = typer.Option(..., "--format", help="lerobot (a LeRobotDataset folder, LeRobot 0.4.x) | "
                                          "robomimic (one HDF5 file)"),
                  out: Path = typer.Option(..., "--out", help="dataset folder (lerobot) or .hdf5 file (robomimic)")):
     """Export the successful demos for LeRobot or robomimic: every frame's cameras, depth and state, the next
@@ -211,28 +229,25 @@ def demos_export(store: Path = typer.Argument(..., help="demo store folder"),
 def replay_build(
     demos: Path = typer.Option(..., "--demos", help="demo store folder"),
     out: Path = typer.Option(..., "--out", help="replay folder to write"),
-    strategy: str = typer.Option("optimized", "--strategy", help="conventional | optimized"),
+    strategy: Strategy = typer.Option("optimized", "--strategy", help="conventional (every frame) or optimized "
+                                      "(keyframe-aware sampling, Sec. III-A)"),
     clean: Optional[List[str]] = typer.Option(
         None, "--clean", help="cleaning remedies to apply: all, none, or names (motion_saliency, ik_retreat, "
         "via_points, curvature_peaks, clearance_offset); default: all for optimized, none for conventional"),
-    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper",
-                               autocompletion=_names(_preset_names)),
+    preset: Preset = typer.Option("quick", "--preset", help="size of the study: smoke (minutes), quick, standard, "
+                                  "paper (the paper's schedule)"),
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. replay.demo_aug_every=5"),
-    checkers: Optional[str] = typer.Option(None, "--checkers", help="physics checkers for the IK-retreat and "
+    checkers: Optional[Checkers] = typer.Option(None, "--checkers", help="physics checkers for the IK-retreat and "
                                            "via-point remedies: sim (rebuild each episode's PyBullet scene) or "
                                            "none; default: the config's replay.checkers"),
-    layout: Optional[str] = typer.Option(None, "--layout", help="observation layout: auto, per_camera_images, "
-                                         "compact (default: the config's, auto)"),
+    layout: Optional[Layout] = typer.Option(None, "--layout", help="observation layout (default: the config's, "
+                                            "auto)"),
 ):
     """Build a replay from demos and print its JSON summary (bytes, counts per kind/task, temporal histogram)."""
     from tgm.config import ConfigError, load_config
     from tgm.data.episodes import CorruptEpisodeError
     from tgm.data.replay.build import ReplayBuildError, build_replay, replay_summary
 
-    if strategy not in ("conventional", "optimized"):
-        _fail(f"unknown strategy {strategy!r}; valid: conventional, optimized")
-    if checkers is not None and checkers not in ("sim", "none"):
-        _fail(f"unknown checkers {checkers!r}; valid: sim, none")
     extra = [f"replay.checkers={checkers}"] if checkers else []
     extra += [f"replay.observation_layout={layout}"] if layout else []
     try:
@@ -287,10 +302,10 @@ def replay_compare(a: Path = typer.Argument(..., help="first replay folder"),
 
 @app.command()
 def train(
-    variant: str = typer.Option("full", "--variant", help="a variant file of tgm/ablations/variants: full, wo_ctm, wo_itm, wo_cib, "
-                                 "depth_branch, baseline, wo_<remedy>", autocompletion=_names(_variant_names)),
-    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper",
-                               autocompletion=_names(_preset_names)),
+    variant: Variant = typer.Option("full", "--variant", help="a variant file of tgm/ablations/variants: the "
+                                    "model ablations of Tables I-III or wo_<remedy> (one cleaning remedy off)"),
+    preset: Preset = typer.Option("quick", "--preset", help="size of the study: smoke (minutes), quick, standard, "
+                                  "paper (the paper's schedule)"),
     replay: Path = typer.Option(..., "--replay", help="replay folder (tgm replay build)"),
     out: Optional[Path] = typer.Option(None, "--out", help="run folder: checkpoints, policy/, manifest.json "
                                        "(default: the content-keyed folder `tgm ablate` uses, so each reuses the other's)"),
@@ -323,7 +338,8 @@ def train(
 @app.command("eval")
 def eval_cmd(
     policy: str = typer.Option(..., "--policy", help="CHECKPOINT folder | oracle | random"),
-    suite: str = typer.Option("rlbench", "--suite", help="rlbench | colosseum"),
+    suite: Suite = typer.Option("rlbench", "--suite", help="rlbench (Table I/III tasks) or colosseum (Table II "
+                                "perturbations)"),
     tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the suite's tasks",
                                               autocompletion=_names(_task_names)),
     perturbations: Optional[List[str]] = typer.Option(None, "--perturbations", help="colosseum settings"),
@@ -333,7 +349,7 @@ def eval_cmd(
     max_actions: int = typer.Option(25, "--max-actions", help="keyframe actions per episode (RLBench: 25)"),
     out: Path = typer.Option(..., "--out", help="evaluation folder (episodes.jsonl, summary.json)"),
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
-    split: str = typer.Option("test", "--split", help="seed range: test (held-out seeds, the reported tables), val "
+    split: Split = typer.Option("test", "--split", help="seed range: test (held-out seeds, the reported tables), val "
                               "(validation seeds, for recipe choices) or train (the demos' own seeds)"),
     seed: int = typer.Option(0, "--seed", help="--split train: the demos' first training seed"),
 ):
@@ -344,8 +360,6 @@ def eval_cmd(
     from tgm.sim.perturb import UnknownPerturbationError
     from tgm.sim.tasks import UnknownTaskError
 
-    if suite not in ("rlbench", "colosseum"):
-        _fail(f"unknown suite {suite!r}; valid: rlbench, colosseum")
     if max_actions < 1:
         _fail(f"--max-actions must be at least 1 (got {max_actions})")
     try:
@@ -363,15 +377,17 @@ def eval_cmd(
 
 @app.command()
 def ablate(
-    preset: str = typer.Option("quick", "--preset", help="smoke | quick | standard | paper",
-                               autocompletion=_names(_preset_names)),
+    preset: Preset = typer.Option("quick", "--preset", help="size of the study: smoke (minutes), quick, standard, "
+                                  "paper (the paper's schedule)"),
     variants: Optional[List[str]] = typer.Option(None, "--variants", help="default: the six of Tables I-III (full, wo_ctm, wo_itm, "
                                                   "wo_cib, depth_branch, baseline); wo_<remedy> variants when named",
                                                   autocompletion=_names(_variant_names)),
     tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="default: the preset's tasks",
                                               autocompletion=_names(_task_names)),
     seed: Optional[int] = typer.Option(None, "--seed", help="first training seed of the demos"),
-    runner: str = typer.Option("local", "--runner", help="local | dask-local | dask://HOST:PORT"),
+    runner: str = typer.Option("local", "--runner", parser=_runner, metavar="<local|dask-local|dask://HOST:PORT>",
+                               help="Prefect task runner: local (a thread pool), dask-local (a local Dask "
+                                    "cluster) or dask://HOST:PORT (an existing Dask scheduler)"),
     refresh: Optional[List[str]] = typer.Option(None, "--refresh", help="stages to recompute"),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", envvar="MLFLOW_TRACKING_URI", help=TRACKING_HELP),
     experiment: Optional[str] = typer.Option(None, "--experiment", help="default: tgm-<preset>"),
