@@ -22,6 +22,33 @@ def _fail(msg: str, code: int = 2):
     raise typer.Exit(code)
 
 
+def _stop_promptly(grace_s: float = 8.0) -> None:
+    """SIGTERM or Ctrl-C end this command within ``grace_s`` seconds with all its children: the flow first ends its
+    MLflow runs KILLED, then a watchdog kills whatever still runs (stage processes, evaluation workers, Prefect's
+    temporary server, which a retrying client would otherwise wait on for minutes) and exits."""
+    import os
+    import signal
+    import threading
+
+    from tgm.flows.common import kill_process_tree, on_interrupt
+
+    def hard_exit(code: int) -> None:
+        kill_process_tree(os.getpid(), include_self=False)
+        os._exit(code)
+
+    armed: list = []
+
+    def arm(code: int = 143) -> None:
+        if not armed:
+            armed.append(threading.Timer(grace_s, hard_exit, args=(code,)))
+            armed[0].daemon = True
+            armed[0].start()
+
+    # outside a flow run, or when Prefect re-delivers the signal after its own handling: end at once
+    signal.signal(signal.SIGTERM, lambda signum, frame: hard_exit(128 + signum))
+    on_interrupt(arm)
+
+
 def _split(values: Optional[List[str]]) -> list[str]:
     """Accept both `--tasks a b` style (repeated) and comma lists."""
     out = []
@@ -72,32 +99,32 @@ def demos_generate(
     out: Path = typer.Option(..., "--out", help="demo store folder"),
     preset: Optional[str] = typer.Option(None, "--preset", help="take tasks/episodes/seed/workers from a preset"),
     tasks: Optional[List[str]] = typer.Option(None, "--tasks", help="task names (repeat or comma-separate)"),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="successful demos per task"),
-    seed: Optional[int] = typer.Option(None, "--seed", help="first training seed"),
+    episodes: Optional[int] = typer.Option(None, "--episodes", min=1, help="successful demos per task"),
+    seed: Optional[int] = typer.Option(None, "--seed", min=0, help="first training seed"),
     perturbation: Optional[str] = typer.Option(None, "--perturbation", help="COLOSSEUM factor"),
-    workers: Optional[int] = typer.Option(None, "--workers", help="worker processes (at most the core count)"),
-    image_size: Optional[int] = typer.Option(None, "--image-size"),
+    workers: Optional[int] = typer.Option(None, "--workers", min=1, help="worker processes (at most the core count)"),
+    image_size: Optional[int] = typer.Option(None, "--image-size", help="camera image side in pixels (16-2048)"),
 ):
     """Record expert demonstrations (atomic per-episode files + index; reruns skip valid episodes)."""
     from tgm.config import ConfigError, load_config
-    from tgm.data.demos import demo_options, generate_demos
+    from tgm.data.demos import DemoWorkerError, demo_options, generate_demos
 
+    given = {"sim.image_size": image_size, "demos.episodes_per_task": episodes, "demos.workers": workers,
+             "demos.seed": seed}   # validated with the config's ranges, before any worker starts
     try:
-        cfg = load_config(preset or "smoke")
+        cfg = load_config(preset or "smoke", overrides=[f"{k}={v}" for k, v in given.items() if v is not None])
     except ConfigError as e:
         _fail(str(e))
     d = cfg.demos
-    episodes = episodes if episodes is not None else d.episodes_per_task
-    opts = {**demo_options(d, cfg.sim), "workers": workers or d.workers, "seed": d.seed if seed is None else seed}
-    if image_size:
-        opts["image_size"] = image_size
+    opts = {**demo_options(d, cfg.sim), "workers": d.workers, "seed": d.seed}
     try:
-        manifest = generate_demos(_split(tasks) or d.tasks, episodes, out, perturbation=perturbation, **opts)
-    except ValueError as e:
+        manifest = generate_demos(_split(tasks) or d.tasks, d.episodes_per_task, out, perturbation=perturbation,
+                                  **opts)
+    except (ValueError, DemoWorkerError) as e:
         _fail(str(e))
     _print_json(manifest)
     if manifest["incomplete"]:
-        _fail(f"some tasks have fewer than {episodes} successful demos: {manifest['incomplete']}", 1)
+        _fail(f"some tasks have fewer than {d.episodes_per_task} successful demos: {manifest['incomplete']}", 1)
 
 
 @demos_app.command("verify")
@@ -237,12 +264,20 @@ def train(
     work = project_home() / "work"
     key = TRAIN.key(cfg.model_dump(mode="json"), {"replay": replay})
     out = out or stage_dir(work, "train", variant, key)
-    manifest = TRAIN.finished(out, key)
-    if manifest is None:
-        try:
-            manifest = TRAIN.run(cfg, {"replay": replay}, out, key, text_cache=str(text_cache_path(work)))
-        except TrainingDiverged as e:
-            _fail(str(e), 1)
+    from tgm.core.lock import LockBusy
+    from tgm.core.stage import owned
+    from tgm.data.replay.reader import CorruptReplayError
+    from tgm.train.checkpoint import CheckpointError
+
+    try:
+        with owned(out):   # one writer per training folder: a second `tgm train` on it is refused
+            manifest = TRAIN.finished(out, key)
+            if manifest is None:
+                manifest = TRAIN.run(cfg, {"replay": replay}, out, key, text_cache=str(text_cache_path(work)))
+    except TrainingDiverged as e:
+        _fail(str(e), 1)
+    except (LockBusy, CorruptReplayError, CheckpointError) as e:
+        _fail(str(e))
     _print_json({"out": str(out), **{k: v for k, v in manifest.items() if k not in ("history",)}})
 
 
@@ -252,15 +287,15 @@ def eval_cmd(
     suite: str = typer.Option("rlbench", "--suite", help="rlbench | colosseum"),
     tasks: Optional[List[str]] = typer.Option(None, "--tasks"),
     perturbations: Optional[List[str]] = typer.Option(None, "--perturbations", help="colosseum settings"),
-    episodes: int = typer.Option(25, "--episodes"),
-    repeats: int = typer.Option(4, "--repeats"),
-    workers: int = typer.Option(2, "--workers"),
+    episodes: int = typer.Option(25, "--episodes", min=1),
+    repeats: int = typer.Option(4, "--repeats", min=1),
+    workers: int = typer.Option(2, "--workers", min=1),
     max_actions: int = typer.Option(25, "--max-actions", help="keyframe actions per episode (RLBench: 25)"),
     out: Path = typer.Option(..., "--out"),
     strips: Optional[List[str]] = typer.Option(None, "--strip", help="episodes to save as PNG strips, e.g. failures"),
     split: str = typer.Option("test", "--split", help="seed range: test (held-out seeds, the reported tables), val "
                               "(validation seeds, for recipe choices) or train (the demos' own seeds)"),
-    seed: int = typer.Option(0, "--seed", help="--split train: the demos' first training seed"),
+    seed: int = typer.Option(0, "--seed", min=0, help="--split train: the demos' first training seed"),
 ):
     """Closed-loop evaluation: per-episode records (JSON lines) + summary JSON; resumable."""
     from tgm.evaluate.plan import EvaluationError, check_split
@@ -310,12 +345,18 @@ def ablate(
     from tgm.flows.common import use_embedded_prefect
 
     use_embedded_prefect()
+    from tgm.core.lock import LockBusy
     from tgm.flows.ablation import (
         AblationParameterError,
+        check_experiment,
+        check_refresh,
         check_train_seeds,
         plan,
         run_ablation,
     )
+    from tgm.track.mlflow_store import TrackingError
+
+    _stop_promptly()
 
     vo: dict[str, list[str]] = {}
     for item in variant_set or []:
@@ -330,13 +371,15 @@ def ablate(
     try:
         cfgs = plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides, vo)
         check_train_seeds(seeds, next(iter(cfgs.values())).train.seed)
+        check_refresh(_split(refresh))
+        check_experiment(experiment, preset)
     except AblationParameterError as e:
         _fail(str(e))
     try:
         res = run_ablation(preset, _split(variants) or None, _split(tasks) or None, seed, tracking_uri, experiment,
                            runner, _split(refresh) or None, overrides, vo, str(work_dir) if work_dir else None,
                            train_seeds=seeds)
-    except (AblationParameterError, ValueError) as e:
+    except (AblationParameterError, ValueError, LockBusy, TrackingError) as e:
         _fail(str(e))
     _print_json(res)
     if res["failures"]:
@@ -351,11 +394,23 @@ def report(
     parent_run: Optional[str] = typer.Option(None, "--parent-run", help="default: the latest ablation run"),
 ):
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files)."""
+    from tgm.config import ConfigError, check_name
     from tgm.reports.compile import compile_report
+    from tgm.track.mlflow_store import TrackingError
+
+    from tgm.track.mlflow_store import Tracker
 
     try:
+        check_name(experiment, "experiment")
+        if parent_run is None:   # the newest study that finished, not a crashed or still running one
+            latest = Tracker(tracking_uri, experiment, create=False).latest_parent()
+            if latest is None:
+                raise LookupError(f"experiment {experiment!r} has no finished study run")
+            parent_run = latest.info.run_id
+            typer.echo(f"study: {latest.info.run_name} ({parent_run}), the newest finished study of "
+                       f"{experiment}", err=True)
         written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run)
-    except LookupError as e:
+    except (LookupError, ConfigError, TrackingError) as e:
         _fail(str(e))
     _print_json({k: str(v) for k, v in written.items()})
 
@@ -365,9 +420,22 @@ def ui(experiment: str = typer.Option("tgm-quick", "--experiment"),
        tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri"),
        port: int = typer.Option(5000, "--port"), host: str = typer.Option("127.0.0.1", "--host")):
     """Start the MLflow UI on the project's store and print the URL of the study's runs (Ctrl-C stops it)."""
+    import signal
+
+    from tgm.config import ConfigError, check_name
+    from tgm.track.mlflow_store import TrackingError
     from tgm.track.ui import start_ui, stop_ui
 
-    proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment, parent_run_id="latest")
+    try:
+        check_name(experiment, "experiment")
+        proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment, parent_run_id="latest")
+    except (ConfigError, TrackingError, LookupError) as e:
+        _fail(str(e))
+
+    def stop(signum, frame):   # SIGTERM stops the server as Ctrl-C does
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
     typer.echo(url)
     try:
         proc.wait()

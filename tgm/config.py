@@ -9,11 +9,12 @@ error that names the valid keys, so a typo never silently falls back to a defaul
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 ABLATIONS_DIR = Path(__file__).resolve().parent.parent / "ablations"
 PRESETS = ("smoke", "quick", "standard", "paper")
@@ -25,6 +26,36 @@ VARIANTS = (*MODEL_VARIANTS, *REMEDY_VARIANTS)
 
 class ConfigError(ValueError):
     """A configuration problem, phrased for the person who typed it."""
+
+
+# Ranges of the numeric keys: a value outside its range is refused when the config is built, before any work
+# (train.steps=0 would train nothing and log an untrained policy's 0% as a result; lr=nan diverges at step 1)
+PosInt = Annotated[int, Field(ge=1, strict=True)]
+NonNegInt = Annotated[int, Field(ge=0, strict=True)]
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+# names that become folder and MLflow names: letters, digits, "_", ".", "-", never "..", never a leading "."
+NAME_PATTERN = r"^(?!.*\.\.)[A-Za-z0-9_-][A-Za-z0-9_.-]{0,99}$"
+
+
+def _safe_name(name: str) -> str:
+    if re.fullmatch(NAME_PATTERN, name) is None:
+        raise ValueError(f"{name!r} is not a valid name: use letters, digits, '_', '.', '-' (no '..', no '/', "
+                         f"not starting with '.')")
+    return name
+
+
+SafeName = Annotated[str, AfterValidator(_safe_name)]
+
+
+def check_name(name: str, what: str) -> str:
+    """``name`` when it is safe to put in a path (``NAME_PATTERN``), else a ``ConfigError`` naming ``what``."""
+    if not isinstance(name, str) or re.fullmatch(NAME_PATTERN, name) is None:
+        raise ConfigError(f"{what} {name!r} is not a valid name: use letters, digits, '_', '.', '-' "
+                          f"(no '..', no '/', not starting with '.')")
+    return name
 
 
 class Strict(BaseModel):
@@ -44,20 +75,27 @@ class Strict(BaseModel):
 class SimConfig(Strict):
     """Every environment (demos, in-training checks, evaluation) is built from this section
     (``tgm.sim.env.env_options``)."""
-    image_size: int = 128
-    cameras: list[str] = ["front", "left_shoulder", "right_shoulder", "wrist"]
-    control_hz: float = 5.0          # rate at which frames are recorded
-    physics_hz: float = 240.0
-    max_episode_keyframes: int = 25   # a demo whose expert needs more keyframes is discarded (RLBench's limit)
-    ik_iterations: int = 100
+    image_size: Annotated[int, Field(ge=16, le=2048, strict=True)] = 128
+    cameras: Annotated[list[Literal["front", "left_shoulder", "right_shoulder", "wrist"]], Field(min_length=1)] = ["front", "left_shoulder", "right_shoulder", "wrist"]
+    control_hz: PosFloat = 5.0          # rate at which frames are recorded
+    physics_hz: PosFloat = 240.0
+    max_episode_keyframes: PosInt = 25   # a demo whose expert needs more keyframes is discarded (RLBench's limit)
+    ik_iterations: PosInt = 100
+
+
+    @model_validator(mode="after")
+    def _physics_at_least_control_rate(self):
+        if self.physics_hz < self.control_hz:
+            raise ValueError(f"physics_hz ({self.physics_hz}) must be at least control_hz ({self.control_hz})")
+        return self
 
 
 class DemoConfig(Strict):
-    tasks: list[str] = ["stack_blocks"]
-    episodes_per_task: int = 10
-    seed: int = 0
-    workers: int = 2
-    max_attempts_factor: float = 2.0  # give up on a task after this many times the requested attempts
+    tasks: Annotated[list[SafeName], Field(min_length=1)] = ["stack_blocks"]
+    episodes_per_task: PosInt = 10
+    seed: NonNegInt = 0
+    workers: PosInt = 2
+    max_attempts_factor: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0  # give up on a task after this many times the requested attempts
     # every variation gets ceil(episodes / variations) demos at most (seeds of a full variation are skipped), as
     # RLBench collects demos per variation; false: the first seeds whatever their variations
     balance_variations: bool = True
@@ -65,36 +103,36 @@ class DemoConfig(Strict):
 
 class MotionSaliencyConfig(Strict):
     enabled: bool = True
-    threshold_m: float = 0.05
+    threshold_m: NonNegFloat = 0.05
 
 
 class IKRetreatConfig(Strict):
     enabled: bool = True
-    alpha: float = 0.85               # fraction of the demonstrated approach kept, in [0.8, 0.9]
-    perturbation_m: float = 0.02      # IK feasibility probed under perturbations of this size
+    alpha: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 0.85               # fraction of the demonstrated approach kept, in [0.8, 0.9]
+    perturbation_m: NonNegFloat = 0.02      # IK feasibility probed under perturbations of this size
 
 
 class ViaPointConfig(Strict):
     enabled: bool = True
-    clearance_m: float = 0.03
-    max_candidates: int = 32          # demonstrated frames tried as via-points (highest first)
+    clearance_m: NonNegFloat = 0.03
+    max_candidates: PosInt = 32          # demonstrated frames tried as via-points (highest first)
 
 
 class CurvaturePeakConfig(Strict):
     enabled: bool = True
-    tasks: list[str] = ["wipe_desk"]
-    max_points: int = 6               # inserted keyframes per episode at most (strongest peaks first)
-    min_angle_deg: float = 45.0       # turning angle that makes a peak
-    spacing_m: float = 0.005          # arc-length resampling of the path
-    window_m: float = 0.02            # chord length either side of a point for its turning angle
-    min_separation_m: float = 0.03    # from each other and from the segment's keyframes
+    tasks: list[SafeName] = ["wipe_desk"]
+    max_points: NonNegInt = 6               # inserted keyframes per episode at most (strongest peaks first)
+    min_angle_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 45.0       # turning angle that makes a peak
+    spacing_m: PosFloat = 0.005          # arc-length resampling of the path
+    window_m: PosFloat = 0.02            # chord length either side of a point for its turning angle
+    min_separation_m: NonNegFloat = 0.03    # from each other and from the segment's keyframes
 
 
 class ClearanceOffsetConfig(Strict):
     enabled: bool = True
-    offset_m: float = 0.008
-    min_height_m: float = 0.01
-    table_height_m: float = 0.0       # table top in world z (our scenes put it at 0)
+    offset_m: NonNegFloat = 0.008
+    min_height_m: NonNegFloat = 0.01
+    table_height_m: FiniteFloat = 0.0       # table top in world z (our scenes put it at 0)
 
 
 class CleaningConfig(Strict):
@@ -107,12 +145,12 @@ class CleaningConfig(Strict):
 
 class ReplayConfig(Strict):
     strategy: Literal["conventional", "optimized"] = "optimized"
-    demo_aug_every: int = 10          # N: every N-th frame becomes a demo-augmentation sample
+    demo_aug_every: PosInt = 10          # N: every N-th frame becomes a demo-augmentation sample
     clean: bool = True                # apply the cleaning remedies (each also switchable below)
     cleaning: CleaningConfig = CleaningConfig()
-    max_points: int = 8192            # points kept per sample after cropping (random subset, seeded)
-    seed: int = 0                     # point subsets and sampler streams
-    chunk_size: int = 256             # observations per chunk file
+    max_points: PosInt = 8192            # points kept per sample after cropping (random subset, seeded)
+    seed: NonNegInt = 0               # point subsets and sampler streams
+    chunk_size: PosInt = 256             # observations per chunk file
     xyz_encoding: Literal["int16", "float16"] = "int16"   # int16: quantised over the scene bounds (~14 um)
     # How observations are stored. per_camera_images: for every stored observation and every camera the RGB
     # image uint8 [3,H,W] and the world-xyz point-cloud image float32 [3,H,W] (uncropped), plus low-dim state,
@@ -129,13 +167,13 @@ class ReplayConfig(Strict):
 class RenderConfig(Strict):
     # stage 1: the 0.9 m scene cube over 48 px (19 mm pixels; stage 2 refines); chosen for CPU training speed
     # (docs/decisions.md)
-    image_size: int = 48
-    stage2_image_size: int = 32       # 0.2 m over 32 px = 6 mm pixels (docs/decisions.md)
-    stage2_crop_m: float = 0.2        # side of the zoomed cube around the stage-1 point
+    image_size: Annotated[int, Field(ge=8, le=1024, strict=True)] = 48
+    stage2_image_size: Annotated[int, Field(ge=8, le=1024, strict=True)] = 32       # 0.2 m over 32 px = 6 mm pixels (docs/decisions.md)
+    stage2_crop_m: PosFloat = 0.2        # side of the zoomed cube around the stage-1 point
     # training: the stage-2 crop is centred on the target plus uniform noise of this size (per axis). 6 cm: crops
     # that often hold a neighbouring object, so stage 2 learns which one the instruction names (docs/decisions.md)
-    stage2_noise_m: float = 0.06
-    heatmap_sigma_px: float = 1.5     # Gaussian target width, in pixels of each stage's views
+    stage2_noise_m: NonNegFloat = 0.06
+    heatmap_sigma_px: PosFloat = 1.5     # Gaussian target width, in pixels of each stage's views
 
 
 class ModelConfig(Strict):
@@ -154,30 +192,38 @@ class ModelConfig(Strict):
     clip_checkpoint: str | None = None
     clip_model: str = "ViT-B-32"
     sam2_config: str = "configs/sam2.1/sam2.1_hiera_t.yaml"
-    text_dim: int = 384               # the text encoder's feature size (checked in training): 384 MiniLM, 512 CLIP B-32
-    language_tokens: int = 4          # the pooled instruction embedding is projected to this many transformer tokens
+    text_dim: PosInt = 384               # the text encoder's feature size (checked in training): 384 MiniLM, 512 CLIP B-32
+    language_tokens: PosInt = 4          # the pooled instruction embedding is projected to this many transformer tokens
     # per-token features of the instruction (the text encoder's word pieces, truncated to this many) as further
     # language tokens of the transformer and an attention-pooled FiLM condition (RVT feeds CLIP's tokens); 0: the
     # pooled sentence embedding only (it barely tells "top drawer" from "bottom drawer": docs/decisions.md)
-    text_tokens: int = 24
+    text_tokens: NonNegInt = 24
     # encoder widths per scale (strides stem_stride * 1, 2, 4); the transformer runs on the last width. Small
     # for CPU training speed (docs/decisions.md)
-    widths: list[int] = [16, 32, 64]
+    widths: Annotated[list[PosInt], Field(min_length=1, max_length=8)] = [16, 32, 64]
     # stride of the scratch encoder's first block (SAM2: always 1): 2 runs no convolution at full view
     # resolution (the heatmap is pixel-shuffled back to it), for CPU training speed (docs/decisions.md).
     # The lowest feature map is image_size / (stem_stride * 2^(len(widths) - 1)): 6x6 tokens per view at 48 px
     stem_stride: Literal[1, 2] = 2
-    transformer_layers: int = 2
-    transformer_heads: int = 4
+    transformer_layers: NonNegInt = 2
+    transformer_heads: PosInt = 4
     # low-dim state input (RVT / RVT-2's proprioception), added to the language conditioning (FiLM) and to the
     # language tokens: "gripper" = gripper open; "gripper_step" also the keyframe step (one-hot), which breaks
     # closed-loop retries (docs/decisions.md); "none" = point cloud and language only
     proprio: Literal["none", "gripper", "gripper_step"] = "gripper"
     # rotation/gripper/collision head: features of a patch x patch pixel window around the location in each view
-    action_patch: int = 1
+    action_patch: PosInt = 1
     # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot
     # (docs/decisions.md)
-    rotation_sigma_bins: float = 1.5
+    rotation_sigma_bins: NonNegFloat = 1.5
+
+
+    @model_validator(mode="after")
+    def _heads_divide_the_width(self):
+        if self.widths[-1] % self.transformer_heads:
+            raise ValueError(f"the transformer width widths[-1] = {self.widths[-1]} must be a multiple of "
+                             f"transformer_heads = {self.transformer_heads}")
+        return self
 
 
 class MixupConfig(Strict):
@@ -185,34 +231,34 @@ class MixupConfig(Strict):
     # preset; below a public re-implementation's 0.4 / 0.5: heavier mixing slowed learning at CPU budgets
     # (docs/decisions.md)
     intra_task: bool = True
-    intra_task_prob: float = 0.2
+    intra_task_prob: Fraction = 0.2
     cross_task: bool = True
-    cross_task_prob: float = 0.2
-    cross_task_m: int = 2
+    cross_task_prob: Fraction = 0.2
+    cross_task_m: PosInt = 2
 
 
 class AugmentConfig(Strict):
     se3: bool = True
-    translation_frac: float = 0.125
-    yaw_deg: float = 45.0
+    translation_frac: Fraction = 0.125
+    yaw_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 45.0
     mixup: MixupConfig = MixupConfig()
 
 
 class TrainConfig(Strict):
-    steps: int = 2000
-    batch_size: int = 8
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
+    steps: PosInt = 2000
+    batch_size: PosInt = 8
+    lr: Annotated[float, Field(gt=0, le=10, allow_inf_nan=False)] = 1e-3
+    weight_decay: NonNegFloat = 1e-4
     optimizer: Literal["adamw", "lamb"] = "adamw"
-    warmup_steps: int = 100
-    grad_clip: float = 1.0
-    checkpoint_every: int = 250
-    success_check_every: int = 0      # 0: no in-training closed-loop checks
-    success_check_episodes: int = 2
-    success_check_max_actions: int | None = None   # actions per check episode; None: eval.max_actions
+    warmup_steps: NonNegInt = 100
+    grad_clip: PosFloat = 1.0
+    checkpoint_every: PosInt = 250
+    success_check_every: NonNegInt = 0      # 0: no in-training closed-loop checks
+    success_check_episodes: PosInt = 2
+    success_check_max_actions: PosInt | None = None   # actions per check episode; None: eval.max_actions
     # > 0: the saved policy is an exponential moving average of the weights with this decay per step (0: the
     # last weights). Checkpointed with the weights, so a resumed run ends the same.
-    ema_decay: float = 0.0
+    ema_decay: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.0
     # tasks drawn equally often, a training choice every variant honours alike: optimized replays in the keyframe /
     # demo-aug alternation (tgm.data.sampling.TaskBalancedSampler: "pool" = within each pool, "task" = over all
     # draws), the conventional baseline's single pool task-uniformly as RVT-2 trains (TaskUniformSampler; "pool"
@@ -220,39 +266,42 @@ class TrainConfig(Strict):
     task_balance: Literal["none", "pool", "task"] = "pool"
     # cyclic alternation of optimized replays: keyframe batches, then demo-aug batches, per cycle (sampler only:
     # the replay is the same whatever they are); 2:1 (docs/decisions.md)
-    keyframe_period: int = 2
-    demo_aug_period: int = 1
-    seed: int = 0
-    threads: int = 1
-    device: str = "auto"
+    keyframe_period: PosInt = 2
+    demo_aug_period: PosInt = 1
+    seed: NonNegInt = 0
+    threads: PosInt = 1
+    device: Annotated[str, Field(pattern=r"^(auto|cpu|mps|cuda(:[0-9]+)?)$")] = "auto"
 
 
 class EvalConfig(Strict):
-    suites: list[Literal["rlbench", "colosseum"]] = ["rlbench", "colosseum"]
-    episodes: int = 25
+    suites: Annotated[list[Literal["rlbench", "colosseum"]], Field(min_length=1)] = ["rlbench", "colosseum"]
+    episodes: PosInt = 25
     # episodes per task and setting of the COLOSSEUM-style suite; None: ``episodes``. Fewer lets a small budget
     # spend its episodes on the RLBench-style figure, which Table I reports per task
-    colosseum_episodes: int | None = None
-    repeats: int = 4
-    perturbations: list[str] = ["all_factors"]
-    workers: int = 2
-    max_actions: int = 25
-    tasks: list[str] | None = None    # None: the demo tasks (cfg.demos.tasks)
+    colosseum_episodes: PosInt | None = None
+    repeats: PosInt = 4
+    perturbations: Annotated[list[SafeName], Field(min_length=1)] = ["all_factors"]
+    workers: PosInt = 2
+    max_actions: PosInt = 25
+    tasks: Annotated[list[SafeName], Field(min_length=1)] | None = None    # None: the demo tasks (cfg.demos.tasks)
     # render cameras for every observation: auto = only when the policy reads observations (not the oracle)
     render: Literal["auto", "always", "never"] = "auto"
     strip_episodes: list[str] = []    # PNG strips of these episodes: "E", "TASK:E", "TASK:SETTING:E", ...
-    retries: int = 1                  # an episode that crashes is retried this often, then recorded as sim_crash
+    retries: NonNegInt = 1                  # an episode that crashes is retried this often, then recorded as sim_crash
+    # wall-clock limit of one episode, seconds; None: 30 s per allowed action (max_actions) plus a minute. An
+    # episode past it is killed with its worker process and recorded as sim_hang (never dropped)
+    episode_timeout_s: PosFloat | None = None
     start_method: Literal["spawn", "forkserver"] = "spawn"
 
 
 class TrackingConfig(Strict):
     uri: str | None = None            # None: sqlite store under the project folder
-    experiment: str = "tgm"
+    experiment: SafeName = "tgm"
 
 
 class ExperimentConfig(Strict):
-    preset: str = "quick"
-    variant: str = "full"
+    preset: SafeName = "quick"
+    variant: SafeName = "full"
     sim: SimConfig = SimConfig()
     demos: DemoConfig = DemoConfig()
     replay: ReplayConfig = ReplayConfig()
@@ -288,13 +337,20 @@ def parse_override(text: str) -> dict:
     if "=" not in text:
         raise ConfigError(f"override {text!r} must look like section.key=value")
     key, value = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError(f"override {text!r} must look like section.key=value")
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError as e:
+        problem = str(getattr(e, "problem", None) or e).splitlines()[0]
+        raise ConfigError(f"override {key.strip()}: cannot parse the value {value!r} as YAML ({problem})") from None
     node: dict = {}
     cur = node
-    parts = key.strip().split(".")
     for p in parts[:-1]:
         cur[p] = {}
         cur = cur[p]
-    cur[parts[-1]] = yaml.safe_load(value)
+    cur[parts[-1]] = parsed
     return node
 
 
@@ -302,13 +358,17 @@ def _format_validation_error(e: ValidationError) -> str:
     lines = []
     for err in e.errors():
         loc = ".".join(str(x) for x in err["loc"]) or "(top level)"
-        lines.append(f"{loc}: {err['msg']}")
+        got = err.get("input")
+        shown = "" if isinstance(got, (dict, BaseModel)) or len(repr(got)) > 80 else f" (got {got!r})"
+        lines.append(f"{loc}: {err['msg']}{shown}")
     return "invalid configuration:\n  " + "\n  ".join(lines)
 
 
 def load_config(preset: str = "quick", variant: str = "full", overrides: list[str] | dict | None = None,
                 ablations_dir: Path | None = None) -> ExperimentConfig:
     root = Path(ablations_dir) if ablations_dir else ABLATIONS_DIR
+    check_name(preset, "preset")
+    check_name(variant, "variant")
     preset_path = root / "presets" / f"{preset}.yaml"
     variant_path = root / "variants" / f"{variant}.yaml"
     if not preset_path.exists():

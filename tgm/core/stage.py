@@ -102,6 +102,15 @@ def input_identity(folder: str | Path) -> str:
     return str(ident)
 
 
+def owned(out: str | Path, wait_s: float = 0.0):
+    """The lock of a stage folder (``.<folder>.lock`` beside it): one writer at a time, so two runs never append
+    to one folder's records; another writer is waited for up to ``wait_s``, then refused naming its holder."""
+    from tgm.core.lock import exclusive
+
+    out = Path(out)
+    return exclusive(out.parent / f".{out.name}.lock", f"the stage folder {out}", wait_s=wait_s)
+
+
 @dataclass(frozen=True)
 class Stage:
     """One stage of the study. ``fn(cfg, inputs, out, **options) -> manifest`` does the work; ``sections`` are

@@ -15,6 +15,8 @@ import multiprocessing as mp
 import os
 import time
 from collections import Counter
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 
 from tgm.core.io import hash_obj, write_manifest
 from tgm.data.episodes import EpisodeStore, episode_filename, verify_episode
@@ -22,6 +24,10 @@ from tgm.sim.seeds import train_seeds
 from tgm.sim.tasks import check_tasks
 
 _WORKER_ENVS: dict = {}
+
+
+class DemoWorkerError(RuntimeError):
+    """A demo worker process died (the simulator crashed it); the episodes recorded so far are kept."""
 
 
 def _worker_init() -> None:
@@ -51,6 +57,16 @@ def _record(job: tuple) -> dict:
         entry.update(EpisodeStore(out_dir).add(ep))
         entry.update(_keyframe_agreement(ep))
     return entry
+
+
+def _pool_results(pool, jobs, root):
+    futures = [pool.submit(_record, j) for j in jobs]
+    try:
+        for fut in as_completed(futures):
+            yield fut.result()
+    except BrokenProcessPool:
+        raise DemoWorkerError(f"a demo worker process died (the simulator aborted: out of memory or a crash); "
+                              f"the episodes recorded so far are kept in {root}, rerun to continue") from None
 
 
 def _keyframe_agreement(ep) -> dict:
@@ -159,7 +175,9 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
     total = episodes * len(tasks)
     bar = _progress(total, initial=sum(min(episodes, have(t)) for t in tasks), enabled=progress)
     ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers, initializer=_worker_init) if workers > 1 else None
+    # a ProcessPoolExecutor, not multiprocessing.Pool: a worker that dies (a simulator abort) breaks the pool and
+    # every pending result raises, where Pool would replace the worker and wait forever for its lost job
+    pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_worker_init) if workers > 1 else None
     n_new, n_failed = 0, 0
     try:
         while True:
@@ -167,7 +185,7 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
             if not jobs:
                 break
             pending = jobs
-            results = pool.imap_unordered(_record, jobs) if pool else map(_record, jobs)
+            results = _pool_results(pool, jobs, store.root) if pool else map(_record, jobs)
             for r in results:
                 if r["success"]:
                     eps[r["file"]] = {k: v for k, v in r.items() if k not in ("seconds",)}
@@ -178,10 +196,14 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 
                     n_failed += 1
                 store.write_index(index)
             pending = []
+    except BaseException:
+        if pool:   # in-flight demos are lost anyway (their files are atomic): do not wait for them
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.kill()
+        raise
     finally:
         if pool:
-            pool.terminate()
-            pool.join()
+            pool.shutdown(wait=True, cancel_futures=True)
         bar.close()
     wall = time.perf_counter() - t0
     per_task = {t: have(t) for t in tasks}

@@ -139,8 +139,14 @@ class EpisodeStore:
     def verify(self) -> dict[str, str]:
         """Map file name -> problem, for every indexed or present episode file that is not whole."""
         problems = {}
-        indexed = set(self.read_index().get("episodes", {}))
         present = {p.name for p in self.root.glob("*.npz")}
+        if not self.index_path.exists():   # the index is what the replay builds from: a store without one is broken
+            problems[INDEX_NAME] = "missing (rerun `tgm demos generate` on this folder to rebuild it)"
+        try:
+            indexed = set(self.read_index().get("episodes", {}))
+        except CorruptEpisodeError as e:
+            problems[INDEX_NAME] = str(e)
+            indexed = set()
         for name in sorted(indexed | present):
             if name not in present:
                 problems[name] = "indexed but missing"

@@ -158,7 +158,10 @@ def load_policy(spec, **kwargs) -> Policy:
         if loader is None:
             raise PolicyLoadError(
                 f"cannot load checkpoint {path}: tgm.model.policy defines no load_checkpoint_policy(path)")
-        policy = loader(path)
+        try:
+            policy = loader(path)
+        except (OSError, ValueError, KeyError) as e:   # an empty, truncated or corrupt folder: name it
+            raise PolicyLoadError(f"cannot load the policy in {path}: {e}") from None
         if not hasattr(policy, "needs_observation"):
             try:
                 policy.needs_observation = True

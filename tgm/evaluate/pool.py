@@ -4,7 +4,9 @@ Workers are processes ('spawn' by default, or 'forkserver'); each builds its ``E
 and one env per (task, setting)). An exception in an episode (simulator or policy) is retried once in a fresh env;
 a second failure is recorded as ``sim_crash`` with the error. A worker process that dies (a segfault in the
 simulator) breaks the pool: ``CrashRecoveringPool`` restarts it and retries the episodes that were in flight,
-recording ``sim_crash`` after the second loss. ``run_in_process`` runs the episodes in this process on one
+recording ``sim_crash`` after the second loss. An episode still running after ``episode_timeout_s`` (a hung
+simulator) is killed with its worker process and recorded as ``sim_hang``; the episodes in flight beside it are
+re-run. ``run_in_process`` runs the episodes in this process on one
 ``EpisodeWorker`` (no isolation; used by tests and for debugging).
 """
 
@@ -124,6 +126,24 @@ def _run_on_process_worker(spec: dict, strip_path: str | None) -> dict:
     return _process_worker.run(spec, strip_path)
 
 
+def hang_record(spec: dict, seconds: float, limit: float) -> dict:
+    """The record of an episode killed after its wall-clock limit (a hung simulator or policy): never dropped."""
+    rec = crash_record(spec["task"], spec["seed"], None if spec["setting"] == NONE else spec["setting"],
+                       f"the episode ran past its wall-clock limit of {limit:.0f} s and was killed with its worker",
+                       {k: spec[k] for k in ("suite", "task", "setting", "repeat", "episode", "seed", "split")
+                        if k in spec}, seconds)
+    rec["failure_cause"] = "sim_hang"
+    return rec
+
+
+def _kill_workers(pool) -> None:
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        try:
+            proc.kill()
+        except Exception:  # noqa: BLE001 - already gone
+            pass
+
+
 def _clean_spec(spec: dict) -> dict:
     return {k: v for k, v in spec.items() if not k.startswith("_")}
 
@@ -133,9 +153,11 @@ class CrashRecoveringPool:
     the episodes that were in flight are re-run one at a time (so the culprit is known), and an episode whose
     process dies ``retries + 1`` times when run alone is recorded as ``sim_crash``."""
 
-    def __init__(self, worker_args: tuple, workers: int, start_method: str, retries: int):
+    def __init__(self, worker_args: tuple, workers: int, start_method: str, retries: int,
+                 episode_timeout_s: float | None = None):
         self.worker_args, self.workers = tuple(worker_args), int(workers)
         self.start_method, self.retries = start_method, retries
+        self.episode_timeout_s = episode_timeout_s
 
     def run(self, todo, strip_for, emit) -> None:
         """Run every spec of ``todo`` (in plan order as far as ``workers`` allows); ``emit(record)`` as each ends."""
@@ -167,12 +189,25 @@ class CrashRecoveringPool:
                             (suspects if spec.get("_suspect") else queue).append(spec)
                             broken = True
                             break
-                        inflight[fut] = (spec, alone)
+                        inflight[fut] = (spec, alone, time.monotonic())
                     if not inflight:
                         break
-                    done, _ = wait(list(inflight), return_when=FIRST_COMPLETED)
+                    limit = self.episode_timeout_s
+                    left = None if limit is None else max(0.0, min(t for _, _, t in inflight.values()) + limit
+                                                          - time.monotonic())
+                    done, _ = wait(list(inflight), timeout=left, return_when=FIRST_COMPLETED)
+                    if not done:   # an episode ran past its wall-clock limit: kill the workers, re-run the others
+                        now = time.monotonic()
+                        for fut, (spec, _, started) in list(inflight.items()):
+                            if now - started >= limit:
+                                emit(hang_record(spec, now - started, limit))
+                            else:
+                                queue.append(spec)
+                        inflight.clear()
+                        _kill_workers(pool)
+                        break
                     for fut in done:
-                        spec, alone = inflight.pop(fut)
+                        spec, alone, _ = inflight.pop(fut)
                         try:
                             rec = fut.result()
                         except BrokenProcessPool:

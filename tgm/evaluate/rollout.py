@@ -8,6 +8,7 @@ Failure causes of an unsuccessful episode, in order of precedence:
   collision     the arm or hand hit the table, or an arm link hit an object
   timeout       the action limit was reached with none of the above
   sim_crash     an exception in the simulator or the policy (recorded by the suite runner after a retry)
+  sim_hang      the episode ran past its wall-clock limit (``eval.episode_timeout_s``) and was killed
 The counts of these events are kept in the record (``events``) even when the episode succeeds.
 """
 
@@ -21,7 +22,7 @@ import numpy as np
 from tgm.core.action import Action
 from tgm.core.io import jsonable
 
-FAILURE_CAUSES = ("ik_failure", "wrong_object", "dropped", "collision", "timeout", "sim_crash")
+FAILURE_CAUSES = ("ik_failure", "wrong_object", "dropped", "collision", "timeout", "sim_crash", "sim_hang")
 # Panda link indices: 0-6 arm, 7 flange, 8 hand, 9-10 fingers, 11 grasp target
 _TABLE_COLLISION_LINKS = frozenset(range(1, 9))
 _OBJECT_COLLISION_LINKS = frozenset(range(1, 8))

@@ -44,7 +44,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
              ik_iterations: int = 100, render: str = "auto", strip_episodes=(), retries: int = 1,
              start_method: str = "spawn", progress: bool = True, limit: int | None = None,
              policy_kwargs: dict | None = None, ddof: int = 1, extra_manifest: dict | None = None,
-             split: str = "test", train_first_seed: int = 0) -> dict:
+             split: str = "test", train_first_seed: int = 0, episode_timeout_s: float | None = None) -> dict:
     """Run (or resume) an evaluation and return its summary dict.
 
     ``policy_spec``: 'oracle' | 'random' | a checkpoint directory | 'module:factory' (see ``load_policy``);
@@ -54,7 +54,9 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     needs observations: the oracle does not), 'always' or 'never'. ``strip_episodes``: selectors of episodes
     to save as PNG strips (see ``wants_strip``). ``limit``: run at most this many new episodes, then stop
     (the summary covers what is recorded). ``split``: the seed range, 'test' (the reported tables), 'val'
-    (recipe choices) or 'train' (the demos' seeds from ``train_first_seed``; ``tgm.sim.seeds``). Writes
+    (recipe choices) or 'train' (the demos' seeds from ``train_first_seed``; ``tgm.sim.seeds``).
+    ``episode_timeout_s``: an episode running longer is killed with its worker and recorded as ``sim_hang``
+    (default ``default_episode_timeout(max_actions)``; worker processes only). Writes
     out_dir/episodes.jsonl, summary.json, manifest.json.
     """
     from tgm.core.io import atomic_write_json, hash_obj, sha256_file, write_manifest
@@ -136,7 +138,8 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
             if in_process:
                 run_in_process(todo, strip_for, emit, init_args)
             else:
-                pool = CrashRecoveringPool(init_args, min(workers, len(todo)), start_method, retries)
+                limit_s = episode_timeout_s or default_episode_timeout(max_actions)
+                pool = CrashRecoveringPool(init_args, min(workers, len(todo)), start_method, retries, limit_s)
                 pool.run(todo, strip_for, emit)
     finally:
         bar.close()
@@ -151,6 +154,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
         "planned_episodes": n_planned, "recorded_episodes": len(records),
         "complete": len(records) == n_planned, "skipped": skipped,
         "sim_crashes": sum(1 for r in records if r.get("failure_cause") == "sim_crash"),
+        "sim_hangs": sum(1 for r in records if r.get("failure_cause") == "sim_hang"),
         "new_episodes": len(new_records), "resumed_episodes": len(records) - len(new_records),
         "wall_time_s": round(time.perf_counter() - t_start, 3), "workers": workers,
         "rendered": _rendered(records),
@@ -198,6 +202,12 @@ def _policy_inputs(policy_spec) -> dict:
     return {"checkpoint": str(p), "content_hash": hash_obj({str(f.relative_to(p)): sha256_file(f) for f in files})}
 
 
+def default_episode_timeout(max_actions: int) -> float:
+    """30 s per allowed action plus a minute for the worker to load the policy: a closed-loop action takes well
+    under a second on a CPU, so only a hung simulator or policy reaches it."""
+    return 30.0 * int(max_actions) + 60.0
+
+
 def evaluate_from_config(policy_spec, cfg, suite: str, out_dir: str | Path, *, tasks=None, perturbations=None,
                          progress: bool = True, **overrides) -> dict:
     """``evaluate`` with the settings of an ``ExperimentConfig`` (``cfg.eval`` and ``cfg.sim``). For the
@@ -209,7 +219,8 @@ def evaluate_from_config(policy_spec, cfg, suite: str, out_dir: str | Path, *, t
     episodes = ev.colosseum_episodes if suite == "colosseum" and ev.colosseum_episodes else ev.episodes
     kw = dict(episodes=episodes, repeats=ev.repeats, workers=ev.workers, max_actions=ev.max_actions,
               **env_options(cfg.sim), render=ev.render,
-              strip_episodes=ev.strip_episodes, retries=ev.retries, start_method=ev.start_method, progress=progress)
+              strip_episodes=ev.strip_episodes, retries=ev.retries, start_method=ev.start_method, progress=progress,
+              episode_timeout_s=ev.episode_timeout_s)
     kw.update(overrides)
     tasks = tasks or ev.tasks or cfg.demos.tasks
     perts = None if suite == "rlbench" else (perturbations or ev.perturbations)

@@ -41,6 +41,24 @@ class AblationParameterError(ValueError):
     pass
 
 
+def check_refresh(refresh) -> set[str]:
+    """The stages ``--refresh`` names, each a stage of the study (checked before any server starts)."""
+    names = set(refresh or [])
+    bad = names - set(STAGES)
+    if bad:
+        raise AblationParameterError(f"unknown stage(s) to refresh {sorted(bad)}; valid: {list(STAGES)}")
+    return names
+
+
+def check_experiment(experiment: str | None, preset: str) -> str:
+    from tgm.config import ConfigError, check_name
+
+    try:
+        return check_name(experiment or f"tgm-{preset}", "experiment")
+    except ConfigError as e:
+        raise AblationParameterError(str(e)) from None
+
+
 def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None, variant_overrides=None) -> dict:
     """Validate every parameter and build each variant's config before any work starts.
     ``overrides`` apply to every variant, ``variant_overrides`` ({variant: [key=value, ...]}) to one."""
@@ -89,23 +107,64 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
              variant_overrides: dict[str, list[str]] | None = None, work_dir: str | None = None,
              train_seeds: list[int] | None = None) -> dict:
     """Run (or resume) the study. ``refresh``: stages to recompute (demos, replay, train, evaluate);
-    ``train_seeds``: train every variant once per seed (default: the config's ``train.seed``)."""
+    ``train_seeds``: train every variant once per seed (default: the config's ``train.seed``). Values may name
+    environment variables (``${env:NAME}``, as ``run_ablation`` passes credentials) instead of holding secrets.
+
+    One study at a time writes a work folder and a SQLite store: a second is refused, naming the first. A study
+    stopped by Ctrl-C, SIGTERM or an error ends its MLflow runs KILLED or FAILED; one killed outright (kill -9)
+    leaves them RUNNING until the next study on the store marks them FAILED."""
+    from tgm.core.lock import exclusive
+    from tgm.track.mlflow_store import resolve_tracking_uri, store_lock
+    from tgm.track.secrets import reveal
+
+    tracking_uri, overrides = reveal(tracking_uri), reveal(overrides)
+    variant_overrides = reveal(variant_overrides)
+    check_refresh(refresh)
+    experiment = check_experiment(experiment, preset)
+    cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)
+    uri = resolve_tracking_uri(tracking_uri or next(iter(cfgs.values())).tracking.uri)
+    work = Path(work_dir) if work_dir else project_home() / "work"
+    with exclusive(work / ".lock", f"the work folder {work}"), store_lock(uri):
+        try:
+            return _study(preset, variants, tasks, seeds, uri, experiment, runner, refresh, overrides,
+                          variant_overrides, str(work), train_seeds)
+        except BaseException as e:
+            _end_open_runs(uri, experiment, e)
+            raise
+
+
+def _end_open_runs(uri: str, experiment: str, error: BaseException) -> None:
+    """The study stopped early: its parent and child runs still RUNNING end KILLED (a signal) or FAILED."""
+    from tgm.flows.common import interrupted
     from tgm.track import Tracker
+
+    signalled = isinstance(error, KeyboardInterrupt) or type(error).__name__ == "TerminationSignal"
+    if signalled:
+        interrupted()   # the CLI's watchdog: the process ends within seconds whatever Prefect does next
+    try:
+        Tracker(uri, experiment).end_open_runs("KILLED" if signalled else "FAILED")
+    except Exception as e:  # noqa: BLE001 - the store itself may be what failed
+        print(f"could not end the study's MLflow runs: {type(e).__name__}: {e}")
+
+
+def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, refresh, overrides,
+           variant_overrides, work_dir, train_seeds) -> dict:
+    from tgm.track import Tracker
+    from tgm.track.mlflow_store import redact_value
     from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
 
     log = get_run_logger()
     t0, t_wall0 = time.perf_counter(), time.time()
     intervals: list[list[float]] = []   # when stages ran, for the orchestration-overhead figure
     cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)
-    refresh = set(refresh or [])
-    bad = refresh - set(STAGES)
-    if bad:
-        raise AblationParameterError(f"unknown stage(s) to refresh {sorted(bad)}; valid: {list(STAGES)}")
-    work = Path(work_dir) if work_dir else project_home() / "work"
+    refresh = check_refresh(refresh)
+    work = Path(work_dir)
     any_cfg = next(iter(cfgs.values()))
     seeds_list = check_train_seeds(train_seeds, any_cfg.train.seed)
-    experiment = experiment or f"tgm-{preset}"
-    tracker = Tracker(tracking_uri or any_cfg.tracking.uri, experiment)
+    tracker = Tracker(tracking_uri, experiment)
+    stale = tracker.fail_stale_runs()   # runs of a study killed outright (kill -9) are not left RUNNING
+    if stale:
+        log.warning(f"marked {len(stale)} run(s) of a killed study FAILED: {stale}")
     fid = _flow_run_id()
     parent = tracker.start_parent(study_run_name(preset), params={"preset": preset, "variants": list(cfgs),
                                                                 "tasks": any_cfg.demos.tasks,
@@ -114,12 +173,29 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
         isolate = runner == "local"
         status: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"
+        failures: dict[str, str] = {}   # stage instances (and tracking calls) that failed
 
         def out_dir(stage, name: str, key: str) -> Path:
             out = stage_dir(work, stage.name, name, key)
             if stage.name in refresh and out.exists():   # recompute from scratch
                 shutil.rmtree(out)
             return out
+
+        def logged(label: str, folder, fn, *args, **kwargs):
+            """A tracking call that must not fail the study: the stage's result is on disk either way. A persistent
+            failure (after the store's own retries) is recorded in the stage folder (``tracking_error.json``) and
+            the run is logged by the next ``tgm ablate``, which logs cached stages too."""
+            try:
+                return fn(*args, **kwargs)
+            except Exception as e:  # noqa: BLE001
+                msg = f"{type(e).__name__}: {redact_value(str(e))}"[:2000]
+                log.error(f"{label}: could not log to MLflow ({msg}); recorded in {folder}/tracking_error.json")
+                from tgm.core.io import atomic_write_json
+
+                atomic_write_json(Path(folder) / "tracking_error.json", {"label": label, "error": msg,
+                                                                         "time": time.time()})
+                failures[f"tracking/{label}"] = msg
+                return None
 
         def finish(label: str, fut):
             manifest, how = fut.result()
@@ -132,7 +208,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         demos_key = DEMOS.key(base, {})
         demos_dir = out_dir(DEMOS, preset, demos_key)
         demos = finish("demos", submit_stage(DEMOS, base, {}, demos_dir, demos_key, isolate))
-        log_demos(tracker, parent, demos, demos_key, fid, cached=status["demos"] == CACHED)
+        logged("demos", demos_dir, log_demos, tracker, parent, demos, demos_key, fid,
+               cached=status["demos"] == CACHED)
 
         # replays: one per distinct replay configuration; the first of a strategy is named by the strategy,
         # another (a wo_<remedy> variant's) by the strategy and that variant
@@ -153,7 +230,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
             label = f"replay/{replay_names[key]}"
             rm = finish(label, fut)
             replay_dirs[key] = rdir
-            log_replay(tracker, parent, rm, key, demos["content_hash"], fid, cached=status[label] == CACHED,
+            logged(label, rdir, log_replay, tracker, parent, rm, key, demos["content_hash"], fid,
+                   cached=status[label] == CACHED,
                        name=replay_names[key], variant=replay_for[key])
 
         # training: every variant on every training seed, in parallel (bounded pool)
@@ -169,7 +247,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                                                isolate, text_cache=text_cache)
         # evaluation: each trained policy on both suites; evaluation workers share the cores with the pool
         eval_workers = max(1, cores() // max(1, min(len(runs), cores())))
-        eval_futs, failures, train_split = {}, {}, []
+        eval_futs, train_split = {}, []
         train_runs = {}
 
         def submit_eval(v, seed, suite, split="test", tasks=None):
@@ -190,7 +268,8 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                 continue
             tm = finish(label, fut)
             fresh = status[label] == RAN   # a cached policy is registered already: don't add versions
-            train_runs[v, seed] = log_train(tracker, parent, tm, runs[v, seed].model_dump(mode="json"),
+            train_runs[v, seed] = logged(label, train_dirs[v, seed], log_train, tracker, parent, tm,
+                                         runs[v, seed].model_dump(mode="json"),
                                             train_keys[v, seed], replay_of[v], fid, cached=not fresh,
                                             register=fresh and seed == seeds_list[0], train_seed=seed)
             # the long COLOSSEUM evaluation first: the pool runs tasks in submission order, and a short one left
@@ -212,11 +291,15 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
                 log.error(f"{label} failed; its cells will be marked missing")
                 continue
             finish(label, fut)
-            res = log_evaluate(tracker, parent, folder, v, suite, key, train_runs.get((v, seed)), fid, split=split,
+            res = logged(label, folder, log_evaluate, tracker, parent, folder, v, suite, key,
+                         train_runs.get((v, seed)), fid, split=split,
                                cached=status[label] == CACHED, train_seed=seed)
+            if res is None:   # not logged: the failure is recorded in the stage folder, the stage's result kept
+                continue
             if suite == "rlbench" and split == "test" and res["success_avg"] is not None:
                 per_seed.setdefault(v, []).append(res["success_avg"])
-                tracker.log_metrics(train_runs[v, seed], {SUCCESS_AVG: res["success_avg"]})
+                if train_runs.get((v, seed)):
+                    logged(label, folder, tracker.log_metrics, train_runs[v, seed], {SUCCESS_AVG: res["success_avg"]})
         success = {v: sum(xs) / len(xs) for v, xs in per_seed.items()}   # mean over training seeds
         if "full" in success:
             try:
@@ -244,7 +327,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
         return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,
                 "stages": status, **overhead,
                 "report_dir": str(report_dir), "files": {k: str(p) for k, p in written.items()}, "wall_time_s": wall,
-                "tracking_uri": tracker.uri}
+                "tracking_uri": redact_value(tracker.uri)}
 
 
 def _seed_suffix(seed: int, sep: str = "/seed") -> str:
@@ -270,20 +353,40 @@ def _union_seconds(intervals, since: float) -> float:
 def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, tracking_uri=None, experiment=None,
                  runner: str = "local", refresh=None, overrides=None, variant_overrides=None, work_dir=None,
                  train_seeds=None) -> dict:
-    """Validate, then run the flow on the chosen task runner (the CLI's ``tgm ablate``)."""
+    """Validate, then run the flow on the chosen task runner (the CLI's ``tgm ablate``). Everything that can be
+    refused is refused before Prefect's server starts: parameters, a busy work folder or store, a tracking server
+    that does not answer. Credentials (URI userinfo, secret-looking ``--set`` values) reach the flow's parameters
+    only as ``${env:NAME}`` references (``tgm.track.secrets``), never in plain text."""
+    from tgm.core.lock import exclusive
+    from tgm.track.mlflow_store import check_server, check_uri, default_tracking_uri, resolve_tracking_uri, store_lock
+    from tgm.track.secrets import hide, hide_overrides
+
     cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before any work
     n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values())).train.seed))
+    check_refresh(refresh)
+    check_experiment(experiment, preset)
     task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
-    return ablation.with_options(task_runner=task_runner)(
-        preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=tracking_uri,
-        experiment=experiment, runner=runner, refresh=refresh, overrides=overrides,
-        variant_overrides=variant_overrides, work_dir=work_dir, train_seeds=train_seeds)
+    uri = resolve_tracking_uri(tracking_uri or next(iter(cfgs.values())).tracking.uri)
+    check_uri(uri, default=uri == default_tracking_uri())
+    check_server(uri)
+    work = Path(work_dir) if work_dir else project_home() / "work"
+    with exclusive(work / ".lock", f"the work folder {work}"), store_lock(uri):
+        return ablation.with_options(task_runner=task_runner)(
+            preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=hide(tracking_uri),
+            experiment=experiment, runner=runner, refresh=refresh, overrides=hide_overrides(overrides),
+            variant_overrides={v: hide_overrides(o) for v, o in (variant_overrides or {}).items()} or None,
+            work_dir=work_dir, train_seeds=train_seeds)
 
 
 @flow(name="report", log_prints=True)
 def report(experiment: str = "tgm-quick", out_dir: str | None = None, tracking_uri: str | None = None,
            parent_run_id: str | None = None) -> dict:
-    """Regenerate every table and plot of a study from the tracking store alone."""
+    """Regenerate every table and plot of a study from the tracking store alone (by default its newest finished
+    study)."""
+    from tgm.track.secrets import reveal
+
+    experiment = check_experiment(experiment, "")
+    tracking_uri = reveal(tracking_uri)
     out = out_dir or str(project_home() / "work" / "reports" / experiment)
     written = report_task(experiment, out, tracking_uri, parent_run_id)
     return {k: str(v) for k, v in written.items()}

@@ -34,6 +34,19 @@ def use_embedded_prefect() -> None:
     os.environ.setdefault("DO_NOT_TRACK", "1")
 
 
+_interrupt_hooks: list = []
+
+
+def on_interrupt(fn) -> None:
+    """Call ``fn()`` when a flow of this process is stopped by Ctrl-C or SIGTERM (the CLI arms its watchdog)."""
+    _interrupt_hooks.append(fn)
+
+
+def interrupted() -> None:
+    for fn in list(_interrupt_hooks):
+        fn()
+
+
 def stage_dir(work: Path, stage: str, name: str, key: str) -> Path:
     return Path(work) / stage / f"{name}-{key}"
 
@@ -68,16 +81,62 @@ def make_task_runner(spec: str | None, max_workers: int):
     raise ValueError(f"unknown runner {spec!r}; valid: local, dask-local, dask://HOST:PORT")
 
 
-def run_isolated(fn, *args, isolate: bool = True, **kwargs):
+class StageTimeout(TimeoutError):
+    """A stage ran past its wall-clock limit and was killed with its processes."""
+
+
+def stage_timeout_s() -> float:
+    """The wall-clock limit of one stage: ``$TGM_STAGE_TIMEOUT_S``, default three days (a paper-scale training run
+    takes about one on a GPU); a hung stage is killed then, never waited on forever."""
+    return float(os.environ.get("TGM_STAGE_TIMEOUT_S") or 3 * 24 * 3600)
+
+
+def kill_process_tree(pid: int, include_self: bool = True) -> None:
+    """SIGKILL ``pid``'s descendants (evaluation workers under a stage process, a temporary server) and ``pid``."""
+    import psutil
+
+    try:
+        root = psutil.Process(pid)
+        procs = root.children(recursive=True) + ([root] if include_self else [])
+    except psutil.NoSuchProcess:
+        return
+    for p in procs:
+        try:
+            p.kill()
+        except psutil.Error:
+            pass
+
+
+def run_isolated(fn, *args, isolate: bool = True, timeout_s: float | None = None, **kwargs):
     """Call ``fn`` in a fresh process (torch at one thread, a simulator crash cannot take the flow down, and
-    stages really run in parallel on separate cores); ``isolate=False`` calls it here."""
+    stages really run in parallel on separate cores); ``isolate=False`` calls it here. ``timeout_s``: past it
+    the process (and its children) is killed and ``StageTimeout`` raised; so is it when this call is interrupted."""
     if not isolate:
         return fn(*args, **kwargs)
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import TimeoutError as FuturesTimeout
 
-    with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as ex:
-        return ex.submit(_call, fn, args, kwargs).result()
+    ex = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+    try:
+        fut = ex.submit(_call, fn, args, kwargs)
+        try:
+            return fut.result(timeout=timeout_s)
+        except FuturesTimeout:
+            _kill_pool(ex)
+            raise StageTimeout(f"{getattr(fn, '__qualname__', fn)} ran past its limit of {timeout_s:.0f} s and was "
+                               f"killed (TGM_STAGE_TIMEOUT_S sets the limit)") from None
+        except BaseException:   # Ctrl-C, SIGTERM, a Prefect cancellation: the stage process goes too
+            _kill_pool(ex)
+            raise
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _kill_pool(ex) -> None:
+    for proc in list((getattr(ex, "_processes", None) or {}).values()):
+        if proc.pid:
+            kill_process_tree(proc.pid)
 
 
 def _call(fn, args, kwargs):

@@ -8,23 +8,28 @@ from pathlib import Path
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from tgm.core.stage import Stage
-from tgm.flows.common import run_isolated
+from tgm.core.stage import Stage, owned
+from tgm.flows.common import run_isolated, stage_timeout_s
 
 CACHED, RAN = "cached", "ran"
 
 
-@task(cache_policy=NO_CACHE, retries=1, retry_delay_seconds=2)
+# Prefect marks a task past this TimedOut; in a worker thread it cannot interrupt the blocked wait, so the stage's own
+# limit (run_isolated's timeout, a little shorter) is what kills a hung stage
+@task(cache_policy=NO_CACHE, retries=1, retry_delay_seconds=2, timeout_seconds=stage_timeout_s() + 120)
 def stage_task(stage: Stage, cfg_json: dict, inputs: dict[str, str], out_dir: str, key: str,
                isolate: bool = True, **options) -> tuple[dict, str]:
     """(manifest, "cached" | "ran"): the finished output of ``stage`` for ``key`` in ``out_dir``, made if missing.
-    ``isolate``: run the stage in its own process (a simulator crash cannot take the flow down)."""
+    ``isolate``: run the stage in its own process (a simulator crash cannot take the flow down). The stage folder
+    has one writer at a time (``owned``): another process making the same folder is waited for, then reused."""
     from tgm.config import validate_config
 
-    if (m := stage.finished(out_dir, key)) is not None:
-        return m, CACHED
-    cfg = validate_config(cfg_json)
-    return run_isolated(stage.run, cfg, inputs, out_dir, key, isolate=isolate, **options), RAN
+    with owned(out_dir, wait_s=stage_timeout_s()):
+        if (m := stage.finished(out_dir, key)) is not None:
+            return m, CACHED
+        cfg = validate_config(cfg_json)
+        return run_isolated(stage.run, cfg, inputs, out_dir, key, isolate=isolate, timeout_s=stage_timeout_s(),
+                            **options), RAN
 
 
 def submit_stage(stage: Stage, cfg_json: dict, inputs: dict[str, str | Path], out_dir: str | Path, key: str,

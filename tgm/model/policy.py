@@ -209,6 +209,7 @@ def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPol
     """Load a policy folder written by training (``model.safetensors``, ``text.safetensors`` with the features of
     every instruction of the trained tasks, ``policy.json``; never unpickles). A training run folder (with
     ``policy/``) works too."""
+    import hashlib
     import json
     from pathlib import Path
 
@@ -223,11 +224,27 @@ def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPol
     if not (meta_path.exists() and weights.exists() and text.exists()):
         raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json, model.safetensors and "
                                 "text.safetensors)")
-    meta = json.loads(meta_path.read_text())
-    cfg = ModelConfig.model_validate(meta["config"]["model"])
-    net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
-    net.load_state_dict(load_file(str(weights)))
-    feats = load_file(str(text))["features"].float().numpy()
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
+    for f in (weights, text):   # checksums recorded when the policy was saved (older policies have none)
+        want = (meta.get("sha256") or {}).get(f.name)
+        if want and hashlib.sha256(f.read_bytes()).hexdigest() != want:
+            raise ValueError(f"{f}: checksum differs from {meta_path.name} (truncated or altered)")
+    try:
+        cfg = ModelConfig.model_validate(meta["config"]["model"])
+        net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{meta_path}: not a policy description ({type(e).__name__}: {e})") from None
+    try:
+        net.load_state_dict(load_file(str(weights)))
+    except Exception as e:  # noqa: BLE001 - safetensors and torch raise their own types
+        raise ValueError(f"{weights}: cannot load the weights ({type(e).__name__}: {e})") from None
+    try:
+        feats = load_file(str(text))["features"].float().numpy()
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"{text}: cannot load the instruction features ({type(e).__name__}: {e})") from None
     embeddings = dict(zip(meta["instructions"], feats))
     mp = max_points or meta["config"].get("replay", {}).get("max_points", 8192)
     return CheckpointPolicy(net, embeddings, max_points=mp)

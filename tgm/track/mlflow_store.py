@@ -12,8 +12,12 @@ Conventions (the run, tag and metric names the reports read are in ``tgm.track.c
 - Default store: SQLite at ``<project>/.tgm/mlflow.db`` with artifacts in ``<project>/.tgm/mlartifacts``
   (project = ``$TGM_HOME`` or the repository root). A server is configuration: ``TrackingConfig.uri`` or
   ``MLFLOW_TRACKING_URI``.
-- Secrets never reach MLflow: any param/tag whose key has a word token|secret|password|passwd|key|apikey|
-  credential(s) is redacted.
+- Secrets never reach MLflow: any param/tag whose key has a secret-looking word (token, secret, password,
+  passphrase, pwd, key, apikey, accesskey, secretkey, credential(s), auth, or a word ending in one of them) is
+  redacted, and so are URL userinfo (``https://user:pw@host``) and token-like query parameters in any value.
+- A SQLite store is written by one study at a time (``store_lock``: the ablation flow holds it), its schema is
+  created under a lock (two fresh processes would race MLflow's migrations), and a server that does not answer
+  is reported within seconds (``check_server``), not after MLflow's minutes of retries.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from tgm.track.contract import PARENT_STAGE, PARENT_TAG, STAGES, SUCCESS_AVG
 PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 DEFAULT_EXPERIMENT = "tgm"
 REDACTED = "[redacted]"
+OWNER_HOST_TAG, OWNER_PID_TAG = "tgm.host", "tgm.pid"   # the process that writes a run
 # MLflow 3's UI opens experiments without this tag on its GenAI "Overview" page (traces), not the runs table
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
 EXPERIMENT_KIND = "custom_model_development"
@@ -49,7 +54,10 @@ BATCH_METRICS = 1000
 BATCH_PARAMS = 100
 BATCH_TAGS = 100
 
-_SECRET_WORDS = {"token", "secret", "password", "passwd", "key", "apikey", "credential", "credentials", "auth"}
+_SECRET_WORDS = {"token", "secret", "password", "passwd", "passphrase", "pwd", "key", "apikey", "accesskey",
+                 "secretkey", "credential", "credentials", "auth", "sig", "signature"}
+_SECRET_ENDINGS = ("token", "password", "passwd", "passphrase", "secret", "secretkey", "accesskey", "apikey", "pwd",
+                   "credentials")
 _WORD_SPLIT = re.compile(r"[._\-/\s]+")
 
 
@@ -78,6 +86,59 @@ def sqlite_path(uri: str) -> Path | None:
     return None
 
 
+class TrackingError(RuntimeError):
+    """The tracking store cannot be used (a typo in its URI, a server that does not answer); phrased for the user."""
+
+
+# a server that does not answer fails in seconds (MLflow's defaults retry for minutes); the user's own values win
+HTTP_DEFAULTS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "3", "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
+                 "MLFLOW_HTTP_REQUEST_TIMEOUT": "20"}
+
+
+def check_uri(uri: str, default: bool = False) -> None:
+    """Refuse a tracking URI that would silently make a new, empty store: a malformed ``sqlite:`` URI, or a SQLite
+    file in a folder that does not exist (a typo). ``default``: the project's own store, whose folder is made."""
+    if uri.startswith("sqlite:") and not uri.startswith("sqlite:///"):
+        raise TrackingError(f"tracking URI {redact_value(uri)!r}: a SQLite store is sqlite:///ABSOLUTE/PATH.db "
+                            f"(three slashes) or sqlite:////abs/path.db")
+    db = sqlite_path(uri)
+    if db is not None and not default and not db.exists() and not db.parent.is_dir():
+        raise TrackingError(f"tracking URI {uri!r}: the folder {db.parent} does not exist (a typo?); create it "
+                            f"first to start a new store there")
+
+
+def check_server(uri: str, timeout_s: float = 10.0) -> None:
+    """An http(s) tracking server answers ``/health`` within ``timeout_s``, else ``TrackingError`` (at once, where
+    MLflow's own client would retry for minutes)."""
+    import urllib.error
+    import urllib.request
+    from urllib.parse import urlsplit, urlunsplit
+
+    parts = urlsplit(uri)
+    if parts.scheme not in ("http", "https"):
+        return
+    netloc = parts.netloc.rsplit("@", 1)[-1]
+    url = urlunsplit((parts.scheme, netloc, parts.path.rstrip("/") + "/health", "", ""))
+    try:
+        urllib.request.urlopen(url, timeout=timeout_s).close()
+    except urllib.error.HTTPError:
+        return   # it answered (an auth proxy, an old server without /health): MLflow will say what is wrong
+    except OSError as e:
+        raise TrackingError(f"the tracking server {redact_value(uri)} does not answer ({e}); start it or pass "
+                            f"another --tracking-uri") from None
+
+
+def store_lock(uri: str, wait_s: float = 0.0):
+    """The lock a study holds on a SQLite store (``<db>.lock``) for as long as it writes it; a no-op for servers
+    (they serialise their own writes)."""
+    from tgm.core.lock import exclusive
+
+    db = sqlite_path(uri)
+    if db is None:
+        return contextlib.nullcontext()
+    return exclusive(db.with_name(db.name + ".lock"), f"the tracking store {db}", wait_s=wait_s)
+
+
 def artifact_root_for(uri: str) -> str | None:
     """Artifact root beside a SQLite store (``<dir of db>/mlartifacts``); None for servers (they decide)."""
     db = sqlite_path(uri)
@@ -89,7 +150,7 @@ def artifact_root_for(uri: str) -> str | None:
 # ----------------------------------------------------------------------------------------------- helpers
 def is_secret_key(key: str) -> bool:
     words = [w.lower() for w in _WORD_SPLIT.split(str(key)) if w]
-    return any(w in _SECRET_WORDS or w.endswith("token") or w.endswith("password") for w in words)
+    return any(w in _SECRET_WORDS or w.endswith(_SECRET_ENDINGS) for w in words)
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -140,11 +201,19 @@ def clean_tags(tags: Mapping[str, Any] | None) -> dict[str, str]:
 
 
 _URL_USERINFO = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.-]*://)[^/@\s]+@")
+_QUERY_PARAM = re.compile(r"(?P<lead>[?&;](?P<name>[^=&#\s]+)=)(?P<value>[^&#\s]*)")
 
 
 def redact_value(v: str) -> str:
-    """Credentials embedded in URLs (``https://user:pass@host``) are removed from any logged value."""
-    return _URL_USERINFO.sub(lambda m: m["scheme"] + REDACTED + "@", v)
+    """Credentials embedded in URLs (``https://user:pass@host``) and query parameters with a secret-looking name
+    (``?token=...``, ``&X-Amz-Signature=...``) are removed from any logged value."""
+    v = _URL_USERINFO.sub(lambda m: m["scheme"] + REDACTED + "@", v)
+    return _QUERY_PARAM.sub(lambda m: m["lead"] + REDACTED if is_secret_key(m["name"]) else m[0], v)
+
+
+def looks_secret(key: str, value) -> bool:
+    """Whether a (key, value) pair would be redacted before logging."""
+    return is_secret_key(key) or (isinstance(value, str) and redact_value(value) != value)
 
 
 ENV_PREFIXES = ("TGM_", "MLFLOW_", "PREFECT_", "OMP_", "MKL_", "CUDA_VISIBLE_DEVICES", "TORCH_")
@@ -234,19 +303,38 @@ class Tracker:
     def __init__(self, uri: str | None = None, experiment: str = DEFAULT_EXPERIMENT, create: bool = True):
         from mlflow import MlflowClient
 
+        from tgm.config import ConfigError, check_name
+        from tgm.core.lock import exclusive
+
         self.uri = resolve_tracking_uri(uri)
+        try:
+            check_name(experiment, "experiment")
+        except ConfigError as e:
+            raise TrackingError(str(e)) from None
+        check_uri(self.uri, default=self.uri == default_tracking_uri())
+        for k, v in HTTP_DEFAULTS.items():
+            os.environ.setdefault(k, v)
+        check_server(self.uri)
         db = sqlite_path(self.uri)
+        init_lock = contextlib.nullcontext()
         if db is not None:
-            db.parent.mkdir(parents=True, exist_ok=True)
+            if create:
+                db.parent.mkdir(parents=True, exist_ok=True)
+            elif not db.exists():
+                raise LookupError(f"no MLflow store at {db}")
+            # MLflow creates and migrates the schema on first use; two fresh processes would race its migrations
+            # ("duplicate column name"): the first to come does it under this lock, the other then finds it done
+            init_lock = exclusive(db.with_name(db.name + ".init.lock"), f"the schema of {db}", wait_s=300)
         self.client = _retry(MlflowClient, tracking_uri=self.uri, registry_uri=self.uri)
         self.experiment_name = experiment
-        if create:
-            self.experiment_id = self.ensure_experiment(experiment)
-        else:
-            exp = _retry(self.client.get_experiment_by_name, experiment)
-            if exp is None:
-                raise LookupError(f"no MLflow experiment {experiment!r} in {self.uri}")
-            self.experiment_id = exp.experiment_id
+        with init_lock:
+            if create:
+                self.experiment_id = self.ensure_experiment(experiment)
+            else:
+                exp = _retry(self.client.get_experiment_by_name, experiment)
+                if exp is None:
+                    raise LookupError(f"no MLflow experiment {experiment!r} in {self.uri}")
+                self.experiment_id = exp.experiment_id
 
     # -- experiments
     def ensure_experiment(self, name: str) -> str:
@@ -270,8 +358,40 @@ class Tracker:
 
     # -- runs
     def _create(self, name: str, tags: dict[str, str]) -> str:
-        run = _retry(self.client.create_run, self.experiment_id, run_name=name, tags=tags)
+        import socket
+
+        # which process writes the run: a later study marks the runs of a dead writer FAILED (fail_stale_runs)
+        owner = {OWNER_HOST_TAG: socket.gethostname(), OWNER_PID_TAG: str(os.getpid())}
+        run = _retry(self.client.create_run, self.experiment_id, run_name=name, tags={**tags, **owner})
         return run.info.run_id
+
+    def fail_stale_runs(self) -> list[str]:
+        """Mark FAILED every RUNNING run of this experiment whose writer process (on this host) is gone: a study
+        killed with ``kill -9`` or a power cut leaves its runs RUNNING. Returns their ids."""
+        import socket
+
+        import psutil
+
+        host, stale = socket.gethostname(), []
+        for run in self.find_runs(filter=f"attributes.status = 'RUNNING' and tags.`{OWNER_HOST_TAG}` = '{host}'"):
+            pid = run.data.tags.get(OWNER_PID_TAG, "")
+            alive = pid.isdigit() and psutil.pid_exists(int(pid)) and int(pid) != os.getpid()
+            if pid.isdigit() and not alive:
+                self.set_tags(run.info.run_id, {"tgm.ended_by": "a later run: its writer process was gone"})
+                self.end(run.info.run_id, "FAILED")
+                stale.append(run.info.run_id)
+        return stale
+
+    def end_open_runs(self, status: str = "KILLED") -> list[str]:
+        """End every RUNNING run this process created in this experiment (a study stopped by a signal)."""
+        import socket
+
+        ended = []
+        for run in self.find_runs(filter=f"attributes.status = 'RUNNING' and tags.`{OWNER_HOST_TAG}` = "
+                                         f"'{socket.gethostname()}' and tags.`{OWNER_PID_TAG}` = '{os.getpid()}'"):
+            self.end(run.info.run_id, status)
+            ended.append(run.info.run_id)
+        return ended
 
     def start_parent(self, name: str, params: Mapping[str, Any] | None = None,
                      tags: Mapping[str, Any] | None = None) -> str:
@@ -439,8 +559,10 @@ class Tracker:
             if not token:
                 return runs
 
-    def latest_parent(self, experiment: str | None = None):
-        runs = self.find_runs(experiment, filter=f"tags.stage = '{PARENT_STAGE}'")
+    def latest_parent(self, experiment: str | None = None, finished: bool = True):
+        """The newest study run (``finished``: the newest that ended FINISHED, not one that crashed or runs)."""
+        status = " and attributes.status = 'FINISHED'" if finished else ""
+        runs = self.find_runs(experiment, filter=f"tags.stage = '{PARENT_STAGE}'{status}")
         return runs[0] if runs else None
 
     # -- models

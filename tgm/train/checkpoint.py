@@ -13,6 +13,7 @@ Layout of a checkpoint folder::
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -23,6 +24,22 @@ from safetensors.torch import save as st_save
 from tgm.core.io import atomic_write_bytes, atomic_write_json
 
 FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint folder or file is missing, truncated or corrupt; the message names the file."""
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing") from None
+    except (ValueError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{path}: holds {type(data).__name__}, not a JSON object")
+    return data
 
 
 def _optim_to_flat(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -67,7 +84,9 @@ def save_checkpoint(directory: str | Path, step: int, model: torch.nn.Module, co
         opt_tensors, meta["optim"] = _optim_to_flat(optimizer)
         tensors.update(opt_tensors)
     weights = directory / f"{name}.safetensors"
-    atomic_write_bytes(weights, st_save(tensors, metadata={"format": str(FORMAT), "step": str(step)}))
+    blob = st_save(tensors, metadata={"format": str(FORMAT), "step": str(step)})
+    meta["weights_sha256"] = hashlib.sha256(blob).hexdigest()   # verified on load
+    atomic_write_bytes(weights, blob)
     atomic_write_json(directory / f"{name}.json", meta)
     atomic_write_json(directory / "latest.json", {"step": int(step), "name": name})
     return weights
@@ -79,7 +98,9 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
     pointer = directory / "latest.json"
     if not pointer.exists():
         return None
-    name = json.loads(pointer.read_text())["name"]
+    name = _read_json(pointer).get("name")
+    if not isinstance(name, str) or "/" in name or name.startswith("."):
+        raise CheckpointError(f"{pointer}: names no checkpoint ({name!r})")
     path = directory / f"{name}.safetensors"
     return path if path.exists() and path.with_suffix(".json").exists() else None
 
@@ -94,10 +115,19 @@ def load_checkpoint(path: str | Path, model: torch.nn.Module | None = None,
     if path.is_dir():
         found = latest_checkpoint(path)
         if found is None:
-            raise FileNotFoundError(f"no complete checkpoint in {path}")
+            raise CheckpointError(f"no complete checkpoint in {path} (no latest.json pointing at a "
+                                  f"step_*.safetensors + .json pair)")
         path = found
-    tensors = st_load(path.read_bytes())            # safetensors: plain tensors, never pickle
-    meta = json.loads(path.with_suffix(".json").read_text())
+    meta = _read_json(path.with_suffix(".json"))
+    blob = path.read_bytes()
+    want = meta.get("weights_sha256")
+    if want and hashlib.sha256(blob).hexdigest() != want:
+        raise CheckpointError(f"{path}: checksum differs from {path.with_suffix('.json').name} (the weights were "
+                              f"truncated or altered)")
+    try:
+        tensors = st_load(blob)            # safetensors: plain tensors, never pickle
+    except Exception as e:  # noqa: BLE001 - safetensors raises its own error types
+        raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from None
     if meta.get("format") != FORMAT:
         raise ValueError(f"{path}: checkpoint format {meta.get('format')} is not {FORMAT}")
     state = {k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")}

@@ -402,11 +402,17 @@ def save_policy(directory, net, cfg, embedding: dict) -> Path:
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
-    atomic_write_bytes(directory / "model.safetensors", save(state))
+    import hashlib
+
+    model_blob = save(state)
+    atomic_write_bytes(directory / "model.safetensors", model_blob)
     instructions = sorted(embedding)
     feats = torch.from_numpy(np.stack([np.asarray(embedding[t], np.float32) for t in instructions]))
-    atomic_write_bytes(directory / "text.safetensors", save({"features": feats.contiguous()}))
+    text_blob = save({"features": feats.contiguous()})
+    atomic_write_bytes(directory / "text.safetensors", text_blob)
     atomic_write_json(directory / "policy.json", {
         "format": 2, "config": cfg.model_dump(mode="json"), "text_dim": int(feats.shape[-1]),
-        "instructions": instructions})
+        "instructions": instructions,   # checked by the loader (tgm.model.policy.load_checkpoint_policy)
+        "sha256": {"model.safetensors": hashlib.sha256(model_blob).hexdigest(),
+                   "text.safetensors": hashlib.sha256(text_blob).hexdigest()}})
     return directory

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tgm.core.io import sha256_file
 from tgm.data.replay.format import LAYOUTS, decode_xyz, loaded_columns
 from tgm.data.replay.observations import cloud_from_images
 from tgm.data.sampling import (
@@ -20,18 +21,36 @@ from tgm.data.sampling import (
 )
 
 
+class CorruptReplayError(ValueError):
+    """A replay file is missing, truncated or altered (its checksum differs from the manifest's); names the file."""
+
+
 class ReplayBuffer:
-    """Read a replay folder: ``len``, ``buf[i]`` -> sample dict, pools by kind and the matching sampler."""
+    """Read a replay folder: ``len``, ``buf[i]`` -> sample dict, pools by kind and the matching sampler.
+
+    Every file is checked against the size and SHA-256 the manifest recorded at build time before it is used
+    (``samples.npz`` and ``tables.json`` on opening, each chunk the first time it is read), so flipped bits or a
+    truncated chunk are a ``CorruptReplayError`` naming the file, never silently trained on."""
 
     def __init__(self, root, max_open_chunks: int = 64):
         self.root = Path(root)
         mpath = self.root / "manifest.json"
         if not mpath.exists():
             raise FileNotFoundError(f"{self.root} is not a replay folder (no manifest.json)")
-        self.manifest = json.loads(mpath.read_text())
-        self.tables = json.loads((self.root / "tables.json").read_text())
-        with np.load(self.root / "samples.npz", allow_pickle=False) as z:
-            self.columns = loaded_columns({k: z[k] for k in z.files})
+        try:
+            self.manifest = json.loads(mpath.read_text())
+        except (ValueError, UnicodeDecodeError) as e:
+            raise CorruptReplayError(f"{mpath}: not valid JSON ({e})") from None
+        self._checksums = {f["path"]: (int(f["bytes"]), f["sha256"]) for f in self.manifest.get("files", [])}
+        self._verified: set[str] = set()
+        try:
+            self.tables = json.loads(self._verify("tables.json").read_text())
+            with np.load(self._verify("samples.npz"), allow_pickle=False) as z:
+                self.columns = loaded_columns({k: z[k] for k in z.files})
+        except CorruptReplayError:
+            raise
+        except Exception as e:  # noqa: BLE001 - any unreadable file is named (files without a recorded checksum)
+            raise CorruptReplayError(f"{self.root}: cannot read the replay ({type(e).__name__}: {e})") from None
         self.strategy = self.tables["strategy"]
         self.encoding = self.tables["xyz_encoding"]
         self.bounds = tuple(self.tables["bounds"])
@@ -52,6 +71,25 @@ class ReplayBuffer:
         d["_obs_index"] = None
         return d
 
+    def _verify(self, rel: str) -> Path:
+        """``root/rel`` after checking its size and SHA-256 against the manifest (once per process)."""
+        path = self.root / rel
+        if rel in self._verified:
+            return path
+        if not path.is_file():
+            raise CorruptReplayError(f"{path}: missing from the replay")
+        want = self._checksums.get(rel)
+        if want is not None:
+            size = path.stat().st_size
+            if size != want[0]:
+                raise CorruptReplayError(f"{path}: {size} bytes where the replay's manifest recorded {want[0]} "
+                                         f"(truncated or replaced); rebuild the replay")
+            if not sha256_file(path).startswith(want[1]):
+                raise CorruptReplayError(f"{path}: checksum differs from the replay's manifest (the file was "
+                                         f"altered or corrupted); rebuild the replay")
+        self._verified.add(rel)
+        return path
+
     def __len__(self) -> int:
         return int(self.columns["kind"].shape[0])
 
@@ -63,7 +101,8 @@ class ReplayBuffer:
             stem, parts = self.root / "obs" / f"obs_{c:05d}", ("xyz", "rgb", "off")
         else:
             stem, parts = self.root / "obs" / f"img_{c:05d}", ("rgb", "pcd", "low")
-        arrs = tuple(np.load(f"{stem}.{part}.npy", mmap_mode="r", allow_pickle=False) for part in parts)
+        arrs = tuple(np.load(self._verify(f"obs/{stem.name}.{part}.npy"), mmap_mode="r", allow_pickle=False)
+                     for part in parts)
         self._chunks[c] = arrs
         while len(self._chunks) > self.max_open_chunks:
             self._chunks.popitem(last=False)
@@ -88,7 +127,7 @@ class ReplayBuffer:
             lo, hi = int(off[r]), int(off[r + 1])
             return decode_xyz(np.asarray(xyz[lo:hi]), self.encoding, self.bounds), np.array(rgb[lo:hi], np.uint8)
         if self._obs_index is None:
-            self._obs_index = np.load(self.root / "obs" / "index.npy", allow_pickle=False)
+            self._obs_index = np.load(self._verify("obs/index.npy"), allow_pickle=False)
         e, frame = (int(v) for v in self._obs_index[int(obs_index)])
         rgb, pcd, _ = self._chunk(c)
         return cloud_from_images(rgb[r], pcd[r], self.max_points, self.seed, self.tables["episodes"][e], frame,
