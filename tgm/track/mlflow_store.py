@@ -325,9 +325,9 @@ class Tracker:
             # MLflow creates and migrates the schema on first use; two fresh processes would race its migrations
             # ("duplicate column name"): the first to come does it under this lock, the other then finds it done
             init_lock = exclusive(db.with_name(db.name + ".init.lock"), f"the schema of {db}", wait_s=300)
-        self.client = _retry(MlflowClient, tracking_uri=self.uri, registry_uri=self.uri)
         self.experiment_name = experiment
-        with init_lock:
+        with init_lock:   # MlflowClient() itself opens the store, creating and migrating its schema
+            self.client = _retry(MlflowClient, tracking_uri=self.uri, registry_uri=self.uri)
             if create:
                 self.experiment_id = self.ensure_experiment(experiment)
             else:
