@@ -312,11 +312,17 @@ def eval_cmd(
         check_split(split)
     except EvaluationError as e:
         _fail(f"--split: {e}")
+    from tgm.core.lock import LockBusy
+    from tgm.core.stage import owned
+
     try:
-        summary = evaluate(policy, suite, _split(tasks) or None, _split(perturbations) or None, episodes=episodes,
-                           repeats=repeats, workers=workers, out_dir=out, strip_episodes=_split(strips),
-                           max_actions=max_actions, split=split, train_first_seed=seed)
-    except (EvaluationError, PolicyLoadError, UnknownTaskError, UnknownPerturbationError, ValueError) as e:
+        with owned(out):   # one writer per evaluation folder: two would append to one episodes.jsonl
+            summary = evaluate(policy, suite, _split(tasks) or None, _split(perturbations) or None,
+                               episodes=episodes, repeats=repeats, workers=workers, out_dir=out,
+                               strip_episodes=_split(strips), max_actions=max_actions, split=split,
+                               train_first_seed=seed)
+    except (EvaluationError, PolicyLoadError, UnknownTaskError, UnknownPerturbationError, ValueError,
+            LockBusy) as e:
         _fail(str(e))
     _print_json(summary)
 
