@@ -294,20 +294,25 @@ def test_runs_of_a_study_killed_outright_are_failed_by_the_next_and_report_uses_
     home, first = study
     p = _start(home, "ablate", *TINY, "--set", "train.steps=400", "--set", "train.checkpoint_every=100",
                new_session=True)
+    _wait_for(home / ".tgm" / "work" / "train", "full-*/checkpoints")   # in training (after the first run's folder)
     deadline = time.monotonic() + 600
-    while time.monotonic() < deadline and len([r for r in _runs(home) if r.info.status == "RUNNING"]) < 2:
-        time.sleep(1)
+    while time.monotonic() < deadline and len(list((home / ".tgm" / "work" / "train").glob("full-*"))) < 2:
+        time.sleep(0.5)
+    time.sleep(2)
     os.killpg(p.pid, signal.SIGKILL)   # kill -9 of the whole study: nothing can mark its runs
     p.wait()
-    running = [r for r in _runs(home) if r.info.status == "RUNNING"]
-    assert running, "the killed study left no RUNNING runs to clean up"
+    runs = _runs(home)
+    killed = next(r for r in runs if r.data.tags.get("stage") == "study" and r.info.status == "RUNNING")
+    newest_finished = max((r for r in runs if r.data.tags.get("stage") == "study" and r.info.status == "FINISHED"),
+                          key=lambda r: r.info.start_time)
+    assert killed.info.start_time > newest_finished.info.start_time
     out = home / "report"
     r = _tgm(home, "report", "--experiment", "tgm-smoke", "--out", str(out), timeout=300)
-    assert r.returncode == 0 and first["parent_run_id"] in r.stderr, r.stderr[-2000:]
-    assert first["parent_run_id"] in (out / "report.md").read_text()
-    _result(_tgm(home, "ablate", *TINY))
-    still = {r.info.run_id for r in _runs(home) if r.info.status == "RUNNING"}
-    assert not still & {r.info.run_id for r in running}
+    assert r.returncode == 0 and newest_finished.info.run_id in r.stderr, r.stderr[-2000:]
+    assert newest_finished.info.run_id in (out / "report.md").read_text()
+    _result(_tgm(home, "ablate", *TINY))   # the next study marks the dead one's runs FAILED
+    after = _client(home).get_run(killed.info.run_id)
+    assert after.info.status == "FAILED" and "writer process was gone" in after.data.tags["tgm.ended_by"]
 
 
 # ------------------------------------------------------------------ (4) time limits: hung episodes, stages, servers

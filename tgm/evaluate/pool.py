@@ -171,11 +171,11 @@ class CrashRecoveringPool:
         while queue or suspects:
             pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_process_worker,
                                        initargs=self.worker_args)
-            inflight: dict = {}        # future -> (spec, ran alone)
+            inflight: dict = {}        # future -> (spec, ran alone, submitted at)
             broken = False
             try:
                 while True:
-                    while not broken and not any(sp.get("_suspect") for sp, _ in inflight.values()):
+                    while not broken and not any(sp.get("_suspect") for sp, _, _ in inflight.values()):
                         if suspects and not inflight:
                             spec = suspects.pop()
                         elif not suspects and queue and len(inflight) < workers:
