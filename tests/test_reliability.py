@@ -505,3 +505,24 @@ def test_demos_verify_fails_on_a_missing_index(replay, tmp_path):
     (store / "index.json").unlink()
     p = _tgm(tmp_path, "demos", "verify", str(store), timeout=300)
     assert p.returncode == 1 and "index.json" in p.stdout, p.stdout[-2000:]
+
+
+# ------------------------------------------------------------------ (9) minor
+def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path):
+    import socket
+
+    from tgm.track.ui import free_port
+
+    port = free_port()
+    (tmp_path / "store").mkdir()
+    p = _start(tmp_path, "ui", "--experiment", "tgm-smoke", "--port", str(port),
+               "--tracking-uri", f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}")
+    line = p.stdout.readline()   # the URL, once the server answers
+    assert f":{port}/" in line, (line, p.stderr.read() if p.poll() is not None else "")
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    p.wait(timeout=30)
+    assert time.monotonic() - t0 < 10
+    time.sleep(1)
+    with socket.socket() as s:
+        assert s.connect_ex(("127.0.0.1", port)) != 0, "the MLflow server still listens"

@@ -308,9 +308,9 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
                 pass
         report_dir = Path(work) / "reports" / experiment
         t_report = time.time()
-        written = report_task(experiment, str(report_dir), tracker.uri, parent)
+        written = logged("report", report_dir, report_task, experiment, str(report_dir), tracker.uri, parent) or {}
         intervals.append([t_report, time.time()])
-        tracker.log_artifact(parent, report_dir, "report")
+        logged("report", report_dir, tracker.log_artifact, parent, report_dir, "report")
         md = report_dir / "report.md"
         if md.exists():
             create_markdown_artifact(md.read_text()[:200_000], key=f"tgm-report-{preset}".replace("_", "-"),
