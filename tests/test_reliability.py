@@ -526,3 +526,17 @@ def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path):
     time.sleep(1)
     with socket.socket() as s:
         assert s.connect_ex(("127.0.0.1", port)) != 0, "the MLflow server still listens"
+
+
+def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_completes(tmp_path):
+    # the experiment's artifact folder is a file: every artifact upload fails (as a full or broken disk would)
+    (tmp_path / ".tgm" / "mlartifacts").mkdir(parents=True)
+    (tmp_path / ".tgm" / "mlartifacts" / "tgm-smoke").write_text("not a folder")
+    p = _tgm(tmp_path, "ablate", *TINY)
+    assert p.returncode == 1, p.stderr[-3000:]   # reported as failures, not a crashed flow
+    res = json.loads(p.stdout[p.stdout.index("{"):])
+    assert set(res["stages"].values()) == {"ran"} and any(k.startswith("tracking/") for k in res["failures"])
+    folder = next((tmp_path / ".tgm" / "work" / "evaluate").glob("full-rlbench-*"))
+    assert (folder / "tracking_error.json").exists()
+    assert len((folder / "episodes.jsonl").read_text().splitlines()) == 2   # the stage's result is kept
+    assert not [r for r in _runs(tmp_path) if r.info.status == "RUNNING"]
