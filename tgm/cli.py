@@ -448,7 +448,7 @@ def ui(experiment: str = typer.Option("tgm-quick", "--experiment"),
     except KeyboardInterrupt:
         pass
     finally:
-        stop_ui(proc, timeout_s=4)   # then SIGKILL: the command ends within seconds
+        stop_ui(proc, timeout_s=2)   # then SIGKILL (the UI holds no unsaved state): ends within seconds
 
 
 def main() -> None:  # pragma: no cover
