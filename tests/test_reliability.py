@@ -225,9 +225,14 @@ def test_two_concurrent_studies_on_one_fresh_store_and_work_folder_one_refuses_c
     folder = next((tmp_path / ".tgm" / "work" / "evaluate").glob("full-rlbench-*"))
     assert len((folder / "episodes.jsonl").read_text().splitlines()) == 2
     home, first = study
+    import re
+
+    def cells(path: Path) -> str:   # the table without its wall-clock column (seconds differ run to run)
+        return re.sub(r"\b\d+(\.\d+)? s\b", "<s>", path.read_text())
+
     solo = Path(first["report_dir"]) / "tables" / "table1_rlbench.csv"
-    assert (tmp_path / ".tgm" / "work" / "reports" / "tgm-smoke" / "tables" / "table1_rlbench.csv").read_text() \
-        == solo.read_text()
+    assert cells(tmp_path / ".tgm" / "work" / "reports" / "tgm-smoke" / "tables" / "table1_rlbench.csv") \
+        == cells(solo)
 
 
 def test_a_fresh_sqlite_store_opened_by_two_processes_at_once_is_created_once(tmp_path):
