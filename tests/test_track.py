@@ -144,7 +144,7 @@ def test_parent_child_config_and_artifacts(store, tmp_path):
     assert {"config.json", "manifests/manifest.json"} <= arts
     cfg = json.loads(Path(tracker.client.download_artifacts(rid, "config.json", str(tmp_path))).read_text())
     assert cfg["tracking"]["token"] == "[redacted]"
-    assert tracker.latest_parent().info.run_id == parent
+    assert tracker.latest_parent(finished=False).info.run_id == parent   # it still runs
     with pytest.raises(ValueError, match="unknown stage"):
         tracker.start_child(parent, "bogus")
 
