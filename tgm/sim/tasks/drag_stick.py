@@ -74,24 +74,30 @@ class DragStick(Task):
         half = TARGET_HALF * rs
         sh = tuple(h * ms for h in STICK_HALF)
         ch = CUBE_HALF * ms
-        for _ in range(500):
+        placed = False
+        for _ in range(300):
             # targets in a row near the robot, the cube further out, the stick along the side
             ys = np.sort(rng.uniform(-0.27 + half, 0.27 - half, N_TARGETS))
-            if np.min(np.diff(ys)) < 2 * half + 0.03:
+            if np.min(np.diff(ys)) < 2 * half + 0.015:
                 continue
             spots = [np.array([rng.uniform(-0.11 + half * 0.5, -0.02), y]) for y in ys]
             cube = np.array([rng.uniform(0.1, 0.17), rng.uniform(-0.1, 0.1)])
-            side = 1.0 if rng.random() < 0.5 else -1.0
-            stick = np.array([rng.uniform(0.02, 0.16), side * rng.uniform(0.19, 0.24)])
-            stick_yaw = float(rng.uniform(-0.35, 0.35))
-            s_fp = footprint(stick, stick_yaw, sh[0], sh[1], 0.03)
-            if not inside_table(footprint(stick, stick_yaw, sh[0], sh[1]), (-0.16, -0.29), (0.3, 0.29)):
-                continue
             c_fp = footprint(cube, 0.0, ch * 1.5, ch * 1.5, 0.03)
-            if rects_overlap(s_fp, c_fp) or any(rects_overlap(s_fp, footprint(s, 0.0, half, half)) for s in spots):
-                continue
-            break
-        else:
+            for _ in range(100):
+                side = 1.0 if rng.random() < 0.5 else -1.0
+                stick = np.array([rng.uniform(0.03, 0.18), side * rng.uniform(0.17, 0.25)])
+                stick_yaw = float(rng.uniform(-0.35, 0.35))
+                s_fp = footprint(stick, stick_yaw, sh[0], sh[1], 0.03)
+                if not inside_table(footprint(stick, stick_yaw, sh[0], sh[1]), (-0.16, -0.29), (0.3, 0.29)):
+                    continue
+                if rects_overlap(s_fp, c_fp) or any(rects_overlap(s_fp, footprint(s, 0.0, half, half))
+                                                    for s in spots):
+                    continue
+                placed = True
+                break
+            if placed:
+                break
+        if not placed:
             raise RuntimeError("could not lay out the drag_stick scene")
         order = rng.permutation(N_TARGETS)          # which spot gets which colour
         self.target_half = half

@@ -12,7 +12,8 @@ with the blade's face square to the line from the puck to the named goal, and st
 stroke (``ignore_collisions``) that stops with the blade just short of the goal mouth, so the puck leaves the
 blade and slides on into the goal. It then lifts the stick away: five keyframes. The stroke is planned from
 the grasp as measured after closing. Success (RLBench's condition, a sensor inside the goal): the puck has
-crossed the named goal's mouth by at least its radius, lies between the goal's side walls and rests on the
+crossed the named goal's mouth by at least its radius (or reached the back of a goal that RO-SIZE made too
+shallow for that), lies between the goal's side walls and rests on the
 table.
 
 Variations: the goal side (left / right). Roles: the stick and the puck are ``manipulated`` (MO-*), the two goals
@@ -45,11 +46,11 @@ SIDES = ("left", "right")          # the robot faces +x: left is +y
 SHAFT_HALF = (0.075, 0.007, 0.012)
 BLADE_HALF = (0.006, 0.036, 0.008)
 BLADE_Y = 0.029                    # blade centre beside the shaft (it spans y in [-0.007, 0.065])
-GRIP_FROM_END = 0.025              # grasp point from the handle end (-x)
+GRIP_FROM_END = 0.04               # grasp point from the handle end (-x)
 PUCK_R, PUCK_HH = 0.025, 0.008
 PUCK_FRICTION = 0.25
 GOAL_IN_HALF = 0.065               # half the mouth's inner width
-GOAL_DEPTH = 0.07
+GOAL_DEPTH = 0.075
 GOAL_WALL = 0.01
 GOAL_HH = 0.0175
 STRIKE_CLEARANCE = 0.003           # the blade's underside above the table during the stroke
@@ -91,7 +92,7 @@ class Hockey(Task):
         goal_half_y = (GOAL_IN_HALF + GOAL_WALL) * rs
         goal_half_x = (GOAL_DEPTH + GOAL_WALL) * rs / 2
         for _ in range(500):
-            puck = np.array([rng.uniform(0.04, 0.09), rng.uniform(-0.05, 0.05)])
+            puck = np.array([rng.uniform(0.05, 0.1), rng.uniform(-0.05, 0.05)])
             goals, fps = [], []
             for sgn in (1.0, -1.0):
                 mouth = np.array([rng.uniform(0.18, 0.22), sgn * rng.uniform(0.1, 0.14)])
@@ -186,7 +187,9 @@ class Hockey(Task):
         mouth, gyaw = self._goal_frame(world, side)
         local = rot2(-gyaw) @ (p[:2] - mouth)
         half, depth = self.goals[side].size
-        return bool(self.puck.size[0] <= local[0] <= depth and abs(local[1]) < half
+        r = self.puck.size[0]
+        # in by its radius, or as far as a small goal lets a large puck go (RO-SIZE / MO-SIZE)
+        return bool(min(r, depth - r - 0.004) <= local[0] <= depth and abs(local[1]) < half
                     and p[2] < self.puck.size[1] + 0.01)
 
     def success(self, world):
