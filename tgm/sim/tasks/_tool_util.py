@@ -8,7 +8,13 @@ import numpy as np
 import pybullet as pb
 
 from tgm.core.geometry import wrap_angle
-from tgm.sim.tasks._insertion_util import fold_gripper_yaw, gripper_target, held_offset, reserve_points, rot2
+from tgm.sim.tasks._insertion_util import (
+    fold_gripper_yaw,
+    gripper_target,
+    held_offset,
+    reserve_points,
+    rot2,
+)
 from tgm.sim.world import World, yaw_of
 
 GRASP_BELOW_TOP = 0.005     # grasp frame below the stick's top face (the fingertips reach ~11 mm lower)

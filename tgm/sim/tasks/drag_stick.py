@@ -18,6 +18,8 @@ colour). The area the stick and the cube sweep is kept free of COLOSSEUM's distr
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 import pybullet as pb
 
@@ -52,7 +54,7 @@ SLIDE_ALLOWANCE = 0.025              # the cube slides on by about this much whe
 class DragStick(Task):
     name = "drag_stick"
     n_variations = len(COLOR_NAMES)
-    unsupported_factors = {
+    unsupported_factors: ClassVar[dict[str, str]] = {
         "ro_color": "the receivers are the target squares, which the instruction names by colour: "
                     "recolouring them would change the task",
     }
@@ -149,7 +151,7 @@ class DragStick(Task):
         contact = cp[:2] - u * (reach + sh[1] + BEHIND_GAP)
         heading = float(np.arctan2(u[1], u[0]))
         z = sh[2] + DRAG_CLEARANCE
-        start, act_yaw, stick_yaw = stick_pose_target(
+        start, act_yaw, _ = stick_pose_target(
             world, self.stick.name, (CONTACT_X * self.stick.scale, 0.0), contact, z,
             [heading + np.pi / 2, heading - np.pi / 2])
         yield self.act(start, act_yaw, open_=False)

@@ -23,8 +23,9 @@ stick and the puck sweep is kept free of COLOSSEUM's distractors.
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
-import pybullet as pb
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks._insertion_util import add_parts, role_scale, rot2
@@ -76,7 +77,7 @@ def goal_parts() -> list[tuple]:
 class Hockey(Task):
     name = "hockey"
     n_variations = len(SIDES)
-    unsupported_factors: dict[str, str] = {}
+    unsupported_factors: ClassVar[dict[str, str]] = {}
 
     def instructions(self, variation: int) -> list[str]:
         s = SIDES[variation]
