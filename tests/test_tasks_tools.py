@@ -106,6 +106,8 @@ def test_hockey_blade_passes_millimetres_above_the_table():
             w.execute(action)
             if k == 3:
                 w.step_hooks.pop()
+                # the blade stopped short of the mouth; the puck slid on, off the blade, into the goal
+                assert task.success(w) and not w.contacts(task.stick.body, task.puck.body)
         assert task.success(w)
         low = min(lows)
         assert 0.0005 < low < 0.006, f"the stroke's lowest point is {low * 1000:.1f} mm above the table"

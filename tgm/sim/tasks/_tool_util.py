@@ -19,6 +19,7 @@ from tgm.sim.world import World, yaw_of
 
 GRASP_BELOW_TOP = 0.005     # grasp frame below the stick's top face (the fingertips reach ~11 mm lower)
 LIFT_Z = 0.12               # grasp-frame height of the lift keyframe after the grasp
+HAND_HALF_WIDTH = 0.1       # the Panda hand's half extent along its closing axis
 
 
 def handle_grasp(world: World, name: str, local_x: float, top_z: float) -> tuple[np.ndarray, float]:
@@ -91,6 +92,15 @@ def reserve_sweep(world: World, prefix: str, polygons, spacing: float = 0.06) ->
                 if _in_convex(poly, np.array([x, y]), tol=spacing):
                     pts.append((x, y))
     reserve_points(world, prefix, pts)
+
+
+def reserve_grasp(world: World, prefix: str, point, yaw: float, half_width: float = HAND_HALF_WIDTH) -> None:
+    """Keep distractors clear of the hand's footprint at a top-down grasp: the Panda hand spans about 10 cm to
+    either side of the grasp point along its closing axis (world y at yaw 0), well beyond the object grasped,
+    and a tall distractor there would block the descent."""
+    axis = np.array([-np.sin(yaw), np.cos(yaw)])
+    p = np.asarray(point, float)[:2]
+    reserve_points(world, prefix, [p + axis * t for t in np.linspace(-half_width, half_width, 5)])
 
 
 def _in_convex(poly: np.ndarray, p: np.ndarray, tol: float = 0.0) -> bool:

@@ -13,7 +13,8 @@ the cube upright on the table.
 
 Variations: the 20 colours of the named target. Roles: the stick and the cube are ``manipulated`` (MO-*), the
 target squares the ``receiver`` (RO-SIZE scales them; RO-COLOR is unsupported, the instruction names them by
-colour). The area the stick and the cube sweep is kept free of COLOSSEUM's distractors.
+colour). The area the stick and the cube sweep, and the hand's footprint at the grasp, are kept free of COLOSSEUM's
+distractors.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from tgm.sim.tasks._tool_util import (
     hull,
     inside_table,
     rects_overlap,
+    reserve_grasp,
     reserve_sweep,
     stick_pose_target,
     upright,
@@ -132,6 +134,8 @@ class DragStick(Task):
         ends = [back + n * (sh[0] + 0.02), back - n * (sh[0] + 0.02)]
         fwd = goal - cube
         reserve_sweep(world, "drag_sweep", [hull([*ends, *(e + fwd for e in ends)])])
+        grip = stick + rot2(stick_yaw) @ np.array([-sh[0] + GRIP_FROM_END * ms, 0.0])
+        reserve_grasp(world, "drag_grasp", grip, stick_yaw)
 
     # --- expert ------------------------------------------------------------------------------------------
     def expert(self, world):

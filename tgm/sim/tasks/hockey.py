@@ -18,7 +18,7 @@ table.
 
 Variations: the goal side (left / right). Roles: the stick and the puck are ``manipulated`` (MO-*), the two goals
 the ``receiver`` (RO-*; RO-SIZE scales them, which the expert and the success check read back). The area the
-stick and the puck sweep is kept free of COLOSSEUM's distractors.
+stick and the puck sweep, and the hand's footprint at the grasp, are kept free of COLOSSEUM's distractors.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from tgm.sim.tasks._tool_util import (
     hull,
     inside_table,
     rects_overlap,
+    reserve_grasp,
     reserve_sweep,
     stick_pose_target,
 )
@@ -142,6 +143,8 @@ class Hockey(Task):
         reserve_sweep(world, "hockey_sweep", [hull(np.concatenate([start, start + (mouth - face)])),
                                               hull([puck + v for v in ((0.03, 0.03), (-0.03, 0.03), (0.03, -0.03),
                                                                        (-0.03, -0.03))] + [aim])])
+        grip = stick + rot2(stick_yaw) @ (np.array([-SHAFT_HALF[0] + GRIP_FROM_END, 0.0]) * ms)
+        reserve_grasp(world, "hockey_grasp", grip, stick_yaw)
 
     @staticmethod
     def _stick_corners(origin, yaw: float, s: float) -> np.ndarray:
