@@ -1,0 +1,224 @@
+"""put_groceries_in_cupboard: put the named grocery item into the open cupboard.
+
+Six groceries of distinct shapes and colours (boxes and cans: crackers, sugar, spam, soup, mustard, coffee);
+each episode sets the named one and two others on the table in front of a tall cupboard (a static body: plinth
+floor, back, two sides and a roof, open at the front, which faces the robot). The expert grasps the named item
+from above, carries it to a point in front of the opening, slides it in on a straight path (descending to just
+above the cupboard's floor), lets go and backs out the way it came. The cupboard is tall enough for the wrist
+and forearm of a top-down grasp to enter with the item. Success (RLBench's condition: the item is detected
+inside the cupboard): the named item lies inside the cupboard's interior and nothing is grasped.
+
+Variations: which item (6).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from tgm.core.geometry import euler_to_quat
+from tgm.sim.tasks._insertion_util import (
+    add_parts,
+    fold_gripper_yaw,
+    gripper_target,
+    held_offset,
+    role_scale,
+    rot2,
+)
+from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
+
+# name -> (shape, dims, colour); boxes: half extents with the narrow side along the local y (the gripper
+# closes across it), cans: (radius, half height)
+GROCERIES = {
+    "crackers": ("box", (0.048, 0.021, 0.045), (0.95, 0.45, 0.05)),
+    "sugar": ("box", (0.03, 0.02, 0.04), (0.96, 0.96, 0.93)),
+    "spam": ("box", (0.04, 0.024, 0.022), (0.1, 0.25, 0.7)),
+    "soup": ("cyl", (0.024, 0.036), (0.85, 0.08, 0.08)),
+    "mustard": ("cyl", (0.019, 0.045), (1.0, 0.85, 0.05)),
+    "coffee": ("cyl", (0.028, 0.028), (0.36, 0.2, 0.1)),
+}
+ITEM_NAMES = list(GROCERIES)
+N_ON_TABLE = 3
+ITEM_MASS = 0.06
+
+# cupboard: interior (depth along local x, width along local y, height above the floor), before RO-SIZE, and
+# the least interior that still takes a scaled item, the hand and a top-down wrist
+INNER = (0.18, 0.34, 0.44)
+MIN_INNER = (0.16, 0.28, 0.42)
+WALL = 0.01
+FLOOR_Z = 0.22             # the cupboard hangs above the table (as RLBench's wall cupboard), on two back posts
+POST = 0.012
+CUPBOARD_COLOR = (0.85, 0.8, 0.7)
+GRASP_BELOW_TOP = 0.012
+# the hand tilts this far (rad) from pointing down towards its heading: the wrist and forearm then stay behind and
+# below the hand, so the item goes in under a roof a top-down wrist would hit
+PITCH = -0.6
+SLIDE_GAP = 0.012          # the item's bottom above the cupboard's floor when it is let go
+INSIDE_MARGIN = 0.03       # the item's outer face at least this far inside the front plane
+BACK_OUT = 0.12            # how far the open gripper backs out of the cupboard (rising 4 cm)
+
+
+def cupboard_parts(d: float, w: float, h: float) -> list[tuple]:
+    """Boxes of an open-front wall cupboard with interior d x w x h (metres; origin on the table under the middle
+    of the interior, the opening facing local -x): a floor board at FLOOR_Z, back, two sides, a roof, and two
+    posts under its back corners."""
+    hx, hy, x0 = (d + WALL) / 2, w / 2 + WALL, WALL / 2
+    z0 = FLOOR_Z
+    return [
+        ("box", (hx, hy, WALL / 2), (x0, 0.0, z0 - WALL / 2)),                          # floor board
+        ("box", (WALL / 2, hy, h / 2), (d / 2 + WALL / 2, 0.0, z0 + h / 2)),            # back
+        ("box", (hx, WALL / 2, h / 2), (x0, w / 2 + WALL / 2, z0 + h / 2)),             # left side
+        ("box", (hx, WALL / 2, h / 2), (x0, -(w / 2 + WALL / 2), z0 + h / 2)),          # right side
+        ("box", (hx, hy, WALL / 2), (x0, 0.0, z0 + h + WALL / 2)),                      # roof
+        ("box", (POST, POST, (z0 - WALL) / 2), (d / 2 + WALL - POST, hy - POST, (z0 - WALL) / 2)),
+        ("box", (POST, POST, (z0 - WALL) / 2), (d / 2 + WALL - POST, -(hy - POST), (z0 - WALL) / 2)),
+    ]
+
+
+def tilted(yaw: float) -> tuple[float, float, float]:
+    """Euler angles of the expert's grasp frame: pointing down, tilted by PITCH towards the heading ``yaw``."""
+    return (np.pi, PITCH, float(yaw))
+
+
+def first_reachable(world, pos, yaw: float, shifts, back) -> np.ndarray:
+    """The first of ``pos`` shifted by (d along ``back``, dz) for (d, dz) in ``shifts`` that the arm's IK reaches
+    with the tilted grasp frame (``pos`` itself when none does: the motion layer then reports the failure)."""
+    q = euler_to_quat(tilted(yaw))
+    for d, dz in shifts:
+        cand = np.asarray(pos, float) + np.array([d * back[0], d * back[1], dz])
+        if world.reachable(cand, q):
+            return cand
+    return np.asarray(pos, float)
+
+
+def item_height(name: str) -> float:
+    shape, dims, _ = GROCERIES[name]
+    return 2 * dims[2] if shape == "box" else 2 * dims[1]
+
+
+def item_footprint(name: str) -> float:
+    """Radius of the item's footprint (any yaw)."""
+    shape, dims, _ = GROCERIES[name]
+    return float(np.hypot(dims[0], dims[1])) if shape == "box" else float(dims[0])
+
+
+class PutGroceriesInCupboard(Task):
+    name = "put_groceries_in_cupboard"
+    n_variations = len(ITEM_NAMES)
+
+    def instructions(self, variation: int) -> list[str]:
+        n = ITEM_NAMES[variation]
+        return [f"put the {n} in the cupboard", f"pick up the {n} and place it in the cupboard",
+                f"move the {n} to the cupboard", f"put away the {n} in the cupboard",
+                f"place the {n} into the open cupboard"]
+
+    def build(self, world, rng, variation):
+        self.target = ITEM_NAMES[variation]
+        self.targets = [self.target]     # moving another grocery is a wrong-object choice
+        rs = role_scale(world, "receiver")
+        ms = role_scale(world, "manipulated")
+        d, w, h = (max(a * rs, b) for a, b in zip(INNER, MIN_INNER))
+        self.inner = (d, w, h)
+        outer_hx, outer_hy = d / 2, w / 2 + WALL      # from the origin to the front plane / to a side's face
+        # the front plane at x = 0.1-0.14 m, the cupboard to one side of the centre line
+        front = rng.uniform(0.1, 0.14)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        cyaw = float(rng.uniform(-0.3, 0.3))
+        cx = front + d / 2
+        cy = side * rng.uniform(0.04, 0.12)
+        self.cupboard = add_parts(world, "cupboard", cupboard_parts(d, w, h), (cx, cy, 0.0), CUPBOARD_COLOR,
+                                  mass=0.0, yaw=cyaw, role="receiver", size=(d / 2, w / 2, h))
+        cxy = np.array([cx, cy])
+        R = rot2(cyaw)
+
+        def local(p):
+            return R.T @ (np.asarray(p[:2]) - cxy)
+
+        others = [n for n in ITEM_NAMES if n != self.target]
+        picks = [others[i] for i in rng.choice(len(others), N_ON_TABLE - 1, replace=False)]
+        names = [self.target, *picks]
+        rng.shuffle(names)
+        self.items = {}
+        placed = []
+        for n in names:
+            shape, dims, color = GROCERIES[n]
+            r = item_footprint(n) * ms
+            top = item_height(n) * ms
+            for _ in range(2000):
+                p = np.array([rng.uniform(-0.13, 0.2), rng.uniform(-0.27, 0.27)])
+                lp = local(p)
+                if lp[0] > -outer_hx - 0.04 - r:
+                    continue      # under or beside the cupboard: on the table before it
+                if any(np.linalg.norm(p - q) < r + rq + 0.05 for q, rq in placed):
+                    continue
+                yaw = cyaw + float(rng.uniform(-0.6, 0.6)) + (np.pi if rng.random() < 0.5 else 0.0)
+                if world.reachable((p[0], p[1], top - GRASP_BELOW_TOP * ms),
+                                   euler_to_quat(tilted(self.grasp_yaw(shape, yaw, cyaw)))):
+                    break
+            else:
+                raise RuntimeError(f"could not place the {n}")
+            placed.append((p, r))
+            q = pb.getQuaternionFromEuler([0, 0, yaw])
+            if shape == "box":
+                obj = world.add_box(n, dims, (p[0], p[1], dims[2]), color, mass=ITEM_MASS, orientation=q,
+                                    role="manipulated")
+            else:
+                obj = world.add_cylinder(n, dims[0], dims[1], (p[0], p[1], dims[1]), color, mass=ITEM_MASS,
+                                         orientation=q, role="manipulated")
+            self.items[n] = obj
+
+    def _half_height(self, obj) -> float:
+        return float(obj.size[2] if obj.kind == "box" else obj.size[1])
+
+    def expert(self, world):
+        obj = self.items[self.target]
+        p, q = world.pose(obj.name)
+        hh = self._half_height(obj)
+        cp, cq = world.pose(self.cupboard.name)
+        cyaw = yaw_of(cq)
+        R = rot2(cyaw)
+        d, _, _ = self.inner
+        gyaw = self.grasp_yaw("box" if obj.kind == "box" else "cyl", yaw_of(q), cyaw)
+        yield self.act((p[0], p[1], p[2] + hh - GRASP_BELOW_TOP * obj.scale), euler=tilted(gyaw), open_=False)
+        off = held_offset(world, obj.name)
+        # the wrist turns to the cupboard's heading (the hand tilts into it), the item turns with the hand
+        opts = [cyaw + off["dyaw"]]
+        # the item's largest horizontal half extent (whichever way it ends up turned) puts its back face inside
+        half_depth = max(obj.size[0], obj.size[1]) if obj.kind == "box" else obj.size[0]
+        inside = np.array(cp[:2]) + R @ np.array([-d / 2 + INSIDE_MARGIN + half_depth, 0.0])
+        front = np.array(cp[:2]) + R @ np.array([-d / 2 - half_depth - 0.03, 0.0])
+        floor = cp[2] + FLOOR_Z
+        # PyBullet's IK is local and misses some poses the arm can take: of a few equivalent keyframes (a little
+        # higher, a little further out or in), the expert takes the first the IK reaches
+        pre, yaw = gripper_target(off, front, floor + SLIDE_GAP + 0.01 + hh, opts)
+        back = R @ np.array([-1.0, 0.0])
+        pre = first_reachable(world, pre, yaw, [(0.0, dz) for dz in (0.0, 0.015, 0.03)]
+                              + [(0.02, dz) for dz in (0.0, 0.015, 0.03)], back)
+        yield self.act(pre, euler=tilted(yaw), open_=False)
+        slide, _ = gripper_target(off, inside, floor + SLIDE_GAP + hh, opts)
+        slide = first_reachable(world, slide, yaw, [(0.0, 0.0), (0.0, 0.004), (0.01, 0.0), (-0.01, 0.0),
+                                                    (0.01, 0.004)], back)
+        yield self.act(slide, euler=tilted(yaw), open_=True, ignore_collisions=True)
+        out = slide + np.array([*(BACK_OUT * back), 0.04])
+        out = first_reachable(world, out, yaw, [(0.0, 0.0), (0.0, 0.02), (0.02, 0.0), (0.02, 0.02),
+                                                (-0.02, 0.0)], back)
+        yield self.act(out, euler=tilted(yaw), open_=True, ignore_collisions=True)
+
+    @staticmethod
+    def grasp_yaw(shape: str, item_yaw: float, cyaw: float) -> float:
+        """A box is grasped across its narrow side (its local y), a can at the cupboard's heading; of the two
+        equivalent headings of a box grasp, the one nearer the cupboard's (the hand then tilts towards it)."""
+        if shape != "box":
+            return float(cyaw)
+        return float(cyaw + fold_gripper_yaw(item_yaw - cyaw))
+
+    def in_cupboard(self, world, name: str) -> bool:
+        p, _ = world.pose(name)
+        cp, cq = world.pose(self.cupboard.name)
+        lp = rot2(yaw_of(cq)).T @ (p[:2] - cp[:2])
+        d, w, h = self.inner
+        return bool(-d / 2 < lp[0] < d / 2 and abs(lp[1]) < w / 2 and FLOOR_Z < p[2] - cp[2] < FLOOR_Z + h)
+
+    def success(self, world):
+        return self.in_cupboard(world, self.items[self.target].name) and not world.grasped_objects()
