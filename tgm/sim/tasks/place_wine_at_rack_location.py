@@ -37,7 +37,7 @@ SHOULDER_R, SHOULDER_HH = 0.018, 0.01
 NECK_R, NECK_HH = 0.011, 0.03
 ORIGIN_H = 0.06
 BOTTLE_H = 2 * BODY_HH + 2 * SHOULDER_HH + 2 * NECK_HH
-BOTTLE_MASS = 0.12
+BOTTLE_MASS = 0.08
 BOTTLE_FRICTION = 1.0
 GLASS_COLORS = ("green", "maroon", "olive", "teal", "navy", "black")   # wine-bottle glass
 
@@ -47,9 +47,9 @@ BOARD_T = 0.006
 BASE_T = 0.008
 WALL_H = 0.07
 RACK_COLOR = (0.55, 0.36, 0.2)
-CLEARANCE = 0.011          # the least gap between a bottle and a cell's boards, whatever the two scales
-GRASP_BELOW_TOP = 0.014    # grasp point below the neck's top
-ABOVE_RIM = 0.012          # the bottle's bottom clears the rim by this much on the way over
+CLEARANCE = 0.016          # the least gap between a bottle and a cell's boards, whatever the two scales
+GRASP_BELOW_TOP = 0.024    # grasp point below the neck's top (the pads hold most of the neck)
+ABOVE_RIM = 0.02          # the bottle's bottom clears the rim by this much on the way over
 DROP = 0.006               # released this far above the cell's floor
 
 
@@ -137,7 +137,9 @@ class PlaceWineAtRackLocation(Task):
         opts = [yaw_of(world.pose(self.bottle.name)[1])]    # a cylinder: keep the wrist's heading
         above, yaw = gripper_target(off, c, self.rim + ABOVE_RIM + ORIGIN_H * s, opts)
         yield self.act(above, yaw, open_=False)
-        down, _ = gripper_target(off, c, self.floor + DROP + ORIGIN_H * s, opts)
+        # the carry may have swung the bottle a little in the grasp: aim the descent with where it hangs now
+        off = held_offset(world, self.bottle.name)
+        down, _ = gripper_target(off, c, self.floor + DROP + ORIGIN_H * s, [yaw_of(world.pose(self.bottle.name)[1])])
         yield self.act(down, yaw, open_=True, ignore_collisions=True)
         yield self.act((down[0], down[1], down[2] + 0.1), yaw, open_=True)
 

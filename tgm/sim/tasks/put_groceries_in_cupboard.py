@@ -40,17 +40,18 @@ GROCERIES = {
 }
 ITEM_NAMES = list(GROCERIES)
 N_ON_TABLE = 3
+HAND_CLEAR = 0.13           # groceries this far apart (plus the other's radius): the hand (0.2 m wide) fits
 ITEM_MASS = 0.06
 
 # cupboard: interior (depth along local x, width along local y, height above the floor), before RO-SIZE, and
 # the least interior that still takes a scaled item, the hand and a top-down wrist
-INNER = (0.18, 0.34, 0.44)
-MIN_INNER = (0.16, 0.28, 0.42)
+INNER = (0.18, 0.34, 0.34)
+MIN_INNER = (0.16, 0.28, 0.32)
 WALL = 0.01
 FLOOR_Z = 0.22             # the cupboard hangs above the table (as RLBench's wall cupboard), on two back posts
 POST = 0.012
 CUPBOARD_COLOR = (0.85, 0.8, 0.7)
-GRASP_BELOW_TOP = 0.012
+GRASP_BELOW_TOP = 0.002    # tilted, the hand's lowest edge is 11 mm above the grasp point: keep it off the item
 # the hand tilts this far (rad) from pointing down towards its heading: the wrist and forearm then stay behind and
 # below the hand, so the item goes in under a roof a top-down wrist would hit
 PITCH = -0.6
@@ -150,7 +151,7 @@ class PutGroceriesInCupboard(Task):
                 lp = local(p)
                 if lp[0] > -outer_hx - 0.04 - r:
                     continue      # under or beside the cupboard: on the table before it
-                if any(np.linalg.norm(p - q) < r + rq + 0.05 for q, rq in placed):
+                if any(np.linalg.norm(p - q) < max(r + rq + 0.05, HAND_CLEAR + rq) for q, rq in placed):
                     continue
                 yaw = cyaw + float(rng.uniform(-0.6, 0.6)) + (np.pi if rng.random() < 0.5 else 0.0)
                 if world.reachable((p[0], p[1], top - GRASP_BELOW_TOP * ms),
