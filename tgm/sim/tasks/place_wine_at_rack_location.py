@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.core.geometry import down_quat
-from tgm.sim.colors import COLOR_NAMES, COLORS
+from tgm.sim.colors import COLORS
 from tgm.sim.tasks._insertion_util import (
     add_parts,
     gripper_target,
@@ -68,7 +68,8 @@ def rack_parts(cell: float) -> list[tuple]:
     return parts
 
 
-def bottle_parts(scale_origin: float = 1.0) -> list[tuple]:
+def bottle_parts() -> list[tuple]:
+    """Body, shoulder and neck (unscaled, about the bottle's origin ORIGIN_H above its bottom)."""
     z0 = -ORIGIN_H
     return [("cyl", (BODY_R, BODY_HH), (0.0, 0.0, z0 + BODY_HH)),
             ("cyl", (SHOULDER_R, SHOULDER_HH), (0.0, 0.0, z0 + 2 * BODY_HH + SHOULDER_HH)),
@@ -118,7 +119,6 @@ class PlaceWineAtRackLocation(Task):
         else:
             raise RuntimeError("could not place the wine bottle")
         glass = GLASS_COLORS[int(rng.integers(len(GLASS_COLORS)))]
-        assert glass in COLOR_NAMES
         self.bottle = add_parts(world, "wine_bottle", bottle_parts(), (bx, by, ORIGIN_H * ms), COLORS[glass],
                                 mass=BOTTLE_MASS, yaw=float(rng.uniform(-np.pi, np.pi)), role="manipulated",
                                 scale=ms, friction=BOTTLE_FRICTION, size=(BODY_R * ms, BOTTLE_H * ms))
@@ -129,7 +129,7 @@ class PlaceWineAtRackLocation(Task):
 
     def expert(self, world):
         s = self.bottle.scale
-        p, q = world.pose(self.bottle.name)
+        p, _ = world.pose(self.bottle.name)
         neck_top = p[2] + (BOTTLE_H - ORIGIN_H) * s
         yield self.act((p[0], p[1], neck_top - GRASP_BELOW_TOP * s), 0.0, open_=False)
         off = held_offset(world, self.bottle.name)

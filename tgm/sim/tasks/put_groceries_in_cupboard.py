@@ -121,45 +121,22 @@ class PutGroceriesInCupboard(Task):
         ms = role_scale(world, "manipulated")
         d, w, h = (max(a * rs, b) for a, b in zip(INNER, MIN_INNER))
         self.inner = (d, w, h)
-        outer_hx, outer_hy = d / 2, w / 2 + WALL      # from the origin to the front plane / to a side's face
-        # the front plane at x = 0.1-0.14 m, the cupboard to one side of the centre line
-        front = rng.uniform(0.1, 0.14)
-        side = 1.0 if rng.random() < 0.5 else -1.0
-        cyaw = float(rng.uniform(-0.3, 0.3))
-        cx = front + d / 2
-        cy = side * rng.uniform(0.04, 0.12)
-        self.cupboard = add_parts(world, "cupboard", cupboard_parts(d, w, h), (cx, cy, 0.0), CUPBOARD_COLOR,
-                                  mass=0.0, yaw=cyaw, role="receiver", size=(d / 2, w / 2, h))
-        cxy = np.array([cx, cy])
-        R = rot2(cyaw)
-
-        def local(p):
-            return R.T @ (np.asarray(p[:2]) - cxy)
-
         others = [n for n in ITEM_NAMES if n != self.target]
         picks = [others[i] for i in rng.choice(len(others), N_ON_TABLE - 1, replace=False)]
         names = [self.target, *picks]
         rng.shuffle(names)
+        for _ in range(100):     # a cupboard pose, then the groceries before it; a new cupboard pose if they don't fit
+            layout = self._layout(world, rng, names, d, ms)
+            if layout is not None:
+                break
+        else:
+            raise RuntimeError("could not lay out the cupboard and the groceries")
+        (cx, cy, cyaw), poses = layout
+        self.cupboard = add_parts(world, "cupboard", cupboard_parts(d, w, h), (cx, cy, 0.0), CUPBOARD_COLOR,
+                                  mass=0.0, yaw=cyaw, role="receiver", size=(d / 2, w / 2, h))
         self.items = {}
-        placed = []
-        for n in names:
+        for n, (p, yaw) in zip(names, poses):
             shape, dims, color = GROCERIES[n]
-            r = item_footprint(n) * ms
-            top = item_height(n) * ms
-            for _ in range(2000):
-                p = np.array([rng.uniform(-0.13, 0.2), rng.uniform(-0.27, 0.27)])
-                lp = local(p)
-                if lp[0] > -outer_hx - 0.04 - r:
-                    continue      # under or beside the cupboard: on the table before it
-                if any(np.linalg.norm(p - q) < max(r + rq + 0.05, HAND_CLEAR + rq) for q, rq in placed):
-                    continue
-                yaw = cyaw + float(rng.uniform(-0.6, 0.6)) + (np.pi if rng.random() < 0.5 else 0.0)
-                if world.reachable((p[0], p[1], top - GRASP_BELOW_TOP * ms),
-                                   euler_to_quat(tilted(self.grasp_yaw(shape, yaw, cyaw)))):
-                    break
-            else:
-                raise RuntimeError(f"could not place the {n}")
-            placed.append((p, r))
             q = pb.getQuaternionFromEuler([0, 0, yaw])
             if shape == "box":
                 obj = world.add_box(n, dims, (p[0], p[1], dims[2]), color, mass=ITEM_MASS, orientation=q,
@@ -168,6 +145,35 @@ class PutGroceriesInCupboard(Task):
                 obj = world.add_cylinder(n, dims[0], dims[1], (p[0], p[1], dims[1]), color, mass=ITEM_MASS,
                                          orientation=q, role="manipulated")
             self.items[n] = obj
+
+    def _layout(self, world, rng, names, d: float, ms: float):
+        """Sample the cupboard's pose (its front plane at x = 0.1-0.14 m, to one side of the centre line) and the
+        groceries' table poses before it, a hand's width apart and graspable; None when they don't fit."""
+        front = rng.uniform(0.1, 0.14)
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        cyaw = float(rng.uniform(-0.3, 0.3))
+        cx, cy = front + d / 2, side * rng.uniform(0.04, 0.12)
+        cxy, R = np.array([cx, cy]), rot2(cyaw)
+        poses, placed = [], []
+        for n in names:
+            shape = GROCERIES[n][0]
+            r = item_footprint(n) * ms
+            top = item_height(n) * ms
+            for _ in range(300):
+                p = np.array([rng.uniform(-0.13, 0.2), rng.uniform(-0.27, 0.27)])
+                if (R.T @ (p - cxy))[0] > -d / 2 - 0.04 - r:
+                    continue      # under or beside the cupboard: on the table before it
+                if any(np.linalg.norm(p - q) < max(r + rq + 0.05, HAND_CLEAR + rq) for q, rq in placed):
+                    continue
+                yaw = cyaw + float(rng.uniform(-0.6, 0.6)) + (np.pi if rng.random() < 0.5 else 0.0)
+                if world.reachable((p[0], p[1], top - GRASP_BELOW_TOP * ms),
+                                   euler_to_quat(tilted(self.grasp_yaw(shape, yaw, cyaw)))):
+                    break
+            else:
+                return None
+            placed.append((p, r))
+            poses.append((p, yaw))
+        return (cx, cy, cyaw), poses
 
     def _half_height(self, obj) -> float:
         return float(obj.size[2] if obj.kind == "box" else obj.size[1])
