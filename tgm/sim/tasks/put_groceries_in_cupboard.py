@@ -16,12 +16,10 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from tgm.core.geometry import euler_to_quat
+from tgm.core.geometry import down_quat, euler_to_quat
 from tgm.sim.tasks._insertion_util import (
     add_parts,
     fold_gripper_yaw,
-    gripper_target,
-    held_offset,
     role_scale,
     rot2,
 )
@@ -51,7 +49,7 @@ WALL = 0.01
 FLOOR_Z = 0.22             # the cupboard hangs above the table (as RLBench's wall cupboard), on two back posts
 POST = 0.012
 CUPBOARD_COLOR = (0.85, 0.8, 0.7)
-GRASP_BELOW_TOP = 0.002    # tilted, the hand's lowest edge is 11 mm above the grasp point: keep it off the item
+GRASP_BELOW_TOP = 0.012
 # the hand tilts this far (rad) from pointing down towards its heading: the wrist and forearm then stay behind and
 # below the hand, so the item goes in under a roof a top-down wrist would hit
 PITCH = -0.6
@@ -91,6 +89,17 @@ def first_reachable(world, pos, yaw: float, shifts, back) -> np.ndarray:
         if world.reachable(cand, q):
             return cand
     return np.asarray(pos, float)
+
+
+def shape_points(obj) -> np.ndarray:
+    """Points on a grocery's hull in its own frame: a box's corners, a can's two rims."""
+    if obj.kind == "box":
+        hx, hy, hz = obj.size
+        return np.array([[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    r, hh = obj.size
+    th = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    ring = np.stack([r * np.cos(th), r * np.sin(th)], 1)
+    return np.concatenate([np.c_[ring, np.full(16, -hh)], np.c_[ring, np.full(16, hh)]])
 
 
 def item_height(name: str) -> float:
@@ -167,7 +176,7 @@ class PutGroceriesInCupboard(Task):
                     continue
                 yaw = cyaw + float(rng.uniform(-0.6, 0.6)) + (np.pi if rng.random() < 0.5 else 0.0)
                 if world.reachable((p[0], p[1], top - GRASP_BELOW_TOP * ms),
-                                   euler_to_quat(tilted(self.grasp_yaw(shape, yaw, cyaw)))):
+                                   down_quat(self.grasp_yaw(shape, yaw, cyaw))):
                     break
             else:
                 return None
@@ -185,32 +194,44 @@ class PutGroceriesInCupboard(Task):
         cp, cq = world.pose(self.cupboard.name)
         cyaw = yaw_of(cq)
         R = rot2(cyaw)
+        u, back = R @ np.array([1.0, 0.0]), R @ np.array([-1.0, 0.0])    # into the cupboard / out of it
         d, _, _ = self.inner
+        # pick from above (the wrist at the heading nearest the cupboard's that grasps across a box's narrow side)
         gyaw = self.grasp_yaw("box" if obj.kind == "box" else "cyl", yaw_of(q), cyaw)
-        yield self.act((p[0], p[1], p[2] + hh - GRASP_BELOW_TOP * obj.scale), euler=tilted(gyaw), open_=False)
-        off = held_offset(world, obj.name)
-        # the wrist turns to the cupboard's heading (the hand tilts into it), the item turns with the hand
-        opts = [cyaw + off["dyaw"]]
-        # the item's largest horizontal half extent (whichever way it ends up turned) puts its back face inside
-        half_depth = max(obj.size[0], obj.size[1]) if obj.kind == "box" else obj.size[0]
-        inside = np.array(cp[:2]) + R @ np.array([-d / 2 + INSIDE_MARGIN + half_depth, 0.0])
-        front = np.array(cp[:2]) + R @ np.array([-d / 2 - half_depth - 0.03, 0.0])
+        yield self.act((p[0], p[1], p[2] + hh - GRASP_BELOW_TOP * obj.scale), gyaw, open_=False)
+        # where the item sits in the grasp frame; on the way to the cupboard the hand tilts by PITCH towards it
+        # (heading cyaw) and the item tilts with it: place the tilted item's lowest point just above the floor
+        # and its outer extent inside the front plane
+        gp, gq = world.robot.grasp_pose()
+        op, oq = world.pose(obj.name)
+        inv_p, inv_q = pb.invertTransform(list(gp), list(gq))
+        local_p, local_q = pb.multiplyTransforms(inv_p, inv_q, list(op), list(oq))
+        tq = euler_to_quat(tilted(cyaw))
+        _, item_q = pb.multiplyTransforms([0, 0, 0], tq, local_p, local_q)
+        rot = np.array(pb.getMatrixFromQuaternion(item_q)).reshape(3, 3)
+        pts = shape_points(obj) @ rot.T
+        z_low = float(pts[:, 2].min())
+        along = pts[:, :2] @ u
+        ext_in, ext_out = float(along.max()), float(-along.min())
+        lx = -d / 2 + INSIDE_MARGIN + ext_out
+        lx = min(lx, d / 2 - 0.005 - ext_in)
         floor = cp[2] + FLOOR_Z
+        centre = np.array([*(np.array(cp[:2]) + R @ np.array([lx, 0.0])), floor + SLIDE_GAP - z_low])
+        slide = centre - np.array(pb.getMatrixFromQuaternion(tq)).reshape(3, 3) @ np.array(local_p)
+        # in front of the opening: the item clear of the front plane, a centimetre higher
+        pre = slide + np.array([*((lx + d / 2 + ext_in + 0.02) * back), 0.01])
         # PyBullet's IK is local and misses some poses the arm can take: of a few equivalent keyframes (a little
         # higher, a little further out or in), the expert takes the first the IK reaches
-        pre, yaw = gripper_target(off, front, floor + SLIDE_GAP + 0.01 + hh, opts)
-        back = R @ np.array([-1.0, 0.0])
-        pre = first_reachable(world, pre, yaw, [(0.0, dz) for dz in (0.0, 0.015, 0.03)]
+        pre = first_reachable(world, pre, cyaw, [(0.0, dz) for dz in (0.0, 0.015, 0.03)]
                               + [(0.02, dz) for dz in (0.0, 0.015, 0.03)], back)
-        yield self.act(pre, euler=tilted(yaw), open_=False)
-        slide, _ = gripper_target(off, inside, floor + SLIDE_GAP + hh, opts)
-        slide = first_reachable(world, slide, yaw, [(0.0, 0.0), (0.0, 0.004), (0.01, 0.0), (-0.01, 0.0),
-                                                    (0.01, 0.004)], back)
-        yield self.act(slide, euler=tilted(yaw), open_=True, ignore_collisions=True)
+        yield self.act(pre, euler=tilted(cyaw), open_=False)
+        slide = first_reachable(world, slide, cyaw, [(0.0, 0.0), (0.0, 0.004), (0.01, 0.0), (-0.01, 0.0),
+                                                     (0.01, 0.004)], back)
+        yield self.act(slide, euler=tilted(cyaw), open_=True, ignore_collisions=True)
         out = slide + np.array([*(BACK_OUT * back), 0.04])
-        out = first_reachable(world, out, yaw, [(0.0, 0.0), (0.0, 0.02), (0.02, 0.0), (0.02, 0.02),
-                                                (-0.02, 0.0)], back)
-        yield self.act(out, euler=tilted(yaw), open_=True, ignore_collisions=True)
+        out = first_reachable(world, out, cyaw, [(0.0, 0.0), (0.0, 0.02), (0.02, 0.0), (0.02, 0.02),
+                                                 (-0.02, 0.0)], back)
+        yield self.act(out, euler=tilted(cyaw), open_=True, ignore_collisions=True)
 
     @staticmethod
     def grasp_yaw(shape: str, item_yaw: float, cyaw: float) -> float:
