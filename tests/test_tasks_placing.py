@@ -1,0 +1,92 @@
+"""The placing tasks: place_wine_at_rack_location (the named slot of a wine rack) and put_groceries_in_cupboard
+(the named grocery into an open wall cupboard)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tgm.sim.env import TgmEnv
+from tgm.sim.expert import check_expert, record_demo
+
+TASKS = ("place_wine_at_rack_location", "put_groceries_in_cupboard")
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def env(request):
+    e = TgmEnv(request.param, image_size=32)
+    yield e
+    e.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_expert_succeeds(env, seed):
+    ok, cause = check_expert(env, seed)
+    assert ok, f"{env.task_name} seed {seed}: {cause}"
+
+
+def test_untouched_scene_fails(env):
+    for seed in (0, 1, 2):
+        env.reset_state_only(seed)
+        env.world.settle(0.5)
+        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+
+
+def test_instructions_and_variations(env):
+    task = env.task
+    assert task.n_variations >= 3
+    seen = set()
+    for v in range(task.n_variations):
+        ins = task.instructions(v)
+        assert len(ins) >= 3 and len(set(ins)) == len(ins)
+        assert not seen & set(ins), f"variation {v} shares an instruction with another variation"
+        seen |= set(ins)
+
+
+def test_factors_declared(env):
+    from tgm.sim.perturb import FACTORS
+
+    task = env.task
+    assert set(task.unsupported_factors) <= set(FACTORS)
+    assert all(isinstance(r, str) and r for r in task.unsupported_factors.values())
+    env.reset_state_only(0)
+    roles = {o.role for o in env.world.objects.values()}
+    assert {"manipulated", "receiver"} <= roles
+
+
+def test_same_seed_gives_byte_identical_episode():
+    env = TgmEnv("put_groceries_in_cupboard", image_size=32)
+    other = TgmEnv("put_groceries_in_cupboard", image_size=32)
+    try:
+        a, _ = record_demo(env, 3)
+        b, _ = record_demo(other, 3)
+        assert a.success
+        for name in ("rgb", "depth", "gripper_pose", "joint_positions", "keyframes", "keyframe_actions"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert a.instruction == b.instruction
+    finally:
+        env.close(), other.close()
+
+
+def test_wine_in_the_named_slot_only():
+    env = TgmEnv("place_wine_at_rack_location", image_size=32)
+    try:
+        ok, cause = check_expert(env, 4)
+        assert ok, cause
+        task = env.task
+        others = [s for s in ("left", "middle", "right") if s != task.slot]
+        assert task.in_slot(env.world, task.slot) and not any(task.in_slot(env.world, s) for s in others)
+    finally:
+        env.close()
+
+
+def test_groceries_other_items_stay_out():
+    env = TgmEnv("put_groceries_in_cupboard", image_size=32)
+    try:
+        ok, cause = check_expert(env, 2)
+        assert ok, cause
+        task = env.task
+        assert len(task.items) == 3 and task.target in task.items
+        assert [n for n in task.items if task.in_cupboard(env.world, n)] == [task.target]
+    finally:
+        env.close()
