@@ -32,6 +32,36 @@ def test_untouched_scene_fails(env):
         assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
 
 
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_under_all_factors(task):
+    e = TgmEnv(task, image_size=32, perturbation="all_factors")
+    try:
+        ok, cause = check_expert(e, 3)
+        assert ok, f"{task}/all_factors seed 3: {cause}"
+    finally:
+        e.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_layout_fits_extreme_sizes(task):
+    """The scene lays out at the extremes of MO-SIZE and RO-SIZE (small items before a large receiver and the
+    reverse), for every variation."""
+    from tgm.sim.perturb import PerturbationState
+    from tgm.sim.tasks import get_task
+    from tgm.sim.world import World
+
+    t = get_task(task)
+    world = World(image_size=16)
+    try:
+        for ms, rs in ((1.25, 1.25), (0.75, 1.25), (1.25, 0.75)):
+            for seed in range(6):
+                world.reset(PerturbationState("mo_size", seed, {"mo_size", "ro_size"},
+                                              {"manipulated": ms, "receiver": rs}))
+                t.build(world, np.random.default_rng(seed), seed % t.n_variations)
+    finally:
+        world.close()
+
+
 def test_instructions_and_variations(env):
     task = env.task
     assert task.n_variations >= 3
@@ -54,9 +84,10 @@ def test_factors_declared(env):
     assert {"manipulated", "receiver"} <= roles
 
 
-def test_same_seed_gives_byte_identical_episode():
-    env = TgmEnv("put_groceries_in_cupboard", image_size=32)
-    other = TgmEnv("put_groceries_in_cupboard", image_size=32)
+@pytest.mark.parametrize("task", TASKS)
+def test_same_seed_gives_byte_identical_episode(task):
+    env = TgmEnv(task, image_size=32)
+    other = TgmEnv(task, image_size=32)
     try:
         a, _ = record_demo(env, 3)
         b, _ = record_demo(other, 3)
