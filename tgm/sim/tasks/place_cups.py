@@ -1,0 +1,254 @@
+"""place_cups: hang 1, 2 or 3 of the three cups by their handles on the branches of the mug tree (cup holder).
+
+A cup is one rigid low-poly body: ten wall boxes around a circle, a base plate and a handle loop (two radial
+bars and an outer upright) whose hole faces sideways, along the tangent. The mug tree (static) is a base disc,
+a pole and three cylindrical branches at three heights, 120 degrees apart, each rising 12 degrees from the
+horizontal. The expert grasps a cup by the rim of the wall opposite its handle (the gripper pointing down, the
+fingers closing across the wall), carries it high above a point just beyond the branch's tip with the handle's
+hole on the branch's line, lowers it there, threads the handle onto the branch along the branch's axis (a
+straight motion, collisions ignored), lets go (the cup swings and hangs from its handle) and lifts the gripper
+straight up clear of the tree: five keyframes per cup.
+
+Variations: how many cups to hang (1, 2, 3; RLBench's place_cups). Success: at least that many cups hang on the
+tree (touching it, touching neither the table nor the gripper) and nothing is grasped.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tgm.core.geometry import down_quat, wrap_angle
+from tgm.sim.colors import COLOR_NAMES, COLORS
+from tgm.sim.tasks._insertion_util import (
+    fold_gripper_yaw,
+    gripper_target,
+    held_offset,
+    reserve_footprint,
+    role_scale,
+)
+from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, touching, unit
+from tgm.sim.tasks.base import Task
+from tgm.sim.world import yaw_of
+
+# the cup (nominal, before MO-SIZE)
+CUP_R = 0.03              # wall centre-line radius
+WALL_T = 0.005
+CUP_H = 0.075
+BASE_T = 0.005
+N_WALLS = 10
+COM_Z = 0.4 * CUP_H       # the body's origin (its centre of mass) above the cup's bottom
+HANDLE_L = 0.03           # radial length of the handle's bars, from the wall's outer face
+HANDLE_HW = 0.005         # tangential half width of the handle's parts
+HANDLE_HB = 0.004         # half thickness of the bars
+HANDLE_TOP = 0.063        # bars' centre heights above the bottom
+HANDLE_BOT = 0.018
+CUP_MASS = 0.06
+CUP_FRICTION = 0.8
+GRASP_DEPTH = 0.012       # grasp point below the rim
+N_CUPS = 3
+# the tree (nominal, before RO-SIZE)
+TREE_BASE = (0.06, 0.006)     # radius, half height
+POLE_R = 0.011
+BRANCH_R = 0.006
+BRANCH_L = 0.11
+BRANCH_TILT = np.deg2rad(12.0)
+BRANCH_Z = (0.14, 0.18, 0.22)
+TREE_COLOR = (0.55, 0.38, 0.22)
+PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip before threading
+HAND_HALF_D = 0.036       # half depth of the Panda hand along its fingers' plane (across the closing axis)
+NUMBER_WORDS = ("one", "two", "three")
+
+
+def handle_hole(scale: float) -> tuple[float, float]:
+    """The handle hole's centre in the cup's frame: radial distance from the axis, height above the bottom."""
+    inner = CUP_R + WALL_T / 2
+    return (inner + (HANDLE_L - 2 * HANDLE_HB) / 2) * scale, (HANDLE_TOP + HANDLE_BOT) / 2 * scale
+
+
+def cup_parts(s: float) -> list[tuple]:
+    r, t, h, bt = CUP_R * s, WALL_T * s, CUP_H * s, BASE_T * s
+    z0 = COM_Z * s
+    seg_half = (r + t / 2) * np.tan(np.pi / N_WALLS) + 0.0005 * s
+    parts = []
+    for k in range(N_WALLS):
+        th = 2 * np.pi * (k + 0.5) / N_WALLS      # no wall straight behind the handle's root
+        parts.append(("box", (t / 2, seg_half, h / 2), (r * np.cos(th), r * np.sin(th), h / 2 - z0),
+                      quat_rpy(yaw=th)))
+    b = (r - t / 2) / np.sqrt(2)
+    parts.append(("box", (b, b, bt / 2), (0, 0, bt / 2 - z0), [0, 0, 0, 1]))
+    inner = (CUP_R + WALL_T / 2) * s
+    hl, hw, hb = HANDLE_L * s, HANDLE_HW * s, HANDLE_HB * s
+    for zc in (HANDLE_TOP * s, HANDLE_BOT * s):
+        parts.append(("box", (hl / 2, hw, hb), (inner + hl / 2 - 0.001 * s, 0, zc - z0), [0, 0, 0, 1]))
+    up_half = (HANDLE_TOP - HANDLE_BOT) / 2 * s + hb
+    parts.append(("box", (hb, hw, up_half), (inner + hl - hb, 0, (HANDLE_TOP + HANDLE_BOT) / 2 * s - z0),
+                  [0, 0, 0, 1]))
+    return parts
+
+
+class PlaceCups(Task):
+    name = "place_cups"
+    n_variations = N_CUPS
+
+    def instructions(self, variation: int) -> list[str]:
+        n = variation + 1
+        w = NUMBER_WORDS[variation]
+        cups, mugs = ("cup", "mug") if n == 1 else ("cups", "mugs")
+        them = "it" if n == 1 else "them"
+        return [f"place {n} {cups} on the cup holder", f"hang {w} {cups} on the mug tree",
+                f"put {w} of the {mugs} onto the branches of the mug tree",
+                f"pick up {w} {cups} and hang {them} on the cup holder by the handle",
+                f"place {w} {mugs} onto the pegs of the cup holder"]
+
+    # --- scene ---------------------------------------------------------------------------------------------
+    def build(self, world, rng, variation):
+        self.n_target = int(variation) + 1
+        rs, ms = role_scale(world, "receiver"), role_scale(world, "manipulated")
+        self.ms, self.rs = ms, rs
+        rho, zh = handle_hole(ms)
+        cup_z0 = COM_Z * ms
+        for _ in range(500):
+            tc = np.array([rng.uniform(0.06, 0.14), rng.uniform(-0.1, 0.1)])
+            tyaw = rng.uniform(-np.pi, np.pi)
+            branches = self._branches(tc, tyaw, rs, ms)
+            if all(self._branch_reachable(world, b, rho, zh, cup_z0) for b in branches):
+                break
+        else:
+            raise RuntimeError("could not place a mug tree with every branch in reach")
+        self.branches = branches
+        self.tree_top = max(b["root"][2] for b in branches) + 0.02 * rs
+        parts = [("cyl", (TREE_BASE[0] * rs, TREE_BASE[1] * rs), (0, 0, TREE_BASE[1] * rs), [0, 0, 0, 1])]
+        pole_hh = self.tree_top / 2
+        parts.append(("cyl", (POLE_R * rs, pole_hh), (0, 0, pole_hh), [0, 0, 0, 1]))
+        for b in branches:
+            centre = b["root"] + b["axis"] * b["length"] / 2
+            parts.append(("cyl", (BRANCH_R * rs, b["length"] / 2), (centre[0] - tc[0], centre[1] - tc[1], centre[2]),
+                          quat_rpy(0.0, np.pi / 2 - BRANCH_TILT, b["yaw"])))
+        self.tree = add_shapes(world, "mug_tree", parts, (tc[0], tc[1], 0.0), TREE_COLOR, role="receiver",
+                               scale=rs, size=(TREE_BASE[0] * rs, self.tree_top))
+        reserve_footprint(world, self.tree)
+        # the cups stand on the table clear of the tree and its branches' shadow, handles pointing anywhere
+        reach = BRANCH_L * rs + PRE_THREAD + (CUP_R + WALL_T) * ms + 0.02
+        names = list(COLOR_NAMES)
+        picks = rng.choice(len(names), size=N_CUPS, replace=False)
+        self.cups = []
+        spots = []
+        for k in range(N_CUPS):
+            for _ in range(2000):
+                p = np.array([rng.uniform(-0.1, 0.24), rng.uniform(-0.26, 0.26)])
+                if np.linalg.norm(p - tc) < reach:
+                    continue
+                if any(np.linalg.norm(p - q) < 2 * (CUP_R + WALL_T + HANDLE_L) * ms + 0.03 for q in spots):
+                    continue
+                break
+            else:
+                raise RuntimeError("could not place the cups")
+            spots.append(p)
+            cyaw = rng.uniform(-np.pi, np.pi)
+            cup = add_shapes(world, f"cup_{k}", cup_parts(ms), (p[0], p[1], cup_z0), COLORS[names[picks[k]]],
+                             mass=CUP_MASS, yaw=cyaw, role="manipulated", friction=CUP_FRICTION, scale=ms,
+                             size=(CUP_R * ms, WALL_T * ms, CUP_H * ms))
+            self.cups.append(cup)
+
+    def _branches(self, tc, tyaw, rs, ms) -> list[dict]:
+        out = []
+        for k, z in enumerate(BRANCH_Z):
+            yaw = tyaw + 2 * np.pi * k / 3
+            d = unit(yaw)
+            axis = np.array([d[0] * np.cos(BRANCH_TILT), d[1] * np.cos(BRANCH_TILT), np.sin(BRANCH_TILT)])
+            length = BRANCH_L * rs
+            # the cup's centre (its handle's hole) this far from the pole: the cup clear of the pole, and the
+            # hand (above the cup, across the branch) clear of the pole too
+            t_fin = max(HAND_HALF_D + POLE_R * rs + 0.012, (CUP_R + WALL_T / 2) * ms + POLE_R * rs + 0.008)
+            t_fin = min(t_fin, length * np.cos(BRANCH_TILT) - 0.015)
+            out.append({"yaw": yaw, "d": d, "axis": axis, "length": length,
+                        "root": np.array([tc[0], tc[1], z * rs]),
+                        "s_fin": t_fin / np.cos(BRANCH_TILT), "s_pre": length + PRE_THREAD})
+        return out
+
+    def _hole_poses(self, b, s_along, sign, rho, zh, z0):
+        """The cup's centre and yaw with its handle's hole at distance ``s_along`` on branch ``b``'s axis; the
+        handle points to the branch's ``sign`` side (+1: left of the branch's direction)."""
+        hole = b["root"] + b["axis"] * s_along
+        h_yaw = b["yaw"] + sign * np.pi / 2
+        centre = np.array([*(hole[:2] - unit(h_yaw) * rho), hole[2] - zh + z0])
+        return centre, h_yaw
+
+    def _branch_reachable(self, world, b, rho, zh, z0) -> bool:
+        for sign in (1, -1):
+            ok = True
+            for s_along in (b["s_pre"], b["s_fin"]):
+                c, h_yaw = self._hole_poses(b, s_along, sign, rho, zh, z0)
+                # the grasp on the wall opposite the handle, closing radially
+                g = c[:2] - unit(h_yaw) * CUP_R * self.ms
+                gz = c[2] - z0 + CUP_H * self.ms - GRASP_DEPTH * self.ms
+                if not world.reachable((g[0], g[1], gz), down_quat(fold_gripper_yaw(h_yaw - np.pi / 2))):
+                    ok = False
+                    break
+            if ok:
+                return True
+        return False
+
+    # --- expert --------------------------------------------------------------------------------------------
+    def _plan_grasp(self, world, cup, b):
+        """Choose the wall to grasp (one of the three opposite the handle) and the side of the branch the handle
+        goes to, so that the wrist turns least at the branch. Returns (grasp position, act yaw, sign)."""
+        p, q = world.pose(cup.name)
+        alpha = yaw_of(q)
+        s = cup.scale
+        best = None
+        for j in range(N_WALLS):
+            th_rel = 2 * np.pi * (j + 0.5) / N_WALLS
+            if abs(wrap_angle(th_rel - np.pi)) > 0.7:
+                continue
+            th = alpha + th_rel
+            psi_pick = fold_gripper_yaw(th - np.pi / 2)     # closing axis radial
+            for sign in (1, -1):
+                h_yaw = b["yaw"] + sign * np.pi / 2
+                psi_place = wrap_angle(psi_pick + wrap_angle(h_yaw - alpha))
+                cost = abs(psi_place) + 0.3 * abs(psi_pick)
+                if best is None or cost < best[0]:
+                    best = (cost, th, psi_pick, sign)
+        _, th, psi, sign = best
+        bottom = p[2] - COM_Z * s
+        g = np.array([*(p[:2] + unit(th) * CUP_R * s), bottom + CUP_H * s - GRASP_DEPTH * s])
+        return g, psi, sign
+
+    def _assignments(self, world):
+        """Which branches get cups, in order: those whose tip is nearest the robot's base first."""
+        base = np.array([-0.45, 0.0])
+        return sorted(self.branches, key=lambda b: np.linalg.norm(b["root"][:2] + b["d"] * b["length"] - base))
+
+    def expert(self, world):
+        rho, zh = handle_hole(self.ms)
+        z0 = COM_Z * self.ms
+        branches = self._assignments(world)[: self.n_target]
+        base = np.array([-0.45, 0.0])
+        cups = sorted(self.cups, key=lambda c: np.linalg.norm(world.pose(c.name)[0][:2] - base))
+        for cup, b in zip(cups, branches):
+            grasp, yaw, sign = self._plan_grasp(world, cup, b)
+            yield self.act(grasp, yaw, open_=False)
+            off = held_offset(world, cup.name)
+            pre, h_yaw = self._hole_poses(b, b["s_pre"], sign, rho, zh, z0)
+            fin, _ = self._hole_poses(b, b["s_fin"], sign, rho, zh, z0)
+            high_z = self.tree_top + 0.03 + z0
+            above, ayaw = gripper_target(off, pre[:2], high_z, [h_yaw])
+            yield self.act(above, ayaw, open_=False)
+            at_pre, _ = gripper_target(off, pre[:2], pre[2], [h_yaw])
+            yield self.act(at_pre, ayaw, open_=False)
+            at_fin, _ = gripper_target(off, fin[:2], fin[2], [h_yaw])
+            yield self.act(at_fin, ayaw, open_=True, ignore_collisions=True)
+            g, _ = world.robot.grasp_pose()
+            up = max(g[2] + 0.05, self.tree_top + 0.04)
+            yield self.act((g[0], g[1], up), ayaw, open_=True, ignore_collisions=True)
+
+    def hanging(self, world) -> list[str]:
+        out = []
+        for cup in self.cups:
+            if (touching(world, cup.body, self.tree.body) and not touching(world, cup.body, world.table)
+                    and not touching(world, cup.body, world.robot.id)):
+                out.append(cup.name)
+        return out
+
+    def success(self, world):
+        return bool(len(self.hanging(world)) >= self.n_target and not world.grasped_objects())
