@@ -31,17 +31,17 @@ from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 
 # the cup (nominal, before MO-SIZE)
-CUP_R = 0.03              # wall centre-line radius
+CUP_R = 0.041             # wall centre-line radius (the open inner finger must clear the far wall)
 WALL_T = 0.005
-CUP_H = 0.075
+CUP_H = 0.08
 BASE_T = 0.005
 N_WALLS = 10
 COM_Z = 0.4 * CUP_H       # the body's origin (its centre of mass) above the cup's bottom
 HANDLE_L = 0.03           # radial length of the handle's bars, from the wall's outer face
 HANDLE_HW = 0.005         # tangential half width of the handle's parts
 HANDLE_HB = 0.004         # half thickness of the bars
-HANDLE_TOP = 0.063        # bars' centre heights above the bottom
-HANDLE_BOT = 0.018
+HANDLE_TOP = 0.068        # bars' centre heights above the bottom
+HANDLE_BOT = 0.02
 CUP_MASS = 0.06
 CUP_FRICTION = 0.8
 GRASP_DEPTH = 0.012       # grasp point below the rim
@@ -50,12 +50,15 @@ N_CUPS = 3
 TREE_BASE = (0.06, 0.006)     # radius, half height
 POLE_R = 0.011
 BRANCH_R = 0.006
-BRANCH_L = 0.11
+BRANCH_L = 0.13
 BRANCH_TILT = np.deg2rad(12.0)
 BRANCH_Z = (0.14, 0.18, 0.22)
 TREE_COLOR = (0.55, 0.38, 0.22)
 PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip before threading
-HAND_HALF_D = 0.036       # half depth of the Panda hand along its fingers' plane (across the closing axis)
+# the Panda hand and fingers as boxes in the grasp frame: (half along the closing axis, half across it, z range)
+HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
+HAND_HALF_D = HAND_BOXES[0][1]
+HAND_MARGIN = 0.01
 NUMBER_WORDS = ("one", "two", "three")
 
 
@@ -68,11 +71,13 @@ def handle_hole(scale: float) -> tuple[float, float]:
 def cup_parts(s: float) -> list[tuple]:
     r, t, h, bt = CUP_R * s, WALL_T * s, CUP_H * s, BASE_T * s
     z0 = COM_Z * s
+    lift = 0.001 * s
     seg_half = (r + t / 2) * np.tan(np.pi / N_WALLS) + 0.0005 * s
     parts = []
     for k in range(N_WALLS):
         th = 2 * np.pi * (k + 0.5) / N_WALLS      # no wall straight behind the handle's root
-        parts.append(("box", (t / 2, seg_half, h / 2), (r * np.cos(th), r * np.sin(th), h / 2 - z0),
+        # the walls stop 1 mm above the bottom: the cup stands on its base plate (4 contacts instead of 40)
+        parts.append(("box", (t / 2, seg_half, (h - lift) / 2), (r * np.cos(th), r * np.sin(th), (h + lift) / 2 - z0),
                       quat_rpy(yaw=th)))
     b = (r - t / 2) / np.sqrt(2)
     parts.append(("box", (b, b, bt / 2), (0, 0, bt / 2 - z0), [0, 0, 0, 1]))
@@ -128,7 +133,7 @@ class PlaceCups(Task):
                                scale=rs, size=(TREE_BASE[0] * rs, self.tree_top))
         reserve_footprint(world, self.tree)
         # the cups stand on the table clear of the tree and its branches' shadow, handles pointing anywhere
-        reach = BRANCH_L * rs + PRE_THREAD + (CUP_R + WALL_T) * ms + 0.02
+        reach = BRANCH_L * rs + (CUP_R + WALL_T) * ms + 0.04
         names = list(COLOR_NAMES)
         picks = rng.choice(len(names), size=N_CUPS, replace=False)
         self.cups = []
@@ -190,28 +195,69 @@ class PlaceCups(Task):
         return False
 
     # --- expert --------------------------------------------------------------------------------------------
-    def _plan_grasp(self, world, cup, b):
-        """Choose the wall to grasp (one of the three opposite the handle) and the side of the branch the handle
-        goes to, so that the wrist turns least at the branch. Returns (grasp position, act yaw, sign)."""
+    def _tree_points(self) -> list[tuple[np.ndarray, float]]:
+        """Points along the tree's pole and branches with their radii (for the hand's clearance checks)."""
+        rs = self.rs
+        pts = []
+        tc = self.branches[0]["root"]
+        for z in np.arange(TREE_BASE[1] * rs, self.tree_top + 1e-9, 0.01):
+            pts.append((np.array([tc[0], tc[1], z]), POLE_R * rs))
+        for b in self.branches:
+            for s_along in np.arange(0.0, b["length"] + 1e-9, 0.01):
+                pts.append((b["root"] + b["axis"] * s_along, BRANCH_R * rs))
+        return pts
+
+    def _hand_clear(self, grasp, closing_yaw, points) -> bool:
+        """Whether the hand and fingers (boxes around the grasp point, closing axis at ``closing_yaw``) keep
+        HAND_MARGIN from every point (with its radius)."""
+        u, v = unit(closing_yaw), unit(closing_yaw + np.pi / 2)
+        for p, r in points:
+            d = p[:2] - grasp[:2]
+            a, c = abs(d @ u), abs(d @ v)
+            dz = p[2] - grasp[2]
+            for half_u, half_v, (z0, z1) in HAND_BOXES:
+                m = r + HAND_MARGIN
+                if a < half_u + m and c < half_v + m and z0 - m < dz < z1 + m:
+                    return False
+        return True
+
+    def _plan_grasp(self, world, cup, b, rho, zh, z0):
+        """Choose the wall to grasp (one of those away from the handle) and the side of the branch the handle goes
+        to: the grasp and the cup's poses at the branch in reach, the hand clear of the tree there, and the wrist
+        turning least. Returns (grasp position, act yaw, sign)."""
         p, q = world.pose(cup.name)
         alpha = yaw_of(q)
         s = cup.scale
-        best = None
+        bottom = p[2] - COM_Z * s
+        points = self._tree_points()
+        best, fallback = None, None
         for j in range(N_WALLS):
             th_rel = 2 * np.pi * (j + 0.5) / N_WALLS
-            if abs(wrap_angle(th_rel - np.pi)) > 0.7:
+            if abs(wrap_angle(th_rel - np.pi)) > 1.3:
                 continue
             th = alpha + th_rel
             psi_pick = fold_gripper_yaw(th - np.pi / 2)     # closing axis radial
+            g = np.array([*(p[:2] + unit(th) * CUP_R * s), bottom + CUP_H * s - GRASP_DEPTH * s])
+            pick_ok = self._hand_clear(g, th, points) and world.reachable(g, down_quat(psi_pick))
             for sign in (1, -1):
                 h_yaw = b["yaw"] + sign * np.pi / 2
-                psi_place = wrap_angle(psi_pick + wrap_angle(h_yaw - alpha))
-                cost = abs(psi_place) + 0.3 * abs(psi_pick)
-                if best is None or cost < best[0]:
-                    best = (cost, th, psi_pick, sign)
-        _, th, psi, sign = best
-        bottom = p[2] - COM_Z * s
-        g = np.array([*(p[:2] + unit(th) * CUP_R * s), bottom + CUP_H * s - GRASP_DEPTH * s])
+                turn = wrap_angle(h_yaw - alpha)
+                psi_place = wrap_angle(psi_pick + turn)
+                cost = abs(psi_place) + 0.3 * abs(psi_pick) + 0.2 * abs(wrap_angle(th_rel - np.pi))
+                ok = pick_ok and abs(psi_place) < 2.2
+                if ok:
+                    for s_along in (b["s_pre"], b["s_fin"]):
+                        c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
+                        gp = np.array([*(c[:2] + unit(th + turn) * CUP_R * s), c[2] - z0 + CUP_H * s - GRASP_DEPTH * s])
+                        if not (self._hand_clear(gp, th + turn, points)
+                                and world.reachable(gp, down_quat(psi_place))):
+                            ok = False
+                            break
+                if ok and (best is None or cost < best[0]):
+                    best = (cost, g, psi_pick, sign)
+                if fallback is None or cost < fallback[0]:
+                    fallback = (cost, g, psi_pick, sign)
+        _, g, psi, sign = best or fallback
         return g, psi, sign
 
     def _assignments(self, world):
@@ -226,13 +272,16 @@ class PlaceCups(Task):
         base = np.array([-0.45, 0.0])
         cups = sorted(self.cups, key=lambda c: np.linalg.norm(world.pose(c.name)[0][:2] - base))
         for cup, b in zip(cups, branches):
-            grasp, yaw, sign = self._plan_grasp(world, cup, b)
+            grasp, yaw, sign = self._plan_grasp(world, cup, b, rho, zh, z0)
             yield self.act(grasp, yaw, open_=False)
             off = held_offset(world, cup.name)
             pre, h_yaw = self._hole_poses(b, b["s_pre"], sign, rho, zh, z0)
             fin, _ = self._hole_poses(b, b["s_fin"], sign, rho, zh, z0)
-            high_z = self.tree_top + 0.03 + z0
-            above, ayaw = gripper_target(off, pre[:2], high_z, [h_yaw])
+            # high above the pre-threading point (clear of the tree), lower where the arm cannot reach so high
+            for high_z in np.linspace(self.tree_top + 0.03 + z0, pre[2] + 0.05, 6):
+                above, ayaw = gripper_target(off, pre[:2], high_z, [h_yaw])
+                if world.reachable(above, down_quat(ayaw)):
+                    break
             yield self.act(above, ayaw, open_=False)
             at_pre, _ = gripper_target(off, pre[:2], pre[2], [h_yaw])
             yield self.act(at_pre, ayaw, open_=False)
