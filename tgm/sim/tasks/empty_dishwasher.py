@@ -1,9 +1,10 @@
 """empty_dishwasher: take the named plate out of the dish rack, past its neighbours, and put it on the mat.
 
 The dish rack (static) is a base plate with two low rails along its length, on which three plates (cylinders
-standing on edge) rest, each held upright between two pairs of tines; the plates stand face to face in slots
+standing on edge) rest, each held upright between two pairs of tines, inside a basket (a wire round its top
+edge on corner posts); the plates stand face to face in slots
 along the rack's axis, which points away from the robot. The mat (a thin square, the receiver area) lies on the
-table beside the rack. The expert grasps the named plate by its top edge (the gripper pointing down, the fingers
+table in front of the rack (towards the robot), so a plate leaves over the rack's front end and its neighbours. The expert grasps the named plate by its top edge (the gripper pointing down, the fingers
 closing across the plate), lifts it straight up until its bottom edge clears the neighbours' tops (the
 via-point keyframe of TGM-VLA Sec. III-A: the planner's ordinary lifted approach only rises 6 cm, which drags
 the plate through its neighbour), carries it over the mat, sets it down on its edge and lets go (it may stay
@@ -36,9 +37,12 @@ RAIL_Y = 0.024            # rails' centre lines across the rack
 RAIL_HALF = (0.004, 0.006)  # half width, half height
 TINE_Y = 0.032
 TINE_HALF = (0.002, 0.003)
+TINE_RISE = 0.45         # tines' tops above the plates' centres, in plate radii
+SIDE_RISE = 0.55         # the basket's side wires' tops above the plates' centres, in plate radii
+SIDE_WIRE = (0.002, 0.004)  # half width, half height
 TINE_GAP = 0.0025         # plate face to tine
 RACK_COLOR = (0.78, 0.8, 0.82)
-MAT_HALF = 0.1
+MAT_HALF = 0.09
 MAT_HT = 0.002
 MAT_COLOR = (0.2, 0.45, 0.6)
 GRASP_DEPTH = 0.012       # grasp point below the plate's top edge
@@ -66,14 +70,15 @@ class EmptyDishwasher(Task):
         pitch = max(SLOT_CLEAR + ht, (SLOT_CLEAR + PLATE_HT) * rs)
         half_len = N_SLOTS * pitch / 2 + 0.012
         half_w = BASE_HALF_Y * rs
+        mat_half = MAT_HALF * rs
         for _ in range(500):
+            # the mat lies in front of the rack (towards the robot), so every plate leaves over the rack's front
+            # end, and the back ones over their neighbours
             ryaw = rng.uniform(-0.3, 0.3)
-            side = 1.0 if rng.random() < 0.5 else -1.0
-            rc = np.array([rng.uniform(0.04, 0.12), side * rng.uniform(0.06, 0.14)])
-            mc = np.array([rng.uniform(-0.02, 0.16), -side * rng.uniform(0.12, 0.2)])
-            # the rack's footprint (rotated) and the mat's must stay apart by 3 cm
-            ext_y = half_len * abs(np.sin(ryaw)) + half_w * np.cos(ryaw)
-            if abs(rc[1] - mc[1]) >= ext_y + MAT_HALF * rs + 0.03:
+            rc = np.array([rng.uniform(0.1, 0.17), rng.uniform(-0.12, 0.12)])
+            ahead = half_len + mat_half * np.sqrt(2) + 0.02
+            mc = rc + rot2(ryaw) @ np.array([-ahead, rng.uniform(-0.05, 0.05)])
+            if mc[0] >= -0.17 and abs(mc[1]) <= 0.25:
                 break
         else:
             raise RuntimeError("could not place the rack and the mat")
@@ -87,8 +92,10 @@ class EmptyDishwasher(Task):
         # the plates rest on the rails: centre height where the rim meets the rails' inner top edges
         a = (RAIL_Y - RAIL_HALF[0]) * rs
         zc = rail_top + np.sqrt(max(r * r - a * a, 1e-6)) + 0.0005
-        # tines up to the plates' centres, across them well inside their rims
-        tine_hh = (zc - 2 * BASE_HT * rs) / 2
+        # tines up to 0.45 r above the plates' centres, across them well inside their rims (the fingers pass
+        # between them): a plate moved sideways before it is lifted clear catches on them
+        tine_top = zc + TINE_RISE * r
+        tine_hh = (tine_top - 2 * BASE_HT * rs) / 2
         tine_y = min(TINE_Y * rs, 0.6 * r)
         for x in self.slot_x:
             for sx in (-1, 1):
@@ -96,8 +103,21 @@ class EmptyDishwasher(Task):
                     parts.append(("box", (TINE_HALF[0], TINE_HALF[1], tine_hh),
                                   (x + sx * (ht + TINE_GAP + TINE_HALF[0]), sy * tine_y,
                                    2 * BASE_HT * rs + tine_hh), [0, 0, 0, 1]))
+        # the basket: a wire round its top edge on corner posts, 0.55 r above the plates' centres, which a plate
+        # carried out at the planner's usual 6 cm lift runs into (and the back plates into their neighbours)
+        side_top = zc + SIDE_RISE * r
+        wire_y = half_w - SIDE_WIRE[0]
+        for sy in (-1, 1):
+            parts.append(("box", (half_len, SIDE_WIRE[0], SIDE_WIRE[1]), (0, sy * wire_y, side_top - SIDE_WIRE[1]),
+                          [0, 0, 0, 1]))
+            parts.append(("box", (SIDE_WIRE[0], wire_y, SIDE_WIRE[1]),
+                          (sy * (half_len - SIDE_WIRE[0]), 0, side_top - SIDE_WIRE[1]), [0, 0, 0, 1]))
+            for sx in (-1, 1):
+                post_hh = (side_top - 2 * BASE_HT * rs) / 2
+                parts.append(("box", (SIDE_WIRE[0], SIDE_WIRE[0], post_hh),
+                              (sx * (half_len - SIDE_WIRE[0]), sy * wire_y, 2 * BASE_HT * rs + post_hh), [0, 0, 0, 1]))
         self.rack = add_shapes(world, "dish_rack", parts, (rc[0], rc[1], 0.0), RACK_COLOR, yaw=ryaw,
-                               role="receiver", scale=rs, size=(half_len, half_w, zc))
+                               role="receiver", scale=rs, size=(half_len, half_w, max(tine_top, side_top)))
         reserve_footprint(world, self.rack)
         self.mat = world.add_box("mat", (MAT_HALF, MAT_HALF, MAT_HT), (mc[0], mc[1], MAT_HT), MAT_COLOR,
                                  mass=0.0, orientation=quat_rpy(yaw=rng.uniform(-0.4, 0.4)), role="receiver")
