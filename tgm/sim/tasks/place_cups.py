@@ -3,8 +3,8 @@
 A cup is one rigid low-poly body: ten wall boxes around a circle, a base plate and a handle loop (two radial
 bars and an outer upright) whose hole faces sideways, along the tangent. The mug tree (static) is a base disc,
 a pole and three cylindrical branches at three heights, 120 degrees apart, each rising 12 degrees from the
-horizontal. The expert grasps a cup by the rim of the wall opposite its handle (the gripper pointing down, the
-fingers closing across the wall), carries it high above a point just beyond the branch's tip with the handle's
+horizontal. The expert grasps a cup by the rim of a side wall (a quarter turn from its handle; the gripper pointing
+down, the fingers closing across the wall), carries it high above a point just beyond the branch's tip with the handle's
 hole on the branch's line, lowers it there, threads the handle onto the branch along the branch's axis (a
 straight motion, collisions ignored), lets go (the cup swings and hangs from its handle) and lifts the gripper
 straight up clear of the tree: five keyframes per cup.
@@ -58,7 +58,7 @@ PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip b
 # the Panda hand and fingers as boxes in the grasp frame: (half along the closing axis, half across it, z range)
 HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
 HAND_HALF_D = HAND_BOXES[0][1]
-HAND_MARGIN = 0.01
+HAND_MARGIN = 0.005
 NUMBER_WORDS = ("one", "two", "three")
 
 
@@ -184,10 +184,10 @@ class PlaceCups(Task):
             ok = True
             for s_along in (b["s_pre"], b["s_fin"]):
                 c, h_yaw = self._hole_poses(b, s_along, sign, rho, zh, z0)
-                # the grasp on the wall opposite the handle, closing radially
-                g = c[:2] - unit(h_yaw) * CUP_R * self.ms
+                # the grasp on the side wall away from the pole, closing radially (along the branch)
+                g = c[:2] + b["d"] * CUP_R * self.ms
                 gz = c[2] - z0 + CUP_H * self.ms - GRASP_DEPTH * self.ms
-                if not world.reachable((g[0], g[1], gz), down_quat(fold_gripper_yaw(h_yaw - np.pi / 2))):
+                if not world.reachable((g[0], g[1], gz), down_quat(fold_gripper_yaw(b["yaw"] - np.pi / 2))):
                     ok = False
                     break
             if ok:
@@ -222,7 +222,7 @@ class PlaceCups(Task):
         return True
 
     def _plan_grasp(self, world, cup, b, rho, zh, z0):
-        """Choose the wall to grasp (one of those away from the handle) and the side of the branch the handle goes
+        """Choose the wall to grasp (a side wall where possible) and the side of the branch the handle goes
         to: the grasp and the cup's poses at the branch in reach, the hand clear of the tree there, and the wrist
         turning least. Returns (grasp position, act yaw, sign)."""
         p, q = world.pose(cup.name)
@@ -233,7 +233,7 @@ class PlaceCups(Task):
         best, fallback = None, None
         for j in range(N_WALLS):
             th_rel = 2 * np.pi * (j + 0.5) / N_WALLS
-            if abs(wrap_angle(th_rel - np.pi)) > 1.3:
+            if abs(wrap_angle(th_rel)) < 1.0:        # not next to the handle
                 continue
             th = alpha + th_rel
             psi_pick = fold_gripper_yaw(th - np.pi / 2)     # closing axis radial
@@ -243,7 +243,12 @@ class PlaceCups(Task):
                 h_yaw = b["yaw"] + sign * np.pi / 2
                 turn = wrap_angle(h_yaw - alpha)
                 psi_place = wrap_angle(psi_pick + turn)
-                cost = abs(psi_place) + 0.3 * abs(psi_pick) + 0.2 * abs(wrap_angle(th_rel - np.pi))
+                # prefer a side wall (the hanging cup swings across the branch, in the plane of that wall, so it
+                # slides out between the open fingers; a finger inside a cup grasped opposite its handle is caught
+                # by the handle's wall), on the side away from the pole
+                pole_side = np.cos(th + turn - b["yaw"]) < 0
+                cost = (abs(psi_place) + 0.3 * abs(psi_pick) + 1.5 * abs(abs(wrap_angle(th_rel)) - np.pi / 2)
+                        + 0.5 * pole_side)
                 ok = pick_ok and abs(psi_place) < 2.2
                 if ok:
                     for s_along in (b["s_pre"], b["s_fin"]):
