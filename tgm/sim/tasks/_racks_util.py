@@ -46,7 +46,9 @@ def add_shapes(world: World, name: str, parts: list[tuple], position, color, mas
         raise ValueError(f"{name}: a dynamic body may have at most {MAX_SHAPES} parts")
     col_ids, vis_ids = [], []
     for idx in chunks:
-        pick = lambda xs: [xs[i] for i in idx]  # noqa: E731
+        def pick(xs, idx=idx):
+            return [xs[i] for i in idx]
+
         col_ids.append(pb.createCollisionShapeArray(
             pick(types), radii=pick(radii), halfExtents=pick(halves), lengths=pick(lengths),
             collisionFramePositions=pick(offs), collisionFrameOrientations=pick(orns), physicsClientId=c))

@@ -21,7 +21,11 @@ import numpy as np
 import pybullet as pb
 
 from tgm.sim.colors import COLOR_NAMES, COLORS, rgba
-from tgm.sim.tasks._insertion_util import fold_gripper_yaw, reserve_footprint, role_scale
+from tgm.sim.tasks._insertion_util import (
+    fold_gripper_yaw,
+    reserve_footprint,
+    role_scale,
+)
 from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, rot2, touching
 from tgm.sim.tasks.base import Task
 

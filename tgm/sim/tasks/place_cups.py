@@ -183,7 +183,7 @@ class PlaceCups(Task):
         for sign in (1, -1):
             ok = True
             for s_along in (b["s_pre"], b["s_fin"]):
-                c, h_yaw = self._hole_poses(b, s_along, sign, rho, zh, z0)
+                c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
                 # the grasp on the side wall away from the pole, closing radially (along the branch)
                 g = c[:2] + b["d"] * CUP_R * self.ms
                 gz = c[2] - z0 + CUP_H * self.ms - GRASP_DEPTH * self.ms
