@@ -16,13 +16,14 @@ tree (touching it, touching neither the table nor the gripper) and nothing is gr
 from __future__ import annotations
 
 import numpy as np
+import pybullet as pb
 
-from tgm.core.geometry import down_quat, wrap_angle
+from tgm.core.geometry import down_quat, euler_to_quat, quat_to_euler, wrap_angle
 from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks._insertion_util import (
     fold_gripper_yaw,
-    gripper_target,
-    held_offset,
+    gripper_heading,
+    heading_to_act_yaw,
     reserve_footprint,
     role_scale,
 )
@@ -112,14 +113,27 @@ class PlaceCups(Task):
         self.ms, self.rs = ms, rs
         rho, zh = handle_hole(ms)
         cup_z0 = COM_Z * ms
+        reach = 0.6 * BRANCH_L * rs + (CUP_R + WALL_T) * ms + 0.04
+        spacing = 2 * (CUP_R + WALL_T + HANDLE_L) * ms + 0.03
         for _ in range(500):
             tc = np.array([rng.uniform(0.06, 0.14), rng.uniform(-0.1, 0.1)])
             tyaw = rng.uniform(-np.pi, np.pi)
             branches = self._branches(tc, tyaw, rs, ms)
-            if all(self._branch_reachable(world, b, rho, zh, cup_z0) for b in branches):
+            if not all(self._branch_reachable(world, b, rho, zh, cup_z0) for b in branches):
+                continue
+            # the cups stand on the table clear of the tree's base and of each other, handles pointing anywhere
+            # (the expert picks a wall whose grasp keeps the hand clear of the branches)
+            spots = []
+            for _ in range(400):
+                p = np.array([rng.uniform(-0.12, 0.25), rng.uniform(-0.27, 0.27)])
+                if np.linalg.norm(p - tc) >= reach and all(np.linalg.norm(p - q) >= spacing for q in spots):
+                    spots.append(p)
+                    if len(spots) == N_CUPS:
+                        break
+            if len(spots) == N_CUPS:
                 break
         else:
-            raise RuntimeError("could not place a mug tree with every branch in reach")
+            raise RuntimeError("could not place a mug tree with every branch in reach and the cups around it")
         self.branches = branches
         self.tree_top = max(b["root"][2] for b in branches) + 0.02 * rs
         parts = [("cyl", (TREE_BASE[0] * rs, TREE_BASE[1] * rs), (0, 0, TREE_BASE[1] * rs), [0, 0, 0, 1])]
@@ -132,23 +146,10 @@ class PlaceCups(Task):
         self.tree = add_shapes(world, "mug_tree", parts, (tc[0], tc[1], 0.0), TREE_COLOR, role="receiver",
                                scale=rs, size=(TREE_BASE[0] * rs, self.tree_top))
         reserve_footprint(world, self.tree)
-        # the cups stand on the table clear of the tree and its branches' shadow, handles pointing anywhere
-        reach = BRANCH_L * rs + (CUP_R + WALL_T) * ms + 0.04
         names = list(COLOR_NAMES)
         picks = rng.choice(len(names), size=N_CUPS, replace=False)
         self.cups = []
-        spots = []
-        for k in range(N_CUPS):
-            for _ in range(2000):
-                p = np.array([rng.uniform(-0.1, 0.24), rng.uniform(-0.26, 0.26)])
-                if np.linalg.norm(p - tc) < reach:
-                    continue
-                if any(np.linalg.norm(p - q) < 2 * (CUP_R + WALL_T + HANDLE_L) * ms + 0.03 for q in spots):
-                    continue
-                break
-            else:
-                raise RuntimeError("could not place the cups")
-            spots.append(p)
+        for k, p in enumerate(spots):
             cyaw = rng.uniform(-np.pi, np.pi)
             cup = add_shapes(world, f"cup_{k}", cup_parts(ms), (p[0], p[1], cup_z0), COLORS[names[picks[k]]],
                              mass=CUP_MASS, yaw=cyaw, role="manipulated", friction=CUP_FRICTION, scale=ms,
@@ -230,16 +231,22 @@ class PlaceCups(Task):
         s = cup.scale
         bottom = p[2] - COM_Z * s
         points = self._tree_points()
+        current = heading_to_act_yaw(gripper_heading(world.robot.grasp_pose()[1]))
         best, fallback = None, None
         for j in range(N_WALLS):
             th_rel = 2 * np.pi * (j + 0.5) / N_WALLS
             if abs(wrap_angle(th_rel)) < 1.0:        # not next to the handle
                 continue
             th = alpha + th_rel
-            psi_pick = fold_gripper_yaw(th - np.pi / 2)     # closing axis radial
             g = np.array([*(p[:2] + unit(th) * CUP_R * s), bottom + CUP_H * s - GRASP_DEPTH * s])
-            pick_ok = self._hand_clear(g, th, points) and world.reachable(g, down_quat(psi_pick))
-            for sign in (1, -1):
+            clear = self._hand_clear(g, th, points)
+            # the closing axis radial; either of the two symmetric wrist yaws (the one nearer the wrist's current
+            # yaw turns the hand less on the way, and the yaw at the branch follows from it)
+            for psi_pick, sign in [(wrap_angle(fold_gripper_yaw(th - np.pi / 2) + f), sg)
+                                   for f in (0.0, np.pi) for sg in (1, -1)]:
+                if abs(psi_pick) > 2.0:
+                    continue
+                pick_ok = clear and world.reachable(g, down_quat(psi_pick))
                 h_yaw = b["yaw"] + sign * np.pi / 2
                 turn = wrap_angle(h_yaw - alpha)
                 psi_place = wrap_angle(psi_pick + turn)
@@ -248,7 +255,7 @@ class PlaceCups(Task):
                 # by the handle's wall), on the side away from the pole
                 pole_side = np.cos(th + turn - b["yaw"]) < 0
                 cost = (abs(psi_place) + 0.3 * abs(psi_pick) + 1.5 * abs(abs(wrap_angle(th_rel)) - np.pi / 2)
-                        + 0.5 * pole_side)
+                        + 0.5 * pole_side + 0.5 * abs(wrap_angle(psi_pick - current)))
                 ok = pick_ok and abs(psi_place) < 2.2
                 if ok:
                     for s_along in (b["s_pre"], b["s_fin"]):
@@ -279,22 +286,32 @@ class PlaceCups(Task):
         for cup, b in zip(cups, branches):
             grasp, yaw, sign = self._plan_grasp(world, cup, b, rho, zh, z0)
             yield self.act(grasp, yaw, open_=False)
-            off = held_offset(world, cup.name)
+            # the cup's pose in the grasp frame, in 3D: a cup tipped a little by the closing fingers is set
+            # upright at the branch by tilting the hand
+            gp, gq = world.robot.grasp_pose()
+            cp, cq = world.pose(cup.name)
+            ip, iq = pb.invertTransform(list(cp), list(cq))
+            in_cup = pb.multiplyTransforms(ip, iq, list(gp), list(gq))
             pre, h_yaw = self._hole_poses(b, b["s_pre"], sign, rho, zh, z0)
             fin, _ = self._hole_poses(b, b["s_fin"], sign, rho, zh, z0)
+
+            def grip(centre, h_yaw=h_yaw, in_cup=in_cup):
+                pos, quat = pb.multiplyTransforms(list(centre), quat_rpy(yaw=h_yaw), *in_cup)
+                return np.array(pos), quat_to_euler(quat)
+
             # high above the pre-threading point (clear of the tree), lower where the arm cannot reach so high
-            for high_z in np.linspace(self.tree_top + 0.03 + z0, pre[2] + 0.05, 6):
-                above, ayaw = gripper_target(off, pre[:2], high_z, [h_yaw])
-                if world.reachable(above, down_quat(ayaw)):
+            # (and straight to it, through the planner's lifted approach, where it cannot reach above it at all)
+            at_pre, e = grip(pre)
+            for high_z in np.linspace(self.tree_top + 0.03 + z0, pre[2] + 0.03, 6):
+                above, _ = grip((pre[0], pre[1], high_z))
+                if world.reachable(above, euler_to_quat(e)):
+                    yield self.act(above, open_=False, euler=e)
                     break
-            yield self.act(above, ayaw, open_=False)
-            at_pre, _ = gripper_target(off, pre[:2], pre[2], [h_yaw])
-            yield self.act(at_pre, ayaw, open_=False)
-            at_fin, _ = gripper_target(off, fin[:2], fin[2], [h_yaw])
-            yield self.act(at_fin, ayaw, open_=True, ignore_collisions=True)
+            yield self.act(at_pre, open_=False, euler=e)
+            yield self.act(grip(fin)[0], open_=True, ignore_collisions=True, euler=e)
             g, _ = world.robot.grasp_pose()
             up = max(g[2] + 0.05, self.tree_top + 0.04)
-            yield self.act((g[0], g[1], up), ayaw, open_=True, ignore_collisions=True)
+            yield self.act((g[0], g[1], up), open_=True, ignore_collisions=True, euler=e)
 
     def hanging(self, world) -> list[str]:
         out = []
