@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
+from tgm.core.geometry import down_quat
 from tgm.sim.colors import COLOR_NAMES, COLORS, rgba
 from tgm.sim.tasks._insertion_util import (
     fold_gripper_yaw,
@@ -45,6 +46,8 @@ TINE_RISE = 0.45         # tines' tops above the plates' centres, in plate radii
 SIDE_RISE = 0.55         # the basket's side wires' tops above the plates' centres, in plate radii
 SIDE_WIRE = (0.002, 0.004)  # half width, half height
 TINE_GAP = 0.0025         # plate face to tine
+END_CLEAR = 0.062         # an end plate's centre to the basket's end wire (the open finger's outer face is 5 cm out)
+RIM_CLEAR = 0.006         # a plate's rim to the basket's side wire
 RACK_COLOR = (0.78, 0.8, 0.82)
 MAT_HALF = 0.09
 MAT_HT = 0.002
@@ -72,17 +75,25 @@ class EmptyDishwasher(Task):
         rs, ms = role_scale(world, "receiver"), role_scale(world, "manipulated")
         r, ht = PLATE_R * ms, PLATE_HT * ms
         pitch = max(SLOT_CLEAR + ht, (SLOT_CLEAR + PLATE_HT) * rs)
-        half_len = N_SLOTS * pitch / 2 + 0.012
-        half_w = BASE_HALF_Y * rs
+        # the basket's end wires as far from the end plates as the open fingers need (a small plate is grasped
+        # low, beside them), and its side wires outside the largest plate's rim (else MO-SIZE's large plates,
+        # or RO-SIZE's small racks, trap the plate under them)
+        half_len = (N_SLOTS - 1) * pitch / 2 + END_CLEAR + 2 * SIDE_WIRE[0]
+        half_w = max(BASE_HALF_Y * rs, r + SIDE_WIRE[0] + RIM_CLEAR)
         mat_half = MAT_HALF * rs
+        # the set-down point above the mat's centre (the grasp height over the plate's bottom edge)
+        set_down_z = 2 * MAT_HT * rs + 0.005 + 2 * r - GRASP_DEPTH * ms
         for _ in range(500):
             # the mat lies in front of the rack (towards the robot), so every plate leaves over the rack's front
             # end, and the back ones over their neighbours
             ryaw = rng.uniform(-0.3, 0.3)
-            rc = np.array([rng.uniform(0.1, 0.17), rng.uniform(-0.12, 0.12)])
-            ahead = half_len + mat_half * np.sqrt(2) + 0.02
+            rc = np.array([rng.uniform(0.1, 0.18), rng.uniform(-0.12, 0.12)])
+            ahead = half_len + mat_half * np.sqrt(2) + 0.01
             mc = rc + rot2(ryaw) @ np.array([-ahead, rng.uniform(-0.05, 0.05)])
-            if mc[0] >= -0.17 and abs(mc[1]) <= 0.25:
+            down = down_quat(fold_gripper_yaw(ryaw + np.pi / 2))
+            if (mc[0] >= -0.2 and abs(mc[1]) <= 0.25
+                    and world.reachable((mc[0], mc[1], set_down_z), down)
+                    and world.reachable((mc[0], mc[1], set_down_z + 0.08), down)):
                 break
         else:
             raise RuntimeError("could not place the rack and the mat")

@@ -28,6 +28,7 @@ from tgm.sim.tasks._insertion_util import (
     role_scale,
 )
 from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, touching, unit
+from tgm.sim.robot import ARM_JOINTS
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 
@@ -60,6 +61,10 @@ PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip b
 HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
 HAND_HALF_D = HAND_BOXES[0][1]
 HAND_MARGIN = 0.005
+# the arm (Panda links 2 to the hand) as capsules between these links' origins, for the tree clearance check
+ARM_CHAIN = (2, 3, 4, 5, 6, 7)
+ARM_R = 0.06
+ARM_MARGIN = 0.01
 NUMBER_WORDS = ("one", "two", "three")
 
 
@@ -130,12 +135,17 @@ class PlaceCups(Task):
                     spots.append(p)
                     if len(spots) == N_CUPS:
                         break
-            if len(spots) == N_CUPS:
+            if len(spots) < N_CUPS:
+                continue
+            cyaws = [rng.uniform(-np.pi, np.pi) for _ in spots]
+            # resample a layout where a cup the expert takes has no grasp and placement that keeps the arm and
+            # the hand clear of the tree (the forearm sweeps over the branches to a cup behind or beside it)
+            self.branches = branches
+            self.tree_top = max(b["root"][2] for b in branches) + 0.02 * rs
+            if self._layout_feasible(world, spots, cyaws, rho, zh, cup_z0):
                 break
         else:
             raise RuntimeError("could not place a mug tree with every branch in reach and the cups around it")
-        self.branches = branches
-        self.tree_top = max(b["root"][2] for b in branches) + 0.02 * rs
         parts = [("cyl", (TREE_BASE[0] * rs, TREE_BASE[1] * rs), (0, 0, TREE_BASE[1] * rs), [0, 0, 0, 1])]
         pole_hh = self.tree_top / 2
         parts.append(("cyl", (POLE_R * rs, pole_hh), (0, 0, pole_hh), [0, 0, 0, 1]))
@@ -149,8 +159,7 @@ class PlaceCups(Task):
         names = list(COLOR_NAMES)
         picks = rng.choice(len(names), size=N_CUPS, replace=False)
         self.cups = []
-        for k, p in enumerate(spots):
-            cyaw = rng.uniform(-np.pi, np.pi)
+        for k, (p, cyaw) in enumerate(zip(spots, cyaws)):
             cup = add_shapes(world, f"cup_{k}", cup_parts(ms), (p[0], p[1], cup_z0), COLORS[names[picks[k]]],
                              mass=CUP_MASS, yaw=cyaw, role="manipulated", friction=CUP_FRICTION, scale=ms,
                              size=(CUP_R * ms, WALL_T * ms, CUP_H * ms))
@@ -227,12 +236,50 @@ class PlaceCups(Task):
         to: the grasp and the cup's poses at the branch in reach, the hand clear of the tree there, and the wrist
         turning least. Returns (grasp position, act yaw, sign)."""
         p, q = world.pose(cup.name)
-        alpha = yaw_of(q)
-        s = cup.scale
-        bottom = p[2] - COM_Z * s
+        best, fallback = self._grasp_options(world, p[:2], p[2] - COM_Z * cup.scale, yaw_of(q), cup.scale, b,
+                                             rho, zh, z0)
+        _, g, psi, sign = best or fallback
+        return g, psi, sign
+
+    def _layout_feasible(self, world, spots, cyaws, rho, zh, z0) -> bool:
+        """Whether each cup the expert takes (the nearest the robot's base, onto the branches in the expert's
+        order) has a grasp and placement with the arm and the hand clear of the tree."""
+        base = np.array([-0.45, 0.0])
+        order = sorted(range(len(spots)), key=lambda k: np.linalg.norm(spots[k] - base))
+        for k, b in zip(order, self._assignments(world)[: self.n_target]):
+            best, _ = self._grasp_options(world, spots[k], 0.0, cyaws[k], self.ms, b, rho, zh, z0)
+            if best is None:
+                return False
+        return True
+
+    def _arm_clear(self, world, position, quaternion, points) -> bool:
+        """Whether the arm's links (capsules between the joint origins, IK configuration for the pose) keep
+        ARM_MARGIN from every tree point."""
+        robot = world.robot
+        saved = [pb.getJointState(robot.id, j, physicsClientId=world.c)[:2] for j in ARM_JOINTS]
+        q = robot.ik(position, quaternion)
+        for j, v in zip(ARM_JOINTS, q):
+            pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
+        joints = [robot.link_pose(link)[0] for link in ARM_CHAIN]
+        for j, (v, dv) in zip(ARM_JOINTS, saved):
+            pb.resetJointState(robot.id, j, v, dv, physicsClientId=world.c)
+        pts = np.array([p for p, _ in points])
+        radii = np.array([r for _, r in points])
+        for a, c in zip(joints[:-1], joints[1:]):
+            ab = c - a
+            t = np.clip((pts - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
+            d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1)
+            if np.any(d < radii + ARM_R + ARM_MARGIN):
+                return False
+        return True
+
+    def _grasp_options(self, world, xy, bottom, alpha, s, b, rho, zh, z0):
+        """(best feasible option or None, cheapest option) as (cost, grasp position, act yaw, sign) for a cup
+        standing at ``xy`` (bottom at height ``bottom``, handle at yaw ``alpha``) and branch ``b``."""
+        p = np.asarray(xy, float)
         points = self._tree_points()
         current = heading_to_act_yaw(gripper_heading(world.robot.grasp_pose()[1]))
-        best, fallback = None, None
+        options = []
         for j in range(N_WALLS):
             th_rel = 2 * np.pi * (j + 0.5) / N_WALLS
             if abs(wrap_angle(th_rel)) < 1.0:        # not next to the handle
@@ -246,7 +293,6 @@ class PlaceCups(Task):
                                    for f in (0.0, np.pi) for sg in (1, -1)]:
                 if abs(psi_pick) > 2.0:
                     continue
-                pick_ok = clear and world.reachable(g, down_quat(psi_pick))
                 h_yaw = b["yaw"] + sign * np.pi / 2
                 turn = wrap_angle(h_yaw - alpha)
                 psi_place = wrap_angle(psi_pick + turn)
@@ -256,21 +302,29 @@ class PlaceCups(Task):
                 pole_side = np.cos(th + turn - b["yaw"]) < 0
                 cost = (abs(psi_place) + 0.3 * abs(psi_pick) + 1.5 * abs(abs(wrap_angle(th_rel)) - np.pi / 2)
                         + 0.5 * pole_side + 0.5 * abs(wrap_angle(psi_pick - current)))
-                ok = pick_ok and abs(psi_place) < 2.2
-                if ok:
-                    for s_along in (b["s_pre"], b["s_fin"]):
-                        c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
-                        gp = np.array([*(c[:2] + unit(th + turn) * CUP_R * s), c[2] - z0 + CUP_H * s - GRASP_DEPTH * s])
-                        if not (self._hand_clear(gp, th + turn, points)
-                                and world.reachable(gp, down_quat(psi_place))):
-                            ok = False
-                            break
-                if ok and (best is None or cost < best[0]):
-                    best = (cost, g, psi_pick, sign)
-                if fallback is None or cost < fallback[0]:
-                    fallback = (cost, g, psi_pick, sign)
-        _, g, psi, sign = best or fallback
-        return g, psi, sign
+                options.append((cost, g, psi_pick, sign, clear, th + turn, psi_place))
+        # cheapest first; the IK-based checks only until one passes (the cheapest feasible option)
+        options.sort(key=lambda o: o[0])
+        fallback = options[0][:4] if options else None
+        for cost, g, psi_pick, sign, clear, th_place, psi_place in options:
+            if not (clear and abs(psi_place) < 2.2):
+                continue
+            if not (world.reachable(g, down_quat(psi_pick))
+                    and self._arm_clear(world, g, down_quat(psi_pick), points)
+                    and self._arm_clear(world, g + (0, 0, 0.06), down_quat(psi_pick), points)):
+                continue
+            ok = True
+            for s_along in (b["s_pre"], b["s_fin"]):
+                c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
+                gp = np.array([*(c[:2] + unit(th_place) * CUP_R * s), c[2] - z0 + CUP_H * s - GRASP_DEPTH * s])
+                if not (self._hand_clear(gp, th_place, points)
+                        and world.reachable(gp, down_quat(psi_place))
+                        and self._arm_clear(world, gp, down_quat(psi_place), points)):
+                    ok = False
+                    break
+            if ok:
+                return (cost, g, psi_pick, sign), fallback
+        return None, fallback
 
     def _assignments(self, world):
         """Which branches get cups, in order: those whose tip is nearest the robot's base first."""
