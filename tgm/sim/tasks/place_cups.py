@@ -175,6 +175,11 @@ class PlaceCups(Task):
             # the cup's centre (its handle's hole) this far from the pole: the cup clear of the pole, and the
             # hand (above the cup, across the branch) clear of the pole too
             t_fin = max(HAND_HALF_D + POLE_R * rs + 0.012, (CUP_R + WALL_T / 2) * ms + POLE_R * rs + 0.008)
+            rho, _ = handle_hole(ms)
+            if rho < HAND_HALF_D + POLE_R * rs + HAND_MARGIN + 0.002:
+                # a small cup's handle holds the hand (grasping a side wall, its long side along the branch)
+                # too near the pole's line: hang it so far out that the hand's end passes the pole
+                t_fin = max(t_fin, HAND_BOXES[0][0] + POLE_R * rs + HAND_MARGIN + 0.005 - CUP_R * ms)
             t_fin = min(t_fin, length * np.cos(BRANCH_TILT) - 0.015)
             out.append({"yaw": yaw, "d": d, "axis": axis, "length": length,
                         "root": np.array([tc[0], tc[1], z * rs]),
