@@ -32,6 +32,25 @@ def test_expert_succeeds(env):
         assert ok, f"{env.task_name} seed {seed}: {cause}"
 
 
+# MO-SIZE seeds with small and large objects: a small plate grasped low beside the basket's end wire, a large one
+# wider than a nominal basket; a small cup whose hand would hang against the tree's pole
+SIZE_SEEDS = {"place_cups": (0,), "empty_dishwasher": (4, 5)}
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_succeeds_with_small_and_large_objects(task):
+    env = TgmEnv(task, image_size=32, perturbation="mo_size")
+    try:
+        scales = []
+        for seed in SIZE_SEEDS[task]:
+            ok, cause = check_expert(env, seed)
+            assert ok, f"{task}/mo_size seed {seed}: {cause}"
+            scales.append(env.task.ms if task == "place_cups" else env.task.target.scale)
+        assert min(scales) < 0.85 and (task == "place_cups" or max(scales) > 1.15), scales
+    finally:
+        env.close()
+
+
 def test_untouched_scene_fails(env):
     for seed in (0, 3):
         env.reset_state_only(seed)

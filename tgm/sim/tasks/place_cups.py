@@ -7,7 +7,8 @@ horizontal. The expert grasps a cup by the rim of a side wall (a quarter turn fr
 down, the fingers closing across the wall), carries it high above a point just beyond the branch's tip with the handle's
 hole on the branch's line, lowers it there, threads the handle onto the branch along the branch's axis (a
 straight motion, collisions ignored), lets go (the cup swings and hangs from its handle) and lifts the gripper
-straight up clear of the tree: five keyframes per cup.
+straight up clear of the tree: five keyframes per cup. A layout is resampled unless every cup the expert takes has
+a grasp and a placement in reach with the hand (boxes) and the arm (capsules round its links) clear of the tree.
 
 Variations: how many cups to hang (1, 2, 3; RLBench's place_cups). Success: at least that many cups hang on the
 tree (touching it, touching neither the table nor the gripper) and nothing is grasped.
