@@ -57,6 +57,7 @@ BRANCH_L = 0.13
 BRANCH_TILT = np.deg2rad(12.0)
 BRANCH_Z = (0.14, 0.18, 0.22)
 TREE_COLOR = (0.55, 0.38, 0.22)
+HANG_CLEAR = 0.005        # a hanging cup's lowest point above the table (below the root: the tilt adds 1 cm)
 PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip before threading
 # the Panda hand and fingers as boxes in the grasp frame: (half along the closing axis, half across it, z range)
 HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
@@ -168,6 +169,11 @@ class PlaceCups(Task):
 
     def _branches(self, tc, tyaw, rs, ms) -> list[dict]:
         out = []
+        # a cup hanging from the lowest branch (slid down to the pole, tilted about its handle) clears the table:
+        # RO-SIZE's small trees keep their lowest branch at least that high
+        rho, zh = handle_hole(ms)
+        hang = np.hypot(rho + (CUP_R + WALL_T / 2) * ms, zh) + HANG_CLEAR
+        z_low = max(BRANCH_Z[0] * rs, hang)
         for k, z in enumerate(BRANCH_Z):
             yaw = tyaw + 2 * np.pi * k / 3
             d = unit(yaw)
@@ -183,7 +189,7 @@ class PlaceCups(Task):
                 t_fin = max(t_fin, HAND_BOXES[0][0] + POLE_R * rs + HAND_MARGIN + 0.005 - CUP_R * ms)
             t_fin = min(t_fin, length * np.cos(BRANCH_TILT) - 0.015)
             out.append({"yaw": yaw, "d": d, "axis": axis, "length": length,
-                        "root": np.array([tc[0], tc[1], z * rs]),
+                        "root": np.array([tc[0], tc[1], z_low + (z - BRANCH_Z[0]) * rs]),
                         "s_fin": t_fin / np.cos(BRANCH_TILT), "s_pre": length + PRE_THREAD})
         return out
 
