@@ -2,13 +2,14 @@
 
 The dish rack (static) is a base plate with two low rails along its length, on which three plates (cylinders
 standing on edge) rest, each held upright between two pairs of tines, inside a basket (a wire round its top
-edge on corner posts); the plates stand face to face in slots
-along the rack's axis, which points away from the robot. The mat (a thin square, the receiver area) lies on the
-table in front of the rack (towards the robot), so a plate leaves over the rack's front end and its neighbours. The expert grasps the named plate by its top edge (the gripper pointing down, the fingers
-closing across the plate), lifts it straight up until its bottom edge clears the neighbours' tops (the
-via-point keyframe of TGM-VLA Sec. III-A: the planner's ordinary lifted approach only rises 6 cm, which drags
-the plate through its neighbour), carries it over the mat, sets it down on its edge and lets go (it may stay
-up or fall flat), then retreats.
+edge on corner posts, its end wires as far from the end plates as the open fingers need, its side wires outside
+the plates' rims); the plates stand face to face in slots along the rack's axis, which points away from the
+robot. The mat (a thin square, the receiver area) lies on the table in front of the rack (towards the robot),
+so a plate leaves over the rack's front end and its neighbours. The expert grasps the named plate by its top
+edge (the gripper pointing down, the fingers closing across the plate), lifts it straight up until its bottom
+edge clears the neighbours' tops (the via-point keyframe of TGM-VLA Sec. III-A: the planner's ordinary lifted
+approach only rises 6 cm, which drags the plate through its neighbour), carries it over the mat, sets it down
+on its edge and lets go (it may stay up or fall flat), then retreats.
 
 Variations: which plate (front = nearest the robot, middle, back). Success (RLBench's condition, a plate out of
 the dishwasher): the named plate touches neither the rack nor the gripper, rests on the mat (its centre over
