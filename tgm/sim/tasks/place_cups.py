@@ -29,7 +29,7 @@ from tgm.sim.tasks._insertion_util import (
     role_scale,
 )
 from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, touching, unit
-from tgm.sim.robot import ARM_JOINTS, REST_POSE
+from tgm.sim.robot import ARM_JOINTS
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 
@@ -287,9 +287,6 @@ class PlaceCups(Task):
         ARM_MARGIN from every tree point."""
         robot = world.robot
         saved = [pb.getJointState(robot.id, j, physicsClientId=world.c)[:2] for j in ARM_JOINTS]
-        # IK from the rest pose: the same configuration when the layout is checked and when the expert plans
-        for j, v in zip(ARM_JOINTS, REST_POSE):
-            pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
         q = robot.ik(position, quaternion)
         for j, v in zip(ARM_JOINTS, q):
             pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
