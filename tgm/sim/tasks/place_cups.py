@@ -58,7 +58,6 @@ BRANCH_TILT = np.deg2rad(12.0)
 BRANCH_Z = (0.14, 0.18, 0.22)
 TREE_COLOR = (0.55, 0.38, 0.22)
 HANG_CLEAR = 0.005        # a hanging cup's lowest point above the table (below the root: the tilt adds 1 cm)
-THREAD_TOL = 0.003        # IK error allowed at the threading poses (the handle's hole leaves the branch 5 mm)
 PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip before threading
 # the Panda hand and fingers as boxes in the grasp frame: (half along the closing axis, half across it, z range)
 HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
@@ -67,7 +66,7 @@ HAND_MARGIN = 0.005
 # the arm (Panda links 2 to the hand) as capsules between these links' origins, for the tree clearance check
 ARM_CHAIN = (2, 3, 4, 5, 6, 7)
 ARM_R = 0.06
-ARM_MARGIN = 0.03
+ARM_MARGIN = 0.01
 NUMBER_WORDS = ("one", "two", "three")
 
 
@@ -210,8 +209,7 @@ class PlaceCups(Task):
                 # the grasp on the side wall away from the pole, closing radially (along the branch)
                 g = c[:2] + b["d"] * CUP_R * self.ms
                 gz = c[2] - z0 + CUP_H * self.ms - GRASP_DEPTH * self.ms
-                if not world.reachable((g[0], g[1], gz), down_quat(fold_gripper_yaw(b["yaw"] - np.pi / 2)),
-                                       tol_m=THREAD_TOL):
+                if not world.reachable((g[0], g[1], gz), down_quat(fold_gripper_yaw(b["yaw"] - np.pi / 2))):
                     ok = False
                     break
             if ok:
@@ -245,13 +243,13 @@ class PlaceCups(Task):
                     return False
         return True
 
-    def _plan_grasp(self, world, cup, b, rho, zh, z0, hung=()):
+    def _plan_grasp(self, world, cup, b, rho, zh, z0):
         """Choose the wall to grasp (a side wall where possible) and the side of the branch the handle goes
         to: the grasp and the cup's poses at the branch in reach, the hand clear of the tree there, and the wrist
         turning least. Returns (grasp position, act yaw, sign)."""
         p, q = world.pose(cup.name)
         best, fallback = self._grasp_options(world, p[:2], p[2] - COM_Z * cup.scale, yaw_of(q), cup.scale, b,
-                                             rho, zh, z0, hung)
+                                             rho, zh, z0)
         _, g, psi, sign = best or fallback
         return g, psi, sign
 
@@ -260,27 +258,11 @@ class PlaceCups(Task):
         order) has a grasp and placement with the arm and the hand clear of the tree."""
         base = np.array([-0.45, 0.0])
         order = sorted(range(len(spots)), key=lambda k: np.linalg.norm(spots[k] - base))
-        hung = []
         for k, b in zip(order, self._assignments(world)[: self.n_target]):
-            best, _ = self._grasp_options(world, spots[k], 0.0, cyaws[k], self.ms, b, rho, zh, z0, hung)
+            best, _ = self._grasp_options(world, spots[k], 0.0, cyaws[k], self.ms, b, rho, zh, z0)
             if best is None:
                 return False
-            hung.append((b, best[3]))
         return True
-
-    def _hung_points(self, hung, rho, zh, z0) -> list[tuple[np.ndarray, float]]:
-        """Where the cups already hung may be (points with radii): on their branch from the release point down
-        to the pole, wall to wall and bottom to rim (the arm and the hand must keep clear of them too)."""
-        ms = self.ms
-        r = (CUP_R + WALL_T) * ms + HANDLE_L * ms / 2
-        pts = []
-        for b, sign in hung:
-            s_stop = ((CUP_R + WALL_T) * ms + POLE_R * self.rs) / np.cos(BRANCH_TILT)
-            for s_along in np.linspace(min(s_stop, b["s_fin"]), b["s_fin"], 4):
-                c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
-                for dz in (-z0, CUP_H * ms / 2 - z0, CUP_H * ms - z0):
-                    pts.append((np.array([c[0], c[1], c[2] + dz]), r))
-        return pts
 
     def _arm_clear(self, world, position, quaternion, points) -> bool:
         """Whether the arm's links (capsules between the joint origins, IK configuration for the pose) keep
@@ -303,11 +285,11 @@ class PlaceCups(Task):
                 return False
         return True
 
-    def _grasp_options(self, world, xy, bottom, alpha, s, b, rho, zh, z0, hung=()):
+    def _grasp_options(self, world, xy, bottom, alpha, s, b, rho, zh, z0):
         """(best feasible option or None, cheapest option) as (cost, grasp position, act yaw, sign) for a cup
         standing at ``xy`` (bottom at height ``bottom``, handle at yaw ``alpha``) and branch ``b``."""
         p = np.asarray(xy, float)
-        points = self._tree_points() + self._hung_points(hung, rho, zh, z0)
+        points = self._tree_points()
         current = heading_to_act_yaw(gripper_heading(world.robot.grasp_pose()[1]))
         options = []
         for j in range(N_WALLS):
@@ -348,7 +330,7 @@ class PlaceCups(Task):
                 c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
                 gp = np.array([*(c[:2] + unit(th_place) * CUP_R * s), c[2] - z0 + CUP_H * s - GRASP_DEPTH * s])
                 if not (self._hand_clear(gp, th_place, points)
-                        and world.reachable(gp, down_quat(psi_place), tol_m=THREAD_TOL)
+                        and world.reachable(gp, down_quat(psi_place))
                         and self._arm_clear(world, gp, down_quat(psi_place), points)):
                     ok = False
                     break
@@ -367,10 +349,8 @@ class PlaceCups(Task):
         branches = self._assignments(world)[: self.n_target]
         base = np.array([-0.45, 0.0])
         cups = sorted(self.cups, key=lambda c: np.linalg.norm(world.pose(c.name)[0][:2] - base))
-        hung = []
         for cup, b in zip(cups, branches):
-            grasp, yaw, sign = self._plan_grasp(world, cup, b, rho, zh, z0, hung)
-            hung.append((b, sign))
+            grasp, yaw, sign = self._plan_grasp(world, cup, b, rho, zh, z0)
             yield self.act(grasp, yaw, open_=False)
             # the cup's pose in the grasp frame, in 3D: a cup tipped a little by the closing fingers is set
             # upright at the branch by tilting the hand
@@ -388,14 +368,9 @@ class PlaceCups(Task):
             # high above the pre-threading point (clear of the tree), lower where the arm cannot reach so high
             # (and straight to it, through the planner's lifted approach, where it cannot reach above it at all)
             at_pre, e = grip(pre)
-            g_now, q_now = world.robot.grasp_pose()
             for high_z in np.linspace(self.tree_top + 0.03 + z0, pre[2] + 0.03, 6):
                 above, _ = grip((pre[0], pre[1], high_z))
-                # the planner's lifted approach passes 6 cm above the higher end, over both ends: in reach too
-                lift = max(g_now[2], above[2]) + 0.06
-                if (world.reachable(above, euler_to_quat(e))
-                        and world.reachable((g_now[0], g_now[1], lift), q_now)
-                        and world.reachable((above[0], above[1], lift), euler_to_quat(e))):
+                if world.reachable(above, euler_to_quat(e)):
                     yield self.act(above, open_=False, euler=e)
                     break
             yield self.act(at_pre, open_=False, euler=e)
