@@ -10,6 +10,7 @@ TASK_NAMES = (
     "open_drawer", "put_item_in_drawer", "slide_block_to_color_target", "push_buttons", "stack_blocks",
     "stack_cups", "close_jar", "meat_off_grill", "insert_onto_square_peg", "place_shape_in_shape_sorter",
     "turn_tap", "put_money_in_safe", "setup_chess", "wipe_desk",
+    "light_bulb_in", "sweep_to_dustpan_of_size",
 )
 
 
