@@ -18,8 +18,9 @@ colours, which the instruction names, are never changed), the lamp is the ``rece
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
-import pybullet as pb
 
 from tgm.core.geometry import wrap_angle
 from tgm.sim.colors import COLOR_NAMES, COLORS
@@ -61,13 +62,13 @@ MAX_TILT = 0.3
 class LightBulbIn(Task):
     name = "light_bulb_in"
     n_variations = len(COLOR_NAMES)
-    unsupported_factors: dict[str, str] = {}
+    unsupported_factors: ClassVar[dict[str, str]] = {}   # every factor applies
 
     def instructions(self, variation: int) -> list[str]:
         c = COLOR_NAMES[variation]
         return [f"screw in the {c} light bulb", f"screw the light bulb from the {c} holder into the lamp",
-                f"pick up the light bulb from the {c} stand, lift it up to just above the lamp, then screw it "
-                f"down into the lamp in a clockwise fashion",
+                (f"pick up the light bulb from the {c} stand, lift it up to just above the lamp, then screw it "
+                 f"down into the lamp in a clockwise fashion"),
                 f"put the light bulb from the {c} casing into the lamp",
                 f"take the bulb out of the {c} holder and screw it into the lamp"]
 

@@ -1,0 +1,111 @@
+"""light_bulb_in and sweep_to_dustpan_of_size: the expert succeeds, an untouched scene fails, the instructions
+name the variation, the wrong bulb / an unscrewed bulb / the wrong dustpan fail, and episodes are deterministic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tgm.core.action import Action
+from tgm.sim.env import TgmEnv
+from tgm.sim.expert import check_expert, record_demo
+from tgm.sim.perturb import FACTORS
+from tgm.sim.tasks import TASK_NAMES, get_task
+
+TASKS = ("light_bulb_in", "sweep_to_dustpan_of_size")
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def env(request):
+    e = TgmEnv(request.param, image_size=32)
+    yield e
+    e.close()
+
+
+def test_registered():
+    assert set(TASKS) <= set(TASK_NAMES)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_expert_succeeds(env, seed):
+    ok, cause = check_expert(env, seed)
+    assert ok, f"{env.task_name} seed {seed}: {cause}"
+
+
+def test_untouched_scene_fails(env):
+    for seed in (0, 1, 2):
+        env.reset_state_only(seed)
+        env.world.settle(0.5)
+        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+
+
+def test_instructions_name_the_variation():
+    from tgm.sim.colors import COLOR_NAMES
+
+    bulb = get_task("light_bulb_in")
+    assert bulb.n_variations == len(COLOR_NAMES)
+    sweep = get_task("sweep_to_dustpan_of_size")
+    assert sweep.n_variations == 2
+    for task, names in ((bulb, COLOR_NAMES), (sweep, ("tall", "short"))):
+        for v in range(task.n_variations):
+            ins = task.instructions(v)
+            assert len(ins) >= 3 and len(set(ins)) == len(ins)
+            assert all(names[v] in s for s in ins)
+        assert set(task.unsupported_factors) <= set(FACTORS)
+
+
+def _run(env, actions):
+    for a in actions:
+        env.world.execute(a)
+
+
+def test_wrong_bulb_and_unscrewed_bulb_fail():
+    env = TgmEnv("light_bulb_in", image_size=32)
+    try:
+        task = env.task
+        env.reset_state_only(0)
+        task.bulbs["target"], task.bulbs["other"] = task.bulbs["other"], task.bulbs["target"]
+        _run(env, task.expert(env.world))      # the expert screws in the other holder's bulb
+        task.bulbs["target"], task.bulbs["other"] = task.bulbs["other"], task.bulbs["target"]
+        p, _ = env.world.pose(task.bulbs["other"].name)
+        lp, _ = env.world.pose(task.lamp.name)
+        assert np.linalg.norm(p[:2] - lp[:2]) < 0.01 and not task.success(env.world)
+        env.reset_state_only(0)
+        last = None
+        for i, a in enumerate(task.expert(env.world)):
+            if i == 3:   # the twist: let go where the bulb was lowered instead
+                a = Action(last.position, last.euler, True, True)
+            env.world.execute(a)
+            last = a
+        assert task.twisted < 0.1 and not task.success(env.world)
+    finally:
+        env.close()
+
+
+def test_sweeping_into_the_other_dustpan_fails():
+    env = TgmEnv("sweep_to_dustpan_of_size", image_size=32)
+    try:
+        task = env.task
+        env.reset_state_only(0)
+        named = task.size_name
+        task.size_name = "short" if named == "tall" else "tall"
+        _run(env, task.expert(env.world))
+        assert task.dirt_in(env.world) == len(task.dirt)
+        task.size_name = named
+        assert not task.success(env.world)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_same_seed_gives_byte_identical_episode(task):
+    env = TgmEnv(task, image_size=32)
+    a, _ = record_demo(env, 3)
+    b, _ = record_demo(env, 3)
+    env2 = TgmEnv(task, image_size=32)
+    c, _ = record_demo(env2, 3)
+    for name in ("rgb", "depth", "gripper_pose", "joint_positions", "keyframes", "keyframe_actions"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+        assert np.array_equal(getattr(a, name), getattr(c, name)), name
+    assert a.instruction == c.instruction and a.success
+    env.close(), env2.close()
