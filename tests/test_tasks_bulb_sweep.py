@@ -73,7 +73,7 @@ def test_wrong_bulb_and_unscrewed_bulb_fail():
         env.reset_state_only(0)
         last = None
         for i, a in enumerate(task.expert(env.world)):
-            if i == 3:   # the twist: let go where the bulb was lowered instead
+            if i == 2:   # the twist: let go where the bulb was lowered instead
                 a = Action(last.position, last.euler, True, True)
             env.world.execute(a)
             last = a

@@ -3,9 +3,9 @@ the lamp.
 
 Two holders of different colours (a square plate with a ring on top) each hold a bulb standing upright: a
 screw base (cylinder) under a glass capsule. The lamp is a static block with a socket (a ring of wall boxes)
-on top. The expert grasps the named holder's bulb by its glass, lifts it out (a lifted approach) to just above
-the socket, lowers it straight into the socket (collisions ignored), screws it in (a clockwise quarter-turn-ish
-rotation about the socket axis, seen from above), lets go and retreats: five keyframes. Screw threads are not
+on top. The expert grasps the named holder's bulb by its glass, lifts it straight out, carries it over the
+lamp and lowers it straight into the socket (one lifted approach), screws it in (a clockwise quarter-turn-ish
+rotation about the socket axis, seen from above), lets go and retreats: four keyframes. Screw threads are not
 modelled: a step hook accumulates the bulb's rotation about its axis while it sits in the socket.
 
 Success (RLBench's condition plus the screwing): the named bulb sits in the socket (its axis near the
@@ -52,7 +52,6 @@ SOCKET_WALL = 0.006
 SOCKET_HH = 0.0125
 LAMP_COLOR_CHOICES = ("silver", "gray", "white", "black")
 # expert and success
-ABOVE_RIM = 0.015           # the bulb's bottom above the socket rim before lowering
 SEAT_GAP = 0.002            # the bulb's bottom above the socket floor when let go
 TWIST = 1.0                 # rad the expert turns the bulb
 MIN_TWIST = 0.5             # rad the bulb must turn while seated
@@ -146,10 +145,10 @@ class LightBulbIn(Task):
         d = g - bp                        # grasp frame relative to the bulb's bottom centre
         lp, _ = world.pose(self.lamp.name)
         _, floor, rim = self.lamp.size
-        above = (lp[0] + d[0], lp[1] + d[1], rim + ABOVE_RIM + d[2])
-        yield self.act(above, yaw0, open_=False)
+        # a lifted approach: straight up out of the holder, over to the lamp, straight down into the socket
+        # (the motion layer lifts 6 cm above the higher end: the bulb's bottom passes >= 3 cm above the rim)
         down = (lp[0] + d[0], lp[1] + d[1], floor + SEAT_GAP + d[2])
-        yield self.act(down, yaw0, open_=False, ignore_collisions=True)
+        yield self.act(down, yaw0, open_=False)
         yield self.act(down, yaw0 - TWIST, open_=True, ignore_collisions=True)
         yield self.act((down[0], down[1], rim + 0.08), yaw0 - TWIST, open_=True)
 

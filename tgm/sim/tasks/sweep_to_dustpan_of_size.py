@@ -56,7 +56,8 @@ DUSTPAN_COLOR_CHOICES = ("gray", "silver", "green", "navy", "teal", "olive", "pu
 N_DIRT = 5
 DIRT_HALF = 0.006
 DIRT_MASS = 0.004
-PILE_R = 0.02
+PILE_R = 0.026               # dirt centres within this square half side of the pile's centre
+DIRT_SPACING = 0.0175        # > the cubes' diagonal, so no two overlap at any yaw
 DIRT_COLOR_CHOICES = ("black", "gray", "olive", "maroon")
 # layout and expert
 MOUTH_DIST = 0.1             # pile centre to a dustpan's mouth
@@ -130,8 +131,8 @@ class SweepToDustpanOfSize(Task):
             self.pan_dirs[size] = phi
         dirt_color = COLORS[DIRT_COLOR_CHOICES[int(rng.integers(len(DIRT_COLOR_CHOICES)))]]
         self.dirt = []
-        offsets = self.sample_positions(rng, N_DIRT, 2 * DIRT_HALF * 1.5, x_range=(-PILE_R, PILE_R),
-                                        y_range=(-PILE_R, PILE_R))
+        offsets = self.sample_positions(rng, N_DIRT, DIRT_SPACING, x_range=(-PILE_R, PILE_R),
+                                        y_range=(-PILE_R, PILE_R), max_tries=20000)
         for k, off in enumerate(offsets):
             q = pb.getQuaternionFromEuler([0, 0, rng.uniform(0, np.pi / 2)])
             obj = world.add_box(f"dirt_{k}", (DIRT_HALF,) * 3, (*(self.pile + off), DIRT_HALF), dirt_color,
