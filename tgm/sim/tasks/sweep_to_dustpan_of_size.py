@@ -10,8 +10,8 @@ upright handle on a block whose long side is the sweeping edge.
 The expert grasps the handle from above (fingers closing along the block's long side), puts the block down
 behind the pile with its long side across the line from the pile to the named dustpan (a lifted approach),
 sweeps straight into the dustpan's mouth with the block held a few millimetres above the table (collisions
-ignored), lifts the broom up and back, and sweeps once more behind any piece left outside (rare). Success (RLBench's
-condition): every dirt piece lies on the named dustpan.
+ignored) and sweeps once more behind any piece left outside (rare); the episode ends with the bristles in the
+pan. Success (RLBench's condition): every dirt piece lies on the named dustpan.
 
 Roles: the broom is ``manipulated`` (MO-*), the two dustpans are ``receivers`` (RO-*; RO-SIZE scales both by
 the same factor, so the tall one stays the tall one). The dirt is neither: its size and colour stay.
@@ -65,7 +65,6 @@ SPREAD = np.pi / 2           # angle between the two dustpans' directions, seen 
 CLEARANCE = 0.004            # the bristles' underside above the table while sweeping
 BEHIND = 0.012               # free space between the bristles and the dirt before a stroke
 INTO_PAN = 0.022             # how far past the mouth the bristles' front goes
-RETREAT_BACK = 0.04          # the broom moves this far back from the pan while it is lifted
 
 
 def broom_parts(s: float) -> list[tuple]:
@@ -208,11 +207,9 @@ class SweepToDustpanOfSize(Task):
             yield self.act(pos, yaw, open_=False)
             pos, yaw = target(mouth + side + u * (INTO_PAN * pan.scale - head_x))
             yield self.act(pos, yaw, open_=False, ignore_collisions=True)
-        # lift the broom up and back in one straight line: straight up, a piece pinched against the bristles'
-        # front could ride up with them
-        g, _ = world.robot.grasp_pose()
-        back = g[:2] - u * RETREAT_BACK
-        yield self.act((back[0], back[1], g[2] + 0.08), yaw, open_=False, ignore_collisions=True)
+        # the episode ends with the bristles in the pan, as RLBench's does: the stroke's end is the last frame,
+        # so the keyframe heuristic sees it (a lift after a stroke of ~3 frames falls within the heuristic's
+        # stopped buffer and hides the stroke's end), and no pinched piece rides out on a lift
 
     # --- success -----------------------------------------------------------------------------------------
     def success(self, world):
