@@ -1,5 +1,7 @@
 """light_bulb_in and sweep_to_dustpan_of_size: the expert succeeds, an untouched scene fails, the instructions
-name the variation, the wrong bulb / an unscrewed bulb / the wrong dustpan fail, and episodes are deterministic."""
+name the variation, both tasks name manipulated and receiver objects (which the size factors scale), the wrong
+bulb / an unscrewed bulb / the wrong dustpan fail, the expert's keyframes are the RLBench heuristic's, and episodes
+are deterministic."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import numpy as np
 import pytest
 
 from tgm.core.action import Action
+from tgm.data.keyframes import discover_episode_keyframes, keyframe_agreement
 from tgm.sim.env import TgmEnv
 from tgm.sim.expert import check_expert, record_demo
 from tgm.sim.perturb import FACTORS
@@ -98,9 +101,40 @@ def test_sweeping_into_the_other_dustpan_fails():
 
 
 @pytest.mark.parametrize("task", TASKS)
-def test_same_seed_gives_byte_identical_episode(task):
+def test_roles_are_named_and_the_size_factors_scale_them(task):
+    for factor, role in (("mo_size", "manipulated"), ("ro_size", "receiver")):
+        env = TgmEnv(task, image_size=32, perturbation=factor)
+        try:
+            env.reset_state_only(5)
+            objs = [o for o in env.world.objects.values() if o.role == role]
+            assert objs, f"{task} names no {role} object"
+            assert all(abs(o.scale - 1.0) > 1e-6 for o in objs), (factor, [(o.name, o.scale) for o in objs])
+        finally:
+            env.close()
+
+
+@pytest.fixture(scope="module")
+def demos():
+    """Seed 3 of each task, recorded once (32 px; the physics is the same at any image size)."""
+    out = {}
+    for task in TASKS:
+        env = TgmEnv(task, image_size=32)
+        out[task] = record_demo(env, 3)[0]
+        env.close()
+    return out
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_keyframes_are_the_heuristics(task, demos):
+    ep = demos[task]
+    r = keyframe_agreement(ep.keyframes, discover_episode_keyframes(ep), tolerance_frames=2)
+    assert r["f1"] == 1.0, r
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_same_seed_gives_byte_identical_episode(task, demos):
     env = TgmEnv(task, image_size=32)
-    a, _ = record_demo(env, 3)
+    a = demos[task]
     b, _ = record_demo(env, 3)
     env2 = TgmEnv(task, image_size=32)
     c, _ = record_demo(env2, 3)
