@@ -12,6 +12,7 @@ TASK_NAMES = (
     "turn_tap", "put_money_in_safe", "setup_chess", "wipe_desk",
     "drag_stick", "hockey", "place_wine_at_rack_location", "put_groceries_in_cupboard",
     "place_cups", "empty_dishwasher",
+    "light_bulb_in", "sweep_to_dustpan_of_size",
 )
 
 # Where each task comes from in the paper: its Table I column (in the table's order), or the section it serves.
