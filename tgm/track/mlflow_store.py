@@ -12,13 +12,9 @@ Conventions (the run, tag and metric names the reports read are in ``tgm.track.c
 - Default store: SQLite at ``<project>/.tgm/mlflow.db`` with artifacts in ``<project>/.tgm/mlartifacts``
   (project = ``$TGM_HOME`` or the repository root). A server is configuration: ``TrackingConfig.uri`` or
   ``MLFLOW_TRACKING_URI``.
-- Secrets never reach MLflow: any param/tag whose name is a secret's name is redacted: a word token, secret,
-  password, passwd, passphrase, pwd, apikey, accesskey, secretkey, credential(s), auth, sig(nature), a word ending
-  in one of them, or "key" after api|access|secret|private|signing|encryption|client|ssh|master|account, or a
-  name that is just "key" (``api_key``, ``AWS_SECRET_ACCESS_KEY``); names that merely contain "key"
-  (``content_key``, ``replay.keyframe_period``) are not secrets. URL userinfo (``https://user:pw@host``) and
-  token-like query parameters are redacted in any value.
-- Lineage: MLflow's own ``mlflow.source.git.commit`` tag; the demos and replays a run consumed as MLflow datasets
+- Secrets never reach MLflow: secret-named params and tags and credentials in values are redacted
+  (``tgm.track.secrets``).
+- Lineage (``tgm.track.lineage``): MLflow's own ``mlflow.source.git.commit`` tag; the demos and replays a run consumed as MLflow datasets
   (``log_inputs``) whose digests are their content hashes.
 - A SQLite store is written by one study at a time (``store_lock``: the ablation flow holds it), its schema is
   created under a lock (two fresh processes would race MLflow's migrations), and a server that does not answer
@@ -32,8 +28,6 @@ import hashlib
 import json
 import os
 import random
-import re
-import subprocess
 import tempfile
 import time
 from collections.abc import Iterable, Mapping
@@ -41,10 +35,20 @@ from pathlib import Path
 from typing import Any
 
 from tgm.track.contract import PARENT_STAGE, PARENT_TAG, STAGES, SUCCESS_AVG
+from tgm.track.lineage import (  # noqa: F401 - re-exported: the tracker's lineage and redaction live there
+    GIT_COMMIT_TAG,
+    GIT_DIRTY_TAG,
+    PROJECT_ROOT,
+    _prefect_flow_run_id,
+    environment_params,
+    git_commit,
+    git_state,
+    git_tags,
+    hardware_description,
+)
+from tgm.track.secrets import REDACTED, is_secret_key, looks_secret, redact_tree, redact_value  # noqa: F401
 
-PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 DEFAULT_EXPERIMENT = "tgm"
-REDACTED = "[redacted]"
 OWNER_HOST_TAG, OWNER_PID_TAG = "tgm.host", "tgm.pid"   # the process that writes a run
 # MLflow 3's UI opens experiments without this tag on its GenAI "Overview" page (traces), not the runs table
 EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
@@ -59,17 +63,8 @@ BATCH_METRICS = 1000
 BATCH_PARAMS = 100
 BATCH_TAGS = 100
 
-_SECRET_WORDS = {"token", "secret", "password", "passwd", "passphrase", "pwd", "apikey", "accesskey", "secretkey",
-                 "credential", "credentials", "auth", "authorization", "sig", "signature"}
-_SECRET_ENDINGS = ("token", "password", "passwd", "passphrase", "secret", "secretkey", "accesskey", "apikey", "pwd",
-                   "credentials")
-# "key" is a secret's name only after one of these (api_key, access_key, private_key ...) or on its own
-_KEY_QUALIFIERS = {"api", "access", "secret", "private", "signing", "encryption", "client", "ssh", "master",
-                   "account", "auth"}
-GIT_COMMIT_TAG = "mlflow.source.git.commit"
-GIT_DIRTY_TAG = "git_dirty"
 DATASET_DIGEST_MAX = 36      # MLflow's datasets table keeps 36 characters of a digest
-_WORD_SPLIT = re.compile(r"[._\-/\s]+")
+
 
 
 # ----------------------------------------------------------------------------------------------- locations
@@ -159,17 +154,6 @@ def artifact_root_for(uri: str) -> str | None:
 
 
 # ----------------------------------------------------------------------------------------------- helpers
-def is_secret_key(key: str) -> bool:
-    """Whether a param/tag/variable name names a secret (see the module docstring); ``content_key`` does not."""
-    words = [w.lower() for w in _WORD_SPLIT.split(str(key)) if w]
-    if any(w in _SECRET_WORDS or w.endswith(_SECRET_ENDINGS) for w in words):
-        return True
-    if words and words[-1] == "key" and len(words) == 1:
-        return True
-    return any(w == "key" and i > 0 and words[i - 1] in _KEY_QUALIFIERS for i, w in enumerate(words)) or \
-        any(w.endswith("key") and w[:-3] in _KEY_QUALIFIERS for w in words)
-
-
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested dicts -> dotted keys. Lists stay values (JSON-encoded when logged)."""
     out: dict[str, Any] = {}
@@ -215,91 +199,6 @@ def clean_tags(tags: Mapping[str, Any] | None) -> dict[str, str]:
         out[_truncate(str(k), MAX_KEY)] = (REDACTED if is_secret_key(k)
                                            else _truncate(redact_value(_to_str(v)), MAX_TAG_VAL))
     return out
-
-
-_URL_USERINFO = re.compile(r"(?P<scheme>[a-zA-Z][a-zA-Z0-9+.-]*://)[^/@\s]+@")
-_QUERY_PARAM = re.compile(r"(?P<lead>[?&;](?P<name>[^=&#\s]+)=)(?P<value>[^&#\s]*)")
-
-
-def redact_value(v: str) -> str:
-    """Credentials embedded in URLs (``https://user:pass@host``) and query parameters with a secret-looking name
-    (``?token=...``, ``&X-Amz-Signature=...``) are removed from any logged value."""
-    v = _URL_USERINFO.sub(lambda m: m["scheme"] + REDACTED + "@", v)
-    return _QUERY_PARAM.sub(lambda m: m["lead"] + REDACTED if is_secret_key(m["name"]) else m[0], v)
-
-
-def looks_secret(key: str, value) -> bool:
-    """Whether a (key, value) pair would be redacted before logging."""
-    return is_secret_key(key) or (isinstance(value, str) and redact_value(value) != value)
-
-
-ENV_PREFIXES = ("TGM_", "MLFLOW_", "PREFECT_", "OMP_", "MKL_", "CUDA_VISIBLE_DEVICES", "TORCH_")
-
-
-def environment_params() -> dict[str, str]:
-    """Python/platform facts and the run-relevant environment variables, secrets redacted."""
-    import platform
-
-    out = {"env.python": platform.python_version(), "env.platform": platform.platform(),
-           "env.cpu_count": str(os.cpu_count())}
-    for k in sorted(os.environ):
-        if k.startswith(ENV_PREFIXES):
-            out[f"env.{k}"] = REDACTED if is_secret_key(k) else redact_value(os.environ[k])
-    return out
-
-
-def hardware_description() -> str:
-    """E.g. ``1xNVIDIA H100 80GB HBM3 + 16 CPU cores`` or ``CPU (2 cores)``; torch is consulted only if the
-    process already imported it."""
-    import sys
-
-    cores = os.cpu_count() or 1
-    torch = sys.modules.get("torch")
-    try:
-        if torch is not None and torch.cuda.is_available():
-            n = torch.cuda.device_count()
-            return f"{n}x{torch.cuda.get_device_name(0)} + {cores} CPU cores"
-    except Exception:  # noqa: BLE001
-        pass
-    return f"CPU ({cores} cores)"
-
-
-def _prefect_flow_run_id() -> str | None:
-    import sys
-
-    if "prefect" not in sys.modules:
-        return None
-    try:
-        from prefect.runtime import flow_run
-
-        return str(flow_run.id) if flow_run.id else None
-    except Exception:  # noqa: BLE001
-        return None
-
-
-def git_state(cwd: Path | None = None) -> tuple[str | None, bool]:
-    """(HEAD commit of the project, whether tracked files have uncommitted changes); (None, False) outside git."""
-    try:
-        cwd = cwd or PROJECT_ROOT
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True,
-                             timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
-        return sha, bool(dirty)
-    except Exception:
-        return None, False
-
-
-def git_commit(cwd: Path | None = None) -> str | None:
-    """HEAD commit of the project (``+dirty`` suffix with uncommitted changes); None outside git."""
-    sha, dirty = git_state(cwd)
-    return None if sha is None else sha + ("+dirty" if dirty else "")
-
-
-def git_tags() -> dict[str, str]:
-    """``mlflow.source.git.commit`` (MLflow's own tag: the UI shows and links it) and ``git_dirty``."""
-    sha, dirty = git_state()
-    return {GIT_COMMIT_TAG: sha, GIT_DIRTY_TAG: str(dirty).lower()} if sha else {}
 
 
 _LOCKED = ("database is locked", "database table is locked", "busy", "deadlock")
@@ -476,7 +375,7 @@ class Tracker:
         if hasattr(cfg, "model_dump"):
             cfg = cfg.model_dump(mode="json")
         self.log_params(run_id, cfg)
-        self.log_dict(run_id, _redact_tree(cfg), "config.json")
+        self.log_dict(run_id, redact_tree(cfg), "config.json")
 
     def log_metrics(self, run_id: str, metrics: Mapping[str, float], step: int | None = None) -> None:
         from mlflow.entities import Metric
@@ -691,11 +590,3 @@ def policy_requirements() -> list[str]:
         except PackageNotFoundError:
             out.append(name)
     return out
-
-
-def _redact_tree(obj: Any) -> Any:
-    if isinstance(obj, Mapping):
-        return {k: (REDACTED if is_secret_key(k) else _redact_tree(v)) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_redact_tree(v) for v in obj]
-    return obj

@@ -1,0 +1,83 @@
+"""Where a run comes from: the git commit (MLflow's own tag), the Python/platform facts and run-relevant
+environment variables (secrets redacted), the hardware."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+from tgm.track.secrets import REDACTED, is_secret_key, redact_value
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
+
+GIT_COMMIT_TAG = "mlflow.source.git.commit"
+GIT_DIRTY_TAG = "git_dirty"
+
+ENV_PREFIXES = ("TGM_", "MLFLOW_", "PREFECT_", "OMP_", "MKL_", "CUDA_VISIBLE_DEVICES", "TORCH_")
+
+
+def environment_params() -> dict[str, str]:
+    """Python/platform facts and the run-relevant environment variables, secrets redacted."""
+    import platform
+
+    out = {"env.python": platform.python_version(), "env.platform": platform.platform(),
+           "env.cpu_count": str(os.cpu_count())}
+    for k in sorted(os.environ):
+        if k.startswith(ENV_PREFIXES):
+            out[f"env.{k}"] = REDACTED if is_secret_key(k) else redact_value(os.environ[k])
+    return out
+
+
+def hardware_description() -> str:
+    """E.g. ``1xNVIDIA H100 80GB HBM3 + 16 CPU cores`` or ``CPU (2 cores)``; torch is consulted only if the
+    process already imported it."""
+    import sys
+
+    cores = os.cpu_count() or 1
+    torch = sys.modules.get("torch")
+    try:
+        if torch is not None and torch.cuda.is_available():
+            n = torch.cuda.device_count()
+            return f"{n}x{torch.cuda.get_device_name(0)} + {cores} CPU cores"
+    except Exception:  # noqa: BLE001
+        pass
+    return f"CPU ({cores} cores)"
+
+
+def _prefect_flow_run_id() -> str | None:
+    import sys
+
+    if "prefect" not in sys.modules:
+        return None
+    try:
+        from prefect.runtime import flow_run
+
+        return str(flow_run.id) if flow_run.id else None
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def git_state(cwd: Path | None = None) -> tuple[str | None, bool]:
+    """(HEAD commit of the project, whether tracked files have uncommitted changes); (None, False) outside git."""
+    try:
+        cwd = cwd or PROJECT_ROOT
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True,
+                             timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        return sha, bool(dirty)
+    except Exception:
+        return None, False
+
+
+def git_commit(cwd: Path | None = None) -> str | None:
+    """HEAD commit of the project (``+dirty`` suffix with uncommitted changes); None outside git."""
+    sha, dirty = git_state(cwd)
+    return None if sha is None else sha + ("+dirty" if dirty else "")
+
+
+def git_tags() -> dict[str, str]:
+    """``mlflow.source.git.commit`` (MLflow's own tag: the UI shows and links it) and ``git_dirty``."""
+    sha, dirty = git_state()
+    return {GIT_COMMIT_TAG: sha, GIT_DIRTY_TAG: str(dirty).lower()} if sha else {}
