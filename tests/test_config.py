@@ -22,6 +22,16 @@ def test_every_preset_and_variant_loads(preset, variant):
     assert cfg.preset == preset and cfg.variant == variant
 
 
+@pytest.mark.parametrize("preset", ["standard", "paper"])
+def test_the_published_presets_cover_table1_in_its_order_and_the_remedy_tasks(preset):
+    from tgm.reports.reference import REMEDY_TASKS
+    from tgm.sim.tasks import TABLE1_COLUMNS
+
+    tasks = load_config(preset).demos.tasks
+    assert tasks[:18] == list(TABLE1_COLUMNS) and len(TABLE1_COLUMNS) == 18
+    assert set(REMEDY_TASKS.values()) | {"setup_chess"} <= set(tasks)
+
+
 def test_a_typo_is_an_error_listing_the_valid_keys():
     with pytest.raises(ConfigError, match=r"unknown key\(s\) \['stepz'\].*valid keys: .*'steps'"):
         load_config("smoke", "full", ["train.stepz=3"])

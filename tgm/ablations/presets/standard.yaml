@@ -1,5 +1,5 @@
-# standard: hours on CPU; the numbers we publish. Scale only.
-demos: {tasks: [open_drawer, put_item_in_drawer, slide_block_to_color_target, push_buttons, stack_blocks, stack_cups, close_jar, meat_off_grill, insert_onto_square_peg, place_shape_in_shape_sorter, turn_tap, put_money_in_safe, setup_chess, wipe_desk], episodes_per_task: 100, workers: 2}
+# standard: hours on CPU; the numbers we publish. Scale only. Tasks: the 18 of Table I in its order, then Table III's setup_chess and the Sec. III-A remedy tasks.
+demos: {tasks: [close_jar, drag_stick, insert_onto_square_peg, meat_off_grill, open_drawer, place_cups, place_wine_at_rack_location, push_buttons, put_groceries_in_cupboard, put_item_in_drawer, put_money_in_safe, light_bulb_in, slide_block_to_color_target, place_shape_in_shape_sorter, stack_blocks, stack_cups, sweep_to_dustpan_of_size, turn_tap, setup_chess, wipe_desk, hockey, empty_dishwasher], episodes_per_task: 100, workers: 2}
 model: {render: {image_size: 96, stage2_image_size: 64}}
 train: {steps: 40000, batch_size: 8, checkpoint_every: 1000, success_check_every: 5000}
 eval: {episodes: 25, repeats: 4, perturbations: [mo_color, ro_color, mo_texture, ro_texture, mo_size, ro_size, light_color, table_color, table_texture, distractor, background_texture, camera_pose, all_factors], workers: 2}
