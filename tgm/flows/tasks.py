@@ -14,9 +14,9 @@ from tgm.flows.common import run_isolated, stage_timeout_s
 CACHED, RAN = "cached", "ran"
 
 
-# Prefect marks a task past this TimedOut; in a worker thread it cannot interrupt the blocked wait, so the stage's own
-# limit (run_isolated's timeout, a little shorter) is what kills a hung stage
-@task(cache_policy=NO_CACHE, retries=1, retry_delay_seconds=2, timeout_seconds=stage_timeout_s() + 120)
+# No Prefect timeout_seconds: in a worker thread it cannot interrupt the blocked wait and only logs a warning per
+# task; the stage's own limit (run_isolated kills the stage process and its children) is what ends a hung stage
+@task(cache_policy=NO_CACHE, retries=1, retry_delay_seconds=2)
 def stage_task(stage: Stage, cfg_json: dict, inputs: dict[str, str], out_dir: str, key: str,
                isolate: bool = True, **options) -> tuple[dict, str]:
     """(manifest, "cached" | "ran"): the finished output of ``stage`` for ``key`` in ``out_dir``, made if missing.
