@@ -33,7 +33,7 @@ from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
 from tgm.evaluate.stage import EVALUATE  # noqa: E402
 from tgm.flows.tasks import CACHED, RAN, report_task, submit_stage  # noqa: E402
 from tgm.reports.tables import train_split_tasks  # noqa: E402
-from tgm.track.contract import STAGES, SUCCESS_AVG, study_run_name, study_success_metric  # noqa: E402
+from tgm.track.contract import STAGES, is_headline, study_run_name, study_success_metric  # noqa: E402
 from tgm.train.stage import TRAIN  # noqa: E402
 
 
@@ -331,10 +331,8 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
                                cached=status[label] == CACHED, train_seed=seed)
             if res is None:   # not logged: the failure is recorded in the stage folder, the stage's result kept
                 continue
-            if suite == "rlbench" and split == "test" and res["success_avg"] is not None:
+            if is_headline(suite, split) and res["success_avg"] is not None:   # log_evaluate put it on the train run
                 per_seed.setdefault(v, []).append(res["success_avg"])
-                if train_runs.get((v, seed)):
-                    logged(label, folder, tracker.log_metrics, train_runs[v, seed], {SUCCESS_AVG: res["success_avg"]})
         success = {v: sum(xs) / len(xs) for v, xs in per_seed.items()}   # mean over training seeds
         if "full" in success:
             try:

@@ -26,7 +26,9 @@ train runs      tags:    stage=train, variant, train_seed=<k> (absent = 0), [str
                 metrics: loss, loss_heatmap1, stage1_error_m, rotation_acc (by step), train_success/<task>
                          (percent, by step), elapsed_s (wall seconds since the start of training, by step, where
                          train_success is logged), wall_time_s (total), samples_per_s, parameters,
-                         success_avg (mean test success, used to pick the champion)
+                         success_avg: the variant's headline success, the success_avg of its evaluate run on
+                         HEADLINE_SUITE (rlbench), split test, logged onto the train run when that evaluation is
+                         logged (``log_evaluate``); the champion pick and the UI's runs table use it
 replay runs     tags:    stage=replay, strategy=<conventional|optimized>; run name replay/<strategy>
                 metrics: bytes, samples, build_seconds, samples/<kind> (keyframe, demo_aug),
                          cleaning/<remedy>/num_changed (+ any cleaning/<remedy>/<count>)
@@ -58,6 +60,7 @@ EPISODES_ARTIFACT = "episodes.json"       # evaluate runs: the evaluator's full 
 OUTCOME_FIELDS = ("task", "setting", "repeat", "episode", "seed", "success")
 TRAIN_SEED_TAG = "train_seed"             # train and evaluate runs; absent = DEFAULT_TRAIN_SEED
 DEFAULT_TRAIN_SEED = 0
+HEADLINE_SUITE = "rlbench"                # its test success_avg is a variant's headline success (train runs too)
 
 # metric names without parameters
 SUCCESS_AVG = "success_avg"
@@ -96,6 +99,11 @@ def evaluate_run_name(variant: str, suite: str, setting: str, split: str = TEST_
                       train_seed: int = DEFAULT_TRAIN_SEED) -> str:
     return (f"evaluate/{variant}/{suite}/{setting}" + ("" if split == TEST_SPLIT else f"/{split}")
             + _seed_suffix(train_seed))
+
+
+def is_headline(suite: str, split: str = TEST_SPLIT) -> bool:
+    """The evaluation whose ``success_avg`` is the variant's headline success: HEADLINE_SUITE on the test split."""
+    return suite == HEADLINE_SUITE and split == TEST_SPLIT
 
 
 def train_seed_of(tags: dict) -> int:

@@ -119,7 +119,8 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
                  train_seed: int = c.DEFAULT_TRAIN_SEED) -> dict:
     """One child run per (suite, setting) of the policy trained on ``train_seed``: success per task and repeat
     (percent, as ``success_by_repeat`` gives it), the per-episode outcomes (``outcomes.json``) and the full
-    episode records (``episodes.json``) attached."""
+    episode records (``episodes.json``) attached. The headline evaluation (``c.is_headline``) also logs its
+    ``success_avg`` onto ``train_run``, so the variant's train run carries its success too."""
     from tgm.evaluate.stats import success_by_repeat
 
     eval_dir = Path(eval_dir)
@@ -145,4 +146,7 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
     summary = eval_dir / "summary.json"
     if summary.exists() and runs:
         tr.log_artifact(next(iter(runs.values())), summary)
-    return {"runs": runs, "success_avg": sum(averages) / len(averages) if averages else None}
+    success_avg = sum(averages) / len(averages) if averages else None
+    if train_run and success_avg is not None and c.is_headline(suite, split):
+        tr.log_metrics(train_run, {c.SUCCESS_AVG: success_avg})   # the runs table compares train runs by it
+    return {"runs": runs, "success_avg": success_avg}
