@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-from tgm.sim.tasks.base import Task
+if TYPE_CHECKING:   # the registry itself imports no simulator (reports and gymnasium registration read it)
+    from tgm.sim.tasks.base import Task
 
 TASK_NAMES = (
     "open_drawer", "put_item_in_drawer", "slide_block_to_color_target", "push_buttons", "stack_blocks",
@@ -51,6 +53,8 @@ def check_tasks(names) -> list[str]:
 
 
 def get_task(name: str) -> Task:
+    from tgm.sim.tasks.base import Task
+
     check_tasks([name])
     module = importlib.import_module(f"tgm.sim.tasks.{name}")
     for obj in vars(module).values():
@@ -82,4 +86,12 @@ def available_tasks() -> list[str]:
     return out
 
 
-__all__ = ["Task", "TASK_NAMES", "get_task", "check_tasks", "available_tasks", "UnknownTaskError"]
+def __getattr__(name):
+    if name == "Task":
+        from tgm.sim.tasks.base import Task
+
+        return Task
+    raise AttributeError(name)
+
+
+__all__ = ["TASK_NAMES", "get_task", "check_tasks", "available_tasks", "UnknownTaskError"]
