@@ -284,7 +284,7 @@ def test_colosseum_episodes_override_applies_to_that_suite_only(tmp_path):
     from tgm.evaluate.suites import evaluate_from_config
 
     cfg = load_config("smoke", "full", ["eval.episodes=2", "eval.colosseum_episodes=1", "eval.repeats=1",
-                                        "eval.workers=0", "eval.max_actions=2"])
+                                        "eval.workers=1", "eval.max_actions=2"])
     col = evaluate_from_config("random", cfg, "colosseum", tmp_path / "col", tasks=["stack_blocks"],
                                perturbations=["distractor"], progress=False)
     rl = evaluate_from_config("random", cfg, "rlbench", tmp_path / "rl", tasks=["stack_blocks"], progress=False)
