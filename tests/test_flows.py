@@ -153,7 +153,7 @@ def test_dask_local_runner_completes_the_study(study):
 
 
 def test_bad_parameters_fail_before_any_work(tmp_path):
-    for args, msg in ((["--variants", "fulll"], "unknown variant"), (["--preset", "quik"], "unknown preset"),
+    for args, msg in ((["--variants", "fulll"], "unknown variant"), (["--preset", "quik"], "'quik' is not one of"),
                       (["--tasks", "stack_blokcs"], "unknown task"), (["--set", "train.stepz=3"], "stepz")):
         proc = subprocess.run([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(tmp_path),
                               capture_output=True, text=True, timeout=120)
