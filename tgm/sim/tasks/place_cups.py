@@ -7,8 +7,11 @@ horizontal. The expert grasps a cup by the rim of a side wall (a quarter turn fr
 down, the fingers closing across the wall), carries it high above a point just beyond the branch's tip with the handle's
 hole on the branch's line, lowers it there, threads the handle onto the branch along the branch's axis (a
 straight motion, collisions ignored), lets go (the cup swings and hangs from its handle) and lifts the gripper
-straight up clear of the tree: five keyframes per cup. A layout is resampled unless every cup the expert takes has
-a grasp and a placement in reach with the hand (boxes) and the arm (capsules round its links) clear of the tree.
+straight up clear of the tree: five keyframes per cup (the cup's pose in the fingers measured again above the
+branch: it may turn on the way). A layout is resampled unless every cup the expert takes has a grasp and a placement
+in reach with the hand (boxes) clear of the tree, and the arm's links (their collision meshes, against the tree's
+shapes; the hand's too at the branch) clear of it along the expert's motions, the arm's configuration carried from
+one cup to the next.
 
 Variations: how many cups to hang (1, 2, 3; RLBench's place_cups). Success: at least that many cups hang on the
 tree (touching it, touching neither the table nor the gripper) and nothing is grasped.
@@ -19,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from tgm.core.geometry import down_quat, euler_to_quat, quat_to_euler, wrap_angle
+from tgm.core.geometry import down_quat, euler_to_quat, quat_angle, quat_to_euler, wrap_angle
 from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks._insertion_util import (
     fold_gripper_yaw,
@@ -31,7 +34,7 @@ from tgm.sim.tasks._insertion_util import (
 from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, touching, unit
 from tgm.sim.robot import ARM_JOINTS
 from tgm.sim.tasks.base import Task
-from tgm.sim.world import yaw_of
+from tgm.sim.world import motion_waypoints, yaw_of
 
 # the cup (nominal, before MO-SIZE)
 CUP_R = 0.041             # wall centre-line radius (the open inner finger must clear the far wall)
@@ -63,10 +66,16 @@ PRE_THREAD = 0.025        # the handle's hole this far beyond the branch's tip b
 HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
 HAND_HALF_D = HAND_BOXES[0][1]
 HAND_MARGIN = 0.005
-# the arm (Panda links 2 to the hand) as capsules between these links' origins, for the tree clearance check
-ARM_CHAIN = (2, 3, 4, 5, 6, 7)
-ARM_R = 0.06
+# the arm's links (Panda links 1 to 7, their collision meshes) keep this from the tree along the expert's paths
+ARM_LINKS = tuple(range(7))
 ARM_MARGIN = 0.01
+ARM_PATH_STEP = 0.04      # the expert's paths checked in steps of at most this many metres
+ARM_PATH_TURN = 0.25      # and radians
+# the hand (its collision mesh) keeps this from the tree at the branch: the hand tilts to set upright a cup tipped
+# in the fingers, by up to about 10 degrees
+HAND_LINK = 8
+HAND_PLACE_MARGIN = 0.015
+PLACE_REACH_TOL = 0.005   # the placement poses planned within this IK error (the executed ones within 1 cm)
 NUMBER_WORDS = ("one", "two", "three")
 
 
@@ -144,17 +153,18 @@ class PlaceCups(Task):
             # the hand clear of the tree (the forearm sweeps over the branches to a cup behind or beside it)
             self.branches = branches
             self.tree_top = max(b["root"][2] for b in branches) + 0.02 * rs
-            if self._layout_feasible(world, spots, cyaws, rho, zh, cup_z0):
+            # the arm's clearance is checked against the tree's collision shapes: a probe body (collision only)
+            # stands in for the tree while the layout is checked
+            probe = self._probe_tree(world, tc)
+            try:
+                feasible = self._layout_feasible(world, spots, cyaws, rho, zh, cup_z0, probe)
+            finally:
+                pb.removeBody(probe, physicsClientId=world.c)
+            if feasible:
                 break
         else:
             raise RuntimeError("could not place a mug tree with every branch in reach and the cups around it")
-        parts = [("cyl", (TREE_BASE[0] * rs, TREE_BASE[1] * rs), (0, 0, TREE_BASE[1] * rs), [0, 0, 0, 1])]
-        pole_hh = self.tree_top / 2
-        parts.append(("cyl", (POLE_R * rs, pole_hh), (0, 0, pole_hh), [0, 0, 0, 1]))
-        for b in branches:
-            centre = b["root"] + b["axis"] * b["length"] / 2
-            parts.append(("cyl", (BRANCH_R * rs, b["length"] / 2), (centre[0] - tc[0], centre[1] - tc[1], centre[2]),
-                          quat_rpy(0.0, np.pi / 2 - BRANCH_TILT, b["yaw"])))
+        parts = self._tree_parts(tc)
         self.tree = add_shapes(world, "mug_tree", parts, (tc[0], tc[1], 0.0), TREE_COLOR, role="receiver",
                                scale=rs, size=(TREE_BASE[0] * rs, self.tree_top))
         reserve_footprint(world, self.tree)
@@ -166,6 +176,28 @@ class PlaceCups(Task):
                              mass=CUP_MASS, yaw=cyaw, role="manipulated", friction=CUP_FRICTION, scale=ms,
                              size=(CUP_R * ms, WALL_T * ms, CUP_H * ms))
             self.cups.append(cup)
+
+    def _tree_parts(self, tc) -> list[tuple]:
+        rs = self.rs
+        parts = [("cyl", (TREE_BASE[0] * rs, TREE_BASE[1] * rs), (0, 0, TREE_BASE[1] * rs), [0, 0, 0, 1])]
+        pole_hh = self.tree_top / 2
+        parts.append(("cyl", (POLE_R * rs, pole_hh), (0, 0, pole_hh), [0, 0, 0, 1]))
+        for b in self.branches:
+            centre = b["root"] + b["axis"] * b["length"] / 2
+            parts.append(("cyl", (BRANCH_R * rs, b["length"] / 2), (centre[0] - tc[0], centre[1] - tc[1], centre[2]),
+                          quat_rpy(0.0, np.pi / 2 - BRANCH_TILT, b["yaw"])))
+        return parts
+
+    def _probe_tree(self, world, tc) -> int:
+        """A static collision-only body with the tree's shapes at ``tc`` (for the layout's arm clearance check)."""
+        parts = self._tree_parts(tc)
+        types = [pb.GEOM_CYLINDER if k == "cyl" else pb.GEOM_BOX for k, _, _, _ in parts]
+        col = pb.createCollisionShapeArray(
+            types, radii=[float(d[0]) for _, d, _, _ in parts], halfExtents=[[0.0, 0.0, 0.0]] * len(parts),
+            lengths=[2.0 * float(d[1]) for _, d, _, _ in parts],
+            collisionFramePositions=[[float(v) for v in o] for _, _, o, _ in parts],
+            collisionFrameOrientations=[[float(v) for v in q] for _, _, _, q in parts], physicsClientId=world.c)
+        return pb.createMultiBody(0.0, col, -1, [float(tc[0]), float(tc[1]), 0.0], physicsClientId=world.c)
 
     def _branches(self, tc, tyaw, rs, ms) -> list[dict]:
         out = []
@@ -248,44 +280,71 @@ class PlaceCups(Task):
         to: the grasp and the cup's poses at the branch in reach, the hand clear of the tree there, and the wrist
         turning least. Returns (grasp position, act yaw, sign)."""
         p, q = world.pose(cup.name)
-        best, fallback = self._grasp_options(world, p[:2], p[2] - COM_Z * cup.scale, yaw_of(q), cup.scale, b,
-                                             rho, zh, z0)
+        best, fallback, _ = self._grasp_options(world, p[:2], p[2] - COM_Z * cup.scale, yaw_of(q), cup.scale, b,
+                                                rho, zh, z0, self.tree.body)
         _, g, psi, sign = best or fallback
         return g, psi, sign
 
-    def _layout_feasible(self, world, spots, cyaws, rho, zh, z0) -> bool:
+    def _layout_feasible(self, world, spots, cyaws, rho, zh, z0, tree_body) -> bool:
         """Whether each cup the expert takes (the nearest the robot's base, onto the branches in the expert's
-        order) has a grasp and placement with the arm and the hand clear of the tree."""
+        order) has a grasp and placement with the arm and the hand clear of the tree. The arm's configuration
+        is carried from one cup to the next as the expert's motions leave it (IK is local: where the arm comes
+        from decides where its elbow goes)."""
+        robot = world.robot
         base = np.array([-0.45, 0.0])
         order = sorted(range(len(spots)), key=lambda k: np.linalg.norm(spots[k] - base))
-        for k, b in zip(order, self._assignments(world)[: self.n_target]):
-            best, _ = self._grasp_options(world, spots[k], 0.0, cyaws[k], self.ms, b, rho, zh, z0)
-            if best is None:
-                return False
+        saved = [pb.getJointState(robot.id, j, physicsClientId=world.c)[:2] for j in ARM_JOINTS]
+        try:
+            for k, b in zip(order, self._assignments(world)[: self.n_target]):
+                best, _, q_end = self._grasp_options(world, spots[k], 0.0, cyaws[k], self.ms, b, rho, zh, z0,
+                                                     tree_body)
+                if best is None:
+                    return False
+                for j, v in zip(ARM_JOINTS, q_end):
+                    pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
+        finally:
+            for j, (v, dv) in zip(ARM_JOINTS, saved):
+                pb.resetJointState(robot.id, j, v, dv, physicsClientId=world.c)
         return True
 
-    def _arm_clear(self, world, position, quaternion, points) -> bool:
-        """Whether the arm's links (capsules between the joint origins, IK configuration for the pose) keep
-        ARM_MARGIN from every tree point."""
+    def _arm_clear(self, world, moves, tree_body):
+        """Whether the arm's links (their collision meshes) keep ARM_MARGIN from the tree along ``moves``
+        [(position, quaternion, ignore_collisions, hand)] from the arm's current configuration (and the hand
+        HAND_PLACE_MARGIN from it on the moves marked ``hand``): each move along the
+        motion layer's path (the lifted approach where collisions are not ignored), in steps solved by IK from
+        the step before, as the motion tracks its path. Returns (clear, the configuration at the end); the arm's
+        state is restored."""
         robot = world.robot
         saved = [pb.getJointState(robot.id, j, physicsClientId=world.c)[:2] for j in ARM_JOINTS]
-        q = robot.ik(position, quaternion)
-        for j, v in zip(ARM_JOINTS, q):
-            pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
-        joints = [robot.link_pose(link)[0] for link in ARM_CHAIN]
-        for j, (v, dv) in zip(ARM_JOINTS, saved):
-            pb.resetJointState(robot.id, j, v, dv, physicsClientId=world.c)
-        pts = np.array([p for p, _ in points])
-        radii = np.array([r for _, r in points])
-        for a, c in zip(joints[:-1], joints[1:]):
-            ab = c - a
-            t = np.clip((pts - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
-            d = np.linalg.norm(pts - (a + t[:, None] * ab), axis=1)
-            if np.any(d < radii + ARM_R + ARM_MARGIN):
-                return False
-        return True
+        ok = True
+        try:
+            p0, q0 = robot.grasp_pose()
+            for position, quaternion, ignore, hand in moves:
+                for p1, q1 in motion_waypoints(p0, q0, position, quaternion, ignore):
+                    n = max(1, int(np.ceil(max(np.linalg.norm(p1 - p0) / ARM_PATH_STEP,
+                                               quat_angle(q0, q1) / ARM_PATH_TURN))))
+                    for i in range(1, n + 1):
+                        q = robot.ik(p0 + (p1 - p0) * i / n, pb.getQuaternionSlerp(list(q0), list(q1), i / n))
+                        for j, v in zip(ARM_JOINTS, q):
+                            pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
+                        near = pb.getClosestPoints(robot.id, tree_body, max(ARM_MARGIN, HAND_PLACE_MARGIN),
+                                                   physicsClientId=world.c)
+                        if any((c[3] in ARM_LINKS and c[8] < ARM_MARGIN)
+                               or (hand and c[3] == HAND_LINK and c[8] < HAND_PLACE_MARGIN) for c in near):
+                            ok = False
+                            break
+                    if not ok:
+                        break
+                    p0, q0 = np.asarray(p1, float), np.asarray(q1, float)
+                if not ok:
+                    break
+            q_end = [pb.getJointState(robot.id, j, physicsClientId=world.c)[0] for j in ARM_JOINTS]
+        finally:
+            for j, (v, dv) in zip(ARM_JOINTS, saved):
+                pb.resetJointState(robot.id, j, v, dv, physicsClientId=world.c)
+        return ok, q_end
 
-    def _grasp_options(self, world, xy, bottom, alpha, s, b, rho, zh, z0):
+    def _grasp_options(self, world, xy, bottom, alpha, s, b, rho, zh, z0, tree_body):
         """(best feasible option or None, cheapest option) as (cost, grasp position, act yaw, sign) for a cup
         standing at ``xy`` (bottom at height ``bottom``, handle at yaw ``alpha``) and branch ``b``."""
         p = np.asarray(xy, float)
@@ -321,27 +380,49 @@ class PlaceCups(Task):
         for cost, g, psi_pick, sign, clear, th_place, psi_place in options:
             if not (clear and abs(psi_place) < 2.2):
                 continue
-            if not (world.reachable(g, down_quat(psi_pick))
-                    and self._arm_clear(world, g, down_quat(psi_pick), points)
-                    and self._arm_clear(world, g + (0, 0, 0.06), down_quat(psi_pick), points)):
+            if not world.reachable(g, down_quat(psi_pick)):
                 continue
             ok = True
+            gps = []
             for s_along in (b["s_pre"], b["s_fin"]):
                 c, _ = self._hole_poses(b, s_along, sign, rho, zh, z0)
                 gp = np.array([*(c[:2] + unit(th_place) * CUP_R * s), c[2] - z0 + CUP_H * s - GRASP_DEPTH * s])
+                gps.append(gp)
+                # in reach with some slack: the cup sits a few millimetres off its nominal pose in the fingers
                 if not (self._hand_clear(gp, th_place, points)
-                        and world.reachable(gp, down_quat(psi_place))
-                        and self._arm_clear(world, gp, down_quat(psi_place), points)):
+                        and world.reachable(gp, down_quat(psi_place), tol_m=PLACE_REACH_TOL)):
                     ok = False
                     break
+            if not ok:
+                continue
+            # the arm along the expert's motions: to the grasp (lifted approach), up and across to above the
+            # pre-threading pose (as high as in reach), down to it, along the branch, straight up after the release
+            qg, qp = down_quat(psi_pick), down_quat(psi_place)
+            top = gps[0][2] + 0.03
+            for high_z in np.linspace(self.tree_top + 0.03 + (CUP_H - GRASP_DEPTH) * s, gps[0][2] + 0.03, 6):
+                if world.reachable((*gps[0][:2], high_z), qp):
+                    top = high_z
+                    break
+            up = np.array([*gps[1][:2], max(gps[1][2] + 0.05, self.tree_top + 0.04)])
+            moves = [(g, qg, False, False), (np.array([*gps[0][:2], top]), qp, False, False),
+                     (gps[0], qp, False, True), (gps[1], qp, True, True), (up, qp, True, True)]
+            ok, q_end = self._arm_clear(world, moves, tree_body)
             if ok:
-                return (cost, g, psi_pick, sign), fallback
-        return None, fallback
+                return (cost, g, psi_pick, sign), fallback, q_end
+        return None, fallback, None
 
     def _assignments(self, world):
         """Which branches get cups, in order: those whose tip is nearest the robot's base first."""
         base = np.array([-0.45, 0.0])
         return sorted(self.branches, key=lambda b: np.linalg.norm(b["root"][:2] + b["d"] * b["length"] - base))
+
+    @staticmethod
+    def _cup_in_grasp(world, cup):
+        """The grasp frame in the cup's frame (position, quaternion)."""
+        gp, gq = world.robot.grasp_pose()
+        cp, cq = world.pose(cup.name)
+        ip, iq = pb.invertTransform(list(cp), list(cq))
+        return pb.multiplyTransforms(ip, iq, list(gp), list(gq))
 
     def expert(self, world):
         rho, zh = handle_hole(self.ms)
@@ -354,10 +435,7 @@ class PlaceCups(Task):
             yield self.act(grasp, yaw, open_=False)
             # the cup's pose in the grasp frame, in 3D: a cup tipped a little by the closing fingers is set
             # upright at the branch by tilting the hand
-            gp, gq = world.robot.grasp_pose()
-            cp, cq = world.pose(cup.name)
-            ip, iq = pb.invertTransform(list(cp), list(cq))
-            in_cup = pb.multiplyTransforms(ip, iq, list(gp), list(gq))
+            in_cup = self._cup_in_grasp(world, cup)
             pre, h_yaw = self._hole_poses(b, b["s_pre"], sign, rho, zh, z0)
             fin, _ = self._hole_poses(b, b["s_fin"], sign, rho, zh, z0)
 
@@ -372,9 +450,16 @@ class PlaceCups(Task):
                 above, _ = grip((pre[0], pre[1], high_z))
                 if world.reachable(above, euler_to_quat(e)):
                     yield self.act(above, open_=False, euler=e)
+                    # the cup may have turned in the fingers on the way (lifted, carried across): its pose in
+                    # the grasp frame measured again above the branch, so the handle's hole meets the branch
+                    now = self._cup_in_grasp(world, cup)
+                    now_pre, now_e = grip(pre, in_cup=now)
+                    if (world.reachable(now_pre, euler_to_quat(now_e))
+                            and world.reachable(grip(fin, in_cup=now)[0], euler_to_quat(now_e))):
+                        in_cup, at_pre, e = now, now_pre, now_e
                     break
             yield self.act(at_pre, open_=False, euler=e)
-            yield self.act(grip(fin)[0], open_=True, ignore_collisions=True, euler=e)
+            yield self.act(grip(fin, in_cup=in_cup)[0], open_=True, ignore_collisions=True, euler=e)
             g, _ = world.robot.grasp_pose()
             up = max(g[2] + 0.05, self.tree_top + 0.04)
             yield self.act((g[0], g[1], up), open_=True, ignore_collisions=True, euler=e)
