@@ -98,7 +98,10 @@ class TrackingError(RuntimeError):
 
 # a server that does not answer fails in seconds (MLflow's defaults retry for minutes); the user's own values win
 HTTP_DEFAULTS = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "3", "MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR": "1",
-                 "MLFLOW_HTTP_REQUEST_TIMEOUT": "20"}
+                 "MLFLOW_HTTP_REQUEST_TIMEOUT": "20",
+                 # MLflow prints "View run ... at: <tracking URI>" when a run ends: credentials in the URI and
+                 # noise in the CLI's JSON output (tgm ui prints the study's URL)
+                 "MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT": "true"}
 
 
 def check_uri(uri: str, default: bool = False) -> None:
@@ -249,6 +252,8 @@ class Tracker:
         check_uri(self.uri, default=self.uri == default_tracking_uri())
         for k, v in HTTP_DEFAULTS.items():
             os.environ.setdefault(k, v)
+        if redact_value(self.uri) != self.uri:   # credentials in the URI: never printed, whatever the user set
+            os.environ["MLFLOW_SUPPRESS_PRINTING_URL_TO_STDOUT"] = "true"
         check_server(self.uri)
         db = sqlite_path(self.uri)
         init_lock = contextlib.nullcontext()
