@@ -1,0 +1,41 @@
+"""The task-suite standards table (Markdown) from benchmarks/task_standards.sh's outputs:
+    python benchmarks/task_standards_summary.py docs/results/task_suite"""
+import json, sys, glob, os
+OUT = sys.argv[1]
+NEW = "drag_stick hockey place_wine_at_rack_location put_groceries_in_cupboard place_cups empty_dishwasher light_bulb_in sweep_to_dustpan_of_size".split()
+def load(p):
+    try: return json.load(open(p))
+    except Exception: return None
+def oracle(folder):
+    if not os.path.exists(f"{folder}/episodes.jsonl"): return {}
+    out = {}
+    for l in open(f"{folder}/episodes.jsonl"):
+        r = json.loads(l); k = (r["task"], r.get("perturbation") or "none")
+        ok, n, fails = out.get(k, (0, 0, []))
+        out[k] = (ok + bool(r["success"]), n + 1, fails + ([r["seed"]] if not r["success"] else []))
+    return out
+orc = {**oracle(f"{OUT}/oracle_rlbench"), **oracle(f"{OUT}/oracle_colosseum")}
+# place_cups was fixed after the first oracle run (its rerun on the fixed code replaces its rows)
+pc = {**oracle(f"{OUT}/pc_oracle_rlbench"), **oracle(f"{OUT}/pc_oracle_colosseum")}
+if pc:
+    orc = {k: v for k, v in orc.items() if k[0] != "place_cups"} | pc
+rnd = oracle(f"{OUT}/random10")
+f1 = (load(f"{OUT}/f1.json") or {}).get("tasks", {})
+print("| task | expert, training seeds 0-49 (worst setting) | settings at 100% / swept | oracle, 25 test seeds (worst setting) | random | keyframe F1 |")
+print("|---|---|---|---|---|---|")
+for t in NEW:
+    ex = {**(load(f"{OUT}/expert_{t}.json") or {}), **(load(f"{OUT}/expertv_{t}.json") or {})}
+    if ex:
+        worst = min(ex.items(), key=lambda kv: kv[1]["success_rate"])
+        e = f"{100*worst[1]['success_rate']:.0f}% ({worst[0].split('/')[1]}; failed seeds {worst[1]['failed_seeds'][:5]})" if worst[1]["success_rate"] < 1 else "100% in every setting"
+        full = f"{sum(v['success_rate'] == 1 for v in ex.values())} / {len(ex)}"
+    else: e, full = "not run", "-"
+    o = {k[1]: v for k, v in orc.items() if k[0] == t}
+    if o:
+        w = min(o.items(), key=lambda kv: kv[1][0] / kv[1][1])
+        os_ = f"{w[1][0]}/{w[1][1]} ({w[0]}; seeds {w[1][2][:3]})" if w[1][0] < w[1][1] else f"25/25 in all {len(o)} settings"
+    else: os_ = "not run"
+    r = [v for k, v in rnd.items() if k[0] == t]
+    rs = f"{r[0][0]}/{r[0][1]}" if r else "not run"
+    f = f"{f1[t]['f1']:.3f} ({f1[t]['episodes']} demos)" if t in f1 else "not run"
+    print(f"| {t} | {e} | {full} | {os_} | {rs} | {f} |")
