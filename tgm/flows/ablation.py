@@ -163,8 +163,12 @@ def study(preset: str = "quick", variants: list[str] | None = None, tasks: list[
     uri = resolve_tracking_uri(reveal(tracking_uri) or next(iter(cfgs.values())).tracking.uri)
     experiment = check_experiment(experiment, preset)
     work = work_dir or str(project_home() / "work")
-    return _study(preset, variants, tasks, seeds, uri, experiment, runner, refresh, overrides, variant_overrides,
-                  work, train_seeds, flow_run_id)
+    try:   # here, inside the subflow's task runner: its shutdown would wait for running stages before ablation sees
+        return _study(preset, variants, tasks, seeds, uri, experiment, runner, refresh, overrides, variant_overrides,
+                      work, train_seeds, flow_run_id)
+    except BaseException as e:
+        _end_open_runs(uri, experiment, e)
+        raise
 
 
 def _end_open_runs(uri: str, experiment: str, error: BaseException) -> None:
