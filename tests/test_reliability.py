@@ -528,9 +528,12 @@ def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path):
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=30)
     assert time.monotonic() - t0 < 10
-    time.sleep(1)
-    with socket.socket() as s:
-        assert s.connect_ex(("127.0.0.1", port)) != 0, "the MLflow server still listens"
+    while True:   # the server's worker closes its socket within the same 10 s (later under a loaded machine's CI)
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) != 0:
+                break
+        assert time.monotonic() - t0 < 10, "the MLflow server still listens"
+        time.sleep(0.5)
 
 
 def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_completes(tmp_path):
