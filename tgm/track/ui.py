@@ -133,15 +133,29 @@ def save_success_view(tracker, parent_run_id: str) -> str:
 
 
 def stop_ui(proc: subprocess.Popen | None, timeout_s: float = 10.0) -> None:
-    """Stop the UI started by :func:`start_ui` (its own process group: the server and its worker)."""
-    if proc is None or proc.poll() is not None:
+    """Stop the UI started by :func:`start_ui`: its whole process group (the server and its worker, which holds
+    the socket and may outlive the server), SIGTERM and then, after ``timeout_s``, SIGKILL."""
+    if proc is None:
         return
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        deadline = time.monotonic() + timeout_s
+        while _group_alive(proc) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        if not _group_alive(proc):
+            break
+    proc.poll()
+
+
+def _group_alive(proc: subprocess.Popen) -> bool:
+    proc.poll()                                   # reap the leader so that only live members count
     try:
-        os.killpg(proc.pid, signal.SIGTERM)
+        os.killpg(proc.pid, 0)
+        return True
     except ProcessLookupError:
-        return
-    try:
-        proc.wait(timeout_s)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout_s)
+        return False
+    except PermissionError:                      # pragma: no cover - a reused group id of another user
+        return False
