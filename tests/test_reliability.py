@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from tgm.track.contract import PARENT_STAGE
+
 ROOT = Path(__file__).resolve().parent.parent
 # the smallest study that runs every stage: one variant, one suite, a few steps and episodes
 TINY = ["--preset", "smoke", "--variants", "full", "--set", "demos.episodes_per_task=2", "--set", "train.steps=4",
@@ -548,3 +550,26 @@ def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_
     assert (folder / "tracking_error.json").exists()
     assert len((folder / "episodes.jsonl").read_text().splitlines()) == 2   # the stage's result is kept
     assert not [r for r in _runs(tmp_path) if r.info.status == "RUNNING"]
+    study_run = next(r for r in _runs(tmp_path) if r.data.tags.get("stage") == PARENT_STAGE)
+    failed = {r.info.run_name for r in _runs(tmp_path) if r.info.status == "FAILED"}
+    assert failed, "the failed uploads left partial runs (the case the sync must not duplicate)"
+
+    # the disk is repaired: tgm report logs what failed onto the same study run, once, then compiles from MLflow
+    (tmp_path / ".tgm" / "mlartifacts" / "tgm-smoke").unlink()
+    p = _tgm(tmp_path, "report", "--experiment", "tgm-smoke", "--out", str(tmp_path / "rep"))
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "logged onto study run" in p.stderr
+    work = tmp_path / ".tgm" / "work"
+    assert not list(work.glob("*/*/tracking_error.json")) and list(work.glob("*/*/tracking_synced.json"))
+    runs = [r for r in _runs(tmp_path) if r.data.tags.get("mlflow.parentRunId") == study_run.info.run_id]
+    names = [r.info.run_name for r in runs]
+    assert len(names) == len(set(names)), names                   # nothing logged twice
+    assert all(r.info.status == "FINISHED" for r in runs), [(r.info.run_name, r.info.status) for r in runs]
+    ev = next(r for r in runs if r.data.tags.get("stage") == "evaluate")
+    train = next(r for r in runs if r.data.tags.get("stage") == "train")
+    assert ev.data.tags["train_run"] == train.info.run_id         # the links survive the replay
+    assert "success_avg" in ev.data.metrics and "success_avg" in train.data.metrics
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "Unfinished runs" not in report and "| full |" in report, report[:3000]
+    again = _tgm(tmp_path, "report", "--experiment", "tgm-smoke", "--out", str(tmp_path / "rep2"))
+    assert again.returncode == 0 and "logged onto" not in again.stderr   # a second report has nothing to sync

@@ -493,18 +493,23 @@ def report(
     out: Path = typer.Option(..., "--out", help="folder for the tables and plots"),
     tracking_uri: Optional[str] = typer.Option(None, "--tracking-uri", envvar="MLFLOW_TRACKING_URI", help=TRACKING_HELP),
     parent_run: Optional[str] = typer.Option(None, "--parent-run", help="default: the latest ablation run"),
+    work_dir: Optional[Path] = typer.Option(None, "--work-dir", help="the studies' stage outputs, whose failed "
+                                            "tracking calls are logged first (default: .tgm/work)"),
 ):
-    """Regenerate every table and plot from the tracking store (deterministic: same runs, same files)."""
+    """Regenerate every table and plot from the tracking store (deterministic: same runs, same files), after
+    logging what a study could not log (``tracking_error.json`` in its stage folders) onto its study run."""
     from tgm.config import ConfigError, check_name
     from tgm.reports.compile import compile_report
-    from tgm.track.mlflow_store import TrackingError
-
-    from tgm.track.mlflow_store import Tracker
+    from tgm.core.io import state_dir
+    from tgm.track import sync
+    from tgm.track.mlflow_store import Tracker, TrackingError
 
     try:
         check_name(experiment, "experiment")
+        tracker = Tracker(tracking_uri, experiment, create=False)
+        sync.sync(work_dir or state_dir() / "work", tracker, log=lambda m: typer.echo(m, err=True))
         if parent_run is None:   # the newest study that finished, not a crashed or still running one
-            latest = Tracker(tracking_uri, experiment, create=False).latest_parent()
+            latest = tracker.latest_parent()
             if latest is None:
                 raise LookupError(f"experiment {experiment!r} has no finished study run")
             parent_run = latest.info.run_id

@@ -189,7 +189,7 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
            variant_overrides, work_dir, train_seeds, flow_run_id) -> dict:
     from tgm.track import Tracker
     from tgm.track.mlflow_store import redact_value
-    from tgm.track.stages import log_demos, log_evaluate, log_replay, log_train
+    from tgm.track.stages import log_demos, log_evaluate, log_replay, log_report, log_train
 
     log = get_run_logger()
     t0, t_wall0 = time.perf_counter(), time.time()
@@ -222,19 +222,22 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
 
         def logged(label: str, folder, fn, *args, **kwargs):
             """A tracking call that must not fail the study: the stage's result is on disk either way. A persistent
-            failure (after the store's own retries) is recorded in the stage folder (``tracking_error.json``) and
-            the run is logged by the next ``tgm ablate``, which logs cached stages too."""
+            failure (after the store's own retries) is recorded in the stage folder (``tracking_error.json``),
+            replayed onto this study run by ``tgm report`` (``tgm.track.sync``) or logged anew by the next
+            ``tgm ablate``, which logs cached stages too."""
+            from tgm.track import sync
+
             try:
-                return fn(*args, **kwargs)
+                out = fn(*args, **kwargs)
             except Exception as e:  # noqa: BLE001
                 msg = f"{type(e).__name__}: {redact_value(str(e))}"[:2000]
-                log.error(f"{label}: could not log to MLflow ({msg}); recorded in {folder}/tracking_error.json")
-                from tgm.core.io import atomic_write_json
-
-                atomic_write_json(Path(folder) / "tracking_error.json", {"label": label, "error": msg,
-                                                                         "time": time.time()})
+                log.error(f"{label}: could not log to MLflow ({msg}); recorded in {folder}/{sync.ERROR_FILE}")
+                replay = args[2:] if args and args[0] is tracker else ()   # the call's own arguments
+                sync.record_failure(folder, label, msg, experiment, parent, fn, replay, kwargs)
                 failures[f"tracking/{label}"] = msg
                 return None
+            sync.clear(folder, label)
+            return out
 
         def finish(label: str, fut):
             manifest, how = fut.result()
@@ -347,7 +350,7 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
         t_report = time.time()
         written = logged("report", report_dir, report_task, experiment, str(report_dir), tracker.uri, parent) or {}
         intervals.append([t_report, time.time()])
-        logged("report", report_dir, tracker.log_artifact, parent, report_dir, "report")
+        logged("report/artifacts", report_dir, log_report, tracker, parent, report_dir)
         md = report_dir / "report.md"
         if md.exists():
             create_markdown_artifact(md.read_text()[:200_000], key=f"tgm-report-{preset}".replace("_", "-"),
@@ -358,7 +361,8 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
         tracker.log_metrics(parent, {"wall_time_s": wall, **overhead, **{study_success_metric(v): s for v, s in success.items()
                                                               if s is not None}})
         tracker.set_tags(parent, {"failures": "; ".join(f"{k}: {m}" for k, m in failures.items())[:4000] or "none"})
-        tracker.end(parent, "FAILED" if failures and len(failures) >= len(runs) else "FINISHED")
+        lost = [k for k in failures if not k.startswith("tracking/")]   # a tracking failure loses no result
+        tracker.end(parent, "FAILED" if lost and len(lost) >= len(runs) else "FINISHED")
         print(f"ablation {preset}: {len(cfgs)} variants, success {success}, report in {report_dir} "
               f"({wall:.0f} s)")
         return {"parent_run_id": parent, "experiment": experiment, "success": success, "failures": failures,

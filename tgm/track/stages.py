@@ -150,3 +150,8 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
     if train_run and success_avg is not None and c.is_headline(suite, split):
         tr.log_metrics(train_run, {c.SUCCESS_AVG: success_avg})   # the runs table compares train runs by it
     return {"runs": runs, "success_avg": success_avg}
+
+
+def log_report(tr: Tracker, parent: str, report_dir: str | Path) -> None:
+    """The study's compiled report (tables, figures, ``report.md``) as the study run's ``report`` artifacts."""
+    tr.log_artifact(parent, Path(report_dir), "report")

@@ -1,0 +1,124 @@
+"""Tracking calls that failed during a study: recorded in the stage folder (``tracking_error.json``) so that the
+stage's result is never lost, and replayed onto the same study run by a later ``tgm report`` (:func:`sync`)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from tgm.track import stages
+from tgm.track.contract import TRAIN_SEED_TAG
+
+ERROR_FILE = "tracking_error.json"
+SYNCED_FILE = "tracking_synced.json"
+# the only calls a record may name (a record is data read from a folder: it never names code to run)
+CALLS = {"log_demos": stages.log_demos, "log_replay": stages.log_replay, "log_train": stages.log_train,
+         "log_evaluate": stages.log_evaluate, "log_report": stages.log_report}
+_KEY_ARG = {"log_demos": 1, "log_replay": 1, "log_train": 2, "log_evaluate": 3}   # index of the stage's content key
+
+
+def record_failure(folder: str | Path, label: str, error: str, experiment: str, parent: str, fn,
+                   args: tuple = (), kwargs: dict | None = None) -> Path:
+    """Append one failed call to ``folder/tracking_error.json``; a call outside :data:`CALLS` is recorded for
+    the reader (``replayable: false``) and left to the next ``tgm ablate``."""
+    from tgm.core.io import atomic_write_json
+
+    path = Path(folder) / ERROR_FILE
+    records = _read(path) if path.exists() else []
+    name = getattr(fn, "__name__", str(fn))
+    args, kwargs = _scrub(json.loads(json.dumps([list(args), kwargs or {}], default=str)))   # no secret on disk
+    records.append({"label": label, "error": error, "time": time.time(), "experiment": experiment,
+                    "parent": parent, "call": name, "replayable": name in CALLS,
+                    "args": args if name in CALLS else [], "kwargs": kwargs if name in CALLS else {}})
+    atomic_write_json(path, {"failures": records})
+    return path
+
+
+def clear(folder: str | Path, label: str) -> None:
+    """A later study logged ``label`` from this folder: its old failure record no longer stands."""
+    path = Path(folder) / ERROR_FILE
+    if path.exists():
+        rest = [r for r in _read(path) if r.get("label") != label]
+        if rest:
+            from tgm.core.io import atomic_write_json
+
+            atomic_write_json(path, {"failures": rest})
+        else:
+            path.unlink()
+
+
+def pending(work: str | Path, experiment: str) -> list[tuple[Path, dict]]:
+    """Every replayable failure of ``experiment``'s studies under the work folder ``work``, in stage order."""
+    order = {n: i for i, n in enumerate(CALLS)}
+    found = [(p, r) for p in sorted(Path(work).glob(f"*/*/{ERROR_FILE}")) for r in _read(p)
+             if r.get("experiment") == experiment and r.get("replayable")]
+    return sorted(found, key=lambda pr: (order[pr[1]["call"]], pr[1]["time"]))
+
+
+def sync(work: str | Path, tracker, log=print) -> list[str]:
+    """Replay every pending failure of ``tracker``'s experiment onto its study run. Runs a failed call had
+    created in part (same parent, stage and content key) are deleted first, so nothing is logged twice. A
+    record that fails again is kept for the next try. Returns the labels synced."""
+    done = []
+    for path, rec in pending(work, tracker.experiment_name):
+        call, parent = rec["call"], rec["parent"]
+        args, kwargs = list(rec["args"]), dict(rec["kwargs"])
+        try:
+            if call in _KEY_ARG:   # a stage's child runs (artifacts, like the report's, are overwritten instead)
+                key = args[_KEY_ARG[call]]
+                partial = tracker.find_runs(filter=f"tags.stage = '{call.removeprefix('log_')}' and "
+                                                   f"tags.content_key = '{key}'", parent_id=parent)
+                for run in partial:
+                    tracker.client.delete_run(run.info.run_id)
+            if call == "log_evaluate" and args[4] is None:   # its train run may have been synced just now
+                args[4] = _train_run(tracker, parent, args[1], kwargs.get("train_seed", 0))
+            CALLS[call](tracker, parent, *args, **kwargs)
+        except Exception as e:  # noqa: BLE001 - kept for the next sync, never lost
+            log(f"{rec['label']}: still not logged ({type(e).__name__}: {str(e)[:200]}); kept in {path}")
+            continue
+        _move_synced(path, rec)
+        done.append(rec["label"])
+        log(f"{rec['label']}: logged onto study run {parent} from {path}")
+    return done
+
+
+def _train_run(tracker, parent: str, variant: str, seed: int) -> str | None:
+    runs = tracker.find_runs(filter=f"tags.stage = 'train' and tags.variant = '{variant}' and "
+                                    f"tags.{TRAIN_SEED_TAG} = '{int(seed)}'", parent_id=parent)
+    return runs[0].info.run_id if runs else None
+
+
+def _move_synced(path: Path, rec: dict) -> None:
+    from tgm.core.io import atomic_write_json
+
+    rest = [r for r in _read(path) if r != rec]
+    synced = path.with_name(SYNCED_FILE)
+    old = _read(synced) if synced.exists() else []
+    atomic_write_json(synced, {"failures": old + [{**rec, "synced": time.time()}]})
+    if rest:
+        atomic_write_json(path, {"failures": rest})
+    else:
+        path.unlink()
+
+
+def _scrub(obj):
+    from tgm.track.secrets import redact_tree, redact_value
+
+    obj = redact_tree(obj)
+    if isinstance(obj, dict):
+        return {k: _scrub(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_scrub(v) for v in obj]
+    return redact_value(obj) if isinstance(obj, str) else obj
+
+
+def _read(path: Path) -> list[dict]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    return data.get("failures", []) if isinstance(data, dict) else []
+
+
+__all__ = ["CALLS", "ERROR_FILE", "clear", "pending", "record_failure", "sync"]
