@@ -2,31 +2,20 @@
 
 from __future__ import annotations
 
-import pytest
-
-from tgm.sim.env import TgmEnv
-from tgm.sim.expert import check_expert
+from task_helpers import assert_expert_succeeds, assert_untouched_scene_fails, env_fixture
 
 TASKS = ["open_drawer", "put_item_in_drawer", "put_money_in_safe", "turn_tap"]
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param, image_size=64)
-    yield e
-    e.close()
+env = env_fixture(TASKS, image_size=64)
 
 
 def test_untouched_scene_fails(env):
-    for seed in (0, 3):
-        env.reset_state_only(seed)
-        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+    assert_untouched_scene_fails(env, (0, 3), settle_s=None)
 
 
 def test_expert_succeeds(env):
-    for seed in (0, 2):
-        ok, cause = check_expert(env, seed)
-        assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, (0, 2))
 
 
 def test_unsupported_factors_are_declared():

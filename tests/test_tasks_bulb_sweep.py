@@ -11,18 +11,15 @@ import pytest
 from tgm.core.action import Action
 from tgm.data.keyframes import discover_episode_keyframes, keyframe_agreement
 from tgm.sim.env import TgmEnv
-from tgm.sim.expert import check_expert, record_demo
+from tgm.sim.expert import record_demo
 from tgm.sim.perturb import FACTORS
 from tgm.sim.tasks import TASK_NAMES, get_task
+from task_helpers import assert_expert_succeeds, assert_same_episode, assert_untouched_scene_fails, env_fixture
 
 TASKS = ("light_bulb_in", "sweep_to_dustpan_of_size")
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param, image_size=32)
-    yield e
-    e.close()
+env = env_fixture(TASKS)
 
 
 def test_registered():
@@ -31,15 +28,11 @@ def test_registered():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_expert_succeeds(env, seed):
-    ok, cause = check_expert(env, seed)
-    assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, [seed])
 
 
 def test_untouched_scene_fails(env):
-    for seed in (0, 1, 2):
-        env.reset_state_only(seed)
-        env.world.settle(0.5)
-        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+    assert_untouched_scene_fails(env, (0, 1, 2))
 
 
 def test_instructions_name_the_variation():
@@ -133,13 +126,4 @@ def test_expert_keyframes_are_the_heuristics(task, demos):
 
 @pytest.mark.parametrize("task", TASKS)
 def test_same_seed_gives_byte_identical_episode(task, demos):
-    env = TgmEnv(task, image_size=32)
-    a = demos[task]
-    b, _ = record_demo(env, 3)
-    env2 = TgmEnv(task, image_size=32)
-    c, _ = record_demo(env2, 3)
-    for name in ("rgb", "depth", "gripper_pose", "joint_positions", "keyframes", "keyframe_actions"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-        assert np.array_equal(getattr(a, name), getattr(c, name)), name
-    assert a.instruction == c.instruction and a.success
-    env.close(), env2.close()
+    assert_same_episode(task, 3, first=demos[task])

@@ -6,29 +6,21 @@ import numpy as np
 import pytest
 
 from tgm.sim.env import TgmEnv
-from tgm.sim.expert import check_expert
+from task_helpers import assert_expert_succeeds, assert_untouched_scene_fails, env_fixture
 
 TASKS = ("slide_block_to_color_target", "push_buttons", "stack_cups")
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param)
-    yield e
-    e.close()
+env = env_fixture(TASKS, image_size=None)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_expert_succeeds(env, seed):
-    ok, cause = check_expert(env, seed)
-    assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, [seed])
 
 
 def test_untouched_scene_fails(env):
-    for seed in (0, 1, 2):
-        env.reset_state_only(seed)
-        env.world.settle(0.5)
-        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+    assert_untouched_scene_fails(env, (0, 1, 2))
 
 
 def test_instructions_and_variations(env):

@@ -6,23 +6,18 @@ import numpy as np
 import pytest
 
 from tgm.sim.env import TgmEnv
-from tgm.sim.expert import check_expert
+from task_helpers import assert_expert_succeeds, env_fixture
 
 TASKS = ("setup_chess", "wipe_desk")
 SEEDS = (0, 1)
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param)
-    yield e
-    e.close()
+env = env_fixture(TASKS, image_size=None)
 
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_expert_succeeds(env, seed):
-    ok, cause = check_expert(env, seed)
-    assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, [seed])
 
 
 @pytest.mark.parametrize("seed", SEEDS)

@@ -14,28 +14,20 @@ from tgm.sim.env import TgmEnv
 from tgm.sim.expert import check_expert
 from tgm.sim.tasks import get_task
 from tgm.sim.tasks._insertion_util import plate_with_holes
+from task_helpers import assert_expert_succeeds, assert_untouched_scene_fails, env_fixture
 
 TASKS = ["close_jar", "meat_off_grill", "insert_onto_square_peg", "place_shape_in_shape_sorter"]
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param)
-    yield e
-    e.close()
+env = env_fixture(TASKS, image_size=None)
 
 
 def test_expert_succeeds_on_fixed_seeds(env):
-    for seed in (0, 1):
-        ok, cause = check_expert(env, seed)
-        assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, (0, 1))
 
 
 def test_untouched_scene_fails(env):
-    for seed in (0, 1):
-        env.reset_state_only(seed)
-        env.world.settle(0.5)
-        assert not env.task.success(env.world)
+    assert_untouched_scene_fails(env, (0, 1))
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from tgm.sim.env import TgmEnv, seed_variation
-from tgm.sim.expert import check_expert, record_demo
+from tgm.sim.expert import check_expert
+from task_helpers import assert_expert_succeeds, assert_same_episode, assert_untouched_scene_fails, env_fixture
 
 TASKS = ("place_cups", "empty_dishwasher")
 # place_cups is long with three cups (15 keyframes): seeds whose variation asks for one cup here, and two (seed
@@ -14,11 +15,7 @@ TASKS = ("place_cups", "empty_dishwasher")
 SEEDS = {"place_cups": (11,), "empty_dishwasher": (0, 1)}
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param, image_size=32)
-    yield e
-    e.close()
+env = env_fixture(TASKS)
 
 
 def test_seeds_cover_the_intended_variations():
@@ -27,9 +24,7 @@ def test_seeds_cover_the_intended_variations():
 
 
 def test_expert_succeeds(env):
-    for seed in SEEDS[env.task_name]:
-        ok, cause = check_expert(env, seed)
-        assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, SEEDS[env.task_name])
 
 
 # MO-SIZE seeds with small and large objects: a small plate grasped low beside the basket's end wire, a large one
@@ -52,10 +47,7 @@ def test_expert_succeeds_with_small_and_large_objects(task):
 
 
 def test_untouched_scene_fails(env):
-    for seed in (0, 3):
-        env.reset_state_only(seed)
-        env.world.settle(0.5)
-        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+    assert_untouched_scene_fails(env, (0, 3))
 
 
 def test_instructions_per_variation(env):
@@ -80,18 +72,7 @@ def test_unsupported_factors_are_declared_and_roles_are_set(env):
 
 
 def test_same_seed_gives_byte_identical_episode():
-    env = TgmEnv("empty_dishwasher", image_size=32)
-    env2 = TgmEnv("empty_dishwasher", image_size=32)
-    try:
-        a, _ = record_demo(env, 9)
-        b, _ = record_demo(env, 9)
-        c, _ = record_demo(env2, 9)
-        for name in ("rgb", "depth", "gripper_pose", "joint_positions", "keyframes", "keyframe_actions"):
-            assert np.array_equal(getattr(a, name), getattr(b, name)), name
-            assert np.array_equal(getattr(a, name), getattr(c, name)), name
-        assert a.success and a.instruction == c.instruction
-    finally:
-        env.close(), env2.close()
+    assert_same_episode("empty_dishwasher", 9)
 
 
 def test_place_cups_is_deterministic_and_one_cup_is_not_two():

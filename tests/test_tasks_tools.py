@@ -8,29 +8,21 @@ import pybullet as pb
 import pytest
 
 from tgm.sim.env import TgmEnv
-from tgm.sim.expert import check_expert, record_demo
+from task_helpers import assert_expert_succeeds, assert_same_episode, assert_untouched_scene_fails, env_fixture
 
 TASKS = ("drag_stick", "hockey")
 
 
-@pytest.fixture(scope="module", params=TASKS)
-def env(request):
-    e = TgmEnv(request.param, image_size=32)
-    yield e
-    e.close()
+env = env_fixture(TASKS)
 
 
 @pytest.mark.parametrize("seed", [0, 1000000])
 def test_expert_succeeds(env, seed):
-    ok, cause = check_expert(env, seed)
-    assert ok, f"{env.task_name} seed {seed}: {cause}"
+    assert_expert_succeeds(env, [seed])
 
 
 def test_untouched_scene_fails(env):
-    for seed in (0, 1, 2):
-        env.reset_state_only(seed)
-        env.world.settle(0.5)
-        assert not env.task.success(env.world), f"{env.task_name} seed {seed} succeeds without acting"
+    assert_untouched_scene_fails(env, (0, 1, 2))
 
 
 def test_instructions_per_variation(env):
@@ -64,12 +56,7 @@ def test_factors_declared(env):
 
 
 def test_same_seed_gives_byte_identical_episode(env):
-    a, _ = record_demo(env, 5)
-    b, _ = record_demo(env, 5)
-    assert a.success
-    for name in ("rgb", "depth", "gripper_pose", "joint_positions", "keyframes", "keyframe_actions"):
-        assert np.array_equal(getattr(a, name), getattr(b, name)), name
-    assert a.instruction == b.instruction
+    assert_same_episode(env.task_name, 5)
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -1,6 +1,6 @@
 """Helpers shared by the insertion-group tasks (close_jar, meat_off_grill, insert_onto_square_peg,
-place_shape_in_shape_sorter): multi-shape rigid bodies with per-part yaw and cylinders, box-decomposition of a
-plate with holes, and the transform bookkeeping of a held object (grasp offset -> gripper target)."""
+place_shape_in_shape_sorter): bodies scaled by their role's size factor, box-decomposition of a plate with holes,
+and the transform bookkeeping of a held object (grasp offset -> gripper target)."""
 
 from __future__ import annotations
 
@@ -8,11 +8,8 @@ import numpy as np
 import pybullet as pb
 
 from tgm.core.geometry import wrap_angle
-from tgm.sim.colors import rgba
+from tgm.sim.tasks._shapes import add_shapes, rot2
 from tgm.sim.world import Obj, World, yaw_of
-
-MAX_SHAPES = 16
-
 
 def role_scale(world: World, role: str | None, scalable: bool = True) -> float:
     """The MO-SIZE / RO-SIZE scale World.add_* would apply to an object of ``role``."""
@@ -24,61 +21,12 @@ def role_scale(world: World, role: str | None, scalable: bool = True) -> float:
 def add_parts(world: World, name: str, parts: list[tuple], position, color, mass: float = 0.1, yaw: float = 0.0,
               role: str | None = None, friction: float = 1.0, scale: float = 1.0, size: tuple = (),
               semantic_color: bool = False, colors: list | None = None) -> Obj:
-    """A rigid body of boxes and cylinders: parts = [("box", half_extents, offset[, yaw]) |
-    ("cyl", (radius, half_height), offset)], all already in metres; ``scale`` multiplies every dimension and
-    offset (pass ``role_scale``). ``size`` is stored on the Obj (scaled by the caller's convention)."""
+    """``add_shapes`` with parts ``("box", half_extents, offset[, yaw]) | ("cyl", (radius, half_height), offset)``
+    in metres before ``scale``, which multiplies every dimension and offset (pass ``role_scale``)."""
     s = float(scale)
-    types, halves, radii, lengths, offs, orns, cols = [], [], [], [], [], [], []
-    for i, part in enumerate(parts):
-        kind, dims, off = part[0], part[1], part[2]
-        pyaw = part[3] if len(part) > 3 else 0.0
-        offs.append([o * s for o in off])
-        orns.append(list(pb.getQuaternionFromEuler([0, 0, pyaw])))
-        if kind == "box":
-            types.append(pb.GEOM_BOX)
-            halves.append([h * s for h in dims])
-            radii.append(0.0)
-            lengths.append(0.0)
-        elif kind == "cyl":
-            types.append(pb.GEOM_CYLINDER)
-            halves.append([0.0, 0.0, 0.0])
-            radii.append(dims[0] * s)
-            lengths.append(2 * dims[1] * s)
-        else:
-            raise ValueError(f"unknown part kind {kind!r}")
-        cols.append(rgba(colors[i] if colors is not None else color))
-    c = world.c
-    # PyBullet holds at most 16 shapes per shape array (more crash createVisualShapeArray): bodies with more
-    # parts get the extra chunks as fixed links (all links are recoloured together through Obj.links)
-    chunks = [list(range(i, min(i + MAX_SHAPES, len(types)))) for i in range(0, len(types), MAX_SHAPES)]
-    cols_ids, vis_ids = [], []
-    for idx in chunks:
-        pick = lambda xs: [xs[i] for i in idx]  # noqa: E731
-        cols_ids.append(pb.createCollisionShapeArray(
-            pick(types), radii=pick(radii), halfExtents=pick(halves), lengths=pick(lengths),
-            collisionFramePositions=pick(offs), collisionFrameOrientations=pick(orns), physicsClientId=c))
-        vis_ids.append(pb.createVisualShapeArray(
-            pick(types), radii=pick(radii), halfExtents=pick(halves), lengths=pick(lengths),
-            visualFramePositions=pick(offs), visualFrameOrientations=pick(orns), rgbaColors=pick(cols),
-            physicsClientId=c))
-    n = len(chunks) - 1
-    if n and mass > 0:
-        raise ValueError(f"{name}: a dynamic body may have at most {MAX_SHAPES} parts")
-    body = pb.createMultiBody(mass, cols_ids[0], vis_ids[0], list(position), pb.getQuaternionFromEuler([0, 0, yaw]),
-                              linkMasses=[0.0] * n, linkCollisionShapeIndices=cols_ids[1:],
-                              linkVisualShapeIndices=vis_ids[1:], linkPositions=[[0, 0, 0]] * n,
-                              linkOrientations=[[0, 0, 0, 1]] * n, linkInertialFramePositions=[[0, 0, 0]] * n,
-                              linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
-                              linkJointTypes=[pb.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
-                              physicsClientId=c)
-    links = [-1, *range(n)]
-    for link in links:
-        pb.changeDynamics(body, link, lateralFriction=friction, spinningFriction=0.002, rollingFriction=0.0001,
-                          physicsClientId=c)
-    obj = world.register(name, body, "compound", tuple(size) if size else (s,), color, role=role, links=links,
-                         semantic_color=semantic_color)
-    obj.scale = s
-    return obj
+    scaled = [(p[0], [d * s for d in p[1]], [o * s for o in p[2]], p[3] if len(p) > 3 else 0.0) for p in parts]
+    return add_shapes(world, name, scaled, position, color, mass=mass, yaw=yaw, role=role, friction=friction,
+                      size=size, scale=s, colors=colors, semantic_color=semantic_color)
 
 
 def plate_with_holes(outer_half: tuple[float, float], holes: list[list[tuple]]) -> list[tuple]:
@@ -114,20 +62,9 @@ def plate_with_holes(outer_half: tuple[float, float], holes: list[list[tuple]]) 
     return [((b - a) / 2, (d - c) / 2, (a + b) / 2, (c + d) / 2) for a, b, c, d in out]
 
 
-def tilt_of(quat) -> float:
-    """Angle (rad) between the body's z axis and world z."""
-    m = np.array(pb.getMatrixFromQuaternion(list(quat))).reshape(3, 3)
-    return float(np.arccos(np.clip(m[2, 2], -1.0, 1.0)))
-
-
 def fold_gripper_yaw(yaw: float) -> float:
     """The parallel gripper is symmetric under a half turn: fold a yaw into [-pi/2, pi/2)."""
     return float((yaw + np.pi / 2) % np.pi - np.pi / 2)
-
-
-def rot2(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s], [s, c]])
 
 
 def held_offset(world: World, name: str) -> dict:

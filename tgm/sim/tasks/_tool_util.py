@@ -13,8 +13,8 @@ from tgm.sim.tasks._insertion_util import (
     gripper_target,
     held_offset,
     reserve_points,
-    rot2,
 )
+from tgm.sim.tasks._shapes import rot2
 from tgm.sim.world import World, yaw_of
 
 GRASP_BELOW_TOP = 0.005     # grasp frame below the stick's top face (the fingertips reach ~11 mm lower)

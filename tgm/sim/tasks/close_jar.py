@@ -16,8 +16,8 @@ from tgm.sim.tasks._insertion_util import (
     gripper_target,
     held_offset,
     role_scale,
-    tilt_of,
 )
+from tgm.sim.tasks._shapes import tilt
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 
@@ -96,5 +96,5 @@ class CloseJar(Task):
         top = jp[2] + jar.size[1]
         centred = np.linalg.norm(lp[:2] - jp[:2]) < XY_TOL * max(jar.scale, 1.0)
         on_rim = -0.004 < lp[2] - self.lid.size[1] - top < 0.01
-        level = tilt_of(lq) < 0.15 and tilt_of(jq) < 0.15
+        level = tilt(lq) < 0.15 and tilt(jq) < 0.15
         return bool(centred and on_rim and level and not world.grasped_objects())

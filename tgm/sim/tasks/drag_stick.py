@@ -24,8 +24,9 @@ from typing import ClassVar
 import numpy as np
 import pybullet as pb
 
-from tgm.sim.colors import COLOR_NAMES, COLORS, rgba
-from tgm.sim.tasks._insertion_util import role_scale, rot2
+from tgm.sim.colors import COLOR_NAMES, COLORS
+from tgm.sim.tasks._insertion_util import role_scale
+from tgm.sim.tasks._shapes import add_colour_pads, rot2
 from tgm.sim.tasks._tool_util import (
     LIFT_Z,
     footprint,
@@ -105,15 +106,7 @@ class DragStick(Task):
             raise RuntimeError("could not lay out the drag_stick scene")
         order = rng.permutation(N_TARGETS)          # which spot gets which colour
         self.target_half = half
-        self.target_names = []
-        for k, i in enumerate(order):
-            name = f"target_{colors[i]}"
-            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[half, half, TARGET_THICK],
-                                       rgbaColor=rgba(COLORS[colors[i]]), physicsClientId=world.c)
-            body = pb.createMultiBody(0, -1, vis, [*spots[k], TARGET_THICK], physicsClientId=world.c)
-            world.register(name, body, "box", (half, half, TARGET_THICK), COLORS[colors[i]], role="receiver",
-                           semantic_color=True)
-            self.target_names.append(name)
+        self.target_names = add_colour_pads(world, [colors[i] for i in order], spots, half, TARGET_THICK)
         self.target = f"target_{color}"
         goal = np.asarray(spots[int(np.where(order == 0)[0][0])])
         d = goal - cube

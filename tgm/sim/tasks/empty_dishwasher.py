@@ -28,7 +28,7 @@ from tgm.sim.tasks._insertion_util import (
     reserve_footprint,
     role_scale,
 )
-from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, rot2, touching
+from tgm.sim.tasks._shapes import add_shapes, quat_rpy, rot2, touching
 from tgm.sim.tasks.base import Task
 
 PLATE_R = 0.05
@@ -132,7 +132,7 @@ class EmptyDishwasher(Task):
                 post_hh = (side_top - 2 * BASE_HT * rs) / 2
                 parts.append(("box", (SIDE_WIRE[0], SIDE_WIRE[0], post_hh),
                               (sx * (half_len - SIDE_WIRE[0]), sy * wire_y, 2 * BASE_HT * rs + post_hh), [0, 0, 0, 1]))
-        self.rack = add_shapes(world, "dish_rack", parts, (rc[0], rc[1], 0.0), RACK_COLOR, yaw=ryaw,
+        self.rack = add_shapes(world, "dish_rack", parts, (rc[0], rc[1], 0.0), RACK_COLOR, mass=0.0, yaw=ryaw,
                                role="receiver", scale=rs, size=(half_len, half_w, max(tine_top, side_top)))
         reserve_footprint(world, self.rack)
         self.mat = world.add_box("mat", (MAT_HALF, MAT_HALF, MAT_HT), (mc[0], mc[1], MAT_HT), MAT_COLOR,

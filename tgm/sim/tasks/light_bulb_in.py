@@ -24,7 +24,7 @@ import numpy as np
 
 from tgm.core.geometry import wrap_angle
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._bulb_sweep_util import add_shapes, ring_parts, tilt
+from tgm.sim.tasks._shapes import add_shapes, ring_parts, tilt
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 

@@ -31,7 +31,7 @@ from tgm.sim.tasks._insertion_util import (
     reserve_footprint,
     role_scale,
 )
-from tgm.sim.tasks._racks_util import add_shapes, quat_rpy, touching, unit
+from tgm.sim.tasks._shapes import add_shapes, quat_rpy, touching, unit
 from tgm.sim.robot import ARM_JOINTS
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import motion_waypoints, yaw_of
@@ -165,7 +165,7 @@ class PlaceCups(Task):
         else:
             raise RuntimeError("could not place a mug tree with every branch in reach and the cups around it")
         parts = self._tree_parts(tc)
-        self.tree = add_shapes(world, "mug_tree", parts, (tc[0], tc[1], 0.0), TREE_COLOR, role="receiver",
+        self.tree = add_shapes(world, "mug_tree", parts, (tc[0], tc[1], 0.0), TREE_COLOR, mass=0.0, role="receiver",
                                scale=rs, size=(TREE_BASE[0] * rs, self.tree_top))
         reserve_footprint(world, self.tree)
         names = list(COLOR_NAMES)

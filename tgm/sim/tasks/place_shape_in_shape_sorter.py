@@ -23,8 +23,8 @@ from tgm.sim.tasks._insertion_util import (
     plate_with_holes,
     reserve_footprint,
     role_scale,
-    rot2,
 )
+from tgm.sim.tasks._shapes import rot2
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 

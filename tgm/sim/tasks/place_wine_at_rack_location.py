@@ -22,9 +22,8 @@ from tgm.sim.tasks._insertion_util import (
     held_offset,
     reserve_footprint,
     role_scale,
-    rot2,
-    tilt_of,
 )
+from tgm.sim.tasks._shapes import rot2, tilt
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 
@@ -149,7 +148,7 @@ class PlaceWineAtRackLocation(Task):
         local = rot2(yaw_of(rq)).T @ (p[:2] - rp[:2])
         bottom = p[2] - ORIGIN_H * self.bottle.scale
         return bool(abs(local[0]) < self.cell and abs(local[1] - SLOT_SIDE[slot] * self.pitch) < self.cell
-                    and bottom < self.rim - 0.02 and tilt_of(q) < 0.35)
+                    and bottom < self.rim - 0.02 and tilt(q) < 0.35)
 
     def success(self, world):
         return self.in_slot(world, self.slot) and not world.grasped_objects()

@@ -21,8 +21,8 @@ from tgm.sim.tasks._insertion_util import (
     add_parts,
     fold_gripper_yaw,
     role_scale,
-    rot2,
 )
+from tgm.sim.tasks._shapes import rot2
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 

@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from tgm.sim.colors import COLOR_NAMES, COLORS, rgba
+from tgm.sim.colors import COLOR_NAMES, COLORS
+from tgm.sim.tasks._shapes import add_colour_pads
 from tgm.sim.tasks.base import Task
 
 BLOCK_HALF = 0.02
@@ -63,15 +64,7 @@ class SlideBlockToColorTarget(Task):
         if block_spot is None:
             raise RuntimeError("could not place the block")
         self.target_half = half
-        self.target_names = []
-        for k, i in enumerate(order):
-            name = f"target_{colors[i]}"
-            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[half, half, TARGET_THICK],
-                                       rgbaColor=rgba(COLORS[colors[i]]), physicsClientId=world.c)
-            body = pb.createMultiBody(0, -1, vis, [*spots[k], TARGET_THICK], physicsClientId=world.c)
-            world.register(name, body, "box", (half, half, TARGET_THICK), COLORS[colors[i]], role="receiver",
-                           semantic_color=True)
-            self.target_names.append(name)
+        self.target_names = add_colour_pads(world, [colors[i] for i in order], spots, half, TARGET_THICK)
         self.target = f"target_{color}"
         goal = np.asarray(spots[goal_k])
         d = goal - block_spot

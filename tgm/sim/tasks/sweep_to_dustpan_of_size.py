@@ -25,7 +25,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.sim.colors import COLORS
-from tgm.sim.tasks._bulb_sweep_util import add_shapes, rot2
+from tgm.sim.tasks._shapes import add_shapes, rot2
 from tgm.sim.tasks._insertion_util import (
     fold_gripper_yaw,
     gripper_target,
