@@ -152,6 +152,49 @@ def test_dask_local_runner_completes_the_study(study):
     assert res["failures"] == {} and res["success"] == first["success"]
 
 
+def test_a_dask_cluster_on_localhost_runs_every_stage_with_the_local_runners_figures(study, tmp_path):
+    """A real cluster, as the paper preset uses one: ``dask scheduler`` and two ``dask worker`` processes on
+    127.0.0.1; the smoke study on a fresh work folder runs every stage on the workers and gets the figures of the
+    local runner."""
+    from distributed import Client
+
+    from tgm.track.ui import free_port
+
+    home, first = study
+    port, dask = free_port(), str(Path(sys.executable).with_name("dask"))
+    env = {**_env(home), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}   # a worker's stage may start processes
+    log = open(tmp_path / "dask.log", "w")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              env=env, stdout=log, stderr=subprocess.STDOUT)]
+    try:
+        for i in range(2):
+            procs.append(subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--host", "127.0.0.1",
+                                           "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                                           "--local-directory", str(tmp_path / f"worker{i}")],
+                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+        with Client(f"tcp://127.0.0.1:{port}", timeout=120) as client:
+            client.wait_for_workers(2, timeout=120)
+            res = _tgm(home, *SMOKE, "--runner", f"dask://127.0.0.1:{port}", "--work-dir", str(tmp_path / "work"),
+                       "--experiment", "tgm-smoke-dask")
+            ran_on = client.run(os.getpid)   # worker address -> pid
+        assert set(res["stages"].values()) == {"ran"}, res["stages"]   # nothing reused from the local run
+        assert res["failures"] == {} and res["success"] == first["success"]
+        pids = {json.loads(m.read_text())["stage_pid"] for m in (tmp_path / "work").glob("*/*/manifest.json")}
+        assert pids and pids <= set(ran_on.values()), (pids, ran_on)   # every stage ran in a worker process
+        runs = _runs(home, "tgm-smoke-dask", res["parent_run_id"])
+        assert runs["train/full"].data.tags["content_key"] == _runs(home, first["experiment"],
+                                                                    first["parent_run_id"])["train/full"].data.tags["content_key"]
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+
+
 def test_bad_parameters_fail_before_any_work(tmp_path):
     for args, msg in ((["--variants", "fulll"], "unknown variant"), (["--preset", "quik"], "'quik' is not one of"),
                       (["--tasks", "stack_blokcs"], "unknown task"), (["--set", "train.stepz=3"], "stepz")):

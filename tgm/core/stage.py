@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import os
+import socket
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -140,9 +142,11 @@ class Stage:
         return m if m and m.get("stage_key") == key and m.get("complete", True) else None
 
     def run(self, cfg, inputs: Mapping[str, str | Path], out: str | Path, key: str, **options) -> dict:
-        """Run into ``out`` and mark it finished for ``key``; the manifest records when the stage ran."""
+        """Run into ``out`` and mark it finished for ``key``; the manifest records when and where (host, process)
+        the stage ran."""
         started = time.time()
         m = self.fn(cfg, {n: Path(p) for n, p in inputs.items()}, Path(out), **options)
-        m = {**(m or read_manifest(out) or {}), "stage_key": key, "stage_interval": [started, time.time()]}
+        m = {**(m or read_manifest(out) or {}), "stage_key": key, "stage_interval": [started, time.time()],
+             "stage_host": socket.gethostname(), "stage_pid": os.getpid()}
         write_manifest(out, m)
         return m
