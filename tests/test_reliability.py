@@ -515,8 +515,11 @@ def test_demos_verify_fails_on_a_missing_index(replay, tmp_path):
 
 
 # ------------------------------------------------------------------ (9) minor
-def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path):
-    import socket
+@pytest.mark.parametrize("when", ["serving", "starting"])
+def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path, when):
+    """SIGTERM once the URL is printed, or while the server is still starting: tgm ui and every process it
+    started (the server and its worker, in their own session) end within 10 s."""
+    import psutil
 
     from tgm.track.ui import free_port
 
@@ -524,18 +527,23 @@ def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path):
     (tmp_path / "store").mkdir()
     p = _start(tmp_path, "ui", "--experiment", "tgm-smoke", "--port", str(port),
                "--tracking-uri", f"sqlite:///{tmp_path / 'store' / 'mlflow.db'}")
-    line = p.stdout.readline()   # the URL, once the server answers
-    assert f":{port}/" in line, (line, p.stderr.read() if p.poll() is not None else "")
+    started = []
+    if when == "serving":
+        line = p.stdout.readline()   # the URL, once the server answers
+        assert f":{port}/" in line, (line, p.stderr.read() if p.poll() is not None else "")
+        started = psutil.Process(p.pid).children(recursive=True)
+    else:
+        deadline = time.monotonic() + 60
+        while not started and time.monotonic() < deadline:   # the server process exists, its port not yet open
+            started = psutil.Process(p.pid).children(recursive=True)
+            time.sleep(0.05)
+    assert started, "tgm ui started no server"
     t0 = time.monotonic()
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=30)
     assert time.monotonic() - t0 < 10
-    while True:   # the server's worker closes its socket within the same 10 s (later under a loaded machine's CI)
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) != 0:
-                break
-        assert time.monotonic() - t0 < 10, "the MLflow server still listens"
-        time.sleep(0.5)
+    gone, alive = psutil.wait_procs(started, timeout=max(0.1, 10 - (time.monotonic() - t0)))
+    assert not alive, f"still running 10 s after SIGTERM: {[a.cmdline()[:3] for a in alive]}"
 
 
 def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_completes(tmp_path):

@@ -537,19 +537,22 @@ def ui(experiment: str = typer.Option("tgm-quick", "--experiment", help="the stu
 
     try:
         check_name(experiment, "experiment")
-        proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment, parent_run_id="latest")
-    except (ConfigError, TrackingError, LookupError) as e:
+    except ConfigError as e:
         _fail(str(e))
 
     def stop(signum, frame):   # SIGTERM stops the server as Ctrl-C does
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, stop)
-    typer.echo(url)
-    if proc is None:          # a tracking server serves its own UI
-        return
-    try:
-        proc.wait()
+    proc = None
+    try:   # from here on a signal, wherever it lands, stops the server (started in its own session)
+        try:
+            proc, url = start_ui(tracking_uri, host=host, port=port, experiment=experiment, parent_run_id="latest")
+        except (TrackingError, LookupError) as e:
+            _fail(str(e))
+        typer.echo(url)
+        if proc is not None:      # None: a tracking server serves its own UI
+            proc.wait()
     except KeyboardInterrupt:
         pass
     finally:

@@ -79,6 +79,15 @@ def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None =
     out = open(log_file, "ab") if log_file else subprocess.DEVNULL
     proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
     base = f"http://{host}:{port}"
+    try:
+        _wait_healthy(proc, base, timeout_s, cmd)
+    except BaseException:   # a time-out, or a signal (Ctrl-C) while waiting: the server goes too
+        stop_ui(proc)
+        raise
+    return proc, study_url(base, exp_id, parent_run_id, view)
+
+
+def _wait_healthy(proc: subprocess.Popen, base: str, timeout_s: float, cmd: list[str]) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
         if proc.poll() is not None:
@@ -86,14 +95,12 @@ def start_ui(uri: str | None = None, host: str = "127.0.0.1", port: int | None =
         try:
             with urllib.request.urlopen(f"{base}/health", timeout=2) as r:
                 if r.status == 200:
-                    break
+                    return
         except OSError:
             pass
         if time.monotonic() > deadline:
-            stop_ui(proc)
             raise TimeoutError(f"mlflow ui did not answer on {base} within {timeout_s:.0f} s")
         time.sleep(0.3)
-    return proc, study_url(base, exp_id, parent_run_id, view)
 
 
 def is_server_uri(uri: str) -> bool:
