@@ -33,7 +33,7 @@ for t in NEW:
     o = {k[1]: v for k, v in orc.items() if k[0] == t}
     if o:
         w = min(o.items(), key=lambda kv: kv[1][0] / kv[1][1])
-        os_ = f"{w[1][0]}/{w[1][1]} ({w[0]}; seeds {w[1][2][:3]})" if w[1][0] < w[1][1] else f"25/25 in all {len(o)} settings"
+        os_ = f"{w[1][0]}/{w[1][1]} ({w[0]}; seeds {w[1][2][:3]})" if w[1][0] < w[1][1] else (f"{w[1][0]}/{w[1][1]} in all {len(o)} settings" if len({v[1] for v in o.values()}) == 1 else f"100% in all {len(o)} settings ({min(v[1] for v in o.values())}-{max(v[1] for v in o.values())} seeds each)")
     else: os_ = "not run"
     r = [v for k, v in rnd.items() if k[0] == t]
     rs = f"{r[0][0]}/{r[0][1]}" if r else "not run"
