@@ -75,7 +75,7 @@ def test_replay_build_and_compare(store, tmp_path):
     (["demos", "generate", "--tasks", "stack_blokcs", "--out", "/tmp/x"], "valid tasks"),
     (["demos", "generate", "--perturbation", "mo_colour", "--out", "/tmp/x"], "valid: "),
     (["demos", "generate", "--preset", "quik", "--out", "/tmp/x"],
-     "Invalid value for '--preset': Value error, 'quik' is not one of 'smoke', 'quick', 'standard', 'paper'."),
+     "Invalid value for '--preset': Value error, 'quik' is not one of 'smoke', 'quick', 'study', 'standard', 'paper'."),
     (["demos", "export", "/tmp", "--format", "zarr", "--out", "/tmp/x"],
      "Invalid value for '--format': Value error, 'zarr' is not one of 'lerobot', 'robomimic'."),
     (["replay", "build", "--demos", "/nonexistent", "--out", "/tmp/x"], "/nonexistent"),
@@ -96,7 +96,7 @@ def test_replay_build_and_compare(store, tmp_path):
      "Invalid value for '--split': Value error, 'TEST' is not one of 'train', 'val', 'test'."),
     (["ablate", "--preset", "smoke", "--runner", "ray"],
      "Invalid value for '--runner': 'ray' is not one of local, dask-local, dask://HOST:PORT"),
-    (["ablate", "--preset", "smok"], "'smok' is not one of 'smoke', 'quick', 'standard', 'paper'."),
+    (["ablate", "--preset", "smok"], "'smok' is not one of 'smoke', 'quick', 'study', 'standard', 'paper'."),
 ])
 def test_bad_input_is_a_clear_error(args, message):
     """Choices are typer choice types (Literal): rejected before any work (exit 2, nothing written), the message
@@ -113,7 +113,7 @@ def test_help_lists_the_choices_and_completion_offers_them():
     env = {**os.environ, "_TGM_COMPLETE": "complete_bash", "COMP_WORDS": "tgm train --preset ", "COMP_CWORD": "3"}
     c = subprocess.run([str(Path(sys.executable).parent / "tgm")], env=env, capture_output=True, text=True,
                        timeout=120)
-    assert c.stdout.split() == ["smoke", "quick", "standard", "paper"], c.stdout + c.stderr
+    assert c.stdout.split() == ["smoke", "quick", "study", "standard", "paper"], c.stdout + c.stderr
 
 
 def test_eval_caps_the_actions_per_episode(tmp_path):

@@ -204,3 +204,21 @@ def test_the_key_scan_sees_reads_through_their_section_only(tmp_path):
         assert k not in unread, k
     for k in ("sim.physics_hz", "sim.control_hz", "train.lr", "demos.seed"):
         assert k in unread, k
+
+
+def test_a_presets_training_seeds_are_the_studys_and_never_part_of_a_policys_key(tmp_path):
+    from tgm.config import policy_config
+    from tgm.core.io import write_manifest
+    from tgm.flows.ablation import check_train_seeds
+    from tgm.train.stage import TRAIN
+
+    study = load_config("study", "full")
+    assert check_train_seeds(None, study) == [0, 1, 2] and check_train_seeds([4], study) == [4]
+    assert check_train_seeds(None, load_config("quick", "full")) == [0]
+    one = load_config("study", "full", ["train.seeds=[0]"])
+    write_manifest(tmp_path, {"stage_key": "r"})     # a finished replay folder, as the key reads its identity
+    key = lambda cfg, seed=0: TRAIN.key(policy_config(cfg, seed).model_dump(mode="json"), {"replay": tmp_path})  # noqa: E731
+    assert key(study) == key(one)                      # seed 0's policy is the same whichever seeds the study has
+    assert key(study) != key(study, 1)
+    with pytest.raises(ConfigError):
+        load_config("study", "full", ["train.seeds=[]"])

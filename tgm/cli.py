@@ -339,13 +339,13 @@ def train(
     overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. train.steps=500"),
 ):
     """Train one variant (progress bar with ETA; resumes from the last checkpoint in OUT)."""
-    from tgm.config import ConfigError, load_config
+    from tgm.config import ConfigError, load_config, policy_config
     from tgm.flows.common import project_home, stage_dir, text_cache_path
     from tgm.train.loop import TrainingDiverged
     from tgm.train.stage import TRAIN
 
     try:
-        cfg = load_config(preset, variant, overrides or [])
+        cfg = policy_config(load_config(preset, variant, overrides or []))
     except ConfigError as e:
         _fail(str(e))
     if not (replay / "manifest.json").exists():
@@ -471,7 +471,7 @@ def ablate(
         _fail(f"--train-seeds takes integers, e.g. 0,1,2; got {train_seeds}")
     try:
         cfgs = plan(preset, _split(variants) or None, _split(tasks) or None, seed, overrides, vo)
-        check_train_seeds(seeds, next(iter(cfgs.values())).train.seed)
+        check_train_seeds(seeds, next(iter(cfgs.values())))
         check_refresh(_split(refresh))
         check_experiment(experiment, preset)
     except AblationParameterError as e:

@@ -17,7 +17,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 ABLATIONS_DIR = Path(__file__).resolve().parent / "ablations"   # inside the package: a wheel ships them
-PRESETS = ("smoke", "quick", "standard", "paper")
+PRESETS = ("smoke", "quick", "study", "standard", "paper")
 # the six of Tables I-III, then full with one Sec. III-A cleaning remedy off (the remedy table's measured column)
 REMEDY_VARIANTS = ("wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset")
 MODEL_VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")   # Tables I-III; a study's default
@@ -269,6 +269,9 @@ class TrainConfig(Strict):
     keyframe_period: PosInt = 2
     demo_aug_period: PosInt = 1
     seed: NonNegInt = 0
+    # the training seeds a study trains every variant on (scale: a preset's choice; --train-seeds overrides);
+    # None: [seed]. Each policy's own config has seed = its seed and seeds = None
+    seeds: Annotated[list[NonNegInt], Field(min_length=1)] | None = None
     threads: PosInt = 1
     device: Annotated[str, Field(pattern=r"^(auto|cpu|mps|cuda(:[0-9]+)?)$")] = "auto"
 
@@ -310,6 +313,13 @@ class ExperimentConfig(Strict):
     train: TrainConfig = TrainConfig()
     eval: EvalConfig = EvalConfig()
     tracking: TrackingConfig = TrackingConfig()
+
+
+def policy_config(cfg: ExperimentConfig, seed: int | None = None) -> ExperimentConfig:
+    """The config one policy trains with: ``train.seed`` = ``seed`` (default: its own) and no study seed list,
+    so a policy's content key is the same whichever other seeds its study trains (``tgm ablate``, ``tgm train``)."""
+    seed = cfg.train.seed if seed is None else int(seed)
+    return cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": seed, "seeds": None})})
 
 
 def deep_merge(base: dict, over: dict) -> dict:

@@ -29,6 +29,7 @@ from prefect import flow, get_run_logger  # noqa: E402
 from prefect.artifacts import create_markdown_artifact  # noqa: E402
 from prefect.runtime import flow_run  # noqa: E402
 
+from tgm.config import policy_config  # noqa: E402
 from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
 from tgm.evaluate.stage import EVALUATE  # noqa: E402
 from tgm.flows.tasks import CACHED, RAN, report_task, submit_stage  # noqa: E402
@@ -86,8 +87,10 @@ def plan(preset: str, variants=None, tasks=None, seeds=None, overrides=None, var
     return cfgs
 
 
-def check_train_seeds(train_seeds, default: int) -> list[int]:
-    seeds = [int(default)] if not train_seeds else [int(x) for x in train_seeds]
+def check_train_seeds(train_seeds, cfg) -> list[int]:
+    """The training seeds of a study: ``--train-seeds``, else the preset's ``train.seeds``, else ``train.seed``."""
+    default = cfg.train.seeds or [cfg.train.seed]
+    seeds = [int(x) for x in (train_seeds or default)]
     if any(x < 0 for x in seeds) or len(set(seeds)) != len(seeds):
         raise AblationParameterError(f"training seeds must be distinct and >= 0, got {seeds}")
     return seeds
@@ -131,7 +134,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     check_refresh(refresh)
     experiment = check_experiment(experiment, preset)
     cfgs = plan(preset, variants, tasks, seeds, reveal(overrides), reveal(variant_overrides))   # fail before work
-    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values())).train.seed))
+    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values()))))
     task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
     uri = resolve_tracking_uri(reveal(tracking_uri) or next(iter(cfgs.values())).tracking.uri)
     work = Path(work_dir) if work_dir else project_home() / "work"
@@ -198,7 +201,7 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
     refresh = check_refresh(refresh)
     work = Path(work_dir)
     any_cfg = next(iter(cfgs.values()))
-    seeds_list = check_train_seeds(train_seeds, any_cfg.train.seed)
+    seeds_list = check_train_seeds(train_seeds, any_cfg)
     tracker = Tracker(tracking_uri, experiment)
     stale = tracker.fail_stale_runs()   # runs of a study killed outright (kill -9) are not left RUNNING
     if stale:
@@ -277,7 +280,7 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
                        name=replay_names[key], variant=replay_for[key])
 
         # training: every variant on every training seed, in parallel (bounded pool)
-        runs = {(v, seed): _with_train_seed(cfg, seed) for v, cfg in cfgs.items() for seed in seeds_list}
+        runs = {(v, seed): policy_config(cfg, seed) for v, cfg in cfgs.items() for seed in seeds_list}
         train_futs, train_keys, train_dirs = {}, {}, {}
         text_cache = str(text_cache_path(work))
         for (v, seed), cfg in runs.items():
@@ -376,10 +379,6 @@ def _seed_suffix(seed: int, sep: str = "/seed") -> str:
     return "" if seed == 0 else f"{sep}{seed}"
 
 
-def _with_train_seed(cfg, seed: int):
-    return cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": int(seed)})})
-
-
 def _union_seconds(intervals, since: float) -> float:
     """Seconds of wall clock (after ``since``) during which at least one stage was running."""
     spans = sorted((max(a, since), b) for a, b in intervals if b > since)
@@ -403,7 +402,7 @@ def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, t
     from tgm.track.secrets import hide, hide_overrides
 
     cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)   # fail before any work
-    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values())).train.seed))
+    n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values()))))
     check_refresh(refresh)
     check_experiment(experiment, preset)
     make_task_runner(runner, max_workers=len(cfgs) * n_seeds)   # a bad runner fails here
