@@ -2,6 +2,7 @@
 # The task-suite standards for the eight tasks of issue 14 (expert, oracle, random, keyframe F1, throughput);
 # docs/results/task_suite/ holds its outputs and benchmarks/task_standards_summary.py turns them into a table.
 # Usage: bash benchmarks/task_standards.sh REPO OUT [part...]; parts: expert expert_visual oracle random f1 throughput
+# (the 16-episode place_cups / stack_blocks rerun: benchmarks/demo_throughput.py --tasks T --episodes 16, two rounds)
 set -uo pipefail
 REPO=$1; OUT=$2; shift 2; PARTS=${*:-expert oracle random f1 expert_visual throughput}
 mkdir -p "$OUT"; cd "$REPO"; export PY=$REPO/.venv/bin/python OUT

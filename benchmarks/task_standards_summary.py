@@ -39,3 +39,30 @@ for t in NEW:
     rs = f"{r[0][0]}/{r[0][1]}" if r else "not run"
     f = f"{f1[t]['f1']:.3f} ({f1[t]['episodes']} demos)" if t in f1 else "not run"
     print(f"| {t} | {e} | {full} | {os_} | {rs} | {f} |")
+# demo throughput (benchmarks/demo_throughput.py, every task one after another in one run): no new task slower
+# than 2x the slowest of the earlier tasks
+thr = {os.path.basename(p)[len("throughput_"):-5]: load(p) for p in sorted(glob.glob(f"{OUT}/throughput_*.json"))}
+thr = {t: v for t, v in thr.items() if v}
+if thr:
+    old = {t: v for t, v in thr.items() if t not in NEW}
+    slowest = min(old, key=lambda t: old[t]["demos_per_hour_1w"]) if old else None
+    print()
+    print("| task | demos/hour, 1 worker | demos/hour, 2 workers | bytes per demo | vs the slowest earlier task (1 worker) |")
+    print("|---|---|---|---|---|")
+    for t, v in sorted(thr.items(), key=lambda kv: kv[1]["demos_per_hour_1w"]):
+        rel = f"{old[slowest]['demos_per_hour_1w'] / v['demos_per_hour_1w']:.2f}x its time" if slowest else "-"
+        print(f"| {t}{' (new)' if t in NEW else ''} | {v['demos_per_hour_1w']:.0f} | {v['demos_per_hour_2w']:.0f} | "
+              f"{v['bytes_per_demo']:,} | {rel} |")
+    if slowest:
+        worst = max((t for t in thr if t in NEW), key=lambda t: old[slowest]["demos_per_hour_1w"] / thr[t]["demos_per_hour_1w"])
+        r = old[slowest]["demos_per_hour_1w"] / thr[worst]["demos_per_hour_1w"]
+        print(f"\nSlowest earlier task: {slowest}; slowest new task: {worst}, {r:.2f}x its time per demo "
+              f"({'within' if r <= 2 else 'over'} the 2x standard).")
+# the closest pair, rerun with 16 episodes per setting in interleaved rounds (throughput16/<task>_round<k>.json)
+rounds = sorted(glob.glob(f"{OUT}/throughput16/place_cups_round*.json"))
+for p in rounds:
+    k = p.rsplit("round", 1)[1][:-5]
+    a, b = load(p), load(f"{OUT}/throughput16/stack_blocks_round{k}.json")
+    if a and b:
+        print(f"16-episode rerun, round {k}: place_cups {a['demos_per_hour_1w']:.0f} vs stack_blocks "
+              f"{b['demos_per_hour_1w']:.0f} demos/hour with 1 worker: {b['demos_per_hour_1w'] / a['demos_per_hour_1w']:.2f}x.")
