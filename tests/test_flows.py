@@ -77,6 +77,9 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
     for f in ("tables/table1_rlbench.md", "tables/table2_colosseum.tex", "tables/sampling_replay.csv"):
         assert (report / f).exists(), f
     assert "full" in (report / "tables/table1_rlbench.md").read_text()
+    head = (report / "report.md").read_text()   # the run behind the tables, rebuilt from the study run
+    assert "| command | `tgm ablate --preset smoke --experiment tgm-smoke --variants full,baseline --set " in head
+    assert "| machine | " in head and "cores" in head
 
 
 def test_rerun_with_same_inputs_is_fully_cached(study):

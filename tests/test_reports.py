@@ -173,7 +173,11 @@ def build_study(uri: str, work: Path) -> tuple[str, str]:
     t = Tracker(uri, EXP)
     old = t.start_parent(c.study_run_name("older"))     # an earlier study that the default must not pick
     t.end(old)
-    parent = t.start_parent(c.study_run_name("smoke"), params={"preset": "smoke"}, tags={"preset": "smoke"})
+    parent = t.start_parent(c.study_run_name("smoke"),   # the parameters and tags the flow gives a study run
+                            params={"preset": "smoke", "variants": list(EVAL_LEVEL), "tasks": list(TASKS),
+                                    "train_seeds": [0], "overrides": ["eval.episodes=5"],
+                                    "variant_overrides": {"wo_cib": ["model.cib_fusion=sum"]}},
+                            tags={"preset": "smoke", "machine": "Test CPU, 2 cores, 24.0 GiB"})
     dm = demos_manifest()
     log_demos(t, parent, dm, "dk", "flow-1", cached=False)
     for strategy in REPLAYS:
@@ -470,6 +474,23 @@ def test_command_line(study, capsys):
     assert main(["--experiment", EXP, "--out", str(base / "cli"), "--tracking-uri", uri]) == 0
     printed = json.loads(capsys.readouterr().out)
     assert "tables/table2_colosseum.tex" in printed and (base / "cli" / "report.md").exists()
+
+
+def test_the_report_names_the_run_that_made_it(study):
+    """Command (rebuilt from the study run's parameters), commit, machine, start and wall time head the report;
+    ``markdown`` names its Markdown file (docs/RESULTS.md)."""
+    from tgm.track.lineage import git_state
+
+    uri, parent, _, base = study
+    written = compile_report(EXP, base / "prov", tracking_uri=uri, parent_run_id=parent, markdown="RESULTS.md")
+    assert "RESULTS.md" in written and not (base / "prov" / "report.md").exists()
+    md = (base / "prov" / "RESULTS.md").read_text()
+    cmd = next(line for line in md.splitlines() if line.startswith("| command |"))
+    assert f"`tgm ablate --preset smoke --experiment {EXP} --variants {','.join(EVAL_LEVEL)} --set eval.episodes=5 " \
+           "--set-variant wo_cib:model.cib_fusion=sum`" in cmd, cmd
+    sha, _ = git_state()
+    assert f"| commit | `{sha[:12]}" in md and "| machine | Test CPU, 2 cores, 24.0 GiB (runner: local) |" in md
+    assert "| started | 20" in md and "UTC |" in md and "| wall time |" in md
 
 
 # ----------------------------------------------------------------------------------- training seeds

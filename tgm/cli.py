@@ -495,6 +495,8 @@ def report(
     parent_run: Optional[str] = typer.Option(None, "--parent-run", help="default: the latest ablation run"),
     work_dir: Optional[Path] = typer.Option(None, "--work-dir", help="the studies' stage outputs, whose failed "
                                             "tracking calls are logged first (default: .tgm/work)"),
+    markdown: str = typer.Option("report.md", "--markdown",
+                                 help="name of the Markdown file with every table (docs/: RESULTS.md)"),
 ):
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files), after
     logging what a study could not log (``tracking_error.json`` in its stage folders) onto its study run."""
@@ -515,7 +517,9 @@ def report(
             parent_run = latest.info.run_id
             typer.echo(f"study: {latest.info.run_name} ({parent_run}), the newest finished study of "
                        f"{experiment}", err=True)
-        written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run)
+        check_name(markdown, "--markdown")
+        written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run,
+                                 markdown=markdown)
     except (LookupError, ConfigError, TrackingError) as e:
         _fail(str(e))
     _print_json({k: str(v) for k, v in written.items()})

@@ -207,11 +207,13 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
     if stale:
         log.warning(f"marked {len(stale)} run(s) of a killed study FAILED: {stale}")
     fid = flow_run_id or _flow_run_id()
-    parent = tracker.start_parent(study_run_name(preset), params={"preset": preset, "variants": list(cfgs),
-                                                                "tasks": any_cfg.demos.tasks,
-                                                                "train_seeds": seeds_list},
+    from tgm.track.lineage import machine_description
+
+    study_params = {"preset": preset, "variants": list(cfgs), "tasks": any_cfg.demos.tasks, "train_seeds": seeds_list,
+                    "overrides": list(overrides or []), "variant_overrides": dict(variant_overrides or {})}
+    parent = tracker.start_parent(study_run_name(preset), params=study_params,
                                   tags={"preset": preset, "prefect_flow_run_id": fid, "runner": runner,
-                                        "task_runner": _task_runner_name()})
+                                        "task_runner": _task_runner_name(), "machine": machine_description()})
     with tracker.system_metrics(parent, interval_s=15.0):   # CPU, memory of the whole study
         isolate = runner == "local"
         status: dict[str, str] = {}   # what each stage instance did in this run: "cached" or "ran"

@@ -16,13 +16,13 @@ from tgm.reports import plots, tables
 from tgm.reports.study import Study, load_study
 
 
-def write_study(study: Study, out_dir: str | Path) -> dict[str, Path]:
+def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md") -> dict[str, Path]:
     out = Path(out_dir)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     md_all = [f"# Report: {study.parent_name or study.parent_id} (experiment {study.experiment})", "",
               f"Study run: `{study.parent_id}`. Variants: {', '.join(tables.ordered_variants(study.variants)) or '—'}.",
-              ""]
+              ""] + provenance_lines(study.provenance)
     seeds = {v: study.train_seeds(v) for v in study.variants if len(study.train_seeds(v)) > 1}
     if seeds:
         md_all += ["Training seeds: " + "; ".join(f"{v}: {', '.join(map(str, s))}" for v, s in seeds.items())
@@ -42,19 +42,36 @@ def write_study(study: Study, out_dir: str | Path) -> dict[str, Path]:
     for name, p in figs.items():
         written[f"figures/{name}"] = p
     md_all += ["## Figures", ""] + [f"![{n}](figures/{n})" for n in sorted(figs)]
-    p = out / "report.md"
+    p = out / markdown
     p.write_text("\n".join(md_all) + "\n", encoding="utf-8")
-    written["report.md"] = p
+    written[markdown] = p
     return dict(sorted(written.items()))
 
 
+def provenance_lines(prov: dict) -> list[str]:
+    """The run behind the tables: command, commit, machine, start and wall time (from the study run)."""
+    if not prov:
+        return []
+    import shlex
+
+    wall = prov.get("wall_time_s")
+    commit = (prov.get("commit") or "unknown")[:12] + (" (uncommitted changes)" if prov.get("dirty") else "")
+    return ["| run | |", "|---|---|",
+            f"| command | `{shlex.join(prov.get('command') or [])}` |",
+            f"| commit | `{commit}` |",
+            f"| machine | {prov.get('machine') or 'unknown'} (runner: {prov.get('runner') or 'local'}) |",
+            f"| started | {prov.get('started') or 'unknown'} |",
+            f"| wall time | {f'{wall / 60:.1f} min' if wall else '—'} ({prov.get('status', '').lower()}) |", ""]
+
+
 def compile_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
-                   parent_run_id: str | None = None, log_to_parent: bool = False) -> dict[str, Path]:
+                   parent_run_id: str | None = None, log_to_parent: bool = False,
+                   markdown: str = "report.md") -> dict[str, Path]:
     """Read the study (latest parent run of ``experiment`` unless ``parent_run_id``) from MLflow and write
     tables (md, tex, csv), figures (png) and ``report.md`` under ``out_dir``. Returns {relative name: path}.
     ``log_to_parent`` also logs the output folder to the parent run under ``report/``."""
     study = load_study(experiment, tracking_uri, parent_run_id)
-    written = write_study(study, out_dir)
+    written = write_study(study, out_dir, markdown)
     if log_to_parent:
         from tgm.track import Tracker
 

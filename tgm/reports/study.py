@@ -105,6 +105,7 @@ class Study:
     failed: list[str] = field(default_factory=list)     # names of runs that did not finish
     train_runs: dict[tuple[str, int], TrainResult] = field(default_factory=dict)   # (variant, train seed) -> run
     warnings: list[str] = field(default_factory=list)   # e.g. outcomes that disagree with a run's metrics
+    provenance: dict = field(default_factory=dict)       # the study run's command, commit, machine, wall time
 
     def train_seeds(self, variant: str) -> list[int]:
         return sorted(s for v, s in self.train_runs if v == variant)
@@ -281,6 +282,41 @@ def merge_seeds(per_seed: dict[int, dict[str, Cell]], outcomes: list[Outcome], l
     return out
 
 
+def provenance(parent, experiment: str) -> dict:
+    """What a reader of the study's results needs to rerun it: the command (from the study run's parameters),
+    the commit, the machine, when it started (UTC) and its wall time."""
+    import datetime
+    import json
+
+    from tgm.track.lineage import GIT_COMMIT_TAG, GIT_DIRTY_TAG
+
+    params, tags = parent.data.params, parent.data.tags
+
+    def values(key: str) -> list:
+        try:
+            v = json.loads(params.get(key, "[]"))
+        except ValueError:
+            v = [params[key]]
+        return v if isinstance(v, list) else [v]
+
+    cmd = ["tgm", "ablate", "--preset", params.get("preset", "?"), "--experiment", experiment]
+    if params.get("variants"):
+        cmd += ["--variants", ",".join(values("variants"))]
+    if len(values("train_seeds")) > 1:
+        cmd += ["--train-seeds", ",".join(map(str, values("train_seeds")))]
+    for kv in values("overrides"):
+        cmd += ["--set", str(kv)]
+    for k in sorted(params):
+        if k.startswith("variant_overrides."):
+            cmd += [a for kv in values(k) for a in ("--set-variant", f"{k.split('.', 1)[1]}:{kv}")]
+    started = parent.info.start_time
+    return {"command": cmd, "commit": tags.get(GIT_COMMIT_TAG), "dirty": tags.get(GIT_DIRTY_TAG) == "true",
+            "machine": tags.get("machine") or tags.get("hardware"), "runner": tags.get("runner"),
+            "started": (datetime.datetime.fromtimestamp(started / 1000, datetime.timezone.utc)
+                        .strftime("%Y-%m-%d %H:%M UTC") if started else None),
+            "wall_time_s": parent.data.metrics.get("wall_time_s"), "status": parent.info.status}
+
+
 def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None) -> Study:
     import os
 
@@ -319,7 +355,8 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
             continue
         chosen[key] = r
     unfinished = sorted({name for key, name in failed if key not in chosen})   # retried successfully: not listed
-    study = Study(experiment, parent.info.run_id, parent.info.run_name, variants, failed=unfinished)
+    study = Study(experiment, parent.info.run_id, parent.info.run_name, variants, failed=unfinished,
+                  provenance=provenance(parent, experiment))
     evals: dict[tuple, dict[int, object]] = {}        # (variant, suite, setting, split) -> {train seed: run}
     for key in sorted(chosen, key=lambda k: tuple(str(x) for x in k)):
         r = chosen[key]

@@ -45,6 +45,28 @@ def hardware_description() -> str:
     return f"CPU ({cores} cores)"
 
 
+def machine_description() -> str:
+    """The machine a study ran on, for its report: CPU model, cores, memory and GPUs, e.g.
+    ``AMD EPYC, 2 cores, 23.4 GiB`` (torch is consulted only if the process already imported it)."""
+    import platform
+
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), model)
+    except OSError:
+        pass
+    parts = [model, f"{os.cpu_count() or 1} cores"]
+    try:
+        import psutil
+
+        parts.append(f"{psutil.virtual_memory().total / 2**30:.1f} GiB")
+    except Exception:  # noqa: BLE001
+        pass
+    gpu = hardware_description()
+    return ", ".join(parts) + (f"; {gpu.split(' + ')[0]}" if " + " in gpu else "")
+
+
 def _prefect_flow_run_id() -> str | None:
     import sys
 
