@@ -190,7 +190,8 @@ def _end_open_runs(uri: str, experiment: str, error: BaseException) -> None:
 
 def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, refresh, overrides,
            variant_overrides, work_dir, train_seeds, flow_run_id) -> dict:
-    from tgm.track import Tracker
+    from tgm.track import Tracker, sync
+    from tgm.track.lineage import machine_description
     from tgm.track.mlflow_store import redact_value
     from tgm.track.stages import log_demos, log_evaluate, log_replay, log_report, log_train
 
@@ -207,8 +208,6 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
     if stale:
         log.warning(f"marked {len(stale)} run(s) of a killed study FAILED: {stale}")
     fid = flow_run_id or _flow_run_id()
-    from tgm.track.lineage import machine_description
-
     study_params = {"preset": preset, "variants": list(cfgs), "tasks": any_cfg.demos.tasks, "train_seeds": seeds_list,
                     "overrides": list(overrides or []), "variant_overrides": dict(variant_overrides or {})}
     parent = tracker.start_parent(study_run_name(preset), params=study_params,
@@ -230,8 +229,6 @@ def _study(preset, variants, tasks, seeds, tracking_uri, experiment, runner, ref
             failure (after the store's own retries) is recorded in the stage folder (``tracking_error.json``),
             replayed onto this study run by ``tgm report`` (``tgm.track.sync``) or logged anew by the next
             ``tgm ablate``, which logs cached stages too."""
-            from tgm.track import sync
-
             try:
                 out = fn(*args, **kwargs)
             except Exception as e:  # noqa: BLE001

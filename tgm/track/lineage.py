@@ -29,20 +29,23 @@ def environment_params() -> dict[str, str]:
     return out
 
 
-def hardware_description() -> str:
-    """E.g. ``1xNVIDIA H100 80GB HBM3 + 16 CPU cores`` or ``CPU (2 cores)``; torch is consulted only if the
-    process already imported it."""
+def _gpus() -> str | None:
+    """E.g. ``1xNVIDIA H100 80GB HBM3``; torch is consulted only if the process already imported it."""
     import sys
 
-    cores = os.cpu_count() or 1
     torch = sys.modules.get("torch")
     try:
         if torch is not None and torch.cuda.is_available():
-            n = torch.cuda.device_count()
-            return f"{n}x{torch.cuda.get_device_name(0)} + {cores} CPU cores"
+            return f"{torch.cuda.device_count()}x{torch.cuda.get_device_name(0)}"
     except Exception:  # noqa: BLE001
         pass
-    return f"CPU ({cores} cores)"
+    return None
+
+
+def hardware_description() -> str:
+    """E.g. ``1xNVIDIA H100 80GB HBM3 + 16 CPU cores`` or ``CPU (2 cores)``."""
+    cores, gpus = os.cpu_count() or 1, _gpus()
+    return f"{gpus} + {cores} CPU cores" if gpus else f"CPU ({cores} cores)"
 
 
 def machine_description() -> str:
@@ -63,8 +66,8 @@ def machine_description() -> str:
         parts.append(f"{psutil.virtual_memory().total / 2**30:.1f} GiB")
     except Exception:  # noqa: BLE001
         pass
-    gpu = hardware_description()
-    return ", ".join(parts) + (f"; {gpu.split(' + ')[0]}" if " + " in gpu else "")
+    gpus = _gpus()
+    return ", ".join(parts) + (f"; {gpus}" if gpus else "")
 
 
 def _prefect_flow_run_id() -> str | None:

@@ -22,16 +22,12 @@ def record_failure(folder: str | Path, label: str, error: str, experiment: str, 
                    args: tuple = (), kwargs: dict | None = None) -> Path:
     """Append one failed call to ``folder/tracking_error.json``; a call outside :data:`CALLS` is recorded for
     the reader (``replayable: false``) and left to the next ``tgm ablate``."""
-    from tgm.core.io import atomic_write_json
-
     path = Path(folder) / ERROR_FILE
-    records = _read(path) if path.exists() else []
     name = getattr(fn, "__name__", str(fn))
     args, kwargs = _scrub(json.loads(json.dumps([list(args), kwargs or {}], default=str)))   # no secret on disk
-    records.append({"label": label, "error": error, "time": time.time(), "experiment": experiment,
+    _write(path, _read(path) + [{"label": label, "error": error, "time": time.time(), "experiment": experiment,
                     "parent": parent, "call": name, "replayable": name in CALLS,
-                    "args": args if name in CALLS else [], "kwargs": kwargs if name in CALLS else {}})
-    atomic_write_json(path, {"failures": records})
+                    "args": args if name in CALLS else [], "kwargs": kwargs if name in CALLS else {}}])
     return path
 
 
@@ -39,13 +35,7 @@ def clear(folder: str | Path, label: str) -> None:
     """A later study logged ``label`` from this folder: its old failure record no longer stands."""
     path = Path(folder) / ERROR_FILE
     if path.exists():
-        rest = [r for r in _read(path) if r.get("label") != label]
-        if rest:
-            from tgm.core.io import atomic_write_json
-
-            atomic_write_json(path, {"failures": rest})
-        else:
-            path.unlink()
+        _write(path, [r for r in _read(path) if r.get("label") != label])
 
 
 def pending(work: str | Path, experiment: str) -> list[tuple[Path, dict]]:
@@ -90,24 +80,27 @@ def _train_run(tracker, parent: str, variant: str, seed: int) -> str | None:
 
 
 def _move_synced(path: Path, rec: dict) -> None:
+    synced = path.with_name(SYNCED_FILE)
+    _write(synced, _read(synced) + [{**rec, "synced": time.time()}])
+    _write(path, [r for r in _read(path) if r != rec])
+
+
+def _write(path: Path, records: list[dict]) -> None:
+    """The record file holds ``records``; none: no file."""
     from tgm.core.io import atomic_write_json
 
-    rest = [r for r in _read(path) if r != rec]
-    synced = path.with_name(SYNCED_FILE)
-    old = _read(synced) if synced.exists() else []
-    atomic_write_json(synced, {"failures": old + [{**rec, "synced": time.time()}]})
-    if rest:
-        atomic_write_json(path, {"failures": rest})
+    if records:
+        atomic_write_json(path, {"failures": records})
     else:
-        path.unlink()
+        path.unlink(missing_ok=True)
 
 
 def _scrub(obj):
-    from tgm.track.secrets import redact_tree, redact_value
+    """Secret-named entries and secret-looking strings (URI userinfo, tokens) redacted, at every depth."""
+    from tgm.track.secrets import REDACTED, is_secret_key, redact_value
 
-    obj = redact_tree(obj)
     if isinstance(obj, dict):
-        return {k: _scrub(v) for k, v in obj.items()}
+        return {k: REDACTED if is_secret_key(k) else _scrub(v) for k, v in obj.items()}
     if isinstance(obj, list):
         return [_scrub(v) for v in obj]
     return redact_value(obj) if isinstance(obj, str) else obj

@@ -11,6 +11,7 @@ from tgm.core.geometry import wrap_angle
 from tgm.sim.tasks._shapes import add_shapes, rot2
 from tgm.sim.world import Obj, World, yaw_of
 
+
 def role_scale(world: World, role: str | None, scalable: bool = True) -> float:
     """The MO-SIZE / RO-SIZE scale World.add_* would apply to an object of ``role``."""
     if not scalable or world.perturbation is None:
