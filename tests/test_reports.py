@@ -50,8 +50,10 @@ EPISODES, REPEATS, STEPS = 10, 3, 90
 EVAL_LEVEL = {"full": 70, "wo_ctm": 60, "wo_cib": 40, "depth_branch": 50, "baseline": 30, "wo_motion_saliency": 60}
 TRAIN_LEVEL = {"full": 80, "wo_ctm": 70, "wo_cib": 60, "depth_branch": 65, "baseline": 50, "wo_motion_saliency": 72}
 COLOSSEUM = {"mo_color": -10, "all_factors": -20}   # setting -> level offset (quick's suite has no "none")
-REPLAYS = {"conventional": dict(bytes=40_000_000, keyframe=900, demo_aug=300, clean=False),
-           "optimized": dict(bytes=6_000_000, keyframe=150, demo_aug=300, clean=True)}
+REPLAYS = {"conventional": dict(bytes=40_000_000, keyframe=900, demo_aug=300, clean=False,
+                                layouts={"per_camera_images": 20_000_000, "compact": 1_500_000}),
+           "optimized": dict(bytes=6_000_000, keyframe=150, demo_aug=300, clean=True,
+                             layouts={"per_camera_images": 5_000_000, "compact": 400_000})}
 
 
 def rate(level: int, task_i: int, repeat: int) -> int:
@@ -90,6 +92,8 @@ def replay_manifest(strategy: str) -> dict:
             "num_unique_pairs": kf + da, "counts_per_kind": {"keyframe": kf, "demo_aug": da},
             "counts_per_task": {t: (kf + da) // 3 for t in TASKS}, "temporal_histogram": hist,
             "build_seconds": 3.25, "cleaning": {"enabled": r["clean"], "remedies": remedies, "modified_plans": {}},
+            "storage": {"observation_layout": "per_camera_images" if strategy == "conventional" else "compact",
+                        "observation_data_bytes_by_layout": r["layouts"]},
             "files": [], "flow_key": f"rk-{strategy}", "stage_interval": [1.0, 2.0]}
 
 
@@ -97,8 +101,10 @@ def train_manifest(variant: str) -> dict:
     level = TRAIN_LEVEL.get(variant, 0)
     history = [{"step": s, "lr": 1e-3, "loss": round(2.0 / (1 + s), 5), "loss_heatmap1": 1.0,
                 "stage1_error_m": 0.05, "rotation_acc": 0.5} for s in range(0, STEPS, 10)]
+    # validation-seed success: half the training seeds' (the sampling table reads it)
     curve = [{"step": s, "success": {"tasks": {t: level / 100 * s / STEPS for t in TASKS},
-                                     "variations": {t: {"0": level / 100 * s / STEPS} for t in TASKS}}}
+                                     "variations": {t: {"0": level / 100 * s / STEPS} for t in TASKS},
+                                     "val": {"tasks": {t: level / 200 * s / STEPS for t in TASKS}}}}
              for s in range(10, STEPS + 1, 10)]
     history += curve
     return {"stage": "train", "variant": variant, "preset": "smoke", "key": f"tk-{variant}", "complete": True,
@@ -421,6 +427,35 @@ def test_table1_contents(study):
     assert (float(cj["ci_low"]), float(cj["ci_high"])) == pytest.approx((100 * lo, 100 * hi), abs=1e-4)
 
 
+def test_claims_table(study):
+    """One row per claim, its figures computed from the episode records the store holds."""
+    from tgm.sim.colors import DARK_TASKS
+
+    uri, parent, _, base = study
+    out = base / "claims"
+    compile_report(EXP, out, tracking_uri=uri)
+    lines = (out / "tables/claims.md").read_text().splitlines()
+    s = load_study(EXP, uri)
+    r = paired_comparison(s.paired("wo_cib", "rlbench"))
+    row = next(ln for ln in lines if ln.startswith("| Table I: full > wo_cib (every task) |"))
+    assert f"| {0.0 - r['diff']:.1f} [{0.0 - r['ci'][1]:.1f}, {0.0 - r['ci'][0]:.1f}] |" in row
+    assert f"| {r['n']} |" in row and r["verdict"] in row
+    ctm = next(ln for ln in lines if ln.startswith("| Table I: full > wo_ctm"))
+    assert "90.5 vs 88.2 (+2.3; Table I average, TGM-VLA w/o CTM)" in ctm
+    # Table III: the dark-object tasks only, sized for +/- 10 points; the paper's mean of its two tasks
+    t3 = next(ln for ln in lines if ln.startswith("| Table III: full > wo_cib (test seeds"))
+    n = sum(len(x) for x, _ in s.paired("wo_cib", "rlbench", tasks=set(DARK_TASKS)))
+    assert f"| {n} |" in t3 and "target ±10" in t3 and "58.5 vs 43.0 (+15.5;" in t3
+    pooled = s.paired("wo_cib", "colosseum", ("all_factors", "mo_color"))
+    t2 = next(ln for ln in lines if ln.startswith("| Table II: full > wo_cib"))
+    n2 = sum(len(x) for x, _ in pooled)       # pooled over the settings per training seed ("—" without outcomes)
+    assert (f"| {n2} |" if n2 else "| — | — | — |") in t2
+    rem = next(ln for ln in lines if ln.startswith("| Sec. III-A: motion_saliency helps"))
+    assert "60% → 100%" in rem
+    report = (out / "report.md").read_text()
+    assert report.index("The paper's claims on our suite") < report.index("Table I: multi-task success")
+
+
 def test_other_tables(study):
     uri, parent, _, base = study
     out = base / "t2"
@@ -434,11 +469,15 @@ def test_other_tables(study):
     t3md = (out / "tables/table3_color_inversion.md").read_text()
     assert "Train stack_cups" in t3md and "| wo_cib |" in t3md
     samp = (out / "tables/sampling_replay.md").read_text()
-    assert "| conventional | 40.00 MB | 1,200 |" in samp and "15%" in samp and "411 GB" in samp
+    assert "| conventional | 40.00 MB | 20.00 MB | 1.50 MB | 1,200 |" in samp and "411 GB" in samp
+    # optimized: 15% of the files; sampling alone 5 / 20 MB = 25% in the same layout; with the compact one 2%
+    assert "| optimized | 6.00 MB | 5.00 MB | 400.00 kB | 450 | 150 | 300 | 15% | 25% | 2% |" in samp
     tr = (out / "tables/sampling_training.md").read_text()
-    # baseline ends at 50 %: full reaches it at step 60 (60 s of its 90 s); baseline itself at step 90 (180 s)
-    assert "| full | optimized | 90 s | **80.0** | 60 s |" in tr
-    assert "| baseline | conventional | 3.0 min | 50.0 | 3.0 min |" in tr
+    # validation success (half the training seeds'): baseline ends at 25 %; full reaches it at step 60 (60 s of
+    # its 90 s), baseline itself at step 90 (180 s)
+    assert "Final validation success" in tr
+    assert "| full | optimized | 90 s | **40.0** | 60 s |" in tr
+    assert "| baseline | conventional | 3.0 min | 25.0 | 3.0 min |" in tr
     cl = (out / "tables/cleaning_remedies.md").read_text()
     # the conventional replay ran without cleaning (no counts); full 80 % vs wo_motion_saliency 70 %
     paired = paired_comparison(load_study(EXP, uri).paired("wo_motion_saliency", "rlbench"))

@@ -84,6 +84,21 @@ def test_pairs_to_settle_is_connors_formula():
     assert st.pairs_to_settle(20, 0, 20) == 21          # never fewer than the pairs at hand
 
 
+def test_pairs_for_half_width_sizes_the_paired_interval():
+    """The smallest n whose normal-approximation interval of the paired difference is within +/- h points."""
+    n10, n01, n = 20, 10, 100
+    var = (n10 + n01) / n - ((n10 - n01) / n) ** 2
+    need = st.pairs_for_half_width(n10, n01, n, 10.0)
+    half = lambda k: 100 * norm.ppf(0.975) * math.sqrt(var / k)  # noqa: E731
+    assert half(need) <= 10.0 < half(need - 1) and need == 112
+    # a bootstrap of the difference on data with these rates agrees with the half-width at that size
+    rng = np.random.default_rng(0)
+    d = np.r_[np.ones(n10), -np.ones(n01), np.zeros(n - n10 - n01)]
+    sample = rng.choice(d, size=(4000, need)).mean(1)
+    assert abs(100 * (np.quantile(sample, 0.975) - np.quantile(sample, 0.025)) / 2 - half(need)) < 0.8
+    assert st.pairs_for_half_width(0, 0, 50, 10.0) == 1 and st.pairs_for_half_width(3, 1, 0, 10.0) is None
+
+
 def test_claim_verdict_is_decided_by_the_interval():
     assert st.claim_verdict((1.0, 20.0)) == st.REPRODUCED
     assert st.claim_verdict((-20.0, -1.0)) == st.CONTRADICTED

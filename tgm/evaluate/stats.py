@@ -275,6 +275,21 @@ def pairs_to_settle(n10: int, n01: int, n: int, alpha: float = ALPHA, power: flo
     return max(math.ceil(need - 1e-9), n + 1)
 
 
+def pairs_for_half_width(n10: int, n01: int, n: int, half_width_pts: float, alpha: float = ALPHA) -> int | None:
+    """Paired episodes for a 95% interval of the paired difference no wider than +/- ``half_width_pts`` points,
+    taking the observed discordant rates as the truth: the difference D of one pair is -1, 0 or 1 with
+    variance psi - delta^2 (``pairs_to_settle``'s notation), so N = z^2 (psi - delta^2) / h^2, rounded up (the
+    sizing rule of the study preset). None without pairs. Training seed variance is not in it."""
+    if n <= 0 or half_width_pts <= 0:
+        return None
+    from scipy.stats import norm
+
+    p10, p01 = n10 / n, n01 / n
+    var = (p10 + p01) - (p10 - p01) ** 2
+    z = norm.ppf(1 - alpha / 2)
+    return max(1, math.ceil(z * z * var / (half_width_pts / 100.0) ** 2 - 1e-9))
+
+
 def claim_verdict(ci: tuple[float, float], pvalue: float | None = None, alpha: float = ALPHA) -> str:
     """The verdict on a claim "A beats B" from the 95% interval of (A - B), never from the point estimate:
     entirely above 0 -> reproduced, entirely below 0 -> contradicted, else inconclusive at this size.

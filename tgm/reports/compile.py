@@ -12,8 +12,18 @@ import argparse
 import json
 from pathlib import Path
 
-from tgm.reports import plots, tables
+from tgm.reports import plots, sampling, tables
+from tgm.reports.claims import table_claims
 from tgm.reports.study import Study, load_study
+
+# the report's tables in its order: the claims first, then the paper's tables
+ALL_TABLES = (table_claims, tables.table1_rlbench, tables.table2_colosseum, tables.table3_color_inversion,
+              tables.table_paired_vs_full, sampling.sampling_replay, sampling.sampling_training,
+              tables.cleaning_remedies, tables.table_diagnosis)
+
+
+def build_tables(study: Study) -> list[tables.Table]:
+    return [f(study) for f in ALL_TABLES]
 
 
 def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md") -> dict[str, Path]:
@@ -32,7 +42,7 @@ def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md") 
     if study.failed:
         md_all += [f"Unfinished runs (their cells are marked {tables.MISSING}): "
                    + ", ".join(f"`{n}`" for n in study.failed), ""]
-    for t in tables.build_tables(study):
+    for t in build_tables(study):
         for ext, render in (("md", tables.to_markdown), ("tex", tables.to_latex), ("csv", tables.to_csv)):
             p = out / "tables" / f"{t.key}.{ext}"
             p.write_text(render(t), encoding="utf-8")
@@ -61,7 +71,9 @@ def provenance_lines(prov: dict) -> list[str]:
             f"| commit | `{commit}` |",
             f"| machine | {prov.get('machine') or 'unknown'} (runner: {prov.get('runner') or 'local'}) |",
             f"| started | {prov.get('started') or 'unknown'} |",
-            f"| wall time | {f'{wall / 60:.1f} min' if wall else '—'} ({prov.get('status', '').lower()}) |", ""]
+            f"| wall time | {f'{wall / 60:.1f} min' if wall else '—'} ({prov.get('status', '').lower()}) |", "",
+            *([] if "GPUs:" in (prov.get("machine") or "") else
+              ["No GPU took part in this run (CPU only), so it has no bf16 or GPU-throughput figures.", ""])]
 
 
 def compile_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,

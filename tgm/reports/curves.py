@@ -1,16 +1,32 @@
-"""Training-curve maths shared by the tables and the figures: the task-averaged train-success curve and the
-wall time at which it reaches a target."""
+"""Training-curve maths shared by the tables and the figures: the task-averaged in-training success curve (on the
+training seeds or the validation seeds), pooled over training seeds, and the wall time at which it reaches a
+target."""
 
 from __future__ import annotations
 
 from tgm.reports.study import TrainResult
 
+SPLITS = ("train", "val")
 
-def avg_curve(tr: TrainResult | None) -> list[tuple[int, float]]:
-    """Mean train success over tasks, at the steps where every task was logged."""
-    if tr is None or not tr.train_success:
+
+def avg_curve(tr: TrainResult | None, split: str = "train") -> list[tuple[int, float]]:
+    """Mean in-training success over tasks (``split``: "train" = training seeds, "val" = validation seeds), at
+    the steps where every task was logged."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    by_task = (tr.val_success if split == "val" else tr.train_success) if tr is not None else {}
+    if not by_task:
         return []
-    curves = [dict(c) for c in tr.train_success.values()]
+    curves = [dict(c) for c in by_task.values()]
+    steps = sorted(set.intersection(*(set(c) for c in curves)))
+    return [(s, sum(c[s] for c in curves) / len(curves)) for s in steps]
+
+
+def seed_curve(trs: list[TrainResult], split: str = "train") -> list[tuple[int, float]]:
+    """``avg_curve`` averaged over training seeds (one TrainResult each), at the steps every seed logged."""
+    curves = [c for c in (dict(avg_curve(t, split)) for t in trs) if c]
+    if not curves:
+        return []
     steps = sorted(set.intersection(*(set(c) for c in curves)))
     return [(s, sum(c[s] for c in curves) / len(curves)) for s in steps]
 
@@ -30,12 +46,14 @@ def elapsed_at(tr: TrainResult, step: int, last_step: int) -> float | None:
     return None
 
 
-def time_to_reach(tr: TrainResult | None, target: float | None) -> float | None:
-    """Wall seconds until the task-averaged curve first reaches ``target``; None if it never does."""
-    curve = avg_curve(tr)
+def time_to_reach(trs: list[TrainResult], target: float | None, split: str = "train") -> float | None:
+    """Wall seconds (mean over the training seeds) until the seed-averaged curve first reaches ``target``;
+    None if it never does."""
+    curve = seed_curve(trs, split)
     if target is None or not curve:
         return None
     for step, v in curve:
         if v >= target - 1e-9:
-            return elapsed_at(tr, step, curve[-1][0])
+            times = [t for t in (elapsed_at(tr, step, curve[-1][0]) for tr in trs) if t is not None]
+            return sum(times) / len(times) if times else None
     return None

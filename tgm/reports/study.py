@@ -82,6 +82,7 @@ class TrainResult:
     loss: list[tuple[int, float]] = field(default_factory=list)
     elapsed: list[tuple[int, float]] = field(default_factory=list)
     train_success: dict[str, list[tuple[int, float]]] = field(default_factory=dict)
+    val_success: dict[str, list[tuple[int, float]]] = field(default_factory=dict)   # in-training, validation seeds
     train_seed: int = c.DEFAULT_TRAIN_SEED
     diagnosis: dict[str, str] = field(default_factory=dict)       # task -> Scenario (tags diagnosis/<task>)
 
@@ -91,6 +92,7 @@ class ReplayResult:
     strategy: str
     metrics: dict[str, float]
     temporal_histogram: dict[str, float] = field(default_factory=dict)
+    layout_bytes: dict[str, int] = field(default_factory=dict)   # observation bytes in each storage layout
 
 
 @dataclass
@@ -110,21 +112,24 @@ class Study:
     def train_seeds(self, variant: str) -> list[int]:
         return sorted(s for v, s in self.train_runs if v == variant)
 
-    def paired(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION, split: str = c.TEST_SPLIT,
+    def paired(self, variant: str, suite: str, setting=c.NO_PERTURBATION, split: str = c.TEST_SPLIT,
                reference: str = "full", tasks=None) -> list[tuple[list[int], list[int]]]:
         """The reference's and the variant's 0/1 outcomes on their shared episodes (of ``tasks`` only, when
         given), one (reference, variant) pair of lists per training seed both were evaluated for: paired by
-        (train seed, task, setting, evaluation seed). Empty when either has no outcomes."""
-        a, b = self.eval(reference, suite, setting, split), self.eval(variant, suite, setting, split)
-        if a is None or b is None:
-            return []
-        pa, pb = a.paired_outcomes(), b.paired_outcomes()
-        groups = []
-        for seed in sorted(set(pa) & set(pb)):
-            keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if tasks is None or k[0] in tasks)
-            if keys:
-                groups.append(([int(pa[seed][k]) for k in keys], [int(pb[seed][k]) for k in keys]))
-        return groups
+        (train seed, task, setting, evaluation seed). ``setting``: one setting, or a tuple of them pooled per
+        training seed. Empty when either has no outcomes."""
+        by_seed: dict[int, tuple[list[int], list[int]]] = {}
+        for one in ((setting,) if isinstance(setting, str) else tuple(setting)):
+            a, b = self.eval(reference, suite, one, split), self.eval(variant, suite, one, split)
+            if a is None or b is None:
+                continue
+            pa, pb = a.paired_outcomes(), b.paired_outcomes()
+            for seed in sorted(set(pa) & set(pb)):
+                keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if tasks is None or k[0] in tasks)
+                xs, ys = by_seed.setdefault(seed, ([], []))
+                xs += [int(pa[seed][k]) for k in keys]
+                ys += [int(pb[seed][k]) for k in keys]
+        return [g for _, g in sorted(by_seed.items()) if g[0]]
 
     def eval(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION,
              split: str = c.TEST_SPLIT) -> EvalResult | None:
@@ -376,12 +381,18 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
             for k in sorted(m):
                 if (task := c.parse_train_success_metric(k)) is not None:
                     tr.train_success[task] = _history(client, r.info.run_id, k)
+                elif (task := c.parse_val_success_metric(k)) is not None:
+                    tr.val_success[task] = _history(client, r.info.run_id, k)
             study.train_runs[(variant, train_seed)] = tr
         elif stage == "replay" and strategy:
             rr = ReplayResult(strategy, dict(sorted(r.data.metrics.items())))
             hist = _artifact_json(client, r.info.run_id, c.HISTOGRAM_ARTIFACT)
             if isinstance(hist, dict):
                 rr.temporal_histogram = {str(k): float(v) for k, v in hist.items()}
+            manifest = _artifact_json(client, r.info.run_id, c.MANIFEST_ARTIFACT)
+            if isinstance(manifest, dict):
+                by_layout = manifest.get("storage", {}).get("observation_data_bytes_by_layout", {})
+                rr.layout_bytes = {str(k): int(v) for k, v in sorted(by_layout.items())}
             study.replays[strategy if not variant else f"{strategy}-{variant}"] = rr
     for (variant, seed), tr in sorted(study.train_runs.items()):
         study.trains.setdefault(variant, tr)          # the tables' training figures: the lowest training seed

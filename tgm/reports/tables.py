@@ -1,7 +1,8 @@
 """The paper's tables, compiled from a ``Study`` (MLflow alone), in Markdown, LaTeX (booktabs) and CSV.
 
 Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III),
-sampling_replay + sampling_training (sampling efficiency), cleaning_remedies. Published rows (``reference``)
+cleaning_remedies, paired_vs_full, diagnosis (``tgm.reports.sampling``: the sampling tables; ``tgm.reports.claims``:
+one row per paper claim). Published rows (``reference``)
 are a separate block labelled "published (RLBench/CoppeliaSim)" and never mix with ours. The run and metric
 names the study was read from are in ``tgm.track.contract``.
 """
@@ -16,7 +17,6 @@ from dataclasses import dataclass, field
 from tgm.config import VARIANTS
 from tgm.data.cleaning import REMEDIES
 from tgm.evaluate.stats import INCONCLUSIVE, paired_comparison
-from tgm.reports.curves import avg_curve, time_to_reach
 from tgm.reports.reference import (
     REMEDY_CLAIMS,
     REMEDY_TASKS,
@@ -28,13 +28,7 @@ from tgm.reports.reference import (
 )
 from tgm.reports.study import Cell, Study, average_cells, cell_interval
 from tgm.sim.colors import DARK_TASKS
-from tgm.track.contract import (
-    BYTES,
-    SAMPLES,
-    cleaning_metric,
-    parse_cleaning_metric,
-    samples_metric,
-)
+from tgm.track.contract import cleaning_metric, parse_cleaning_metric
 
 MISSING = "—"
 INTERVAL_NOTE = ("[a, b]: 95% interval of the success rate over the cell's episodes (Wilson; with several training "
@@ -361,67 +355,8 @@ def table3_color_inversion(study: Study) -> Table:
                         INTERVAL_NOTE])
 
 
-# ------------------------------------------------------------------------------------------ sampling
-def sampling_replay(study: Study) -> Table:
-    cols = [Column("Size", None), Column("Samples", None), Column("Keyframe samples", None),
-            Column("Demo-aug samples", None), Column("Size vs conventional", None)]
-    strategies = [s for s in ("conventional", "optimized") if s in study.replays] + \
-        sorted(s for s in study.replays if s not in ("conventional", "optimized"))
-    for s in ("conventional", "optimized"):
-        if s not in strategies:
-            strategies.append(s)
-    conv = study.replays.get("conventional")
-    conv_b = conv.metrics.get(BYTES) if conv else None
-    rows = []
-    for s in strategies:
-        r = study.replays.get(s)
-        m = r.metrics if r else {}
-        b = m.get(BYTES)
-        ratio = f"{100 * b / conv_b:.0f}%" if b is not None and conv_b else None
-        rows.append((s, [fmt_bytes(b), _int(m.get(SAMPLES)), _int(m.get(samples_metric("keyframe"))),
-                         _int(m.get(samples_metric("demo_aug"))), ratio]))
-    c = claims().get("replay_buffer_storage")
-    prow = []
-    if c:
-        prow = [("conventional", [f"{c['baseline']} {c['unit']}", None, None, None, "100%"]),
-                ("optimized (TGM-VLA)", [f"{c['tgm_vla']} {c['unit']}", None, None, None,
-                                         f"{100 * float(c['tgm_vla']) / float(c['baseline']):.0f}%"])]
-    return Table("sampling_replay", "Sampling efficiency: replay buffer",
-                 "Replay buffer size and sample counts, conventional (every N-th frame, keyframes duplicated) vs "
-                 "optimized (no duplicated keyframes, cyclic alternation) sampling.",
-                 "Strategy", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)])
-
-
 def _int(v: float | None) -> int | None:
     return None if v is None else int(round(v))
-
-
-def sampling_training(study: Study) -> Table:
-    base_curve = avg_curve(study.trains.get("baseline"))
-    target = base_curve[-1][1] if base_curve else None
-    cols = [Column("Replay", None), Column("Training wall time", None), Column("Final train success"),
-            Column("Time to baseline's final success", None)]
-    rows = []
-    for v in ordered_variants(study.variants + list(study.trains)):
-        tr = study.trains.get(v)
-        curve = avg_curve(tr)
-        strategy = (tr.strategy if tr and tr.strategy else ("conventional" if v == "baseline" else "optimized"))
-        reached = time_to_reach(tr, target) if tr else None
-        reach_txt = fmt_duration(reached) if reached is not None else (
-            "not reached" if tr and curve and target is not None else None)
-        rows.append((v, [strategy, fmt_duration(tr.wall_time_s) if tr else None,
-                         Cell(curve[-1][1]) if curve else None, reach_txt]))
-    c = claims().get("training_time")
-    prow = []
-    if c:
-        prow = [("baseline (conventional)", ["conventional", f"{c['baseline']} {c['unit']}", None, None]),
-                ("TGM-VLA (optimized)", ["optimized", f"{c['tgm_vla']} {c['unit']}", None, None])]
-    note = (f"Baseline's final train success: {target:.1f}%." if target is not None
-            else "Baseline's final train success: not available.")
-    return Table("sampling_training", "Sampling efficiency: training time",
-                 "Training wall time per variant and the wall time each variant needed to reach the baseline's "
-                 "final training success (task-averaged train_success curve).",
-                 "Variant", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)], notes=[note])
 
 
 # ------------------------------------------------------------------------------------------ cleaning
@@ -573,11 +508,3 @@ def table_diagnosis(study: Study) -> Table:
                  "Variant", [Column(t, None) for t in tasks], [Block(MEASURED_LABEL, rows)],
                  notes=[("Read from the training runs' diagnosis/<task> tags; where training seeds disagree, each "
                          "seed's scenario is listed."), f"{MISSING}: no finished training run or no diagnosis."])
-
-
-ALL_TABLES = (table1_rlbench, table2_colosseum, table3_color_inversion, table_paired_vs_full, sampling_replay,
-              sampling_training, cleaning_remedies, table_diagnosis)
-
-
-def build_tables(study: Study) -> list[Table]:
-    return [f(study) for f in ALL_TABLES]

@@ -55,6 +55,7 @@ NO_PERTURBATION = "none"          # the ``setting`` of an unperturbed evaluation
 TEST_SPLIT = "test"               # held-out seeds; "train" = the training seeds
 TRAIN_SPLIT = "train"
 HISTOGRAM_ARTIFACT = "temporal_histogram.json"
+MANIFEST_ARTIFACT = "manifest.json"           # every stage run: its stage manifest
 OUTCOMES_ARTIFACT = "outcomes.json"       # evaluate runs: the per-episode outcomes, compact
 EPISODES_ARTIFACT = "episodes.json"       # evaluate runs: the evaluator's full episode records
 OUTCOME_FIELDS = ("task", "setting", "repeat", "episode", "seed", "success")
@@ -210,6 +211,10 @@ def val_success_metric(task: str) -> str:
 
 def parse_train_success_metric(name: str) -> str | None:
     return name.split("/", 1)[1] if name.startswith("train_success/") else None
+
+
+def parse_val_success_metric(name: str) -> str | None:
+    return name.split("/", 1)[1] if name.startswith("val_success/") else None
 
 
 def diagnosis_tag(task: str) -> str:

@@ -50,7 +50,8 @@ def hardware_description() -> str:
 
 def machine_description() -> str:
     """The machine a study ran on, for its report: CPU model, cores, memory and GPUs, e.g.
-    ``AMD EPYC, 2 cores, 23.4 GiB`` (torch is consulted only if the process already imported it)."""
+    ``AMD EPYC, 2 cores, 23.4 GiB`` or ``..., 16 cores, 128.0 GiB; GPUs: 1xNVIDIA H100`` (torch is consulted only
+    if the process already imported it)."""
     import platform
 
     model = platform.processor() or platform.machine()
@@ -67,7 +68,7 @@ def machine_description() -> str:
     except Exception:  # noqa: BLE001
         pass
     gpus = _gpus()
-    return ", ".join(parts) + (f"; {gpus}" if gpus else "")
+    return ", ".join(parts) + (f"; GPUs: {gpus}" if gpus else "")
 
 
 def _prefect_flow_run_id() -> str | None:

@@ -34,7 +34,7 @@ def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=No
                                 for t, n in manifest.get("failed_discarded", {}).items()},
                              **{c.keyframe_agreement_metric(k): v
                                 for k, v in manifest.get("heuristic_keyframe_agreement", {}).items()}})
-        tr.log_dict(rid, manifest, "manifest.json")
+        tr.log_dict(rid, manifest, c.MANIFEST_ARTIFACT)
     return rid
 
 
@@ -66,7 +66,7 @@ def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: s
         tr.log_metrics(rid, metrics)
         hist = manifest.get("temporal_histogram", [])
         tr.log_dict(rid, {str(i): int(v) for i, v in enumerate(hist)}, c.HISTOGRAM_ARTIFACT)
-        tr.log_dict(rid, manifest, "manifest.json")
+        tr.log_dict(rid, manifest, c.MANIFEST_ARTIFACT)
     return rid
 
 
@@ -104,7 +104,7 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
             tr.log_dict(rid, diagnosis, "diagnosis.json")
         tr.log_metrics(rid, {c.WALL_TIME: wall, "samples_per_s": manifest.get("samples_per_s", 0.0),
                              "parameters": manifest.get("parameters", 0)})
-        tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, "manifest.json")
+        tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, c.MANIFEST_ARTIFACT)
         if register and manifest.get("policy") and Path(manifest["policy"]).is_dir():
             try:
                 tr.register_policy(rid, manifest["policy"],
