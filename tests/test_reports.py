@@ -427,6 +427,24 @@ def test_table1_contents(study):
     assert (float(cj["ci_low"]), float(cj["ci_high"])) == pytest.approx((100 * lo, 100 * hi), abs=1e-4)
 
 
+def test_paired_pools_settings_per_training_seed():
+    from tgm.reports.study import EvalResult, Outcome, Study
+
+    def ev(variant, setting, wins):     # two training seeds, two evaluation seeds each
+        outs = tuple(Outcome(ts, "close_jar", setting, 0, i, 100 + i, bool(w))
+                     for ts, ws in enumerate(wins) for i, w in enumerate(ws))
+        return EvalResult(variant, "colosseum", setting, "test", {}, train_seeds=(0, 1), outcomes=outs)
+
+    s = Study("x", "p", "p", ["full", "wo_cib"], evals=[
+        ev("full", "distractor", [[1, 1], [0, 1]]), ev("wo_cib", "distractor", [[0, 1], [0, 0]]),
+        ev("full", "all_factors", [[1, 0], [1, 1]]), ev("wo_cib", "all_factors", [[1, 1], [0, 1]])])
+    # per training seed: distractor's episodes, then all_factors'
+    assert s.paired("wo_cib", "colosseum", ("distractor", "all_factors")) == [
+        ([1, 1, 1, 0], [0, 1, 1, 1]), ([0, 1, 1, 1], [0, 0, 0, 1])]
+    assert s.paired("wo_cib", "colosseum", "distractor") == [([1, 1], [0, 1]), ([0, 1], [0, 0])]
+    assert s.paired("wo_cib", "colosseum", ("distractor", "mo_size")) == s.paired("wo_cib", "colosseum", "distractor")
+
+
 def test_claims_table(study):
     """One row per claim, its figures computed from the episode records the store holds."""
     from tgm.sim.colors import DARK_TASKS
