@@ -89,7 +89,17 @@ def test_rerun_with_same_inputs_is_fully_cached(study):
     assert again["parent_run_id"] != first["parent_run_id"]
     assert again["success"] == first["success"]
     # the new parent run holds a complete set of child runs, so the report compiles from it alone
-    assert "train/full" in _runs(home, again["experiment"], again["parent_run_id"])
+    runs = _runs(home, again["experiment"], again["parent_run_id"])
+    assert "train/full" in runs
+    # and its head says that its stages were reused, so its wall time is not the study's cost
+    from tgm.reports import compile_report
+
+    out = home / "rerun-report"
+    compile_report(again["experiment"], out, tracking_uri=f"sqlite:///{home / '.tgm' / 'mlflow.db'}",
+                   parent_run_id=again["parent_run_id"])
+    reused = sum(r.data.tags.get("cached") == "true" for r in runs.values())
+    head = (out / "report.md").read_text()
+    assert reused and "| stages | " in head and f", {reused} of them reused from an earlier run" in head
 
 
 def test_tgm_train_reuses_the_policy_the_ablation_trained(study):

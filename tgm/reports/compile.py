@@ -71,6 +71,8 @@ def provenance_lines(prov: dict) -> list[str]:
             f"| commit | `{commit}` |",
             f"| machine | {prov.get('machine') or 'unknown'} (runner: {prov.get('runner') or 'local'}) |",
             f"| started | {prov.get('started') or 'unknown'} |",
+            *([f"| stages | {prov['stages']}, {prov['reused']} of them reused from an earlier run (their time is "
+               f"not in this run's wall time) |"] if prov.get("reused") else []),
             f"| wall time | {f'{wall / 60:.1f} min' if wall else '—'} ({prov.get('status', '').lower()}) |", "",
             *([] if "GPUs:" in (prov.get("machine") or "") else
               ["No GPU took part in this run (CPU only), so it has no bf16 or GPU-throughput figures.", ""])]

@@ -362,6 +362,9 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
     unfinished = sorted({name for key, name in failed if key not in chosen})   # retried successfully: not listed
     study = Study(experiment, parent.info.run_id, parent.info.run_name, variants, failed=unfinished,
                   provenance=provenance(parent, experiment))
+    # stages a rerun took from the stage cache: their cost is in an earlier run's wall time, not this one's
+    study.provenance.update(stages=len(chosen),
+                            reused=sum(r.data.tags.get("cached") == "true" for r in chosen.values()))
     evals: dict[tuple, dict[int, object]] = {}        # (variant, suite, setting, split) -> {train seed: run}
     for key in sorted(chosen, key=lambda k: tuple(str(x) for x in k)):
         r = chosen[key]
