@@ -1,10 +1,10 @@
 """The paper's tables, compiled from a ``Study`` (MLflow alone), in Markdown, LaTeX (booktabs) and CSV.
 
-Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III),
-cleaning_remedies, paired_vs_full, diagnosis (``tgm.reports.sampling``: the sampling tables; ``tgm.reports.claims``:
-one row per paper claim). Published rows (``reference``)
-are a separate block labelled "published (RLBench/CoppeliaSim)" and never mix with ours. The run and metric
-names the study was read from are in ``tgm.track.contract``.
+Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III), cleaning_remedies,
+paired_vs_full, diagnosis; the sampling tables are in ``tgm.reports.sampling``, the one-row-per-claim table in
+``tgm.reports.claims``. Published rows (``reference``) are a separate block labelled "published
+(RLBench/CoppeliaSim)" and never mix with ours. The run and metric names the study was read from are in
+``tgm.track.contract``.
 """
 
 from __future__ import annotations
