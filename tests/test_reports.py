@@ -460,6 +460,9 @@ def test_claims_table(study):
     assert f"| {r['n']} |" in row and r["verdict"] in row
     ctm = next(ln for ln in lines if ln.startswith("| Table I: full > wo_ctm"))
     assert "90.5 vs 88.2 (+2.3; Table I average, TGM-VLA w/o CTM)" in ctm
+    r = paired_comparison(s.paired("wo_ctm", "rlbench"))       # where the paper's +2.3 lies against our interval
+    lo, hi = -r["ci"][1], -r["ci"][0]
+    assert f"| {'inside' if lo <= 2.3 <= hi else 'above' if 2.3 > hi else 'below'}" in ctm
     # Table III: the dark-object tasks only, sized for +/- 10 points; the paper's mean of its two tasks
     t3 = next(ln for ln in lines if ln.startswith("| Table III: full > wo_cib (test seeds"))
     n = sum(len(x) for x, _ in s.paired("wo_cib", "rlbench", tasks=set(DARK_TASKS)))

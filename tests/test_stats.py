@@ -84,19 +84,21 @@ def test_pairs_to_settle_is_connors_formula():
     assert st.pairs_to_settle(20, 0, 20) == 21          # never fewer than the pairs at hand
 
 
-def test_pairs_for_half_width_sizes_the_paired_interval():
-    """The smallest n whose normal-approximation interval of the paired difference is within +/- h points."""
-    n10, n01, n = 20, 10, 100
-    var = (n10 + n01) / n - ((n10 - n01) / n) ** 2
-    need = st.pairs_for_half_width(n10, n01, n, 10.0)
-    half = lambda k: 100 * norm.ppf(0.975) * math.sqrt(var / k)  # noqa: E731
-    assert half(need) <= 10.0 < half(need - 1) and need == 112
-    # a bootstrap of the difference on data with these rates agrees with the half-width at that size
-    rng = np.random.default_rng(0)
-    d = np.r_[np.ones(n10), -np.ones(n01), np.zeros(n - n10 - n01)]
-    sample = rng.choice(d, size=(4000, need)).mean(1)
-    assert abs(100 * (np.quantile(sample, 0.975) - np.quantile(sample, 0.025)) / 2 - half(need)) < 0.8
-    assert st.pairs_for_half_width(0, 0, 50, 10.0) == 1 and st.pairs_for_half_width(3, 1, 0, 10.0) is None
+def test_average_interval_weighs_every_cell_equally():
+    """25 unperturbed episodes at 60% and two perturbed cells of 4 at 0% and 25%: the average is 28.3%, which
+    the pooled episodes (16 / 33 = 48.5%) would misstate; the interval is about the equal-weight average."""
+    cells = [[[1] * 15 + [0] * 10], [[0] * 4], [[1] + [0] * 3]]
+    lo, hi = st.average_interval(cells)
+    mean = 100 * (15 / 25 + 0 + 1 / 4) / 3
+    assert lo < mean < hi < 100 * 16 / 33
+    rng = np.random.default_rng(1)      # a direct bootstrap of the equal-weight average, cell by cell
+    direct = np.mean([rng.choice(np.asarray(c[0], float), size=(4000, len(c[0]))).mean(1) for c in cells], axis=0)
+    dlo, dhi = 100 * np.quantile(direct, [0.025, 0.975])
+    assert abs(lo - dlo) < 3.0 and abs(hi - dhi) < 3.0
+    # several training seeds; a cell without episodes in one seed has no interval
+    assert math.isnan(st.average_interval([[[1, 0], [1]], [[0], []]])[0])
+    lo2, hi2 = st.average_interval([[[1, 0, 1], [0, 0, 1]], [[1], [0]]])
+    assert 0 <= lo2 < hi2 <= 100
 
 
 def test_claim_verdict_is_decided_by_the_interval():

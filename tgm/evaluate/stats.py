@@ -239,6 +239,33 @@ def success_interval(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPL
     return (100.0 * lo, 100.0 * hi)
 
 
+def average_interval(cells, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
+                     seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+    """The 95% interval (percent) of the equally weighted average of several cells' success rates whose episode
+    counts differ (e.g. a settings average: 25 unperturbed episodes per task against 4 perturbed ones).
+    ``cells``: per cell, one group of 0/1 outcomes per training seed (the same seeds in every cell). Each
+    bootstrap sample draws the training seeds with replacement, then, in every cell apart, as many episodes as
+    the cell holds in each drawn seed (a binomial draw at that seed's rate); the statistic is the mean of the
+    cells' rates, as the average is. (nan, nan) when a cell has no episodes in some seed."""
+    seeds = {len(c) for c in cells}
+    if not cells or len(seeds) != 1:
+        return (math.nan, math.nan)
+    n_seeds = seeds.pop()
+    sizes = np.array([[len(list(g)) for g in c] for c in cells])                         # (cells, seeds)
+    if (sizes == 0).any():
+        return (math.nan, math.nan)
+    rates = np.array([[float(np.mean(list(g))) for g in c] for c in cells])
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
+    times = np.stack([(picks == s).sum(axis=1) for s in range(n_seeds)], axis=1)         # (n_boot, seeds)
+    avg = np.zeros(n_boot)
+    for k in range(len(cells)):
+        n = times * sizes[k]                                                              # (n_boot, seeds)
+        avg += rng.binomial(n, rates[k]).sum(axis=1) / n.sum(axis=1)
+    lo, hi = np.quantile(avg / len(cells), [alpha / 2, 1 - alpha / 2])
+    return (100.0 * float(lo), 100.0 * float(hi))
+
+
 def mcnemar_exact(x, y) -> dict:
     """Exact McNemar test (statsmodels ``mcnemar(..., exact=True)``) of paired 0/1 outcomes ``x`` (e.g. full)
     and ``y`` (a variant): ``n``, ``n10`` (x succeeded, y failed), ``n01`` (x failed, y succeeded), ``pvalue``
@@ -273,21 +300,6 @@ def pairs_to_settle(n10: int, n01: int, n: int, alpha: float = ALPHA, power: flo
     za, zb = norm.ppf(1 - alpha / 2), norm.ppf(power)
     need = (za * math.sqrt(psi) + zb * math.sqrt(max(0.0, psi - delta * delta))) ** 2 / (delta * delta)
     return max(math.ceil(need - 1e-9), n + 1)
-
-
-def pairs_for_half_width(n10: int, n01: int, n: int, half_width_pts: float, alpha: float = ALPHA) -> int | None:
-    """Paired episodes for a 95% interval of the paired difference no wider than +/- ``half_width_pts`` points,
-    taking the observed discordant rates as the truth: the difference D of one pair is -1, 0 or 1 with
-    variance psi - delta^2 (``pairs_to_settle``'s notation), so N = z^2 (psi - delta^2) / h^2, rounded up (the
-    sizing rule of the study preset). None without pairs. Training seed variance is not in it."""
-    if n <= 0 or half_width_pts <= 0:
-        return None
-    from scipy.stats import norm
-
-    p10, p01 = n10 / n, n01 / n
-    var = (p10 + p01) - (p10 - p01) ** 2
-    z = norm.ppf(1 - alpha / 2)
-    return max(1, math.ceil(z * z * var / (half_width_pts / 100.0) ** 2 - 1e-9))
 
 
 def claim_verdict(ci: tuple[float, float], pvalue: float | None = None, alpha: float = ALPHA) -> str:

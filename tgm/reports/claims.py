@@ -3,8 +3,10 @@ interval), the interval's half-width against the study preset's sizing target, a
 
 from __future__ import annotations
 
+import math
+
 from tgm.data.cleaning import REMEDIES
-from tgm.evaluate.stats import paired_comparison, pairs_for_half_width
+from tgm.evaluate.stats import paired_comparison
 from tgm.reports.reference import REMEDY_CLAIMS, REMEDY_TASKS, claim_text, claims, read_reference
 from tgm.reports.study import Cell, Study, cell_interval
 from tgm.reports.tables import (
@@ -25,18 +27,21 @@ PUBLISHED_NAME = {"full": "TGM-VLA", "wo_ctm": "TGM-VLA w/o CTM", "wo_itm": "TGM
 CIB_PUBLISHED = {"full": "Ours", "wo_cib": "w/o CIB"}
 
 
-def _vs(a: float | None, b: float | None, where: str) -> str | None:
-    return None if a is None or b is None else f"{a:.1f} vs {b:.1f} ({a - b:+.1f}; {where})"
+Paper = tuple[str, float] | None        # the published figures as shown, and their difference (points)
 
 
-def _published_average(csv_name: str, key: str, variant: str) -> str | None:
+def _vs(a: float | None, b: float | None, where: str) -> Paper:
+    return None if a is None or b is None else (f"{a:.1f} vs {b:.1f} ({a - b:+.1f}; {where})", a - b)
+
+
+def _published_average(csv_name: str, key: str, variant: str) -> Paper:
     avg = {r["model"]: float(r["success_mean"]) for r in read_reference(csv_name) if r[key] == "AVERAGE"}
     a, b = avg.get(PUBLISHED_NAME["full"]), avg.get(PUBLISHED_NAME.get(variant, ""))
     where = "Table I average" if key == "task" else "Table II average"
     return _vs(a, b, f"{where}, {PUBLISHED_NAME.get(variant, variant)}")
 
 
-def _published_cib(variant: str, split: str) -> str | None:
+def _published_cib(variant: str, split: str) -> Paper:
     rows = [r for r in read_reference("color_inversion_published.csv") if r["split"] == split]
 
     def mean(name: str) -> float | None:
@@ -79,31 +84,45 @@ def claim_specs(study: Study) -> list[dict]:
         c = claims().get(REMEDY_CLAIMS.get(rem, ""))
         specs.append(dict(label=f"Sec. III-A: {rem} helps ({task if own else 'every task; ' + task + ' not run'})",
                           variant=v, suite="rlbench", settings="none", split="test",
-                          tasks={task} if own else None, paper=claim_text(c) if c else None,
+                          tasks={task} if own else None,
+                          paper=(claim_text(c), float(c["tgm_vla"]) - float(c["baseline"])) if c else None,
                           target=OTHER_HALF_WIDTH))
     return specs
 
 
+def _paper_inside(paper: Paper, lo: float, hi: float) -> str | None:
+    """Where the paper's difference lies against our interval of the same difference."""
+    if paper is None:
+        return None
+    d = paper[1]
+    return "inside" if lo <= d <= hi else (f"above: ours is smaller by at least {d - hi:.1f}" if d > hi
+                                           else f"below: ours is larger by at least {lo - d:.1f}")
+
+
 def claim_row(study: Study, spec: dict) -> list:
+    paper = spec["paper"]
     pairs = study.paired(spec["variant"], spec["suite"], spec["settings"], spec["split"], tasks=spec["tasks"])
     if not pairs:
-        return [spec["paper"]] + [None] * 7
+        return [paper[0] if paper else None] + [None] * 8
     r = paired_comparison(pairs)
     xs = tuple(tuple(x) for x, _ in pairs)
     ys = tuple(tuple(y) for _, y in pairs)
     lo, hi = 0.0 - r["ci"][1], 0.0 - r["ci"][0]          # full - variant; 0.0 - x: never "-0.0"
     half = (hi - lo) / 2
-    need = pairs_for_half_width(r["n10"], r["n01"], r["n"], spec["target"])
-    met = "met" if half <= spec["target"] + 1e-9 else f"not met: ~{need:,} pairs"
-    return [spec["paper"], r["n"], Cell(r["x_rate"], ci=cell_interval(xs)), Cell(r["y_rate"], ci=cell_interval(ys)),
-            Cell(0.0 - r["diff"], ci=(lo, hi)), f"±{half:.1f} (target ±{spec['target']:.0f}: {met})",
+    # an interval shrinks as 1 / sqrt(pairs): the pairs the target takes at the spread this one has
+    met = ("met" if half <= spec["target"] + 1e-9
+           else f"not met: ~{math.ceil(r['n'] * (half / spec['target']) ** 2):,} pairs")
+    return [paper[0] if paper else None, r["n"], Cell(r["x_rate"], ci=cell_interval(xs)),
+            Cell(r["y_rate"], ci=cell_interval(ys)), Cell(0.0 - r["diff"], ci=(lo, hi)),
+            f"±{half:.1f} (target ±{spec['target']:.0f}: {met})", _paper_inside(paper, lo, hi),
             fmt_p(r["pvalue"]), verdict_text(r)]
 
 
 def table_claims(study: Study) -> Table:
     cols = [Column("Paper: full vs variant (Δ)", None), Column("Pairs", None), Column("full %", None),
             Column("Variant %", None), Column("Δ full − variant [95% CI]", None),
-            Column("CI half-width", None), Column("McNemar exact p", None), Column("Verdict", None)]
+            Column("CI half-width", None), Column("Paper's Δ vs our interval", None), Column("McNemar exact p", None),
+            Column("Verdict", None)]
     rows = [(s["label"], claim_row(study, s)) for s in claim_specs(study)]
     return Table("claims", "The paper's claims on our suite",
                  "Each claim of the paper that this study measured: the paper's figures (RLBench/CoppeliaSim, "
@@ -111,9 +130,11 @@ def table_claims(study: Study) -> Table:
                  "setting, evaluation seed), the half-width of our 95% interval against the study's sizing "
                  "target, and the verdict, decided by the interval and the exact McNemar test, never the point "
                  "estimate.", "Claim", cols, [Block(MEASURED_LABEL + "; first column published", rows)],
-                 notes=[("Sizing: a paired difference of 0/±1 outcomes has variance psi − delta² (psi: discordant "
-                         "share, delta: its imbalance), so its 95% interval is ±1.96·sqrt((psi − delta²)/n); where "
-                         "a target is not met, the pairs it would take at the observed rates are given."),
+                 notes=[("Sizing: the interval (a bootstrap over training seeds, then pairs) shrinks as 1/sqrt(n); "
+                         "where a target is not met, n·(half-width / target)² pairs would meet it at this spread."),
+                        ("Paper's Δ vs our interval: inside = our data cannot tell the paper's effect from ours; "
+                         "above = an effect as large as the paper's is excluded on our suite (a claim that does not "
+                         "reproduce in size, whatever the verdict on its direction)."),
                         ("Paper figures are the published means (the baseline's: RVT-2, our baseline's recipe); "
                          "Table III's published tasks are stack_cups and setup_chess, ours every dark-object task "
                          "the study ran."),

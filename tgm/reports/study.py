@@ -177,7 +177,7 @@ def average_cells(cells: list[Cell | None]) -> Cell | None:
     over the per-repeat averages; otherwise it is the root mean square of the cells' stds. Any missing cell
     makes the average missing (an average over a different task set would mislead). Where every cell has its
     outcomes for the same number of training seeds, the average's interval is that of their episodes pooled
-    per seed."""
+    per seed, each cell weighted equally where their episode counts differ (``average_interval``)."""
     if not cells or any(c is None for c in cells):
         return None
     n_rep = {len(c.repeats) for c in cells}
@@ -192,7 +192,14 @@ def average_cells(cells: list[Cell | None]) -> Cell | None:
     n_groups = {len(c.outcomes) for c in cells}
     if len(n_groups) == 1 and 0 not in n_groups:
         k = n_groups.pop()
-        with_outcomes(out, [tuple(x for c in cells for x in c.outcomes[i]) for i in range(k)])
+        if len({tuple(len(g) for g in c.outcomes) for c in cells}) == 1:   # equal counts: pooled = the average
+            with_outcomes(out, [tuple(x for c in cells for x in c.outcomes[i]) for i in range(k)])
+        else:                    # unequal counts: each cell weighs the same, as in the mean
+            from tgm.evaluate.stats import average_interval
+
+            ci = average_interval([c.outcomes for c in cells])
+            out.ci = None if any(math.isnan(x) for x in ci) else ci
+            out.episodes = sum(len(g) for c in cells for g in c.outcomes)
     return out
 
 
