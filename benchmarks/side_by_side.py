@@ -5,10 +5,11 @@ checkouts side by side in one run (interleaved rounds, so a change of the machin
                                       [--tasks stack_cups open_drawer] [--episodes 6] [--steps 20] [--rounds 2]
 
 Each (round, checkout) runs in its own process with that checkout first on ``sys.path`` (this file's code, the
-checkout's ``tgm``): one evaluation of ``--policy`` on the validation seeds (RLBench-style suite, one worker
-process, the checkout's defaults; episodes/s over the episodes' own wall time, the worker's start-up apart), then ``--steps`` training steps of the quick preset's full model on synthetic
-clouds (``train_throughput.py``'s step). The episodes' outcomes are compared across checkouts: a speed-up that
-changes a result is reported as such. Prints ONE JSON line.
+checkout's ``tgm``): one evaluation of ``--policy`` on the validation seeds (RLBench-style suite, one worker process,
+the checkout's defaults; episodes/s over the episodes' own wall time, the worker's start-up apart), then
+``--steps`` training steps of the quick preset's full model on synthetic clouds (``train_throughput.py``'s step).
+The episodes' outcomes are compared across checkouts: a speed-up that changes a result is reported as such.
+Prints ONE JSON line.
 """
 
 from __future__ import annotations

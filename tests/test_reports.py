@@ -464,8 +464,8 @@ def test_claims_table(study):
     lo, hi = -r["ci"][1], -r["ci"][0]
     assert f"| {'inside' if lo <= 2.3 <= hi else 'above' if 2.3 > hi else 'below'}" in ctm
     # Table III: the dark-object tasks only, sized for +/- 10 points; the paper's mean of its two tasks
-    t3 = next(ln for ln in lines if ln.startswith("| Table III: full > wo_cib (test seeds"))
-    n = sum(len(x) for x, _ in s.paired("wo_cib", "rlbench", tasks=set(DARK_TASKS)))
+    t3 = next(ln for ln in lines if ln.startswith("| Table III: full > wo_cib (test seeds; stack_cups, setup_chess)"))
+    n = sum(len(x) for x, _ in s.paired("wo_cib", "rlbench", tasks=set(DARK_TASKS)))     # no meat_off_grill here
     assert f"| {n} |" in t3 and "target ±10" in t3 and "58.5 vs 43.0 (+15.5;" in t3
     pooled = s.paired("wo_cib", "colosseum", ("all_factors", "mo_color"))
     t2 = next(ln for ln in lines if ln.startswith("| Table II: full > wo_cib"))

@@ -25,6 +25,8 @@ from tgm.sim.colors import DARK_TASKS
 CIB_HALF_WIDTH, OTHER_HALF_WIDTH = 10.0, 12.0
 PUBLISHED_NAME = {"full": "TGM-VLA", "wo_ctm": "TGM-VLA w/o CTM", "wo_itm": "TGM-VLA w/o ITM", "baseline": "RVT-2"}
 CIB_PUBLISHED = {"full": "Ours", "wo_cib": "w/o CIB"}
+# the dark-object tasks the colour-inversion claims pool: Table III's two and meat_off_grill (a near-black grill)
+CIB_CLAIM_TASKS = (*DARK_TASKS, "meat_off_grill")
 
 
 Paper = tuple[str, float] | None        # the published figures as shown, and their difference (points)
@@ -73,8 +75,10 @@ def claim_specs(study: Study) -> list[dict]:
                               target=OTHER_HALF_WIDTH))
     for v in (v for v in ("wo_cib", "depth_branch") if v in variants):
         for split in ("test", "train"):
-            specs.append(dict(label=f"Table III: full > {v} ({split} seeds, dark-object tasks)", variant=v,
-                              suite="rlbench", settings="none", split=split, tasks=set(DARK_TASKS),
+            e = study.eval("full", "rlbench", "none", split)
+            tasks = [t for t in CIB_CLAIM_TASKS if e is not None and t in e.tasks]
+            specs.append(dict(label=f"Table III: full > {v} ({split} seeds; {', '.join(tasks) or 'dark-object tasks'})",
+                              variant=v, suite="rlbench", settings="none", split=split, tasks=set(tasks),
                               paper=_published_cib(v, split),
                               target=CIB_HALF_WIDTH if (v, split) == ("wo_cib", "test") else OTHER_HALF_WIDTH))
     for v in (v for v in variants if v in remedy_variants):
@@ -136,6 +140,6 @@ def table_claims(study: Study) -> Table:
                          "above = an effect as large as the paper's is excluded on our suite (a claim that does not "
                          "reproduce in size, whatever the verdict on its direction)."),
                         ("Paper figures are the published means (the baseline's: RVT-2, our baseline's recipe); "
-                         "Table III's published tasks are stack_cups and setup_chess, ours every dark-object task "
-                         "the study ran."),
+                         "Table III's published tasks are stack_cups and setup_chess; ours pool every dark-object "
+                         "task the study evaluated on that split (stack_cups, setup_chess, meat_off_grill)."),
                         "Verdicts: see paired_vs_full; inconclusive rows give the pairs a McNemar test would need."])

@@ -1,4 +1,4 @@
-# study: the paper's claims on our suite in at most 2 h on a 2-core CPU. Scale only; quick's recipe (chosen on validation seeds). Sized by the paired 95% CI half-width h = 1.96 sqrt(d / n) at quick's discordance d = 0.4: n >= 154 pairs for h = 10 (full vs wo_cib, dark tasks) and 107 for h = 12 (others); 3 training seeds x 25 episodes give 225 and 300 pairs (docs/RESULTS.md).
+# study: the paper's claims on our suite in at most 2 h on a 2-core CPU. Scale only; quick's recipe (chosen on validation seeds). Sized by the paired 95% CI half-width h = 1.96 sqrt(d / n) at quick's discordance d = 0.4: n >= 154 pairs for h = 10 (full vs wo_cib on the dark-object trio stack_cups, setup_chess, meat_off_grill) and 107 for h = 12 (others); 3 training seeds x 25 episodes give 225 and 300 pairs (achieved half-widths: docs/RESULTS.md).
 demos: {tasks: [stack_cups, setup_chess, meat_off_grill, open_drawer], episodes_per_task: 40, workers: 2}
 model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15}}
 # three training seeds (policies, not repeats of one policy: the CIs resample seeds, then episodes)
