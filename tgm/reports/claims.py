@@ -58,7 +58,8 @@ def _published_cib(variant: str, split: str) -> Paper:
 
 
 def claim_specs(study: Study) -> list[dict]:
-    """Every claim the study has data for: label, variant, suite, settings, split, tasks, paper text, target."""
+    """Every claim the study has data for: label, variant, suite, settings, split, tasks, the paper's figures
+    (``Paper``) and the half-width target."""
     evaluated = {e.variant for e in study.evals}
     variants = [v for v in ordered_variants(study.variants + list(evaluated)) if v != "full"]
     remedy_variants = {f"wo_{r}": r for r in REMEDIES}
@@ -77,8 +78,9 @@ def claim_specs(study: Study) -> list[dict]:
         for split in ("test", "train"):
             e = study.eval("full", "rlbench", "none", split)
             tasks = [t for t in CIB_CLAIM_TASKS if e is not None and t in e.tasks]
-            specs.append(dict(label=f"Table III: full > {v} ({split} seeds; {', '.join(tasks) or 'dark-object tasks'})",
-                              variant=v, suite="rlbench", settings="none", split=split, tasks=set(tasks),
+            where = ", ".join(tasks) or "dark-object tasks"
+            specs.append(dict(label=f"Table III: full > {v} ({split} seeds; {where})", variant=v,
+                              suite="rlbench", settings="none", split=split, tasks=set(tasks),
                               paper=_published_cib(v, split),
                               target=CIB_HALF_WIDTH if (v, split) == ("wo_cib", "test") else OTHER_HALF_WIDTH))
     for v in (v for v in variants if v in remedy_variants):
