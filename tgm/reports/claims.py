@@ -50,9 +50,9 @@ def _published_cib(variant: str, split: str) -> Paper:
         xs = [float(r["success_mean"]) for r in rows if r["variant"] == name]
         return sum(xs) / len(xs) if xs else None
 
-    tasks = sorted({r["task"] for r in rows})
     if variant not in CIB_PUBLISHED:
         return None
+    tasks = sorted({r["task"] for r in rows})
     return _vs(mean(CIB_PUBLISHED["full"]), mean(CIB_PUBLISHED[variant]),
                f"Table III {split}, mean of {', '.join(tasks)}")
 

@@ -15,16 +15,16 @@ def avg_curve(tr: TrainResult | None, split: str = "train") -> list[tuple[int, f
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
     by_task = (tr.val_success if split == "val" else tr.train_success) if tr is not None else {}
-    if not by_task:
-        return []
-    curves = [dict(c) for c in by_task.values()]
-    steps = sorted(set.intersection(*(set(c) for c in curves)))
-    return [(s, sum(c[s] for c in curves) / len(curves)) for s in steps]
+    return _mean_at_shared_steps([dict(c) for c in by_task.values()])
 
 
 def seed_curve(trs: list[TrainResult], split: str = "train") -> list[tuple[int, float]]:
     """``avg_curve`` averaged over training seeds (one TrainResult each), at the steps every seed logged."""
-    curves = [c for c in (dict(avg_curve(t, split)) for t in trs) if c]
+    return _mean_at_shared_steps([c for c in (dict(avg_curve(t, split)) for t in trs) if c])
+
+
+def _mean_at_shared_steps(curves: list[dict[int, float]]) -> list[tuple[int, float]]:
+    """The mean of ``curves`` ({step: value} each) at the steps all of them logged."""
     if not curves:
         return []
     steps = sorted(set.intersection(*(set(c) for c in curves)))
