@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 
 import pytest
+from cli_helpers import run_tgm
+from cli_helpers import tgm_env as _env
 
 pytestmark = pytest.mark.integration
 
@@ -25,15 +27,8 @@ SMOKE = ["--preset", "smoke", "--variants", "full,baseline", "--set", "demos.epi
          "--set", "eval.max_actions=5"]
 
 
-def _env(home: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
-    env.update(TGM_HOME=str(home), TGM_CACHE=str(home / "cache"), PYTHONUNBUFFERED="1")
-    return env
-
-
 def _tgm(home: Path, *args, timeout=900, check=True) -> dict:
-    proc = subprocess.run([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(home),
-                          capture_output=True, text=True, timeout=timeout)
+    proc = run_tgm(["ablate", *args], _env(home), timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"tgm ablate failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}")
     out = proc.stdout
@@ -106,9 +101,8 @@ def test_tgm_train_reuses_the_policy_the_ablation_trained(study):
     home, _ = study
     replay = next((home / ".tgm" / "work" / "replay").glob("optimized-*"))
     sets = [a for i, a in enumerate(SMOKE) if i and SMOKE[i - 1] == "--set"]
-    proc = subprocess.run([sys.executable, "-m", "tgm.cli", "train", "--variant", "full", "--preset", "smoke",
-                           "--replay", str(replay), *[x for s in sets for x in ("--set", s)]],
-                          cwd=ROOT, env=_env(home), capture_output=True, text=True, timeout=300)
+    proc = run_tgm(["train", "--variant", "full", "--preset", "smoke", "--replay", str(replay),
+                    *[x for s in sets for x in ("--set", s)]], _env(home), 300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout[proc.stdout.index("{"):])
     trained = list((home / ".tgm" / "work" / "train").glob("full-*"))
@@ -211,8 +205,7 @@ def test_a_dask_cluster_on_localhost_runs_every_stage_with_the_local_runners_fig
 def test_bad_parameters_fail_before_any_work(tmp_path):
     for args, msg in ((["--variants", "fulll"], "unknown variant"), (["--preset", "quik"], "'quik' is not one of"),
                       (["--tasks", "stack_blokcs"], "unknown task"), (["--set", "train.stepz=3"], "stepz")):
-        proc = subprocess.run([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(tmp_path),
-                              capture_output=True, text=True, timeout=120)
+        proc = run_tgm(["ablate", *args], _env(tmp_path), 120)
         assert proc.returncode == 2, proc.stderr
         assert msg in proc.stderr
     assert not (tmp_path / ".tgm" / "work").exists()

@@ -13,9 +13,9 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from cli_helpers import run_tgm, tgm_env
 
 pytestmark = pytest.mark.integration
-ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 TINY = ["--preset", "smoke", "--variants", "full", "--set", "demos.episodes_per_task=2", "--set", "train.steps=4",
         "--set", "train.checkpoint_every=4", "--set", "train.warmup_steps=1", "--set", "eval.episodes=1",
@@ -53,17 +53,10 @@ def server(tmp_path_factory):
     proc.wait(30)
 
 
-def _env(home: Path, uri: str) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
-    env.update(TGM_HOME=str(home), TGM_CACHE=str(home / "cache"), MLFLOW_TRACKING_URI=uri, PYTHONUNBUFFERED="1")
-    return env
-
-
 def test_a_smoke_ablation_tracks_to_a_real_mlflow_server(server, tmp_path):
     url, d = server
     home = tmp_path / "home"
-    p = subprocess.run([sys.executable, "-m", "tgm.cli", "ablate", *TINY, "--experiment", "tgm-server"], cwd=ROOT,
-                       env=_env(home, url), capture_output=True, text=True, timeout=1500)
+    p = run_tgm(["ablate", *TINY, "--experiment", "tgm-server"], tgm_env(home, MLFLOW_TRACKING_URI=url), 1500)
     assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-5000:]
     assert not (home / ".tgm" / "mlflow.db").exists()          # nothing went to the embedded store
     from mlflow import MlflowClient
@@ -84,8 +77,8 @@ def test_a_smoke_ablation_tracks_to_a_real_mlflow_server(server, tmp_path):
 
 def test_tgm_ui_on_a_server_prints_the_study_url_there(server, tmp_path):
     url, _ = server
-    p = subprocess.run([sys.executable, "-m", "tgm.cli", "ui", "--experiment", "tgm-server", "--tracking-uri", url],
-                       cwd=ROOT, env=_env(tmp_path, url), capture_output=True, text=True, timeout=300)
+    p = run_tgm(["ui", "--experiment", "tgm-server", "--tracking-uri", url],
+                tgm_env(tmp_path, MLFLOW_TRACKING_URI=url), 300)
     assert p.returncode == 0, p.stderr[-3000:]
     printed = p.stdout.strip().splitlines()[-1]
     assert printed.startswith(f"{url}/#/experiments/") and "/runs" in printed

@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 
 import pytest
+from cli_helpers import run_group, run_tgm
+from cli_helpers import tgm_env as _env
 
 from tgm.track.contract import PARENT_STAGE
 
@@ -26,15 +28,8 @@ TINY = ["--preset", "smoke", "--variants", "full", "--set", "demos.episodes_per_
         "--set", "train.success_check_every=0", "--set", "eval.max_actions=3", "--set", "replay.checkers=none"]
 
 
-def _env(home: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
-    env.update(TGM_HOME=str(home), TGM_CACHE=str(home / "cache"), PYTHONUNBUFFERED="1")
-    return env
-
-
 def _tgm(home: Path, *args, timeout=900) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "tgm.cli", *args], cwd=ROOT, env=_env(home), capture_output=True,
-                          text=True, timeout=timeout)
+    return run_tgm(args, _env(home), timeout)
 
 
 def _start(home: Path, *args, new_session: bool = False) -> subprocess.Popen:
@@ -295,6 +290,18 @@ def test_sigterm_ends_the_study_within_10_s_with_its_children_and_marks_its_runs
     assert runs and not [r.info.run_name for r in runs if r.info.status == "RUNNING"]
     parent = next(r for r in runs if r.data.tags.get("stage") == "study")
     assert parent.info.status == "KILLED"
+
+
+def test_the_tests_timeout_kills_a_commands_whole_process_group():
+    import psutil
+
+    code = ("import subprocess, sys, time; c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)']);"
+            " print(c.pid, flush=True); time.sleep(120)")
+    with pytest.raises(subprocess.TimeoutExpired) as e:
+        run_group([sys.executable, "-c", code], None, timeout=3)
+    child = int(e.value.output.split()[0])            # a grandchild like tgm's Prefect server or workers
+    time.sleep(0.5)
+    assert not psutil.pid_exists(child) or psutil.Process(child).status() == psutil.STATUS_ZOMBIE
 
 
 def test_runs_of_a_study_killed_outright_are_failed_by_the_next_and_report_uses_the_newest_finished(study):
