@@ -134,7 +134,11 @@ def test_curvature_peaks_on_zigzag_wipe():
     ep = drop_keyframes(ep, [0, 4])                 # the expert annotated only the start and end of the wipe
     plan = KeyframePlan.from_episode(ep)
     new, rep = curvature_peak_keyframes(ep, plan, CFG.curvature_peaks)
-    assert rep["num_changed"] == 3
+    assert rep["num_changed"] == 3 and rep["on_straight_segments"] == 0      # the synthetic wipe is a planned move
+    straight = drop_keyframes(make_episode(task="wipe_desk", keyframe_positions=corners, ignore_collisions=[1] * 5,
+                                           frames_per_segment=[10, 12, 12, 12, 12]), [0, 4])
+    _, rep_s = curvature_peak_keyframes(straight, KeyframePlan.from_episode(straight), CFG.curvature_peaks)
+    assert rep_s["on_straight_segments"] == rep_s["num_changed"] == 3 and all(c["straight"] for c in rep_s["changes"])
     inserted = [int(f) for f, s in zip(new.frames, new.sources) if s == CURVATURE_PEAK]
     assert len(inserted) == 3
     for f, c in zip(sorted(inserted), corner_frames):

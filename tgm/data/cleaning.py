@@ -51,6 +51,7 @@ from .sampling import DEMO_AUG, SampleRef
 
 EXPERT, VIA_POINT, CURVATURE_PEAK = "expert", "via_point", "curvature_peak"
 REMEDIES = tuple(CleaningConfig.model_fields)   # the remedies' names (reports, metrics), in config order
+CLEANING_COUNTS = ("on_straight_segments",)     # per-remedy counts beyond num_changed, summed over episodes
 
 
 @dataclass
@@ -267,9 +268,12 @@ def curvature_peak_keyframes(ep, plan: KeyframePlan, cfg: CurvaturePeakConfig) -
         action = np.concatenate([pos[frame], quat_to_euler(quats[frame]),
                                  [_gripper_before(ep, plan, idx), plan.actions[idx, 7]]]).astype(np.float32)
         plan.insert(idx, frame, action, CURVATURE_PEAK)
-        changes.append({"frame": frame, "before_keyframe": j, "angle_deg": round(angle, 1), "position": _r(pos[frame])})
+        changes.append({"frame": frame, "before_keyframe": j, "angle_deg": round(angle, 1), "position": _r(pos[frame]),
+                        "straight": bool(action[7] > 0.5)})
     changes.sort(key=lambda c: c["frame"])
-    return plan, _report(name, changes=changes)
+    # a peak on a straight (collision-ignoring) segment is shape the keyframes miss; on a planned segment it is a
+    # corner of the lifted approach, which the controller reproduces from the segment's ends anyway
+    return plan, _report(name, changes=changes, on_straight_segments=sum(c["straight"] for c in changes))
 
 
 # ------------------------------------------------------------------------------------------ 3. via-point keyframes

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from tgm.data.cleaning import CLEANING_COUNTS
 from tgm.track import contract as c
 from tgm.track.mlflow_store import Tracker
 
@@ -58,7 +59,7 @@ def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: s
         cleaning = manifest.get("cleaning", {})
         for remedy, rep in cleaning.get("remedies", {}).items():
             metrics[c.cleaning_metric(remedy)] = rep.get("num_changed", 0)
-            for count in ("episodes_changed", "check_seconds"):
+            for count in ("episodes_changed", "check_seconds", *CLEANING_COUNTS):
                 if count in rep:
                     metrics[c.cleaning_metric(remedy, count)] = rep[count]
         if "checker_setup_seconds" in cleaning:

@@ -21,7 +21,7 @@ from tgm.core.io import (
     write_manifest,
 )
 from tgm.core.types import Checkers
-from tgm.data.cleaning import KeyframePlan, clean_keyframes, motion_saliency_filter
+from tgm.data.cleaning import CLEANING_COUNTS, KeyframePlan, clean_keyframes, motion_saliency_filter
 from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
 from tgm.data.pointcloud import crop_mask
 from tgm.data.replay.format import (
@@ -99,6 +99,9 @@ def _merge_reports(agg: dict, episode: str, reports: list[dict]) -> None:
         a["status"][r["status"]] += 1
         a["num_changed"] += r["num_changed"]
         a["check_seconds"] += float(r.get("seconds", 0.0))
+        for k in CLEANING_COUNTS:
+            if k in r:
+                a[k] = a.get(k, 0) + r[k]
         if r["num_changed"]:
             a["episodes_changed"] += 1
             entry = {k: v for k, v in r.items() if k not in ("remedy", "status", "seconds")}
@@ -357,7 +360,8 @@ def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, ex
     for remedy, agg in cleaning_agg.items():
         cleaning[remedy] = {"status": dict(agg["status"]), "num_changed": agg["num_changed"],
                             "episodes_changed": agg["episodes_changed"],
-                            "check_seconds": round(agg["check_seconds"], 3), "per_episode": agg["per_episode"]}
+                            "check_seconds": round(agg["check_seconds"], 3), "per_episode": agg["per_episode"],
+                            **{k: agg[k] for k in CLEANING_COUNTS if k in agg}}
     demos_hash = store.content_hash()
     cfg_dump = cfg.model_dump(mode="json")
     ident = {"demos": demos_hash, "config": cfg_dump, "checkers": _checker_names(checkers), "format": FORMAT_VERSION}
@@ -401,7 +405,8 @@ def replay_summary(manifest: dict) -> dict:
     # per remedy: what it changed (keyframes moved / inserted, samples removed), in how many episodes, how it ran
     # (applied / skipped and why, per episode) and the seconds it took, its checker queries included
     out["cleaning"] = {r: {"num_changed": v["num_changed"], "episodes_changed": v.get("episodes_changed", 0),
-                           "status": v.get("status", {}), "check_seconds": v.get("check_seconds")}
+                           "status": v.get("status", {}), "check_seconds": v.get("check_seconds"),
+                           **{k: v[k] for k in CLEANING_COUNTS if k in v}}
                        for r, v in cleaning.get("remedies", {}).items()}
     if "checker_setup_seconds" in cleaning:
         out["checker_setup_seconds"] = cleaning["checker_setup_seconds"]
