@@ -477,6 +477,20 @@ def test_claims_table(study):
     assert report.index("The paper's claims on our suite") < report.index("Table I: multi-task success")
 
 
+def test_remedy_pairs_from_a_second_study_get_their_own_section(study):
+    uri, _, _, base = study
+    out = base / "with-remedies"
+    written = compile_report(EXP, out, tracking_uri=uri, remedies_experiment=EXP)
+    assert {"tables/remedy_claims.md", "tables/remedy_cleaning.csv"} <= set(written)
+    rows = [ln for ln in (out / "tables/remedy_claims.md").read_text().splitlines() if ln.startswith("| ")][1:]
+    assert rows and all(r.startswith("| Sec. III-A: ") for r in rows)          # the remedy rows alone
+    report = (out / "report.md").read_text()
+    head = report.index(f"## Sec. III-A: the remedy pairs (experiment {EXP})")
+    assert report.index("The paper's claims on our suite") < head < report.index("## Figures")
+    assert "| commit |" in report[head:] and "| motion_saliency |" in report[head:]
+    assert "remedy_claims" not in compile_report(EXP, base / "without", tracking_uri=uri)
+
+
 def test_other_tables(study):
     uri, parent, _, base = study
     out = base / "t2"

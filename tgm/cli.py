@@ -497,6 +497,9 @@ def report(
                                             "tracking calls are logged first (default: .tgm/work)"),
     markdown: str = typer.Option("report.md", "--markdown",
                                  help="name of the Markdown file with every table (docs/: RESULTS.md)"),
+    remedies_experiment: Optional[str] = typer.Option(
+        None, "--remedies-experiment", help="a study of full against wo_<remedy> variants in the same store "
+        "(e.g. tgm-remedies): its remedy pairs get their own section"),
 ):
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files), after
     logging what a study could not log (``tracking_error.json`` in its stage folders) onto its study run."""
@@ -518,8 +521,10 @@ def report(
             typer.echo(f"study: {latest.info.run_name} ({parent_run}), the newest finished study of "
                        f"{experiment}", err=True)
         check_name(markdown, "--markdown")
+        if remedies_experiment is not None:
+            check_name(remedies_experiment, "--remedies-experiment")
         written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run,
-                                 markdown=markdown)
+                                 markdown=markdown, remedies_experiment=remedies_experiment)
     except (LookupError, ConfigError, TrackingError) as e:
         _fail(str(e))
     _print_json({k: str(v) for k, v in written.items()})

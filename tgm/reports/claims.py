@@ -27,6 +27,7 @@ PUBLISHED_NAME = {"full": "TGM-VLA", "wo_ctm": "TGM-VLA w/o CTM", "wo_itm": "TGM
 CIB_PUBLISHED = {"full": "Ours", "wo_cib": "w/o CIB"}
 # the dark-object tasks the colour-inversion claims pool: Table III's two and meat_off_grill (a near-black grill)
 CIB_CLAIM_TASKS = (*DARK_TASKS, "meat_off_grill")
+REMEDY_VARIANTS = {f"wo_{r}": r for r in REMEDIES}
 
 
 Paper = tuple[str, float] | None        # the published figures as shown, and their difference (points)
@@ -62,7 +63,7 @@ def claim_specs(study: Study) -> list[dict]:
     (``Paper``) and the half-width target."""
     evaluated = {e.variant for e in study.evals}
     variants = [v for v in ordered_variants(study.variants + list(evaluated)) if v != "full"]
-    remedy_variants = {f"wo_{r}": r for r in REMEDIES}
+    remedy_variants = REMEDY_VARIANTS
     colosseum = tuple(s for s in SETTINGS if s != "none" and study.eval("full", "colosseum", s) is not None)
     specs = []
     for v in (v for v in variants if v not in remedy_variants):
@@ -124,13 +125,16 @@ def claim_row(study: Study, spec: dict) -> list:
             fmt_p(r["pvalue"]), verdict_text(r)]
 
 
-def table_claims(study: Study) -> Table:
+def table_claims(study: Study, remedies_only: bool = False) -> Table:
+    """Every claim the study measured; ``remedies_only``: the remedy pairs of Sec. III-A alone."""
     cols = [Column("Paper: full vs variant (Δ)", None), Column("Pairs", None), Column("full %", None),
             Column("Variant %", None), Column("Δ full − variant [95% CI]", None),
             Column("CI half-width", None), Column("Paper's Δ vs our interval", None), Column("McNemar exact p", None),
             Column("Verdict", None)]
-    rows = [(s["label"], claim_row(study, s)) for s in claim_specs(study)]
-    return Table("claims", "The paper's claims on our suite",
+    specs = [s for s in claim_specs(study) if not remedies_only or s["variant"] in REMEDY_VARIANTS]
+    rows = [(s["label"], claim_row(study, s)) for s in specs]
+    return Table("remedy_claims" if remedies_only else "claims",
+                 "The remedy pairs of Sec. III-A" if remedies_only else "The paper's claims on our suite",
                  "Each claim of the paper that this study measured: the paper's figures (RLBench/CoppeliaSim, "
                  "published), ours paired on the episodes both variants were evaluated on (training seed, task, "
                  "setting, evaluation seed), the half-width of our 95% interval against the study's sizing "

@@ -9,6 +9,7 @@ plotting style, PNGs without software/date metadata).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -26,13 +27,34 @@ def build_tables(study: Study) -> list[tables.Table]:
     return [f(study) for f in ALL_TABLES]
 
 
-def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md") -> dict[str, Path]:
+def remedy_tables(study: Study) -> list[tables.Table]:
+    """Sec. III-A's remedy pairs from a study of full against the wo_<remedy> variants: claims, then cleaning."""
+    return [table_claims(study, remedies_only=True),
+            dataclasses.replace(tables.cleaning_remedies(study), key="remedy_cleaning")]
+
+
+def _study_head(study: Study) -> list[str]:
+    variants = ', '.join(tables.ordered_variants(study.variants)) or '—'
+    return [f"Study run: `{study.parent_id}`. Variants: {variants}.", ""] + provenance_lines(study.provenance)
+
+
+def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md",
+                remedies: Study | None = None) -> dict[str, Path]:
+    """Every table (md, tex, csv), the figures and one Markdown file; ``remedies``: a second study whose remedy
+    pairs (Sec. III-A) get their own section, headed by the run that made them."""
     out = Path(out_dir)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
     md_all = [f"# Report: {study.parent_name or study.parent_id} (experiment {study.experiment})", "",
-              f"Study run: `{study.parent_id}`. Variants: {', '.join(tables.ordered_variants(study.variants)) or '—'}.",
-              ""] + provenance_lines(study.provenance)
+              *_study_head(study)]
+
+    def emit(t: tables.Table) -> None:
+        for ext, render in (("md", tables.to_markdown), ("tex", tables.to_latex), ("csv", tables.to_csv)):
+            p = out / "tables" / f"{t.key}.{ext}"
+            p.write_text(render(t), encoding="utf-8")
+            written[f"tables/{t.key}.{ext}"] = p
+        md_all.append(tables.to_markdown(t))
+
     seeds = {v: study.train_seeds(v) for v in study.variants if len(study.train_seeds(v)) > 1}
     if seeds:
         md_all += ["Training seeds: " + "; ".join(f"{v}: {', '.join(map(str, s))}" for v, s in seeds.items())
@@ -43,11 +65,13 @@ def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md") 
         md_all += [f"Unfinished runs (their cells are marked {tables.MISSING}): "
                    + ", ".join(f"`{n}`" for n in study.failed), ""]
     for t in build_tables(study):
-        for ext, render in (("md", tables.to_markdown), ("tex", tables.to_latex), ("csv", tables.to_csv)):
-            p = out / "tables" / f"{t.key}.{ext}"
-            p.write_text(render(t), encoding="utf-8")
-            written[f"tables/{t.key}.{ext}"] = p
-        md_all.append(tables.to_markdown(t))
+        emit(t)
+    if remedies is not None:
+        md_all += [f"## Sec. III-A: the remedy pairs (experiment {remedies.experiment})", "",
+                   "Full against each wo_<remedy> on the task that remedy targets, from their own study:", "",
+                   *_study_head(remedies)]
+        for t in remedy_tables(remedies):
+            emit(t)
     figs = plots.write_plots(study, out / "figures")
     for name, p in figs.items():
         written[f"figures/{name}"] = p
@@ -80,12 +104,14 @@ def provenance_lines(prov: dict) -> list[str]:
 
 def compile_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
                    parent_run_id: str | None = None, log_to_parent: bool = False,
-                   markdown: str = "report.md") -> dict[str, Path]:
+                   markdown: str = "report.md", remedies_experiment: str | None = None) -> dict[str, Path]:
     """Read the study (latest parent run of ``experiment`` unless ``parent_run_id``) from MLflow and write
     tables (md, tex, csv), figures (png) and ``report.md`` under ``out_dir``. Returns {relative name: path}.
+    ``remedies_experiment``: the latest study of that experiment (same store) adds the remedy pairs.
     ``log_to_parent`` also logs the output folder to the parent run under ``report/``."""
     study = load_study(experiment, tracking_uri, parent_run_id)
-    written = write_study(study, out_dir, markdown)
+    remedies = load_study(remedies_experiment, tracking_uri) if remedies_experiment else None
+    written = write_study(study, out_dir, markdown, remedies)
     if log_to_parent:
         from tgm.track import Tracker
 
