@@ -70,6 +70,10 @@ def test_hierarchical_bootstrap_matches_a_direct_resampling_loop():
     pooled = st.wilson_interval(14, 30)
     lo, hi = st.success_interval(groups)
     assert lo < pooled[0] and hi > pooled[1]
+    # never narrower than Wilson: three seeds with no success bootstrap to [0, 0]
+    none = [np.zeros(20)] * 3
+    assert st.hierarchical_bootstrap(none) == (0.0, 0.0)
+    assert st.success_interval(none) == pytest.approx(st.wilson_interval(0, 60)) and st.wilson_interval(0, 60)[1] > 5
 
 
 def test_pairs_to_settle_is_connors_formula():

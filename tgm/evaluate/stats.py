@@ -228,15 +228,17 @@ def success_interval(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPL
                      seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
     """The 95% interval (percent) of a cell's success rate from its 0/1 episode outcomes, one group per training
     seed: Wilson over the episodes with one training seed; with several, the hierarchical bootstrap (resample
-    seeds, then episodes within each), so the interval covers the training-seed variance too."""
+    seeds, then episodes within each), so the interval covers the training-seed variance too, widened to at least
+    the pooled episodes' Wilson interval (a bootstrap of 0/60 successes is [0, 0])."""
     gs = [np.asarray(list(g), float).ravel() for g in groups]
     gs = [g for g in gs if g.size]
     if not gs:
         return (math.nan, math.nan)
+    w_lo, w_hi = wilson_interval(int(sum(g.sum() for g in gs)), int(sum(g.size for g in gs)), alpha)
     if len(gs) == 1:
-        return wilson_interval(int(gs[0].sum()), int(gs[0].size), alpha)
+        return (w_lo, w_hi)
     lo, hi = hierarchical_bootstrap(gs, alpha, n_boot, seed)
-    return (100.0 * lo, 100.0 * hi)
+    return (min(100.0 * lo, w_lo), max(100.0 * hi, w_hi))
 
 
 def average_interval(cells, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
