@@ -75,6 +75,7 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
     head = (report / "report.md").read_text()   # the run behind the tables, rebuilt from the study run
     assert "| command | `tgm ablate --preset smoke --experiment tgm-smoke --variants full,baseline --set " in head
     assert "| machine | " in head and "cores" in head
+    assert "| wall time | at least " in head and "the study run was still open" in head   # compiled in the run
 
 
 def test_rerun_with_same_inputs_is_fully_cached(study):

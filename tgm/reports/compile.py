@@ -88,7 +88,6 @@ def provenance_lines(prov: dict) -> list[str]:
         return []
     import shlex
 
-    wall = prov.get("wall_time_s")
     commit = (prov.get("commit") or "unknown")[:12] + (" (uncommitted changes)" if prov.get("dirty") else "")
     return ["| run | |", "|---|---|",
             f"| command | `{shlex.join(prov.get('command') or [])}` |",
@@ -97,9 +96,18 @@ def provenance_lines(prov: dict) -> list[str]:
             f"| started | {prov.get('started') or 'unknown'} |",
             *([f"| stages | {prov['stages']}, {prov['reused']} of them reused from an earlier run (their time is "
                f"not in this run's wall time) |"] if prov.get("reused") else []),
-            f"| wall time | {f'{wall / 60:.1f} min' if wall else '—'} ({prov.get('status', '').lower()}) |", "",
+            f"| wall time | {_wall_text(prov)} |", "",
             *([] if "GPUs:" in (prov.get("machine") or "") else
               ["No GPU took part in this run (CPU only), so it has no bf16 or GPU-throughput figures.", ""])]
+
+
+def _wall_text(prov: dict) -> str:
+    wall, so_far = prov.get("wall_time_s"), prov.get("to_last_stage_s")
+    if wall:
+        return f"{wall / 60:.1f} min ({prov.get('status', '').lower()})"
+    if so_far:     # the study run is still open: its own report stage compiled this
+        return f"at least {so_far / 60:.1f} min (to its last finished stage; the study run was still open)"
+    return f"— ({prov.get('status', '').lower()})"
 
 
 def compile_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
