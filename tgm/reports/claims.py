@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 
-from tgm.data.cleaning import REMEDIES
+from tgm.config import REMEDY_VARIANTS
 from tgm.evaluate.stats import paired_comparison
 from tgm.reports.reference import REMEDY_CLAIMS, REMEDY_TASKS, claim_text, claims, read_reference
 from tgm.reports.study import Cell, Study, cell_interval
@@ -27,7 +27,6 @@ PUBLISHED_NAME = {"full": "TGM-VLA", "wo_ctm": "TGM-VLA w/o CTM", "wo_itm": "TGM
 CIB_PUBLISHED = {"full": "Ours", "wo_cib": "w/o CIB"}
 # the dark-object tasks the colour-inversion claims pool: Table III's two and meat_off_grill (a near-black grill)
 CIB_CLAIM_TASKS = (*DARK_TASKS, "meat_off_grill")
-REMEDY_VARIANTS = {f"wo_{r}": r for r in REMEDIES}
 
 
 Paper = tuple[str, float] | None        # the published figures as shown, and their difference (points)
@@ -63,10 +62,9 @@ def claim_specs(study: Study) -> list[dict]:
     (``Paper``) and the half-width target."""
     evaluated = {e.variant for e in study.evals}
     variants = [v for v in ordered_variants(study.variants + list(evaluated)) if v != "full"]
-    remedy_variants = REMEDY_VARIANTS
     colosseum = tuple(s for s in SETTINGS if s != "none" and study.eval("full", "colosseum", s) is not None)
     specs = []
-    for v in (v for v in variants if v not in remedy_variants):
+    for v in (v for v in variants if v not in REMEDY_VARIANTS):
         specs.append(dict(label=f"Table I: full > {v} (every task)", variant=v, suite="rlbench", settings="none",
                           split="test", tasks=None, paper=_published_average("rlbench_published.csv", "task", v),
                           target=OTHER_HALF_WIDTH))
@@ -84,8 +82,8 @@ def claim_specs(study: Study) -> list[dict]:
                               suite="rlbench", settings="none", split=split, tasks=set(tasks),
                               paper=_published_cib(v, split),
                               target=CIB_HALF_WIDTH if (v, split) == ("wo_cib", "test") else OTHER_HALF_WIDTH))
-    for v in (v for v in variants if v in remedy_variants):
-        rem = remedy_variants[v]
+    for v in (v for v in variants if v in REMEDY_VARIANTS):
+        rem = v.removeprefix("wo_")
         task = REMEDY_TASKS.get(rem)
         own = bool(study.paired(v, "rlbench", tasks={task}))
         c = claims().get(REMEDY_CLAIMS.get(rem, ""))
