@@ -10,7 +10,7 @@ prefect-version: 3.9.4
 build: null
 push: null
 
-# The entrypoints are module paths of the installed package (tgm.flows.ablation.<flow>), so a worker started in
+# The entrypoints are module paths of the installed package (tgm_flows.ablation.<flow>), so a worker started in
 # any folder, on any machine where tgm is installed, loads the flows: there is no code to pull. (A templated
 # set_working_directory such as "{{ $PWD }}" would be resolved at run time in the worker's environment, and
 # Prefect's default pull step is the absolute folder `prefect deploy` ran in.) State goes where tgm puts it
@@ -19,7 +19,7 @@ pull: []
 
 deployments:
   - name: tgm
-    entrypoint: tgm.flows.ablation.ablation
+    entrypoint: tgm_flows.ablation.ablation
     description: "TGM-VLA ablation: demos -> replays -> train every variant -> RLBench/COLOSSEUM evaluation -> tables"
     parameters:
       preset: quick
@@ -33,7 +33,7 @@ deployments:
         env:
           PYTHONUNBUFFERED: "1"
   - name: tgm
-    entrypoint: tgm.flows.ablation.report
+    entrypoint: tgm_flows.ablation.report
     description: "Regenerate the paper's tables and plots from the MLflow store"
     parameters:
       experiment: tgm-quick

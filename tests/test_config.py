@@ -24,7 +24,7 @@ def test_every_preset_and_variant_loads(preset, variant):
 
 @pytest.mark.parametrize("preset", ["standard", "paper"])
 def test_the_published_presets_cover_table1_in_its_order_and_the_remedy_tasks(preset):
-    from tgm.reports.reference import REMEDY_TASKS
+    from tgm_reports.reference import REMEDY_TASKS
     from tgm.sim.tasks import TABLE1_COLUMNS
 
     tasks = load_config(preset).demos.tasks
@@ -87,7 +87,7 @@ def _leaf_keys(model_cls, prefix: str = "") -> dict[str, type]:
     return out
 
 
-def _config_reads(root) -> tuple[set[tuple[str, str]], set[str], set[tuple[str, str]]]:
+def _config_reads(roots) -> tuple[set[tuple[str, str]], set[str], set[tuple[str, str]]]:
     """What the package's code (tgm/config.py excluded) reads of a config, found in its syntax trees:
 
     * ``(parent, key)`` pairs: an access ``<...>.parent.key``, ``<...>["parent"]["key"]``, or ``x.key`` /
@@ -147,8 +147,8 @@ def _config_reads(root) -> tuple[set[tuple[str, str]], set[str], set[tuple[str, 
                 if obj.id in annotated:
                     typed.add((annotated[obj.id], k))
 
-    for path in sorted(root.rglob("*.py")):
-        if path == root / "config.py":
+    for path in sorted(f for r in roots for f in r.rglob("*.py")):
+        if path.name == "config.py" and path.parent.name == "tgm":
             continue
         tree = ast.parse(path.read_text())
         scan(tree)
@@ -159,7 +159,7 @@ def _config_reads(root) -> tuple[set[tuple[str, str]], set[str], set[tuple[str, 
 
 
 def unread_keys(root=None) -> list[str]:
-    """Leaf keys of ``ExperimentConfig`` that no code under ``root`` (the tgm package) reads. A key counts as read
+    """Leaf keys of ``ExperimentConfig`` that no code under ``root`` (default: the tgm, flows and reports packages) reads. A key counts as read
     when it is accessed through its parent (``cfg.sim.cameras``, ``tc = cfg.train; tc.steps``,
     ``d = cfg_json["demos"]; d["seed"]``), on a parameter annotated with its class, or - for a key name that no
     other config class uses - by name anywhere."""
@@ -168,10 +168,11 @@ def unread_keys(root=None) -> list[str]:
 
     from tgm.config import ExperimentConfig
 
-    root = Path(root) if root else Path(__file__).resolve().parent.parent / "tgm"
+    repo = Path(__file__).resolve().parent.parent
+    roots = [Path(root)] if root else [repo / "tgm", repo / "flows", repo / "reports"]
     leaves = _leaf_keys(ExperimentConfig)
     name_count = Counter(k.rsplit(".", 1)[-1] for k in leaves)
-    pairs, names, typed = _config_reads(root)
+    pairs, names, typed = _config_reads(roots)
     out = []
     for dotted, cls in leaves.items():
         parts = dotted.split(".")
@@ -209,7 +210,7 @@ def test_the_key_scan_sees_reads_through_their_section_only(tmp_path):
 def test_a_presets_training_seeds_are_the_studys_and_never_part_of_a_policys_key(tmp_path):
     from tgm.config import policy_config
     from tgm.core.io import write_manifest
-    from tgm.flows.ablation import check_train_seeds
+    from tgm_flows.ablation import check_train_seeds
     from tgm.train.stage import TRAIN
 
     study = load_config("study", "full")

@@ -105,7 +105,7 @@ def test_outcomes_round_trip():
 def test_writers_and_reader_build_no_names_themselves():
     """The metric and run names of the writers and the reader come from the contract, not string literals."""
     literal = re.compile(r"""["'](success|train_success|cleaning|samples|episodes|evaluate|train|replay)/""")
-    for rel in ("tgm/track/stages.py", "tgm/reports/study.py", "tgm/reports/tables.py", "tgm/reports/plots.py"):
+    for rel in ("tgm/track/stages.py", "reports/study.py", "reports/tables.py", "reports/plots.py"):
         src = (ROOT / rel).read_text()
         assert not literal.search(src), f"{rel} builds a name itself: {literal.search(src).group(0)}"
 
@@ -113,7 +113,7 @@ def test_writers_and_reader_build_no_names_themselves():
 def test_domain_constants_have_one_home():
     from tgm.config import VARIANTS, CleaningConfig
     from tgm.data.cleaning import REMEDIES
-    from tgm.reports import tables
+    from tgm_reports import tables
     from tgm.sim.colors import DARK_TASKS
     from tgm.sim.tasks import TASK_NAMES
 
@@ -125,7 +125,7 @@ def test_domain_constants_have_one_home():
 
 
 def test_table3_train_split_tasks():
-    from tgm.reports.tables import train_split_tasks
+    from tgm_reports.tables import train_split_tasks
 
     quick = ["close_jar", "stack_cups", "setup_chess", "meat_off_grill"]
     assert train_split_tasks("full", quick) == ["stack_cups", "setup_chess"]
@@ -140,6 +140,6 @@ def test_reports_import_no_simulator():
     import subprocess
     import sys
 
-    code = "import sys, tgm.reports.compile; print('pybullet' in sys.modules)"
+    code = "import sys, tgm_reports.compile; print('pybullet' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -81,7 +81,7 @@ def _python(code: str, env: dict, cwd: Path) -> str:
     return r.stdout.strip()
 
 
-PROBE = ("import os; from tgm.flows.common import use_embedded_prefect; use_embedded_prefect(); "
+PROBE = ("import os; from tgm_flows.common import use_embedded_prefect; use_embedded_prefect(); "
          "from prefect.settings import get_current_settings as g; s = g(); "
          "print(os.environ.get('PREFECT_HOME', '-'), s.api.url or '-', sep='|')")
 

@@ -88,7 +88,7 @@ def test_rerun_with_same_inputs_is_fully_cached(study):
     runs = _runs(home, again["experiment"], again["parent_run_id"])
     assert "train/full" in runs
     # and its head says that its stages were reused, so its wall time is not the study's cost
-    from tgm.reports import compile_report
+    from tgm_reports import compile_report
 
     out = home / "rerun-report"
     compile_report(again["experiment"], out, tracking_uri=f"sqlite:///{home / '.tgm' / 'mlflow.db'}",

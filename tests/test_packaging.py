@@ -35,8 +35,12 @@ def wheel(tmp_path_factory):
 
 def test_the_wheel_ships_presets_and_variants(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    assert {"tgm/ablations/presets/smoke.yaml", "tgm/ablations/presets/quick.yaml",
-            "tgm/ablations/variants/full.yaml", "tgm/ablations/variants/wo_ctm.yaml"} <= names
+    assert {"tgm_ablations/presets/smoke.yaml", "tgm_ablations/presets/quick.yaml",
+            "tgm_ablations/variants/full.yaml", "tgm_ablations/variants/wo_ctm.yaml",
+            "tgm_flows/ablation.py", "tgm_reports/compile.py"} <= names
+    for folder, name in (("tgm", "tgm"), ("flows", "tgm_flows"), ("reports", "tgm_reports")):
+        for f in (ROOT / folder).rglob("*.py"):         # pyproject lists the packages: none may be left out
+            assert f"{name}/{f.relative_to(ROOT / folder).as_posix()}" in names, f
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     text = zipfile.ZipFile(wheel).read(meta).decode()
     assert "Name: tgm-vla" in text and "Requires-Dist: psutil" in text and "Requires-Dist: gymnasium" in text

@@ -199,7 +199,7 @@ def test_names_that_would_escape_their_folder_are_refused(tmp_path, args):
 
 
 def test_deployment_parameters_are_checked_by_the_flows_themselves(tmp_path):
-    from tgm.flows.ablation import AblationParameterError, ablation, report
+    from tgm_flows.ablation import AblationParameterError, ablation, report
 
     with pytest.raises(AblationParameterError, match="not a valid name"):
         ablation.fn(preset="smoke", experiment="../../x", work_dir=str(tmp_path / "w"))
@@ -366,7 +366,7 @@ def test_a_hung_episode_is_killed_with_its_worker_and_recorded_as_sim_hang(tmp_p
 def test_a_stage_past_its_time_limit_is_killed():
     import psutil
 
-    from tgm.flows.common import StageTimeout, run_isolated
+    from tgm_flows.common import StageTimeout, run_isolated
 
     before = {c.pid for c in psutil.Process().children(recursive=True)}
     t0 = time.monotonic()

@@ -29,8 +29,8 @@ from tgm.evaluate.stats import (
     pairs_to_settle,
     success_interval,
 )
-from tgm.reports import compile_report, load_study
-from tgm.reports.tables import (
+from tgm_reports import compile_report, load_study
+from tgm_reports.tables import (
     MEASURED_LABEL,
     MISSING,
     PUBLISHED_LABEL,
@@ -345,8 +345,8 @@ def test_paired_table_against_the_records_in_mlflow(study):
 
 
 def test_error_bars_are_the_interval_within_0_100():
-    from tgm.reports.plots import error_bar
-    from tgm.reports.study import Cell
+    from tgm_reports.plots import error_bar
+    from tgm_reports.study import Cell
 
     assert error_bar(Cell(62.5, 17.7, ci=(40.1, 80.2))) == (40.1, 80.2)
     assert error_bar(Cell(95.0, 10.0)) == (85.0, 100.0)                 # no interval: mean ± std, clipped
@@ -428,7 +428,7 @@ def test_table1_contents(study):
 
 
 def test_paired_pools_settings_per_training_seed():
-    from tgm.reports.study import EvalResult, Outcome, Study
+    from tgm_reports.study import EvalResult, Outcome, Study
 
     def ev(variant, setting, wins):     # two training seeds, two evaluation seeds each
         outs = tuple(Outcome(ts, "close_jar", setting, 0, i, 100 + i, bool(w))
@@ -542,7 +542,7 @@ def test_report_logged_to_parent(study):
 
 
 def test_command_line(study, capsys):
-    from tgm.reports.compile import main
+    from tgm_reports.compile import main
 
     uri, parent, _, base = study
     assert main(["--experiment", EXP, "--out", str(base / "cli"), "--tracking-uri", uri]) == 0
@@ -666,8 +666,8 @@ def test_training_seeds_in_the_tables(seed_study):
 
 
 def test_table1_lists_tasks_in_the_papers_column_order():
-    from tgm.reports.reference import read_reference
-    from tgm.reports.tables import paper_task_order
+    from tgm_reports.reference import read_reference
+    from tgm_reports.tables import paper_task_order
 
     pub = read_reference("rlbench_published.csv")
     got = paper_task_order(["stack_cups", "light_bulb_in", "close_jar", "wipe_desk", "meat_off_grill"], pub)

@@ -34,7 +34,7 @@ def test_import_closure_includes_function_level_and_dynamic_imports():
     assert {"tgm/data/cleaning.py", "tgm/data/sampling.py", "tgm/sim/checks.py"} <= replay
     demos = _rel(import_closure(DEMOS.module))
     assert "tgm/sim/tasks/meat_off_grill.py" in demos          # tasks are imported by name
-    assert not any(f.startswith(("tgm/model/", "tgm/train/", "tgm/flows/")) for f in demos)
+    assert not any(f.startswith(("tgm/model/", "tgm/train/", "flows/")) for f in demos)
 
 
 def test_changing_a_file_of_train_changes_only_train_and_what_follows(tmp_path):

@@ -91,7 +91,7 @@ def _stop_promptly(grace_s: float = 8.0) -> None:
     import signal
     import threading
 
-    from tgm.flows.common import kill_process_tree, on_interrupt
+    from tgm_flows.common import kill_process_tree, on_interrupt
 
     def hard_exit(code: int) -> None:
         kill_process_tree(os.getpid(), include_self=False)
@@ -329,7 +329,7 @@ def replay_compare(a: Path = typer.Argument(..., help="first replay folder"),
 
 @app.command()
 def train(
-    variant: Variant = typer.Option("full", "--variant", help="a variant file of tgm/ablations/variants: the "
+    variant: Variant = typer.Option("full", "--variant", help="a variant file of ablations/variants: the "
                                     "model ablations of Tables I-III or wo_<remedy> (one cleaning remedy off)"),
     preset: Preset = typer.Option("quick", "--preset", help="size of the study: smoke (minutes), quick, standard, "
                                   "paper (the paper's schedule)"),
@@ -340,7 +340,8 @@ def train(
 ):
     """Train one variant (progress bar with ETA; resumes from the last checkpoint in OUT)."""
     from tgm.config import ConfigError, load_config, policy_config
-    from tgm.flows.common import project_home, stage_dir, text_cache_path
+    from tgm.core.io import state_dir
+    from tgm_flows.common import stage_dir, text_cache_path
     from tgm.train.loop import TrainingDiverged
     from tgm.train.stage import TRAIN
 
@@ -350,7 +351,7 @@ def train(
         _fail(str(e))
     if not (replay / "manifest.json").exists():
         _fail(f"{replay} is not a replay folder (no manifest.json); build one with `tgm replay build`")
-    work = project_home() / "work"
+    work = state_dir() / "work"
     key = TRAIN.key(cfg.model_dump(mode="json"), {"replay": replay})
     out = out or stage_dir(work, "train", variant, key)
     from tgm.core.lock import LockBusy
@@ -443,11 +444,11 @@ def ablate(
 ):
     """Run the whole study as a Prefect flow: demos, replays, training of every variant, both evaluation
     suites, and the paper's tables compiled from MLflow. Reruns reuse every finished stage."""
-    from tgm.flows.common import use_embedded_prefect
+    from tgm_flows.common import use_embedded_prefect
 
     use_embedded_prefect()
     from tgm.core.lock import LockBusy
-    from tgm.flows.ablation import (
+    from tgm_flows.ablation import (
         AblationParameterError,
         check_experiment,
         check_refresh,
@@ -504,7 +505,7 @@ def report(
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files), after
     logging what a study could not log (``tracking_error.json`` in its stage folders) onto its study run."""
     from tgm.config import ConfigError, check_name
-    from tgm.reports.compile import compile_report
+    from tgm_reports.compile import compile_report
     from tgm.core.io import state_dir
     from tgm.track import sync
     from tgm.track.mlflow_store import Tracker, TrackingError

@@ -1,7 +1,7 @@
 """Typed configuration with strict keys.
 
 One ``ExperimentConfig`` holds every stage's section. It is built as
-``defaults (here) <- tgm/ablations/presets/<preset>.yaml <- tgm/ablations/variants/<variant>.yaml <- overrides``;
+``defaults (here) <- ablations/presets/<preset>.yaml <- ablations/variants/<variant>.yaml <- overrides``;
 presets state only scale and shared hyperparameters (never a method choice, never a key a variant file sets:
 ``tests/test_variants.py``), variants only their difference from ``full``. Any unknown key, at any depth, is an
 error that names the valid keys, so a typo never silently falls back to a default.
@@ -10,13 +10,14 @@ error that names the valid keys, so a typo never silently falls back to a defaul
 from __future__ import annotations
 
 import re
+from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-ABLATIONS_DIR = Path(__file__).resolve().parent / "ablations"   # inside the package: a wheel ships them
+ABLATIONS_DIR = Path(str(resources.files("tgm_ablations")))   # the top-level ablations/, shipped in the wheel
 PRESETS = ("smoke", "quick", "study", "standard", "paper")
 # the six of Tables I-III, then full with one Sec. III-A cleaning remedy off (the remedy table's measured column)
 REMEDY_VARIANTS = ("wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset")

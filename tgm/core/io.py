@@ -80,6 +80,12 @@ def read_manifest(out_dir: str | Path) -> dict | None:
     return json.loads(path.read_text())
 
 
+def source_checkout() -> Path | None:
+    """The repository this package runs from (pyproject.toml beside tgm/), or None for an installed wheel."""
+    repo = Path(__file__).resolve().parents[2]
+    return repo if (repo / "pyproject.toml").is_file() and (repo / "tgm" / "__init__.py").is_file() else None
+
+
 def state_dir() -> Path:
     """Where the embedded defaults live (MLflow's SQLite store, Prefect's home, stage outputs):
     ``$TGM_HOME/.tgm`` when TGM_HOME is set, else ``<repository>/.tgm`` in a source checkout, else (an installed
@@ -87,9 +93,8 @@ def state_dir() -> Path:
     root = os.environ.get("TGM_HOME")
     if root:
         return Path(root).expanduser().resolve() / ".tgm"
-    repo = Path(__file__).resolve().parents[2]
-    if (repo / "pyproject.toml").is_file() and (repo / "tgm" / "__init__.py").is_file():
-        return repo / ".tgm"
+    if source_checkout() is not None:
+        return source_checkout() / ".tgm"
     data = os.environ.get("XDG_DATA_HOME") or Path.home() / ".local" / "share"
     return Path(data).expanduser().resolve() / "tgm"
 

@@ -10,13 +10,12 @@ from tgm.track.mlflow_store import (
     flatten,
     git_commit,
     is_secret_key,
-    project_home,
     resolve_tracking_uri,
 )
 from tgm.track.ui import start_ui, stop_ui
 
 __all__ = [
     "DEFAULT_EXPERIMENT", "PARENT_STAGE", "PARENT_TAG", "STAGES", "Tracker", "clean_params",
-    "default_tracking_uri", "flatten", "git_commit", "is_secret_key", "project_home",
+    "default_tracking_uri", "flatten", "git_commit", "is_secret_key",
     "resolve_tracking_uri", "start_ui", "stop_ui",
 ]

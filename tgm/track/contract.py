@@ -1,5 +1,5 @@
 """The MLflow naming contract: the run names, tags and metric names the stage writers (``tgm.track.stages``)
-log and the study reader (``tgm.reports.study``) parses back. Both sides build and parse names here only.
+log and the study reader (``tgm_reports.study``) parses back. Both sides build and parse names here only.
 
 All success figures are PERCENT (0-100). All runs of one study live in one experiment; the ablation flow's
 parent run has tag ``stage=study``; every stage run is a descendant through tag ``mlflow.parentRunId``

@@ -7,9 +7,8 @@ import os
 import subprocess
 from pathlib import Path
 
+from tgm.core.io import source_checkout
 from tgm.track.secrets import REDACTED, is_secret_key, redact_value
-
-PROJECT_ROOT = Path(__file__).resolve().parent.parent.parent
 
 GIT_COMMIT_TAG = "mlflow.source.git.commit"
 GIT_DIRTY_TAG = "git_dirty"
@@ -87,7 +86,7 @@ def _prefect_flow_run_id() -> str | None:
 def git_state(cwd: Path | None = None) -> tuple[str | None, bool]:
     """(HEAD commit of the project, whether tracked files have uncommitted changes); (None, False) outside git."""
     try:
-        cwd = cwd or PROJECT_ROOT
+        cwd = cwd or source_checkout() or Path.cwd()
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True, text=True,
                              timeout=10, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,

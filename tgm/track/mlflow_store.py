@@ -38,7 +38,6 @@ from tgm.track.contract import PARENT_STAGE, PARENT_TAG, STAGES, SUCCESS_AVG
 from tgm.track.lineage import (  # noqa: F401 - re-exported: the tracker's lineage and redaction live there
     GIT_COMMIT_TAG,
     GIT_DIRTY_TAG,
-    PROJECT_ROOT,
     _prefect_flow_run_id,
     environment_params,
     git_commit,
@@ -68,12 +67,6 @@ DATASET_DIGEST_MAX = 36      # MLflow's datasets table keeps 36 characters of a 
 
 
 # ----------------------------------------------------------------------------------------------- locations
-def project_home() -> Path:
-    """``$TGM_HOME`` if set, else the repository root."""
-    env = os.environ.get("TGM_HOME")
-    return Path(env).expanduser().resolve() if env else PROJECT_ROOT
-
-
 def default_tracking_uri(home: Path | None = None) -> str:
     from tgm.core.io import state_dir
 
@@ -541,7 +534,7 @@ class Tracker:
 
             model_dir = Path(d) / "policy"
             code = Path(d) / "code" / "tgm"      # the project's own code travels with the model (code_paths)
-            shutil.copytree(PROJECT_ROOT / "tgm", code, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            shutil.copytree(Path(__file__).resolve().parents[1], code, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
             mlflow.pyfunc.save_model(path=str(model_dir), python_model=pyfunc_policy.__file__,
                                      artifacts={"checkpoint": str(ckpt)}, code_paths=[str(code)],
                                      pip_requirements=policy_requirements(),

@@ -4,10 +4,10 @@ final in-training validation success."""
 
 from __future__ import annotations
 
-from tgm.reports.curves import seed_curve, time_to_reach
-from tgm.reports.reference import claims
-from tgm.reports.study import Cell, Study
-from tgm.reports.tables import (
+from tgm_reports.curves import seed_curve, time_to_reach
+from tgm_reports.reference import claims
+from tgm_reports.study import Cell, Study
+from tgm_reports.tables import (
     MEASURED_LABEL,
     PUBLISHED_LABEL,
     Block,

@@ -7,10 +7,10 @@ import csv
 import os
 from pathlib import Path
 
-from tgm.reports.study import Cell
+from tgm_reports.study import Cell
 
 _PACKAGED_REFERENCE = Path(__file__).resolve().parent / "reference"
-_SHARED_REFERENCE = Path(__file__).resolve().parents[3] / "shared" / "reference"
+_SHARED_REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference"
 # the headline claim (headline_claims.csv) each cleaning remedy is published with
 REMEDY_CLAIMS = {
     "motion_saliency": "motion_saliency_filter_simple_tasks", "ik_retreat": "ik_retreat_open_drawer",

@@ -12,9 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.colors  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 
-from tgm.reports.curves import avg_curve  # noqa: E402
-from tgm.reports.study import Study  # noqa: E402
-from tgm.reports.tables import SETTINGS, ordered_variants  # noqa: E402
+from tgm_reports.curves import avg_curve  # noqa: E402
+from tgm_reports.study import Study  # noqa: E402
+from tgm_reports.tables import SETTINGS, ordered_variants  # noqa: E402
 from tgm.track.contract import BYTES, samples_metric  # noqa: E402
 
 DPI = 100

@@ -9,7 +9,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from tgm.core.stage import Stage, owned
-from tgm.flows.common import run_isolated, stage_timeout_s
+from tgm_flows.common import run_isolated, stage_timeout_s
 
 CACHED, RAN = "cached", "ran"
 
@@ -41,6 +41,6 @@ def submit_stage(stage: Stage, cfg_json: dict, inputs: dict[str, str | Path], ou
 
 @task(name="report", cache_policy=NO_CACHE, retries=0)
 def report_task(experiment: str, out_dir: str, tracking_uri: str | None, parent_run_id: str) -> dict:
-    from tgm.reports.compile import compile_report
+    from tgm_reports.compile import compile_report
 
     return compile_report(experiment, out_dir, tracking_uri=tracking_uri, parent_run_id=parent_run_id)

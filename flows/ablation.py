@@ -14,10 +14,10 @@ import shutil
 import time
 from pathlib import Path
 
-from tgm.flows.common import (
+from tgm.core.io import state_dir
+from tgm_flows.common import (
     cores,
     make_task_runner,
-    project_home,
     stage_dir,
     text_cache_path,
     use_embedded_prefect,
@@ -32,8 +32,8 @@ from prefect.runtime import flow_run  # noqa: E402
 from tgm.config import policy_config  # noqa: E402
 from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
 from tgm.evaluate.stage import EVALUATE  # noqa: E402
-from tgm.flows.tasks import CACHED, RAN, report_task, submit_stage  # noqa: E402
-from tgm.reports.tables import train_split_tasks  # noqa: E402
+from tgm_flows.tasks import CACHED, RAN, report_task, submit_stage  # noqa: E402
+from tgm_reports.tables import train_split_tasks  # noqa: E402
 from tgm.track.contract import STAGES, is_headline, study_run_name, study_success_metric  # noqa: E402
 from tgm.train.stage import TRAIN  # noqa: E402
 
@@ -137,7 +137,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values()))))
     task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
     uri = resolve_tracking_uri(reveal(tracking_uri) or next(iter(cfgs.values())).tracking.uri)
-    work = Path(work_dir) if work_dir else project_home() / "work"
+    work = Path(work_dir) if work_dir else state_dir() / "work"
     with exclusive(work / ".lock", f"the work folder {work}"), store_lock(uri):
         try:   # the subflow's parameters keep the ${env:NAME} references, never the secrets
             return study.with_options(task_runner=task_runner)(
@@ -165,7 +165,7 @@ def study(preset: str = "quick", variants: list[str] | None = None, tasks: list[
     cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)
     uri = resolve_tracking_uri(reveal(tracking_uri) or next(iter(cfgs.values())).tracking.uri)
     experiment = check_experiment(experiment, preset)
-    work = work_dir or str(project_home() / "work")
+    work = work_dir or str(state_dir() / "work")
     try:   # here, inside the subflow's task runner: its shutdown would wait for running stages before ablation sees
         return _study(preset, variants, tasks, seeds, uri, experiment, runner, refresh, overrides, variant_overrides,
                       work, train_seeds, flow_run_id)
@@ -176,7 +176,7 @@ def study(preset: str = "quick", variants: list[str] | None = None, tasks: list[
 
 def _end_open_runs(uri: str, experiment: str, error: BaseException) -> None:
     """The study stopped early: its parent and child runs still RUNNING end KILLED (a signal) or FAILED."""
-    from tgm.flows.common import interrupted
+    from tgm_flows.common import interrupted
     from tgm.track import Tracker
 
     signalled = isinstance(error, KeyboardInterrupt) or type(error).__name__ == "TerminationSignal"
@@ -408,7 +408,7 @@ def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, t
     uri = resolve_tracking_uri(tracking_uri or next(iter(cfgs.values())).tracking.uri)
     check_uri(uri, default=uri == default_tracking_uri())
     check_server(uri)
-    work = Path(work_dir) if work_dir else project_home() / "work"
+    work = Path(work_dir) if work_dir else state_dir() / "work"
     with exclusive(work / ".lock", f"the work folder {work}"), store_lock(uri):
         return ablation(
             preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=hide(tracking_uri),
@@ -426,6 +426,6 @@ def report(experiment: str = "tgm-quick", out_dir: str | None = None, tracking_u
 
     experiment = check_experiment(experiment, "")
     tracking_uri = reveal(tracking_uri)
-    out = out_dir or str(project_home() / "work" / "reports" / experiment)
+    out = out_dir or str(state_dir() / "work" / "reports" / experiment)
     written = report_task(experiment, out, tracking_uri, parent_run_id)
     return {k: str(v) for k, v in written.items()}

@@ -13,9 +13,9 @@ import dataclasses
 import json
 from pathlib import Path
 
-from tgm.reports import plots, sampling, tables
-from tgm.reports.claims import table_claims
-from tgm.reports.study import Study, load_study
+from tgm_reports import plots, sampling, tables
+from tgm_reports.claims import table_claims
+from tgm_reports.study import Study, load_study
 
 # the report's tables in its order: the claims first, then the paper's tables
 ALL_TABLES = (table_claims, tables.table1_rlbench, tables.table2_colosseum, tables.table3_color_inversion,

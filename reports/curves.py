@@ -4,7 +4,7 @@ target."""
 
 from __future__ import annotations
 
-from tgm.reports.study import TrainResult
+from tgm_reports.study import TrainResult
 
 SPLITS = ("train", "val")
 

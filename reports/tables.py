@@ -1,8 +1,8 @@
 """The paper's tables, compiled from a ``Study`` (MLflow alone), in Markdown, LaTeX (booktabs) and CSV.
 
 Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III), cleaning_remedies,
-paired_vs_full, diagnosis; the sampling tables are in ``tgm.reports.sampling``, the one-row-per-claim table in
-``tgm.reports.claims``. Published rows (``reference``) are a separate block labelled "published
+paired_vs_full, diagnosis; the sampling tables are in ``tgm_reports.sampling``, the one-row-per-claim table in
+``tgm_reports.claims``. Published rows (``reference``) are a separate block labelled "published
 (RLBench/CoppeliaSim)" and never mix with ours. The run and metric names the study was read from are in
 ``tgm.track.contract``.
 """
@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from tgm.config import VARIANTS
 from tgm.data.cleaning import REMEDIES
 from tgm.evaluate.stats import INCONCLUSIVE, paired_comparison
-from tgm.reports.reference import (
+from tgm_reports.reference import (
     REMEDY_CLAIMS,
     REMEDY_TASKS,
     claim_text,
@@ -26,7 +26,7 @@ from tgm.reports.reference import (
     published_cell,
     read_reference,
 )
-from tgm.reports.study import Cell, Study, average_cells, cell_interval
+from tgm_reports.study import Cell, Study, average_cells, cell_interval
 from tgm.sim.colors import DARK_TASKS
 from tgm.track.contract import cleaning_metric, parse_cleaning_metric
 

@@ -7,9 +7,9 @@ import math
 
 from tgm.config import REMEDY_VARIANTS
 from tgm.evaluate.stats import paired_comparison
-from tgm.reports.reference import REMEDY_CLAIMS, REMEDY_TASKS, claim_text, claims, read_reference
-from tgm.reports.study import Cell, Study, cell_interval
-from tgm.reports.tables import (
+from tgm_reports.reference import REMEDY_CLAIMS, REMEDY_TASKS, claim_text, claims, read_reference
+from tgm_reports.study import Cell, Study, cell_interval
+from tgm_reports.tables import (
     MEASURED_LABEL,
     SETTINGS,
     Block,

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tgm.flows.common import (
-    project_home,
+from tgm.core.io import state_dir
+from tgm_flows.common import (
     stage_dir,
     text_cache_path,
     use_embedded_prefect,
@@ -18,7 +18,7 @@ from prefect import flow  # noqa: E402
 
 from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
 from tgm.evaluate.stage import EVALUATE  # noqa: E402
-from tgm.flows.tasks import submit_stage  # noqa: E402
+from tgm_flows.tasks import submit_stage  # noqa: E402
 from tgm.train.stage import TRAIN  # noqa: E402
 
 
@@ -29,7 +29,7 @@ def _cfg_json(preset: str, variant: str = "full", overrides=None) -> dict:
 
 
 def _work(work_dir: str | None) -> Path:
-    return Path(work_dir) if work_dir else project_home() / "work"
+    return Path(work_dir) if work_dir else state_dir() / "work"
 
 
 def run_stage(stage, cfg_json: dict, inputs: dict, name: str, out_dir: str | None = None,

@@ -12,13 +12,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
-
-def project_home() -> Path:
-    """Where the embedded defaults live (``tgm.core.io.state_dir``: ``$TGM_HOME/.tgm`` or ``<repo>/.tgm``)."""
-    from tgm.core.io import state_dir
-
-    return state_dir()
+from tgm.core.io import state_dir
 
 
 _USER_PREFECT_VARIABLES = ("PREFECT_API_URL", "PREFECT_HOME", "PREFECT_PROFILE", "PREFECT_PROFILES_PATH",
@@ -53,7 +47,7 @@ def use_embedded_prefect() -> None:
     Prefect Cloud login is used as it is, with none of these defaults. Call before importing prefect."""
     if user_prefect_configuration() is not None:
         return
-    home = project_home()
+    home = state_dir()
     (home / "prefect" / "storage").mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("PREFECT_HOME", str(home / "prefect"))
     os.environ.setdefault("PREFECT_LOCAL_STORAGE_PATH", str(home / "prefect" / "storage"))
