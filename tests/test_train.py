@@ -146,3 +146,26 @@ def test_success_check_action_cap_defaults_to_the_evaluation_one():
     assert ClosedLoopCheck(cfg, {}, {}).max_actions == 4
     with pytest.raises(ValueError, match="test seeds are for the reported tables"):
         ClosedLoopCheck(cfg, {}, {}, splits=("val", "test"))
+
+
+def test_a_crashing_check_loses_no_training_and_runs_again_on_resume(replay_dir, tmp_path):
+    """The step's checkpoint is written before its in-training check: a check that crashes (a device bug, a sim
+    crash) costs no training, and the resumed run runs that check first."""
+    cfg = load_config("smoke", "full", [*TINY, "train.steps=4", "train.checkpoint_every=2",
+                                        "train.success_check_every=2"])
+
+    def crash(net, step):
+        raise RuntimeError("check crashed")
+
+    with pytest.raises(RuntimeError, match="check crashed"):
+        train_policy(cfg, replay_dir, tmp_path / "run", progress=False, success_check=crash)
+    assert json.loads((tmp_path / "run" / "checkpoints" / "latest.json").read_text())["step"] == 2
+    calls = []
+
+    def check(net, step):
+        calls.append(step)
+        return {"tasks": {"stack_blocks": 0.5}, "variations": {}}
+
+    m = train_policy(cfg, replay_dir, tmp_path / "run", progress=False, success_check=check)
+    assert m["resumed_from_step"] == 2 and calls == [2, 4]
+    assert [h["step"] for h in m["success_curve"]] == [2, 4]

@@ -275,6 +275,12 @@ class TrainConfig(Strict):
     seeds: Annotated[list[NonNegInt], Field(min_length=1)] | None = None
     threads: PosInt = 1
     device: Annotated[str, Field(pattern=r"^(auto|cpu|mps|cuda(:[0-9]+)?)$")] = "auto"
+    # data-parallel ranks (DistributedDataParallel, tgm.train.distributed): the stage spawns them (or runs under
+    # torchrun); batch_size is the global batch, split evenly over the ranks
+    devices: PosInt = 1
+    # DataLoader worker processes for mixup, SE(3) and collate (0: in the training process, the CPU default:
+    # faster on a 2-core machine, docs/decisions.md); any count gives the same weights
+    workers: NonNegInt = 0
 
 
 class EvalConfig(Strict):

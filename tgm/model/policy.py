@@ -28,13 +28,16 @@ from tgm.model.render import (
 )
 
 
-def heatmap_cross_entropy(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+def heatmap_cross_entropy(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor,
+                          norm: torch.Tensor | None = None) -> torch.Tensor:
     """Cross-entropy over each view's pixels: logits/target [B, V, S, S], target normalised per view; views whose
-    target lies outside the rendered cube (``valid`` [B, V] false) do not count."""
+    target lies outside the rendered cube (``valid`` [B, V] false) do not count. The sum is divided by the valid
+    views' count, or by ``norm`` (a data-parallel shard: the global count divided by the number of shards, so
+    the mean of the shards' losses is the global batch's)."""
     logp = F.log_softmax(logits.flatten(2), dim=-1)
     ce = -(target.flatten(2) * logp).sum(-1)                                   # [B, V]
     w = valid.float()
-    return (ce * w).sum() / w.sum().clamp_min(1.0)
+    return (ce * w).sum() / (w.sum() if norm is None else norm).clamp_min(1.0)
 
 
 def rotation_cross_entropy(logits: torch.Tensor, bins: torch.Tensor, sigma: float = 0.0) -> torch.Tensor:
@@ -74,10 +77,21 @@ class TGMPolicyNet(nn.Module):
         return net(views, batch["text"], batch.get("proprio")), views.bounds
 
     # ------------------------------------------------------------------------------------------- training
-    def loss(self, batch: dict, generator: torch.Generator | None = None,
-             detailed: bool = True) -> tuple[torch.Tensor, dict]:
-        """Total loss and metrics; ``detailed=False`` skips the diagnostic metrics (stage-1 position error by
-        back-projection, accuracies), which cost a few percent of a CPU step."""
+    def forward(self, batch: dict, generator: torch.Generator | None = None, detailed: bool = True,
+                heatmap_norm=None) -> tuple[torch.Tensor, dict]:
+        """``loss`` (the module's call, so DistributedDataParallel sees the training forward pass)."""
+        if heatmap_norm is None:
+            return self.loss(batch, generator=generator, detailed=detailed)
+        return self.loss(batch, generator=generator, detailed=detailed, heatmap_norm=heatmap_norm)
+
+    def loss(self, batch: dict, generator: torch.Generator | None = None, detailed: bool = True,
+             heatmap_norm: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, dict]:
+        """Total loss and metrics (0-dim tensors on the batch's device: no host sync; callers read them on logging
+        steps); ``detailed=False`` skips the diagnostic metrics (stage-1 position error by back-projection,
+        accuracies), which cost a few percent of a CPU step. The stage-2 crop noise is ``batch["stage2_rand"]``
+        ([B, 3] uniform draws, made by the data pipeline) or drawn from ``generator`` on the CPU, then moved, so
+        a seed gives the same crops on every device. ``heatmap_norm``: the valid-view counts of the whole global
+        batch for the two heatmap terms (data-parallel shards; see ``heatmap_cross_entropy``)."""
         b = batch["batch_size"]
         sigma = self.cfg.render.heatmap_sigma_px
         tp, tm = batch["target_points"], batch["target_mask"]
@@ -85,18 +99,23 @@ class TGMPolicyNet(nn.Module):
         out1, bounds1 = self._stage(self.stage1, batch, bounds1)
         size1 = self.stage1.image_size
         h1 = gaussian_heatmaps(tp, bounds1, size1, sigma, tm)
-        loss_h1 = heatmap_cross_entropy(out1["heatmap_logits"], h1, heatmap_valid(tp, bounds1, size1, tm))
-        metrics = {"loss_heatmap1": loss_h1.item()}
+        valid1 = heatmap_valid(tp, bounds1, size1, tm)
+        loss_h1 = heatmap_cross_entropy(out1["heatmap_logits"], h1, valid1,
+                                        None if heatmap_norm is None else heatmap_norm[0])
+        metrics = {"loss_heatmap1": loss_h1.detach()}
         total = loss_h1
         target = batch["action"][:, :3]
         if self.stage2 is not None:
-            noise = (torch.rand(b, 3, generator=generator) * 2 - 1) * self.cfg.render.stage2_noise_m
+            rand = batch.get("stage2_rand")
+            rand = torch.rand(b, 3, generator=generator) if rand is None else rand
+            noise = (rand.to(target.device) * 2 - 1) * self.cfg.render.stage2_noise_m
             bounds2 = zoom_bounds(target + noise, self.cfg.render.stage2_crop_m)
             out2, bounds2 = self._stage(self.stage2, batch, bounds2)
             size2 = self.stage2.image_size
             h2 = gaussian_heatmaps(tp, bounds2, size2, sigma, tm)
-            loss_h2 = heatmap_cross_entropy(out2["heatmap_logits"], h2, heatmap_valid(tp, bounds2, size2, tm))
-            metrics["loss_heatmap2"] = loss_h2.item()
+            loss_h2 = heatmap_cross_entropy(out2["heatmap_logits"], h2, heatmap_valid(tp, bounds2, size2, tm),
+                                            None if heatmap_norm is None else heatmap_norm[1])
+            metrics["loss_heatmap2"] = loss_h2.detach()
             total = total + loss_h2
             act = self.stage2.action_logits(out2, target, bounds2)
         else:
@@ -105,23 +124,44 @@ class TGMPolicyNet(nn.Module):
         loss_grip = F.cross_entropy(act["gripper"], batch["gripper"])
         loss_coll = F.cross_entropy(act["collision"], batch["collision"])
         total = total + loss_rot + loss_grip + loss_coll
-        metrics.update(loss=total.item(), loss_rotation=loss_rot.item(), loss_gripper=loss_grip.item(),
-                       loss_collision=loss_coll.item())
+        metrics.update(loss=total.detach(), loss_rotation=loss_rot.detach(), loss_gripper=loss_grip.detach(),
+                       loss_collision=loss_coll.detach())
         if not detailed:
             return total, metrics
         with torch.no_grad():
             pos1 = back_project(F.softmax(out1["heatmap_logits"].flatten(2), -1).view_as(out1["heatmap_logits"]),
                                 bounds1)
             metrics.update(
-                stage1_error_m=float((pos1 - target).norm(dim=1).mean()),
-                rotation_acc=float((act["rotation"].argmax(-1) == batch["rotation_bins"]).float().mean()),
-                gripper_acc=float((act["gripper"].argmax(-1) == batch["gripper"]).float().mean()))
+                stage1_error_m=(pos1 - target).norm(dim=1).mean(),
+                rotation_acc=(act["rotation"].argmax(-1) == batch["rotation_bins"]).float().mean(),
+                gripper_acc=(act["gripper"].argmax(-1) == batch["gripper"]).float().mean())
         return total, metrics
 
+    def heatmap_valid_counts(self, batch: dict) -> torch.Tensor:
+        """[2] the valid (sample, view) pairs of the two heatmap terms, what ``loss`` divides by: summed over the
+        shards of a data-parallel step, they make each shard's loss the global batch's (stage 2's count comes
+        from the same noisy crop ``loss`` draws)."""
+        b = batch["batch_size"]
+        tp, tm = batch["target_points"], batch["target_mask"]
+        bounds1 = as_bounds(self.scene_bounds, b)
+        n1 = heatmap_valid(tp, bounds1, self.stage1.image_size, tm).float().sum()
+        if self.stage2 is None:
+            return torch.stack([n1, n1])
+        target = batch["action"][:, :3]
+        noise = (batch["stage2_rand"].to(target.device) * 2 - 1) * self.cfg.render.stage2_noise_m
+        # the renderer's bounds of stage 2: as _stage returns them (as_bounds of the zoomed crops)
+        bounds2 = as_bounds(zoom_bounds(target + noise, self.cfg.render.stage2_crop_m), b)
+        return torch.stack([n1, heatmap_valid(tp, bounds2, self.stage2.image_size, tm).float().sum()])
+
     # ------------------------------------------------------------------------------------------ inference
+    @property
+    def device(self) -> torch.device:
+        return self.scene_bounds.device
+
     @torch.no_grad()
     def predict_batch(self, batch: dict) -> torch.Tensor:
-        """Batch (as from ``collate``, targets unused) -> actions [B, 8] in tgm.core.action layout."""
+        """Batch (as from ``collate``, targets unused, on the network's device) -> actions [B, 8] in
+        tgm.core.action layout, on the same device."""
         b = batch["batch_size"]
         out1, bounds1 = self._stage(self.stage1, batch, as_bounds(self.scene_bounds, b))
         pos = back_project(_probabilities(out1["heatmap_logits"]), bounds1)
@@ -131,32 +171,56 @@ class TGMPolicyNet(nn.Module):
             act = self.stage2.action_logits(out2, pos, bounds2)
         else:
             act = self.stage1.action_logits(out1, pos, bounds1)
-        euler = torch.from_numpy(decode_rotation(act["rotation"].argmax(-1).numpy())).float()
+        euler = _bin_centres(act["rotation"].shape[-1], pos.device)[act["rotation"].argmax(-1)]
         return torch.cat([pos, euler, act["gripper"].argmax(-1, keepdim=True).float(),
                           act["collision"].argmax(-1, keepdim=True).float()], dim=1)
 
     @torch.no_grad()
+    def predict_many(self, clouds: list[tuple], embeddings, proprio=None) -> np.ndarray:
+        """B observations in one forward pass: ``clouds`` [(points [N_i, 3], rgb [N_i, 3] uint8)], ``embeddings``
+        [B, 1 + T, D] (or [B, D]), ``proprio`` [B, PROPRIO_DIM] (None: unknown) -> actions [B, 8] float32 on the
+        host. Inputs are built on the network's device; the result is copied back once."""
+        from tgm.model.batch import PROPRIO_DIM
+        from tgm.model.render import pack_clouds
+
+        dev = self.device
+        pts, rgb, index = pack_clouds([c[0] for c in clouds], [np.asarray(c[1], np.uint8) for c in clouds])
+        b = len(clouds)
+        proprio = np.zeros((b, PROPRIO_DIM), np.float32) if proprio is None else np.asarray(proprio, np.float32)
+        batch = {"points": pts.to(dev), "rgb": rgb.to(dev), "batch_index": index.to(dev), "batch_size": b,
+                 "text": torch.as_tensor(np.asarray(embeddings, np.float32)).to(dev),
+                 "proprio": torch.from_numpy(proprio.reshape(b, -1)).to(dev)}
+        if self.training:   # switching modes walks every module: only when needed (callers keep eval mode)
+            self.eval()
+            try:
+                a = self.predict_batch(batch)
+            finally:
+                self.train()
+        else:
+            a = self.predict_batch(batch)
+        return a.cpu().numpy().astype(np.float32)
+
     def predict(self, points, rgb, instruction_embedding, gripper_open=None, step=None) -> np.ndarray:
         """One observation: points [N, 3], rgb [N, 3] uint8, the instruction's features [1 + T, D] (a pooled
         embedding [D] for a model with ``text_tokens = 0``) and the proprioception (gripper open, keyframe actions
         taken so far; None = unknown) -> action array [8] (float32)."""
         from tgm.model.batch import proprio_features
 
-        pts = torch.as_tensor(np.asarray(points, np.float32))
-        batch = {"points": pts, "rgb": torch.as_tensor(np.asarray(rgb, np.uint8)),
-                 "batch_index": torch.zeros(len(pts), dtype=torch.int64), "batch_size": 1,
-                 "text": torch.as_tensor(np.asarray(instruction_embedding, np.float32))[None],
-                 "proprio": torch.from_numpy(proprio_features(gripper_open, step)).reshape(1, -1)}
-        if self.training:   # switching modes walks every module: only when needed (callers keep eval mode)
-            self.eval()
-            try:
-                a = self.predict_batch(batch)[0].numpy().astype(np.float32)
-            finally:
-                self.train()
-        else:
-            a = self.predict_batch(batch)[0].numpy().astype(np.float32)
+        a = self.predict_many([(np.asarray(points, np.float32), rgb)], np.asarray(instruction_embedding)[None],
+                              proprio_features(gripper_open, step)[None])[0]
         assert a.shape == (ACTION_DIM,)
         return a
+
+
+_BIN_CENTRES: dict = {}
+
+
+def _bin_centres(k: int, device) -> torch.Tensor:
+    """[k] the Euler angle of each rotation bin's centre (tgm.core.action.decode_rotation), on ``device``."""
+    key = (k, str(device))
+    if key not in _BIN_CENTRES:
+        _BIN_CENTRES[key] = torch.from_numpy(decode_rotation(np.arange(k))).float().to(device)
+    return _BIN_CENTRES[key]
 
 
 def _probabilities(logits: torch.Tensor) -> torch.Tensor:
@@ -190,63 +254,49 @@ class CheckpointPolicy:
             if self.text_encoder is None:
                 self.text_encoder = build_text_encoder(self.net.cfg)
             self.embeddings[instruction] = instruction_features(self.text_encoder, [instruction],
-                                                                self.net.cfg.text_tokens)[0].numpy()
+                                                                self.net.cfg.text_tokens)[0].cpu().numpy()
         return self.embeddings[instruction]
 
-    def act(self, observation: dict, instruction: str):
-        from tgm.core.action import Action
+    def _cloud(self, observation: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The observation's fused, cropped and subsampled cloud (the replay's), seeded by (seed, episode, step)."""
         from tgm.data.pointcloud import fuse_cameras, subsample
 
         xyz, rgb = fuse_cameras(observation["rgb"], observation["depth"], observation["intrinsics"],
                                 observation["extrinsics"])
         rng = np.random.default_rng([self.seed, self._episode_seed, self._step])
-        xyz, rgb = subsample(xyz, rgb, self.max_points, rng)
+        return subsample(xyz, rgb, self.max_points, rng)
+
+    def act(self, observation: dict, instruction: str):
+        from tgm.core.action import Action
+
+        xyz, rgb = self._cloud(observation)
         step = self._step
         self._step += 1
         return Action.from_array(self.net.predict(xyz, rgb, self.embed(instruction),
                                                   gripper_open=observation.get("gripper_open"), step=step))
 
+    def act_batch(self, observations: list[dict], instructions: list[str]) -> np.ndarray:
+        """Independent observations (each the first of its episode, seed 0: what a served model answers) in one
+        forward pass -> actions [B, 8] float32."""
+        from tgm.model.batch import proprio_features
 
-def load_checkpoint_policy(path, max_points: int | None = None) -> CheckpointPolicy:
-    """Load a policy folder written by training (``model.safetensors``, ``text.safetensors`` with the features of
-    every instruction of the trained tasks, ``policy.json``; never unpickles). A training run folder (with
+        clouds, proprio = [], []
+        for obs in observations:
+            self.reset({"seed": 0})
+            clouds.append(self._cloud(obs))
+            proprio.append(proprio_features(obs.get("gripper_open"), 0))
+        emb = np.stack([self.embed(t) for t in instructions])
+        return self.net.predict_many(clouds, emb, np.stack(proprio))
+
+
+def load_checkpoint_policy(path, max_points: int | None = None, device: str | None = "cpu") -> CheckpointPolicy:
+    """Load a policy folder written by training (``tgm.model.policy_folder``; never unpickles) onto ``device``
+    ("cpu", "cuda", "cuda:1", ...; "auto" or None: CUDA when there is one). A training run folder (with
     ``policy/``) works too."""
-    import hashlib
-    import json
-    from pathlib import Path
+    from tgm.model.policy_folder import read_policy_folder
 
-    from safetensors.torch import load_file
-
-    from tgm.config import ModelConfig
-
-    path = Path(path)
-    if (path / "policy").is_dir():
-        path = path / "policy"
-    meta_path, weights, text = path / "policy.json", path / "model.safetensors", path / "text.safetensors"
-    if not (meta_path.exists() and weights.exists() and text.exists()):
-        raise FileNotFoundError(f"{path} is not a policy folder (needs policy.json, model.safetensors and "
-                                "text.safetensors)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (ValueError, UnicodeDecodeError) as e:
-        raise ValueError(f"{meta_path}: not valid JSON ({e})") from None
-    for f in (weights, text):   # checksums recorded when the policy was saved (older policies have none)
-        want = (meta.get("sha256") or {}).get(f.name)
-        if want and hashlib.sha256(f.read_bytes()).hexdigest() != want:
-            raise ValueError(f"{f}: checksum differs from {meta_path.name} (truncated or altered)")
-    try:
-        cfg = ModelConfig.model_validate(meta["config"]["model"])
-        net = TGMPolicyNet(cfg, text_dim=meta["text_dim"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"{meta_path}: not a policy description ({type(e).__name__}: {e})") from None
-    try:
-        net.load_state_dict(load_file(str(weights)))
-    except Exception as e:  # noqa: BLE001 - safetensors and torch raise their own types
-        raise ValueError(f"{weights}: cannot load the weights ({type(e).__name__}: {e})") from None
-    try:
-        feats = load_file(str(text))["features"].float().numpy()
-    except Exception as e:  # noqa: BLE001
-        raise ValueError(f"{text}: cannot load the instruction features ({type(e).__name__}: {e})") from None
-    embeddings = dict(zip(meta["instructions"], feats))
+    if device in (None, "auto"):
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    net, embeddings, meta = read_policy_folder(path, device)
     mp = max_points or meta["config"].get("replay", {}).get("max_points", 8192)
     return CheckpointPolicy(net, embeddings, max_points=mp)

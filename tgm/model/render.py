@@ -160,7 +160,9 @@ def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, s
     if n_pts >= 1 << _INDEX_BITS:
         raise ValueError("too many points in one render call for the packed key")
     b = as_bounds(bounds, batch_size, device)
-    if batch_size > 1 and batch_index is not None and not bool((b == b[:1]).all()):
+    # one cube for all clouds when bounds were one row (expanded, stride 0): decided from the layout, never from
+    # the values, so the renderer never waits on the device; a materialised [B, 6] gives the same pixels
+    if batch_size > 1 and batch_index is not None and b.stride(0) != 0:
         bp = b.index_select(0, batch_index)                                  # per-cloud cubes (stage 2)
         n = (points - bp[:, :3]) / (bp[:, 3:] - bp[:, :3])
     else:

@@ -4,7 +4,8 @@ Logged as MLflow "models from code": this file is copied into the model and ``se
 model, so nothing is pickled at all. The model's artifact is the checkpoint folder (safetensors weights + JSON
 config); the project's ``tgm`` package travels with it as ``code_paths``; its pip requirements are the PyPI
 packages the policy imports (``tgm.track.mlflow_store.POLICY_PACKAGES``). The policy is loaded lazily, on the
-first ``predict``, through ``tgm.model.policy.load_checkpoint_policy``.
+first ``predict``, through ``tgm.model.policy.load_checkpoint_policy``, on the device the model config names
+(``mlflow.pyfunc.load_model(uri, model_config={"device": "cuda"})``; default "auto": CUDA where there is one).
 
 Input (the signature): named tensors with a leading batch axis, one row per observation, in the stacked camera
 layout of ``tgm.sim.env.stack_observation``: ``rgb`` (B, C, H, W, 3) uint8, ``depth`` (B, C, H, W) metric
@@ -62,9 +63,11 @@ class TGMPolicyModel(mlflow.pyfunc.PythonModel):
     def __init__(self):
         self._policy = None
         self._checkpoint = None
+        self._device = "auto"
 
     def load_context(self, context):
         self._checkpoint = context.artifacts["checkpoint"]
+        self._device = (getattr(context, "model_config", None) or {}).get("device", "auto")
         self._policy = None
 
     @property
@@ -72,23 +75,23 @@ class TGMPolicyModel(mlflow.pyfunc.PythonModel):
         if self._policy is None:
             from tgm.model.policy import load_checkpoint_policy
 
-            self._policy = load_checkpoint_policy(self._checkpoint)
+            self._policy = load_checkpoint_policy(self._checkpoint, device=self._device)
         return self._policy
 
     def predict(self, context, model_input, params=None):
+        """Every row on its own (a deterministic prediction, seed 0), all rows in one forward pass."""
         instruction = (params or {}).get("instruction", "")
-        out = []
+        observations, texts = [], []
         for row in _rows(model_input):
-            self.policy.reset({"seed": 0})             # each observation on its own: a deterministic prediction
             if "observation" in row:                       # {"observation": {...}, "instruction": str} rows
-                obs, text = row["observation"], row.get("instruction", instruction)
+                obs, text = dict(row["observation"]), row.get("instruction", instruction)
             else:
                 obs, text = dict(row), instruction
             if "gripper_open" in obs:
                 obs["gripper_open"] = np.float32(np.asarray(obs["gripper_open"]).reshape(-1)[0])
-            action = self.policy.act(obs, text)
-            out.append(np.asarray(action.to_array() if hasattr(action, "to_array") else action, np.float32))
-        return np.stack(out).astype(np.float32).reshape(-1, 8)
+            observations.append(obs)
+            texts.append(text)
+        return self.policy.act_batch(observations, texts).astype(np.float32).reshape(-1, 8)
 
 
 mlflow.models.set_model(TGMPolicyModel())

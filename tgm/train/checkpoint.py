@@ -105,6 +105,11 @@ def latest_checkpoint(directory: str | Path) -> Path | None:
     return path if path.exists() and path.with_suffix(".json").exists() else None
 
 
+def checkpoint_meta(path: str | Path) -> dict:
+    """The JSON sidecar of a weights path (what a resume checks before loading any tensor)."""
+    return _read_json(Path(path).with_suffix(".json"))
+
+
 def load_checkpoint(path: str | Path, model: torch.nn.Module | None = None,
                     optimizer: torch.optim.Optimizer | None = None, strict: bool = True,
                     ema: torch.nn.Module | None = None) -> dict:
