@@ -53,9 +53,6 @@ class StepBatches(Dataset):
         self.pool = MixupPool(samples, np.random.default_rng(seed))
         self.augment, self.seed, self.rank, self.world = augment_cfg, int(seed), int(rank), int(world)
 
-    def __len__(self) -> int:          # indexed by (step, indices), not by position
-        raise TypeError("StepBatches is indexed by (step, indices) from StepIndices")
-
     def __getitem__(self, item) -> dict:
         from tgm.augment.mixup import applied_mixups
         from tgm.augment.pipeline import augment_for_training

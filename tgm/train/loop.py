@@ -163,13 +163,17 @@ class Trainer:
         self.samples = load_samples(self.buffer)
         if not self.samples:
             raise ValueError(f"replay {self.replay_dir} holds no samples")
-        text_encoder = build_text_encoder(self.cfg.model,
-                                          cache_path=self.text_cache or self.out_dir / "text_cache.safetensors")
         # the training instructions and every other instruction of the trained tasks (the test seeds'
         # paraphrases): the policy folder carries their features, so evaluation never loads the text encoder
         instructions = sorted({s["instruction"] for s in self.samples}
                               | set(task_instructions(sorted({s["task"] for s in self.samples}))))
+        if self.rank:             # data-parallel: rank 0 fills the feature cache, the others read it
+            torch.distributed.barrier()
+        text_encoder = build_text_encoder(self.cfg.model,
+                                          cache_path=self.text_cache or self.out_dir / "text_cache.safetensors")
         emb = instruction_features(text_encoder, instructions, self.cfg.model.text_tokens)      # [n, 1 + T, D]
+        if self.world > 1 and self.rank == 0:
+            torch.distributed.barrier()
         self.embedding = {t: emb[i].cpu().numpy().astype(np.float32) for i, t in enumerate(instructions)}
         for s in self.samples:
             s["embedding"] = self.embedding[s["instruction"]]
@@ -187,13 +191,14 @@ class Trainer:
         self.net = TGMPolicyNet(self.cfg.model, text_dim=text_dim).to(self.device)
         self.opt = _optimizer(self.net, self.tc)
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.opt, lr_lambda(self.tc.warmup_steps, self.tc.steps))
-        self.ema = _ema_copy(self.net) if self.tc.ema_decay > 0 else None
         self.model = self.net
         if self.world > 1:      # unused parameters: stage 1's action head when stage 2 predicts the action
             from torch.nn.parallel import DistributedDataParallel
 
             ids = [self.device.index] if self.device.type == "cuda" else None
+            # (wrapping broadcasts rank 0's initial weights to every rank)
             self.model = DistributedDataParallel(self.net, device_ids=ids, find_unused_parameters=True)
+        self.ema = _ema_copy(self.net) if self.tc.ema_decay > 0 else None
         # on-device state of the step: no host sync until a logging step reads it
         dev = self.device
         self.bad = torch.zeros((), device=dev)              # consecutive bad (non-finite) steps
@@ -296,11 +301,11 @@ class Trainer:
         """A logging step's metrics (averaged over the ranks) into the history."""
         from tgm.train.distributed import all_mean
 
-        keys = sorted(metrics)
+        keys = list(metrics)
         vals = all_mean(torch.stack([metrics[k].float() for k in keys])).tolist()
         if self.rank == 0:
             self.history.append({"step": step, "lr": self.sched.get_last_lr()[0],
-                                 **{k: round(v, 5) for k, v in zip(keys, (vals[keys.index(k)] for k in keys))}})
+                                 **{k: round(v, 5) for k, v in zip(keys, vals)}})
 
     def _check_due(self, step_done: int) -> bool:
         every = self.tc.success_check_every
