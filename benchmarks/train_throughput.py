@@ -4,6 +4,9 @@
                                           [--rounds 1] [--steps 20] [--warmup 3] [--device cpu] [--replay R]
                                           [--threads 1]
 
+    python benchmarks/train_throughput.py --loop --replay R [--presets quick] [--workers 0 2] [--ref CHECKOUT]
+                                          [--rounds 3] [--steps 30] [--warmup 5]
+
 Prints ONE JSON line. ``--configs`` names the variants to measure (default: full), each optionally with overrides
 after ``@`` (comma-separated ``section.key=value``), so a design and its alternative run side by side in one call:
 ``--configs full 'full@model.stream_fusion=stem' wo_cib``. ``--rounds`` repeats the whole list (interleaved, so a
@@ -15,6 +18,12 @@ training step of ``tgm.train.loop``: cyclic sampler, task-guided mixup + SE(3) p
 rendering, forward, backward, AdamW. Samples come from ``--replay`` when given, otherwise from synthetic clouds
 of ``replay.max_points`` points in two instructions (so cross-task mixup has partners). Other jobs may share the
 machine: the 1-minute load average is reported with every figure, and the step's CPU time besides its wall time.
+
+``--loop`` times the training loop itself (``tgm.train.loop.train_policy`` on ``--replay``: its data path, step,
+logging) per step, through the one hook every version of the loop has, the in-training check called after each
+step; ``--ref CHECKOUT`` runs the same measurement on another source checkout's ``tgm`` (``PYTHONPATH``), in
+interleaved rounds, so the two loops are compared side by side on the same machine state. ``--workers``: the
+DataLoader worker counts to measure (``train.workers``; the reference has none).
 """
 
 from __future__ import annotations
@@ -152,7 +161,75 @@ def _measure(preset: str, spec: str, device: str, steps: int, warmup: int, repla
     q.put(out)
 
 
+def _loop_worker(spec: dict) -> None:
+    """One timed training run (in its own process, on whatever ``tgm`` the PYTHONPATH gives)."""
+    import tempfile
+
+    import tgm
+    from tgm.config import load_config
+    from tgm.train.loop import train_policy
+
+    stamps = []
+
+    def hook(net, step):                    # called after each step: the loop's clock
+        stamps.append(time.perf_counter())
+        return {"tasks": {}, "variations": {}}
+
+    n = spec["warmup"] + spec["steps"] + 1
+    over = [f"train.steps={n}", f"train.checkpoint_every={n}", "train.success_check_every=1",
+            f"train.threads={spec['threads']}", *spec["overrides"]]
+    cfg = load_config(spec["preset"], "full", over)
+    with tempfile.TemporaryDirectory() as tmp:
+        train_policy(cfg, spec["replay"], Path(tmp) / "run", progress=False, success_check=hook,
+                     text_cache=spec["text_cache"])
+    t = stamps[spec["warmup"]:spec["warmup"] + spec["steps"] + 1]   # the last step (checkpoint, policy) is not timed
+    wall = t[-1] - t[0]
+    bs = cfg.train.batch_size
+    print(json.dumps({"tgm": str(Path(tgm.__file__).parent.parent), "preset": spec["preset"],
+                      "overrides": spec["overrides"], "batch_size": bs, "steps": len(t) - 1,
+                      "samples_per_s": round((len(t) - 1) * bs / wall, 3), "step_s": round(wall / (len(t) - 1), 4),
+                      "load_avg_1m": round(os.getloadavg()[0], 2)}))
+
+
+def _loop(a) -> None:
+    import subprocess
+    import tempfile
+
+    here = str(Path(__file__).resolve().parent.parent)
+    trees = [("this", here, [f"train.workers={w}" for w in a.workers])]
+    if a.ref:
+        trees.append(("ref", str(Path(a.ref).resolve()), [None]))
+    cache = Path(tempfile.mkdtemp()) / "text.safetensors"
+    results = []
+    for r in range(a.rounds):
+        for preset in a.presets:
+            for name, tree, overrides in trees:
+                for o in overrides:
+                    spec = {"preset": preset, "replay": a.replay, "warmup": a.warmup, "steps": a.steps,
+                            "threads": a.threads, "overrides": [o] if o else [], "text_cache": str(cache)}
+                    env = {**os.environ, "PYTHONPATH": tree, "OMP_NUM_THREADS": str(a.threads)}
+                    out = subprocess.run([sys.executable, __file__, "--_loop-worker", json.dumps(spec)], env=env,
+                                         capture_output=True, text=True, cwd=tree)
+                    line = (out.stdout.strip().splitlines() or [""])[-1]
+                    res = json.loads(line) if out.returncode == 0 else {"error": out.stderr[-2000:]}
+                    results.append({"tree": name, "round": r, "preset": preset, "config": o or "-", **res})
+    summary = []
+    for preset in a.presets:
+        for name, _, overrides in trees:
+            for o in overrides:
+                rs = [x for x in results if (x["tree"], x["preset"], x["config"]) == (name, preset, o or "-")
+                      and "error" not in x]
+                if rs:
+                    summary.append({"tree": name, "preset": preset, "config": o or "-", "rounds": len(rs),
+                                    "samples_per_s": round(statistics.median(x["samples_per_s"] for x in rs), 3),
+                                    "step_s": round(statistics.median(x["step_s"] for x in rs), 4)})
+    print(json.dumps({"benchmark": "train_throughput_loop", "summary": summary, "results": results}))
+
+
 def main() -> None:
+    if len(sys.argv) == 3 and sys.argv[1] == "--_loop-worker":
+        sys.path.remove(str(Path(__file__).resolve().parent.parent))   # the tree PYTHONPATH names, not this one
+        return _loop_worker(json.loads(sys.argv[2]))
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs="+", default=["quick", "standard"])
     ap.add_argument("--configs", nargs="+", default=["full"],
@@ -163,7 +240,14 @@ def main() -> None:
     ap.add_argument("--device", nargs="+", default=None, help="default: cpu, plus cuda where available")
     ap.add_argument("--replay", default=None, help="a replay folder (default: synthetic clouds)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--loop", action="store_true", help="time train_policy's loop per step (needs --replay)")
+    ap.add_argument("--workers", type=int, nargs="+", default=[0], help="--loop: train.workers values")
+    ap.add_argument("--ref", default=None, help="--loop: another source checkout measured side by side")
     a = ap.parse_args()
+    if a.loop:
+        if not a.replay:
+            ap.error("--loop needs --replay")
+        return _loop(a)
     devices = a.device
     if devices is None:
         import torch

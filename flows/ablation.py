@@ -17,6 +17,7 @@ from pathlib import Path
 from tgm.core.io import state_dir
 from tgm_flows.common import (
     cores,
+    local_work_dir,
     make_task_runner,
     stage_dir,
     text_cache_path,
@@ -137,7 +138,7 @@ def ablation(preset: str = "quick", variants: list[str] | None = None, tasks: li
     n_seeds = len(check_train_seeds(train_seeds, next(iter(cfgs.values()))))
     task_runner = make_task_runner(runner, max_workers=len(cfgs) * n_seeds)
     uri = resolve_tracking_uri(reveal(tracking_uri) or next(iter(cfgs.values())).tracking.uri)
-    work = Path(work_dir) if work_dir else state_dir() / "work"
+    work = local_work_dir(work_dir) if work_dir else state_dir() / "work"
     with exclusive(work / ".lock", f"the work folder {work}"), store_lock(uri):
         try:   # the subflow's parameters keep the ${env:NAME} references, never the secrets
             return study.with_options(task_runner=task_runner)(
@@ -165,7 +166,7 @@ def study(preset: str = "quick", variants: list[str] | None = None, tasks: list[
     cfgs = plan(preset, variants, tasks, seeds, overrides, variant_overrides)
     uri = resolve_tracking_uri(reveal(tracking_uri) or next(iter(cfgs.values())).tracking.uri)
     experiment = check_experiment(experiment, preset)
-    work = work_dir or str(state_dir() / "work")
+    work = str(local_work_dir(work_dir)) if work_dir else str(state_dir() / "work")
     try:   # here, inside the subflow's task runner: its shutdown would wait for running stages before ablation sees
         return _study(preset, variants, tasks, seeds, uri, experiment, runner, refresh, overrides, variant_overrides,
                       work, train_seeds, flow_run_id)
@@ -408,7 +409,7 @@ def run_ablation(preset: str = "quick", variants=None, tasks=None, seeds=None, t
     uri = resolve_tracking_uri(tracking_uri or next(iter(cfgs.values())).tracking.uri)
     check_uri(uri, default=uri == default_tracking_uri())
     check_server(uri)
-    work = Path(work_dir) if work_dir else state_dir() / "work"
+    work = local_work_dir(work_dir) if work_dir else state_dir() / "work"
     with exclusive(work / ".lock", f"the work folder {work}"), store_lock(uri):
         return ablation(
             preset=preset, variants=list(cfgs), tasks=tasks, seeds=seeds, tracking_uri=hide(tracking_uri),

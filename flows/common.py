@@ -80,7 +80,121 @@ def text_cache_path(work: Path) -> Path:
 
 
 def cores() -> int:
-    return max(1, os.cpu_count() or 1)
+    """The cores this process may run on (its affinity mask where the OS has one, e.g. a container's share)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:          # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def local_work_dir(work_dir) -> Path:
+    """``work_dir`` as a local folder; an object-store or other URL (``s3://bucket/w``, ``gs://``, ``file://``)
+    is refused, since the stages read and write their folders with local file operations."""
+    import re
+
+    text = str(work_dir)
+    if re.match(r"^[A-Za-z][A-Za-z0-9+.-]+:/", text):
+        raise ValueError(f"work_dir {text!r} is a URL; the work folder must be a local (or mounted) path: object "
+                         "stores are not supported yet (mount the bucket, e.g. with s3fs, and pass the mount point)")
+    return Path(text)
+
+
+# ------------------------------------------------------------------------------------------------------ GPUs
+def visible_gpus() -> list[str]:
+    """The GPUs this machine lends to stages: the ids in ``CUDA_VISIBLE_DEVICES`` when it is set, else CUDA's
+    device count (none on a CPU build)."""
+    env = os.environ.get("CUDA_VISIBLE_DEVICES")
+    if env is not None:
+        return [g.strip() for g in env.split(",") if g.strip() and g.strip() != "-1"]
+    try:
+        import torch
+
+        return [str(i) for i in range(torch.cuda.device_count())]
+    except ImportError:  # pragma: no cover
+        return []
+
+
+def stage_gpus(stage_name: str, cfg_json: dict) -> int:
+    """The GPUs a stage declares: a training stage ``train.devices`` of them when it trains on CUDA (``train.device``
+    "cuda..." or "auto" on a machine that shows GPUs); every other stage none (simulation runs on the CPU)."""
+    if stage_name != "train":
+        return 0
+    train = (cfg_json or {}).get("train", {})
+    device = str(train.get("device", "auto"))
+    if device.startswith("cuda") or (device == "auto" and visible_gpus()):
+        return int(train.get("devices", 1))
+    return 0
+
+
+class GpuLeases:
+    """The local runner's GPU allocator: a stage that declares n GPUs waits for n free ones of ``visible_gpus``
+    and runs with ``CUDA_VISIBLE_DEVICES`` set to them, so concurrent trainings never share a GPU."""
+
+    def __init__(self, gpus: list[str] | None = None):
+        import threading
+
+        self._gpus = gpus
+        self._busy: set[str] = set()
+        self._cond = threading.Condition()
+
+    @property
+    def gpus(self) -> list[str]:
+        return visible_gpus() if self._gpus is None else self._gpus
+
+    def acquire(self, n: int) -> list[str]:
+        if n <= 0:
+            return []
+        gpus = self.gpus
+        if n > len(gpus):
+            raise RuntimeError(f"a stage needs {n} GPUs but this machine shows {len(gpus)} "
+                               f"(CUDA_VISIBLE_DEVICES={os.environ.get('CUDA_VISIBLE_DEVICES')!r}); set "
+                               "train.devices or train.device=cpu")
+        with self._cond:
+            while len([g for g in gpus if g not in self._busy]) < n:
+                self._cond.wait()
+            ids = [g for g in gpus if g not in self._busy][:n]
+            self._busy.update(ids)
+            return ids
+
+    def release(self, ids: list[str]) -> None:
+        with self._cond:
+            self._busy.difference_update(ids)
+            self._cond.notify_all()
+
+
+GPU_LEASES = GpuLeases()
+
+
+def dask_resources(gpus: int):
+    """The Dask worker resources a stage needs (``GPU=n``), as an annotation around its submission: the scheduler
+    runs it only on a worker started with ``--resources GPU=...``. Outside Dask the annotation does nothing."""
+    from contextlib import nullcontext
+
+    if gpus <= 0:
+        return nullcontext()
+    try:
+        import dask
+    except ImportError:  # pragma: no cover - the dask extra
+        return nullcontext()
+    return dask.annotate(resources={"GPU": gpus})
+
+
+def check_dask_workers(address: str) -> None:
+    """Every worker of the Dask cluster at ``address`` must reach the flow's Prefect server: a worker without
+    ``PREFECT_API_URL`` is given the flow's one, and without one on the flow either the run is refused (a worker
+    would start a server of its own, whose task runs the flow never sees)."""
+    from distributed import Client
+
+    url = os.environ.get("PREFECT_API_URL")
+    with Client(address, timeout=30) as client:
+        missing = [w for w, v in client.run(lambda: os.environ.get("PREFECT_API_URL")).items() if not v]
+        if not missing:
+            return
+        if not url:
+            raise ValueError(f"the Dask workers {missing} have no PREFECT_API_URL and neither has this flow: start a "
+                             "Prefect server the workers can reach (prefect server start --host 0.0.0.0) and set "
+                             "PREFECT_API_URL for the flow and the workers")
+        client.run(os.environ.__setitem__, "PREFECT_API_URL", url, workers=missing)
 
 
 def make_task_runner(spec: str | None, max_workers: int):
@@ -100,7 +214,9 @@ def make_task_runner(spec: str | None, max_workers: int):
             return DaskTaskRunner(cluster_kwargs={"n_workers": max(1, min(max_workers, cores())),
                                                   "threads_per_worker": 1, "processes": False,
                                                   "dashboard_address": None})
-        return DaskTaskRunner(address="tcp://" + spec.split("://", 1)[1])
+        address = "tcp://" + spec.split("://", 1)[1]
+        check_dask_workers(address)
+        return DaskTaskRunner(address=address)
     raise ValueError(f"unknown runner {spec!r}; valid: local, dask-local, dask://HOST:PORT")
 
 
@@ -130,19 +246,28 @@ def kill_process_tree(pid: int, include_self: bool = True) -> None:
             pass
 
 
-def run_isolated(fn, *args, isolate: bool = True, timeout_s: float | None = None, **kwargs):
+def run_isolated(fn, *args, isolate: bool = True, timeout_s: float | None = None, gpus: int = 0, **kwargs):
     """Call ``fn`` in a fresh process (torch at one thread, a simulator crash cannot take the flow down, and
     stages really run in parallel on separate cores); ``isolate=False`` calls it here. ``timeout_s``: past it
-    the process (and its children) is killed and ``StageTimeout`` raised; so is it when this call is interrupted."""
+    the process (and its children) is killed and ``StageTimeout`` raised; so is it when this call is interrupted.
+    ``gpus``: the process gets that many GPUs of its own (``GPU_LEASES``, ``CUDA_VISIBLE_DEVICES``)."""
     if not isolate:
         return fn(*args, **kwargs)
+    ids = GPU_LEASES.acquire(gpus)
+    try:
+        return _run_process(fn, args, kwargs, timeout_s, {"CUDA_VISIBLE_DEVICES": ",".join(ids)} if gpus else {})
+    finally:
+        GPU_LEASES.release(ids)
+
+
+def _run_process(fn, args, kwargs, timeout_s, env: dict):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures import TimeoutError as FuturesTimeout
 
     ex = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
     try:
-        fut = ex.submit(_call, fn, args, kwargs)
+        fut = ex.submit(_call, fn, args, kwargs, env)
         try:
             return fut.result(timeout=timeout_s)
         except FuturesTimeout:
@@ -162,7 +287,8 @@ def _kill_pool(ex) -> None:
             kill_process_tree(proc.pid)
 
 
-def _call(fn, args, kwargs):
+def _call(fn, args, kwargs, env=None):
+    os.environ.update(env or {})
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
         import torch

@@ -9,7 +9,7 @@ from prefect import task
 from prefect.cache_policies import NO_CACHE
 
 from tgm.core.stage import Stage, owned
-from tgm_flows.common import run_isolated, stage_timeout_s
+from tgm_flows.common import dask_resources, run_isolated, stage_gpus, stage_timeout_s
 
 CACHED, RAN = "cached", "ran"
 
@@ -29,14 +29,16 @@ def stage_task(stage: Stage, cfg_json: dict, inputs: dict[str, str], out_dir: st
             return m, CACHED
         cfg = validate_config(cfg_json)
         return run_isolated(stage.run, cfg, inputs, out_dir, key, isolate=isolate, timeout_s=stage_timeout_s(),
-                            **options), RAN
+                            gpus=stage_gpus(stage.name, cfg_json), **options), RAN
 
 
 def submit_stage(stage: Stage, cfg_json: dict, inputs: dict[str, str | Path], out_dir: str | Path, key: str,
                  isolate: bool = True, **options):
-    """Submit ``stage_task`` under the stage's name (the Prefect UI shows demos / replay / train / evaluate)."""
-    return stage_task.with_options(name=stage.name, task_run_name=f"{stage.name}-{key[:8]}").submit(
-        stage, cfg_json, {n: str(p) for n, p in inputs.items()}, str(out_dir), key, isolate, **options)
+    """Submit ``stage_task`` under the stage's name (the Prefect UI shows demos / replay / train / evaluate), with
+    the GPUs it declares as Dask worker resources."""
+    with dask_resources(stage_gpus(stage.name, cfg_json)):
+        return stage_task.with_options(name=stage.name, task_run_name=f"{stage.name}-{key[:8]}").submit(
+            stage, cfg_json, {n: str(p) for n, p in inputs.items()}, str(out_dir), key, isolate, **options)
 
 
 @task(name="report", cache_policy=NO_CACHE, retries=0)

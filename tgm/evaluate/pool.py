@@ -148,6 +148,16 @@ def _clean_spec(spec: dict) -> dict:
     return {k: v for k, v in spec.items() if not k.startswith("_")}
 
 
+def machine_cores() -> int:
+    """The cores this process may run on (its affinity mask where the OS has one)."""
+    import os
+
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:          # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
 class CrashRecoveringPool:
     """Episodes on a process pool, at most ``workers`` in flight. When a worker process dies the pool is rebuilt;
     the episodes that were in flight are re-run one at a time (so the culprit is known), and an episode whose
@@ -155,7 +165,8 @@ class CrashRecoveringPool:
 
     def __init__(self, worker_args: tuple, workers: int, start_method: str, retries: int,
                  episode_timeout_s: float | None = None):
-        self.worker_args, self.workers = tuple(worker_args), int(workers)
+        # sized on the machine the pool runs on (a Dask worker's, not the flow's): never more processes than cores
+        self.worker_args, self.workers = tuple(worker_args), max(1, min(int(workers), machine_cores()))
         self.start_method, self.retries = start_method, retries
         self.episode_timeout_s = episode_timeout_s
 
