@@ -43,3 +43,26 @@ deployments:
       job_variables:
         env:
           PYTHONUNBUFFERED: "1"
+
+# A GPU machine (an example, not deployed by `prefect deploy --all`: uncomment on a machine with GPUs). One process
+# work pool per GPU machine; its worker lends the machine's GPUs to the flow's stages: trainings lease distinct
+# GPUs of CUDA_VISIBLE_DEVICES (tgm_flows.common.GPU_LEASES), train.devices of them each (data-parallel ranks), and
+# never share one; simulation and evaluation stay on the CPU cores. Under a Dask runner, start the GPU machine's
+# workers with `dask worker tcp://SCHEDULER:8786 --resources GPU=<its GPUs>` and give them PREFECT_API_URL.
+#   prefect work-pool create tgm-gpu --type process
+#   prefect worker start --pool tgm-gpu          # on the GPU machine
+#  - name: tgm-gpu
+#    entrypoint: tgm_flows.ablation.ablation
+#    description: "The standard preset on a 2-GPU machine: each training data-parallel on both GPUs"
+#    parameters:
+#      preset: standard
+#      overrides: ["train.device=cuda", "train.devices=2", "train.workers=4"]
+#    work_pool:
+#      name: tgm-gpu
+#      work_queue_name: default
+#      job_variables:
+#        env:
+#          PYTHONUNBUFFERED: "1"
+#          CUDA_VISIBLE_DEVICES: "0,1"          # the GPUs this pool lends
+#          MLFLOW_TRACKING_URI: "http://MLFLOW-HOST:5000"
+#          TGM_HOME: "/data/tgm"               # stage folders on a local or mounted disk (no object stores yet)
