@@ -14,12 +14,12 @@ import json
 from pathlib import Path
 
 from tgm_reports import plots, sampling, tables
-from tgm_reports.claims import table_claims
+from tgm_reports.claims import table_claims, table_paired_vs_full
 from tgm_reports.study import Study, load_study
 
 # the report's tables in its order: the claims first, then the paper's tables
 ALL_TABLES = (table_claims, tables.table1_rlbench, tables.table2_colosseum, tables.table3_color_inversion,
-              tables.table_paired_vs_full, sampling.sampling_replay, sampling.sampling_training,
+              table_paired_vs_full, sampling.sampling_replay, sampling.sampling_training,
               tables.cleaning_remedies, tables.table_diagnosis)
 
 

@@ -18,10 +18,11 @@ from tgm.track import contract as c
 
 @dataclass
 class Cell:
-    """A success figure: mean and std (percent) over ``n`` repeats (over every repeat of every training seed);
-    ``repeats`` when the raw values are known. Where the per-episode outcomes are known (``outcomes``: one tuple
-    of 0/1 per training seed), ``ci`` is their 95% interval (percent; ``cell_interval``) and ``episodes`` their
-    count."""
+    """A success figure: mean (percent) and the std of ``spread`` ("training seeds": over the training seeds'
+    means; "repeats": over one policy's evaluation repeats; None: no std, e.g. a single value). ``n``: the values
+    the mean is over (every repeat of every training seed); ``repeats`` and ``seeds`` (each training seed's mean)
+    when known. Where the per-episode outcomes are known (``outcomes``: one tuple of 0/1 per training seed),
+    ``ci`` is their 95% interval (percent; ``cell_interval``) and ``episodes`` their count."""
     mean: float
     std: float | None = None
     n: int = 1
@@ -29,6 +30,11 @@ class Cell:
     ci: tuple[float, float] | None = None
     episodes: int | None = None
     outcomes: tuple[tuple[int, ...], ...] = ()
+    spread: str | None = None
+    seeds: tuple[float, ...] = ()
+
+
+SEEDS_SPREAD, REPEATS_SPREAD = "training seeds", "repeats"
 
 
 class Outcome(NamedTuple):
@@ -142,21 +148,31 @@ class Study:
         return None
 
 
-def _std(xs: list[float]) -> float:
+def _std(xs: list[float]) -> float | None:
     if len(xs) < 2:
-        return 0.0
+        return None                     # one value has no spread (never "± 0.0")
     m = sum(xs) / len(xs)
     return math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
 
 
-def cell_from_values(values: list[float]) -> Cell:
-    return Cell(sum(values) / len(values), _std(values), len(values), tuple(values))
+def cell_from_values(values: list[float], spread: str = REPEATS_SPREAD) -> Cell:
+    std = _std(values)
+    return Cell(sum(values) / len(values), std, len(values), tuple(values), spread=spread if std is not None else None)
+
+
+def cell_from_seeds(cells: list[Cell]) -> Cell:
+    """One evaluation's cell over its training seeds (one cell each): the mean of every repeat, the std over the
+    seeds' means (the policies are the unit; repeats of one policy vary less)."""
+    values = [x for cl in cells for x in (cl.repeats or (cl.mean,))]
+    seeds = tuple(cl.mean for cl in cells)
+    std = _std(list(seeds))
+    return Cell(sum(values) / len(values), std, len(values), tuple(values), spread=SEEDS_SPREAD, seeds=seeds)
 
 
 def cell_interval(groups) -> tuple[float, float] | None:
     """The 95% interval (percent) of a cell's episodes, one group of 0/1 outcomes per training seed
-    (``tgm.evaluate.stats.success_interval``: Wilson with one seed, the seeds-then-episodes bootstrap with
-    several); None without outcomes."""
+    (``tgm.evaluate.stats.success_interval``: Wilson with one seed, Wilson at the design effect of the seed
+    variance with several); None without outcomes."""
     from tgm.evaluate.stats import success_interval
 
     if not groups or not any(len(g) for g in groups):
@@ -173,22 +189,28 @@ def with_outcomes(cell: Cell, groups) -> Cell:
 
 
 def average_cells(cells: list[Cell | None]) -> Cell | None:
-    """Average over tasks (or settings). With the raw repeats of every cell (same count), the std is taken
-    over the per-repeat averages; otherwise it is the root mean square of the cells' stds. Any missing cell
-    makes the average missing (an average over a different task set would mislead). Where every cell has its
-    outcomes for the same number of training seeds, the average's interval is that of their episodes pooled
-    per seed, each cell weighted equally where their episode counts differ (``average_interval``)."""
+    """Average over tasks (or settings). The std is over the per-seed averages where every cell has its training
+    seeds' means (same count), else over the per-repeat averages where every cell has its repeats (same count),
+    else the root mean square of the cells' stds. Any missing cell makes the average missing (an average over a
+    different task set would mislead). Where every cell has its outcomes for the same number of training seeds,
+    the average's interval is that of their episodes pooled per seed, each cell weighted equally where their
+    episode counts differ (``average_interval``)."""
     if not cells or any(c is None for c in cells):
         return None
-    n_rep = {len(c.repeats) for c in cells}
-    if len(n_rep) == 1 and 0 not in n_rep:
+    n_seed, n_rep = {len(c.seeds) for c in cells}, {len(c.repeats) for c in cells}
+    if len(n_seed) == 1 and 0 not in n_seed:
+        per_seed = [sum(c.seeds[i] for c in cells) / len(cells) for i in range(n_seed.pop())]
+        out = cell_from_seeds([Cell(m) for m in per_seed])
+        out.mean, out.n = sum(c.mean for c in cells) / len(cells), min(c.n for c in cells)
+    elif len(n_rep) == 1 and 0 not in n_rep:
         per_rep = [sum(c.repeats[i] for c in cells) / len(cells) for i in range(n_rep.pop())]
         out = cell_from_values(per_rep)
     else:
         mean = sum(c.mean for c in cells) / len(cells)
         stds = [c.std for c in cells if c.std is not None]
+        spreads = {c.spread for c in cells}
         std = math.sqrt(sum(s * s for s in stds) / len(stds)) if len(stds) == len(cells) else None
-        out = Cell(mean, std, min(c.n for c in cells))
+        out = Cell(mean, std, min(c.n for c in cells), spread=spreads.pop() if len(spreads) == 1 and std else None)
     n_groups = {len(c.outcomes) for c in cells}
     if len(n_groups) == 1 and 0 not in n_groups:
         k = n_groups.pop()
@@ -215,7 +237,9 @@ def parse_success(metrics: dict[str, float]) -> dict[str, Cell]:
         out[task] = cell_from_values([d[r] for r in sorted(d)])
     for k, v in metrics.items():
         if (t := c.parse_success_mean_metric(k)) and t not in out:
-            out[t] = Cell(float(v), metrics.get(c.success_std_metric(t)), int(metrics.get(c.success_n_metric(t), 1)))
+            n = int(metrics.get(c.success_n_metric(t), 1))
+            std = metrics.get(c.success_std_metric(t)) if n > 1 else None
+            out[t] = Cell(float(v), std, n, spread=REPEATS_SPREAD if std is not None else None)
         elif (t := c.parse_single_success_metric(k)) and t not in out:
             out[t] = Cell(float(v), None, 1, (float(v),))
     return dict(sorted(out.items()))
@@ -267,7 +291,7 @@ def _agrees(cell: Cell, outcomes: list[Outcome]) -> bool:
 def merge_seeds(per_seed: dict[int, dict[str, Cell]], outcomes: list[Outcome], label: str = "",
                 warnings: list[str] | None = None) -> dict[str, Cell]:
     """Per-task cells of one evaluation over its training seeds (``per_seed``: seed -> the cells its metrics
-    give): the repeats of every seed together (mean ± std over all of them), and the episodes of every seed
+    give): the mean of every repeat of every seed, the std over the seeds' means, and the episodes of every seed
     (one group per seed) for the interval. A task's interval is left out where a seed has no outcomes for it,
     or where the outcomes disagree with the metrics (noted in ``warnings``)."""
     seeds = sorted(per_seed)
@@ -275,12 +299,7 @@ def merge_seeds(per_seed: dict[int, dict[str, Cell]], outcomes: list[Outcome], l
     out: dict[str, Cell] = {}
     for task in tasks:
         cells = [per_seed[s][task] for s in seeds if task in per_seed[s]]
-        if len(cells) == 1:
-            cell = cells[0]
-        elif all(cl.repeats for cl in cells):
-            cell = cell_from_values([x for cl in cells for x in cl.repeats])
-        else:
-            cell = cell_from_values([cl.mean for cl in cells])
+        cell = cells[0] if len(cells) == 1 else cell_from_seeds(cells)
         have = [s for s in seeds if task in per_seed[s]]
         mine = {s: [o for o in outcomes if o.train_seed == s and o.task == task] for s in have}
         if have and all(mine.values()):

@@ -1,7 +1,7 @@
 """The paper's tables, compiled from a ``Study`` (MLflow alone), in Markdown, LaTeX (booktabs) and CSV.
 
 Tables: table1_rlbench (Table I), table2_colosseum (Table II), table3_color_inversion (Table III), cleaning_remedies,
-paired_vs_full, diagnosis; the sampling tables are in ``tgm_reports.sampling``, the one-row-per-claim table in
+diagnosis; the sampling tables are in ``tgm_reports.sampling``, the one-row-per-claim table and paired_vs_full in
 ``tgm_reports.claims``. Published rows (``reference``) are a separate block labelled "published
 (RLBench/CoppeliaSim)" and never mix with ours. The run and metric names the study was read from are in
 ``tgm.track.contract``.
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from tgm.config import VARIANTS
 from tgm.data.cleaning import REMEDIES
-from tgm.evaluate.stats import INCONCLUSIVE, paired_comparison
+from tgm.evaluate.stats import paired_comparison
 from tgm_reports.reference import (
     REMEDY_CLAIMS,
     REMEDY_TASKS,
@@ -26,13 +26,22 @@ from tgm_reports.reference import (
     published_cell,
     read_reference,
 )
-from tgm_reports.study import Cell, Study, average_cells, cell_interval
+from tgm_reports.study import REPEATS_SPREAD, SEEDS_SPREAD, Cell, Study, average_cells, cell_interval
 from tgm.sim.colors import DARK_TASKS
 from tgm.track.contract import cleaning_metric, parse_cleaning_metric
 
 MISSING = "—"
 INTERVAL_NOTE = ("[a, b]: 95% interval of the success rate over the cell's episodes (Wilson; with several training "
-                 "seeds a bootstrap over seeds, then episodes within each).")
+                 "seeds Wilson at the effective size n / deff, deff from the between-seed variance, with "
+                 "Korn-Graubard's t(seeds - 1) factor; calibration: docs/results/inference_calibration.json).")
+TEST_NOTE = ("Test: with two or more training seeds the seed is the unit: the paired t test on the per-seed mean "
+             "differences, t with seeds - 1 df (a GEE clustered by training seed with the Kauermann-Carroll "
+             "sandwich; where every seed's mean difference is the same, the episodes' own error); the interval is "
+             "the same t interval. "
+             "With one training seed, the exact McNemar test and a t interval over the pairs: conditional on that "
+             "one policy, they say nothing about another training seed. Calibration by simulation: "
+             "docs/results/inference_calibration.json (benchmarks/inference_calibration.py).")
+PUBLISHED_SPREAD = "published ± is over evaluation repeats of one policy"
 PUBLISHED_LABEL = "published (RLBench/CoppeliaSim)"
 MEASURED_LABEL = "measured (this project, PyBullet suite)"
 VARIANT_ORDER = VARIANTS
@@ -109,8 +118,21 @@ def _has_ci(c: Cell) -> bool:
     return c.ci is not None and not any(math.isnan(x) for x in c.ci)
 
 
+def spread_text(blocks: list[Block]) -> str:
+    """What the ± of the measured cells is over: "± std over training seeds", "over evaluation repeats" (one
+    training seed), both, or none at all."""
+    spreads = {c.spread for b in blocks if b.label.startswith(MEASURED_LABEL) for _, cells in b.rows
+               for c in cells if isinstance(c, Cell) and c.std is not None}
+    names = {SEEDS_SPREAD: "training seeds (each seed's mean)", REPEATS_SPREAD: "evaluation repeats of one policy"}
+    said = [names.get(x, str(x)) for x in (SEEDS_SPREAD, REPEATS_SPREAD, *sorted(spreads - set(names), key=str))
+            if x in spreads]
+    if not said:
+        return "mean (no ± : one value per cell)"
+    return "mean ± std over " + " or ".join(said)
+
+
 def fmt(c, latex: bool = False) -> str:
-    """A cell as shown: ``62.5 ± 17.7 [40.1, 80.2]`` (mean ± std over repeats, then the 95% interval)."""
+    """A cell as shown: ``62.5 ± 17.7 [40.1, 80.2]`` (mean ± std, then the 95% interval); no ± without a std."""
     if c is None:
         return "--" if latex else MISSING
     if isinstance(c, Stat):
@@ -281,14 +303,15 @@ def table1_rlbench(study: Study) -> Table:
         h = hw.get(model)
         prow.append((model, [by_task.get("AVERAGE"), None if h in (None, "-") else h, None]
                      + [by_task.get(t) for t in tasks]))
+    blocks = [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)]
     return Table("table1_rlbench", "Table I: multi-task success on the RLBench-style suite",
-                 "Success rate (%) per task, mean ± std over evaluation repeats [95% interval over the episodes]; "
+                 f"Success rate (%) per task, {spread_text(blocks)} [95% interval over the episodes]; "
                  "best of each block (by the mean) in bold. "
                  "Published rows were measured on RLBench in CoppeliaSim, ours on this project's PyBullet "
                  "suite: compare within a block, not across.",
-                 "Model", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
-                 notes=["Published Avg. success is the paper's average over its 18 RLBench tasks.",
-                        INTERVAL_NOTE, f"{MISSING}: no finished run (failed or not run)."])
+                 "Model", cols, blocks,
+                 notes=["Published Avg. success is the paper's average over its 18 RLBench tasks; "
+                        f"{PUBLISHED_SPREAD}.", INTERVAL_NOTE, f"{MISSING}: no finished run (failed or not run)."])
 
 
 # ------------------------------------------------------------------------------------------ Table II
@@ -316,13 +339,15 @@ def table2_colosseum(study: Study) -> Table:
         rank = d.get("AVG_RANK")
         prow.append((model, [d.get("AVERAGE"), rank.mean if rank else None]
                      + [d.get(SETTINGS.get(s, s)) for s in settings]))
+    blocks = [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)]
     return Table("table2_colosseum", "Table II: generalisation under COLOSSEUM-style perturbations",
-                 "Success rate (%) per perturbation setting (task average, mean ± std over repeats [95% interval "
+                 f"Success rate (%) per perturbation setting (task average, {spread_text(blocks)} [95% interval "
                  "over the episodes]), their average and the average rank across settings (lower is better; ranked "
                  "by the mean); best of each block in bold.",
-                 "Model", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
+                 "Model", cols, blocks,
                  notes=["RLBench column = the unperturbed setting (none).",
-                        "Published Average and Avg. rank are the paper's, over its 14 settings and 6 models.",
+                        "Published Average and Avg. rank are the paper's, over its 14 settings and 6 models "
+                        f"(ours: over the settings measured); {PUBLISHED_SPREAD}.",
                         INTERVAL_NOTE, f"{MISSING}: no finished run."])
 
 
@@ -347,12 +372,13 @@ def table3_color_inversion(study: Study) -> Table:
     for model in models_in_order(pub, "variant"):
         d = {(r["split"], r["task"]): published_cell(r) for r in pub if r["variant"] == model}
         prow.append((model, [d.get((s, t)) for s in ("train", "test") for t in DARK_TASKS]))
+    blocks = [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)]
     return Table("table3_color_inversion", "Table III: colour inversion branch on dark-object tasks",
                  "Success rate (%) on training seeds (Train) and held-out seeds (Test): full model (colour "
-                 "inversion branch) vs without it (wo_cib) vs a depth branch in its place.",
-                 "Variant", cols, [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)],
-                 notes=["Published: 'Ours' = TGM-VLA, 'w/o CIB' = without the colour inversion branch.",
-                        INTERVAL_NOTE])
+                 f"inversion branch) vs without it (wo_cib) vs a depth branch in its place; {spread_text(blocks)}.",
+                 "Variant", cols, blocks,
+                 notes=["Published: 'Ours' = TGM-VLA, 'w/o CIB' = without the colour inversion branch; "
+                        f"{PUBLISHED_SPREAD}.", INTERVAL_NOTE])
 
 
 def _int(v: float | None) -> int | None:
@@ -390,10 +416,10 @@ def cleaning_remedies(study: Study) -> Table:
         where = f"on {target}"
         if not pairs:      # the remedy's own task not in the study: every shared task
             pairs, where = study.paired(f"wo_{rem}", "rlbench"), f"all tasks ({target} not evaluated)"
-        if pairs:          # full - wo_<remedy> on the shared episodes, its interval and the verdict
+        if pairs:          # full - wo_<remedy> on the shared episodes, its interval and p (verdict: claims)
             r = paired_comparison(pairs)
             d, lo, hi = (0.0 - x for x in (r["diff"], r["ci"][1], r["ci"][0]))   # 0.0 - x: never "-0.0"
-            cells.append(f"{d:+.1f} pts [{lo:.1f}, {hi:.1f}] {where}, {verdict_text(r)}")
+            cells.append(f"{d:+.1f} pts [{lo:.1f}, {hi:.1f}] {where}, p = {fmt_p(r['pvalue']).text}")
         else:
             cells.append(f"{full_avg.mean - wo_avg.mean:+.1f} pts" if full_avg and wo_avg else None)
         c = published.get(REMEDY_CLAIMS.get(rem, ""))
@@ -405,79 +431,16 @@ def cleaning_remedies(study: Study) -> Table:
                  "effect (published, RLBench/CoppeliaSim).",
                  "Remedy", cols, [Block(MEASURED_LABEL + "; last column published (RLBench/CoppeliaSim)", rows)],
                  notes=[("Measured Δ: full − wo_<remedy> on their shared episodes of the remedy's own task where the "
-                         "study evaluated it, else of every task (RLBench-style suite), its 95% "
-                         "paired-bootstrap interval and the verdict on the claim that the remedy helps (see "
-                         "paired_vs_full).")])
+                         "study evaluated it, else of every task (RLBench-style suite), its 95% interval and "
+                         "its p (unadjusted; the verdict on the claim that the remedy helps, adjusted over its "
+                         "family, is in the claims table)."), TEST_NOTE])
 
 
 # ------------------------------------------------------------------------------------------ paired vs full
-def verdict_text(r: dict) -> str:
-    """The verdict of a ``paired_comparison``, with the paired episodes that would settle an open one."""
-    if r["verdict"] != INCONCLUSIVE:
-        return r["verdict"]
-    if r["n_needed"] is None:
-        return f"{INCONCLUSIVE} (no difference observed)"
-    return f"{INCONCLUSIVE} (~{r['n_needed']:,} paired episodes would settle it)"
-
-
 def fmt_p(p: float) -> Stat | None:
     if p is None or math.isnan(p):
         return None
     return Stat(p, "<0.001" if p < 0.001 else f"{p:.3f}")
-
-
-def paired_blocks(study: Study) -> list[tuple[str, str]]:
-    """The (suite, setting) of every held-out evaluation, RLBench-style first, then COLOSSEUM in the paper's order
-    (its unperturbed column is the RLBench-style run, so it is not repeated)."""
-    have = {(e.suite, e.setting) for e in study.evals if e.split == "test"}
-    out = [("rlbench", s) for s in SETTINGS if ("rlbench", s) in have]
-    out += sorted(k for k in have if k[0] == "rlbench" and k[1] not in SETTINGS)
-    col = [s for s in SETTINGS if ("colosseum", s) in have and s != "none"]
-    col += sorted(k[1] for k in have if k[0] == "colosseum" and k[1] not in SETTINGS)
-    return out + [("colosseum", s) for s in col] + sorted(k for k in have if k[0] not in ("rlbench", "colosseum"))
-
-
-def table_paired_vs_full(study: Study) -> Table:
-    cols = [Column("Claim", None), Column("Pairs", None), Column("full %", None), Column("Variant %", None),
-            Column("Δ (variant - full) [95% CI]", None), Column("McNemar exact p", None), Column("Verdict", None)]
-    variants = [v for v in ordered_variants(study.variants + [e.variant for e in study.evals]) if v != "full"]
-    blocks = []
-    evaluated = {e.variant for e in study.evals}
-    for suite, setting in paired_blocks(study):
-        rows = []
-        for v in variants:
-            if v in evaluated and study.eval(v, suite, setting) is None:
-                continue          # evaluated, just not here; a variant without any result is listed as missing
-            pairs = study.paired(v, suite, setting)
-            if not pairs:
-                rows.append((v, [f"full > {v}", None, None, None, None, None, None]))
-                continue
-            r = paired_comparison(pairs)
-            xs = tuple(tuple(x) for x, _ in pairs)
-            ys = tuple(tuple(y) for _, y in pairs)
-            full_cell = Cell(r["x_rate"], None, len(pairs), episodes=r["n"], ci=cell_interval(xs))
-            var_cell = Cell(r["y_rate"], None, len(pairs), episodes=r["n"], ci=cell_interval(ys))
-            diff = Cell(r["diff"], None, len(pairs), episodes=r["n"], ci=r["ci"])
-            rows.append((v, [f"full > {v}", r["n"], full_cell, var_cell, diff, fmt_p(r["pvalue"]),
-                             verdict_text(r)]))
-        seeds = sorted({s for e in study.evals for s in e.train_seeds})
-        label = f"{suite} / {SETTINGS.get(setting, setting)} ({setting})"
-        if len(seeds) > 1:
-            label += f", training seeds {', '.join(map(str, seeds))}"
-        blocks.append(Block(label, rows))
-    return Table("paired_vs_full", "The paper's claims, variant versus full on shared evaluation seeds",
-                 "Each variant against the full model on the episodes both were evaluated on, paired by (training "
-                 "seed, task, setting, evaluation seed), pooled over tasks: success of each (95% interval), the "
-                 "difference variant − full with its 95% paired-bootstrap interval, the exact McNemar test, and "
-                 "the verdict on the paper's claim that full beats the variant.",
-                 "Variant", cols, blocks,
-                 notes=[("Verdict from the interval of full − variant, never the point estimate: entirely above 0 "
-                         "-> reproduced, entirely below 0 -> contradicted (both also need McNemar p < 0.05, which the "
-                         "bootstrap alone overstates on a handful of pairs), else inconclusive at this size, with the "
-                         "paired episodes a McNemar test would need at 80% power for the observed discordant rates."),
-                        ("Difference interval: bootstrap over training seeds, then pairs within each (4000 samples, "
-                         "fixed seed); over pairs alone with one training seed."),
-                        f"{MISSING}: no shared episodes (no finished run, or a store without episode outcomes)."])
 
 
 # ------------------------------------------------------------------------------------------ diagnosis

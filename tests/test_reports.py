@@ -19,14 +19,16 @@ from pathlib import Path
 
 import pytest
 from mlflow_helpers import fresh_store, template_db
+from scipy.stats import ttest_1samp
 from statsmodels.stats.contingency_tables import mcnemar
+from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.proportion import proportion_confint
 
 from tgm.evaluate.stats import (
     INCONCLUSIVE,
     REPRODUCED,
+    claim_verdict,
     paired_comparison,
-    pairs_to_settle,
     success_interval,
 )
 from tgm_reports import compile_report, load_study
@@ -304,8 +306,9 @@ def test_cell_intervals_against_the_records_in_mlflow(study):
 
 
 def test_paired_table_against_the_records_in_mlflow(study):
-    """paired_vs_full: each variant's pairs with full on shared (task, setting, seed), the difference, the paired
-    bootstrap interval, the exact McNemar p (statsmodels, on the table of the records) and the verdict."""
+    """paired_vs_full: each variant's pairs with full on shared (task, setting, seed), the difference, its
+    interval, the exact McNemar p (statsmodels, on the table of the records; one training seed), its Holm
+    adjustment over the table (statsmodels) and the verdict."""
     uri, parent, _, base = study
     out = base / "paired"
     compile_report(EXP, out, tracking_uri=uri)
@@ -329,9 +332,13 @@ def test_paired_table_against_the_records_in_mlflow(study):
         d = got["Δ (variant - full) [95% CI]"]
         assert float(d["mean"]) == pytest.approx(100 * (sum(y) - sum(x)) / len(keys), abs=1e-4)
         assert (float(d["ci_low"]), float(d["ci_high"])) == pytest.approx(direct["ci"], abs=1e-4)
-        assert float(got["McNemar exact p"]["mean"]) == pytest.approx(p, rel=1e-5)
-        assert got["Verdict"]["text"] == REPRODUCED       # full is ahead on every (task, repeat)
+        assert float(got["p"]["mean"]) == pytest.approx(p, rel=1e-5)
+        assert got["Verdict (Holm)"]["text"] == REPRODUCED       # full is ahead on every (task, repeat)
         assert float(d["ci_high"]) < 0
+    ps = [r for r in rows if r["column"] == "p" and r["mean"]]
+    holm = multipletests([float(r["mean"]) for r in ps], method="holm")[1]
+    got = {(r["source"], r["row"]): float(r["mean"]) for r in rows if r["column"] == "Holm p" and r["mean"]}
+    assert [got[(r["source"], r["row"])] for r in ps] == pytest.approx(list(holm), rel=1e-5)
     md = (out / "tables/paired_vs_full.md").read_text()
     assert "**rlbench / RLBench (none)**" in md and "**colosseum / MO-COLOR (mo_color)**" in md
     assert f"| wo_itm | full > wo_itm | {MISSING} |" in md           # failed: listed as missing
@@ -445,34 +452,67 @@ def test_paired_pools_settings_per_training_seed():
     assert s.paired("wo_cib", "colosseum", ("distractor", "mo_size")) == s.paired("wo_cib", "colosseum", "distractor")
 
 
+def _published_mean(name: str, key: str, model_key: str, model: str, keys) -> float:
+    from tgm_reports.reference import read_reference
+
+    vals = [float(r["success_mean"]) for r in read_reference(name) if r[model_key] == model and r[key] in keys]
+    assert len(vals) == len(keys)
+    return sum(vals) / len(vals)
+
+
 def test_claims_table(study):
-    """One row per claim, its figures computed from the episode records the store holds."""
+    """One row per claim, its figures computed from the episode records the store holds; the paper's figures on
+    the tasks and settings we measured (from the reference CSVs); Holm over the table's family."""
     from tgm.sim.colors import DARK_TASKS
 
     uri, parent, _, base = study
     out = base / "claims"
     compile_report(EXP, out, tracking_uri=uri)
     lines = (out / "tables/claims.md").read_text().splitlines()
+    rows = list(csv.DictReader(io.StringIO((out / "tables/claims.csv").read_text())))
     s = load_study(EXP, uri)
     r = paired_comparison(s.paired("wo_cib", "rlbench"))
     row = next(ln for ln in lines if ln.startswith("| Table I: full > wo_cib (every task) |"))
     assert f"| {0.0 - r['diff']:.1f} [{0.0 - r['ci'][1]:.1f}, {0.0 - r['ci'][0]:.1f}] |" in row
-    assert f"| {r['n']} |" in row and r["verdict"] in row
+    assert f"| 1 × {r['n']} |" in row
+    # Table I: the paper's TGM-VLA vs w/o CTM on close_jar and stack_cups (setup_chess is not in its Table I)
+    a = _published_mean("rlbench_published.csv", "task", "model", "TGM-VLA", ("close_jar", "stack_cups"))
+    b = _published_mean("rlbench_published.csv", "task", "model", "TGM-VLA w/o CTM", ("close_jar", "stack_cups"))
     ctm = next(ln for ln in lines if ln.startswith("| Table I: full > wo_ctm"))
-    assert "90.5 vs 88.2 (+2.3; Table I average, TGM-VLA w/o CTM)" in ctm
-    r = paired_comparison(s.paired("wo_ctm", "rlbench"))       # where the paper's +2.3 lies against our interval
-    lo, hi = -r["ci"][1], -r["ci"][0]
-    assert f"| {'inside' if lo <= 2.3 <= hi else 'above' if 2.3 > hi else 'below'}" in ctm
-    # Table III: the dark-object tasks only, sized for +/- 10 points; the paper's mean of its two tasks
+    assert f"{a:.1f} vs {b:.1f} ({a - b:+.1f}; Table I, TGM-VLA w/o CTM, mean of close_jar, stack_cups)" in ctm
+    notes = "\n".join(lines)
+    assert "Table I: setup_chess" in notes        # where ours pools more than the paper published
+    r = paired_comparison(s.paired("wo_ctm", "rlbench"))   # the one-sided bound against the paper's Δ
+    from scipy.stats import t as student_t
+
+    upper = -(r["diff"] - student_t.ppf(0.95, r["df"]) * r["se"])
+    said = "excluded" if upper < a - b else "not excluded"
+    assert f"an effect as large as the paper's ({a - b:+.1f}) is {said} at 95% (upper bound {upper:+.1f})" in ctm
+    assert "one training seed: the seed variance is unknown" in ctm
+    # Table III: the dark-object tasks only; the paper's mean of its two tasks
     t3 = next(ln for ln in lines if ln.startswith("| Table III: full > wo_cib (test seeds; stack_cups, setup_chess)"))
     n = sum(len(x) for x, _ in s.paired("wo_cib", "rlbench", tasks=set(DARK_TASKS)))     # no meat_off_grill here
-    assert f"| {n} |" in t3 and "target ±10" in t3 and "58.5 vs 43.0 (+15.5;" in t3
+    assert f"| 1 × {n} |" in t3 and "58.5 vs 43.0 (+15.5;" in t3
+    # Table II: the paper's figures on the two settings measured, not its 14-setting average
+    t2 = next(ln for ln in lines if ln.startswith("| Table II: full > baseline"))
+    a2 = _published_mean("colosseum_published.csv", "setting", "model", "TGM-VLA", ("All Perturbations", "MO-COLOR"))
+    b2 = _published_mean("colosseum_published.csv", "setting", "model", "RVT-2", ("All Perturbations", "MO-COLOR"))
+    assert f"{a2:.1f} vs {b2:.1f} ({a2 - b2:+.1f}; Table II, RVT-2, mean of All Perturbations, MO-COLOR)" in t2
     pooled = s.paired("wo_cib", "colosseum", ("all_factors", "mo_color"))
     t2 = next(ln for ln in lines if ln.startswith("| Table II: full > wo_cib"))
     n2 = sum(len(x) for x, _ in pooled)       # pooled over the settings per training seed ("—" without outcomes)
-    assert (f"| {n2} |" if n2 else "| — | — | — |") in t2
+    assert (f"| 1 × {n2} |" if n2 else "| — | — | — |") in t2
     rem = next(ln for ln in lines if ln.startswith("| Sec. III-A: motion_saliency helps"))
     assert "60% → 100%" in rem
+    # the family: Holm (statsmodels) over every row's p; each verdict from its Holm p and interval
+    ps = [x for x in rows if x["column"] == "p" and x["mean"]]
+    holm = dict(zip((x["row"] for x in ps), multipletests([float(x["mean"]) for x in ps], method="holm")[1]))
+    by = {(x["row"], x["column"]): x for x in rows}
+    for label, h in holm.items():
+        assert float(by[(label, "Holm p")]["mean"]) == pytest.approx(h, rel=1e-5)
+        d = by[(label, "Δ full − variant [95% CI]")]
+        assert by[(label, "Verdict (Holm)")]["text"] == claim_verdict((float(d["ci_low"]), float(d["ci_high"])), h)
+    assert f"Family: the {len(ps)} claims of this table with a test" in notes
     report = (out / "report.md").read_text()
     assert report.index("The paper's claims on our suite") < report.index("Table I: multi-task success")
 
@@ -517,8 +557,9 @@ def test_other_tables(study):
     # the conventional replay ran without cleaning (no counts); full 80 % vs wo_motion_saliency 70 %
     paired = paired_comparison(load_study(EXP, uri).paired("wo_motion_saliency", "rlbench"))
     assert paired["verdict"] == REPRODUCED
+    p = "<0.001" if paired["pvalue"] < 0.001 else f"{paired['pvalue']:.3f}"
     assert (f"| motion_saliency | {MISSING} | 12 | episodes_changed=4 | +10.0 pts [{-paired['ci'][1]:.1f}, "
-            f"{-paired['ci'][0]:.1f}] all tasks (put_item_in_drawer not evaluated), reproduced | 60% → 100% "
+            f"{-paired['ci'][0]:.1f}] all tasks (put_item_in_drawer not evaluated), p = {p} | 60% → 100% "
             "(put item in drawer) |") in cl
     assert f"| via_points | {MISSING} | 0 | episodes_changed=0 |" in cl
 
@@ -648,14 +689,13 @@ def test_training_seeds_in_the_tables(seed_study):
     groups = s.paired("wo_ctm", "rlbench")
     assert len(groups) == 3 and all(len(x) == len(y) == REPEATS * EPISODES * len(TASKS) for x, y in groups)
     r = paired_comparison(groups)
-    # seed 0 and 2: full one episode ahead per (task, repeat); seed 1: behind by one
+    # seed 0 and 2: full one episode ahead per (task, repeat); seed 1: behind by one. Pooled, McNemar would
+    # call it (p = 0.12 here, but the pairs are not independent); the seeds are three, and disagree
     assert (r["n"], r["n10"], r["n01"]) == (270, 18, 9) and r["verdict"] == INCONCLUSIVE
-    assert r["pvalue"] == pytest.approx(mcnemar([[0, 18], [9, 0]], exact=True).pvalue)
-    need = pairs_to_settle(18, 9, 270)
-    assert need > 270
+    assert r["mcnemar_p"] == pytest.approx(mcnemar([[0, 18], [9, 0]], exact=True).pvalue)
     md = (out / "tables/paired_vs_full.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| wo_ctm |"))
-    assert f"inconclusive at this size (~{need:,} paired episodes would settle it)" in row
+    assert "inconclusive at this size" in row
     assert f"[{r['ci'][0]:.1f}, {r['ci'][1]:.1f}]" in row and "training seeds 0, 1, 2" in md
     assert f"| baseline | full > baseline | {MISSING} |" in md
     diag = (out / "tables/diagnosis.md").read_text()
@@ -672,3 +712,65 @@ def test_table1_lists_tasks_in_the_papers_column_order():
     pub = read_reference("rlbench_published.csv")
     got = paper_task_order(["stack_cups", "light_bulb_in", "close_jar", "wipe_desk", "meat_off_grill"], pub)
     assert got == ["close_jar", "meat_off_grill", "light_bulb_in", "stack_cups", "wipe_desk"]   # Screw Bulb: column 12
+
+
+def _seed_records(t: Tracker, variant: str) -> dict[int, dict[tuple, bool]]:
+    """{training seed: {(task, setting, evaluation seed): success}} straight from the evaluate runs' records."""
+    runs = {r.info.run_name: r for r in t.find_runs()}
+    return {k: {(rec["task"], rec["setting"], rec["seed"]): rec["success"]
+                for rec in _records_in_mlflow(t, runs[c.evaluate_run_name(variant, "rlbench", "none", train_seed=k)])}
+            for k in range(3)}
+
+
+def test_seed_claims_rederived_from_the_records_in_mlflow(seed_study):
+    """Three training seeds: the claims table's Δ, interval, p and verdict for full > wo_ctm re-derived from the
+    episode records in MLflow (per-seed mean differences, scipy's one-sample t test with 2 df), its design for
+    the paper's Δ, and the ± of Table I over the training seeds' means (labelled so)."""
+    import statistics
+
+    from tgm.evaluate.stats import detection_design
+
+    uri, _, base = seed_study
+    out = base / "seed-claims"
+    compile_report(SEED_EXP, out, tracking_uri=uri)
+    t = Tracker(uri, SEED_EXP)
+    full, ctm = _seed_records(t, "full"), _seed_records(t, "wo_ctm")
+    per_seed = []
+    for k in range(3):
+        keys = sorted(set(full[k]) & set(ctm[k]))
+        per_seed.append(100 * sum(int(full[k][x]) - int(ctm[k][x]) for x in keys) / len(keys))
+    test = ttest_1samp(per_seed, 0)
+    ci = test.confidence_interval(0.95)
+    rows = list(csv.DictReader(io.StringIO((out / "tables/claims.csv").read_text())))
+    label = "Table I: full > wo_ctm (every task)"
+    by = {x["column"]: x for x in rows if x["row"] == label}
+    d = by["Δ full − variant [95% CI]"]
+    assert float(d["mean"]) == pytest.approx(statistics.mean(per_seed), abs=1e-4)
+    assert (float(d["ci_low"]), float(d["ci_high"])) == pytest.approx((ci.low, ci.high), abs=1e-4)
+    assert float(by["p"]["mean"]) == pytest.approx(test.pvalue, rel=1e-5)
+    ps = [float(x["mean"]) for x in rows if x["column"] == "p" and x["mean"]]
+    holm = multipletests(ps, method="holm")[1][ps.index(float(by["p"]["mean"]))]
+    assert by["Verdict (Holm)"]["text"] == claim_verdict((ci.low, ci.high), holm) == INCONCLUSIVE
+    assert by["Seeds × pairs"]["text"] == "3 × 90"
+    design = detection_design(2.3, paired_comparison(load_study(SEED_EXP, uri).paired("wo_ctm", "rlbench")),
+                              alpha=0.05 / len(ps))
+    text = by["Design for the paper's Δ (80% power)"]["text"]
+    assert text.startswith(f"3 seeds × 90 pairs: power {design['power_now']:.0%}")
+    assert ("no number of episodes can at 3 seeds" in text) == (design["pairs"] is None)
+    # Table I: the ± is the std over the training seeds' means, and says so
+    t1 = (out / "tables/table1_rlbench.md").read_text()
+    # full and wo_ctm: three seeds; wo_cib and baseline: one seed's repeats (a store from before the tag)
+    assert "per task, mean ± std over training seeds (each seed's mean) or evaluation repeats of one policy [" in t1
+    cell = load_study(SEED_EXP, uri).eval("full", "rlbench").tasks["close_jar"]
+    seed_means = [sum(rate(SEED_LEVEL["full"][k], 0, r) for r in range(REPEATS)) / REPEATS for k in range(3)]
+    assert cell.seeds == pytest.approx(seed_means) and cell.std == pytest.approx(statistics.stdev(seed_means))
+
+
+def test_one_value_has_no_spread():
+    from tgm_reports.study import Cell, average_cells, cell_from_values
+    from tgm_reports.tables import fmt
+
+    one = cell_from_values([40.0])
+    assert one.std is None and one.spread is None and fmt(one) == "40.0"
+    assert fmt(average_cells([one, cell_from_values([60.0])])) == "50.0"
+    assert fmt(Cell(50.0, 10.0)) == "50.0 ± 10.0"

@@ -3,12 +3,17 @@ summaries unchanged."""
 
 from __future__ import annotations
 
+import importlib.util
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.stats import binomtest, bootstrap, norm
+from scipy.stats import binomtest, nct, norm, ttest_1samp
+from scipy.stats import t as student_t
 from statsmodels.stats.contingency_tables import mcnemar
+from statsmodels.stats.multitest import multipletests
 from statsmodels.stats.proportion import proportion_confint
 
 from tgm.evaluate import stats as st
@@ -43,66 +48,49 @@ def test_mcnemar_matches_statsmodels_and_binomial():
         st.mcnemar_exact([1, 0], [1])
 
 
-def test_bootstrap_agrees_with_scipy_and_is_deterministic():
-    """One group: the ordinary bootstrap of the mean; scipy's percentile bootstrap gives the same interval up
-    to Monte Carlo noise."""
-    d = (Y - X).astype(float)
-    ours = st.hierarchical_bootstrap([d], n_boot=20000)
-    ref = bootstrap((d,), np.mean, confidence_level=0.95, n_resamples=20000, method="percentile",
-                    random_state=np.random.default_rng(1)).confidence_interval
-    assert ours == pytest.approx((ref.low, ref.high), abs=0.02)
-    assert st.hierarchical_bootstrap([d]) == st.hierarchical_bootstrap([d])          # fixed seed
-    assert st.hierarchical_bootstrap([d], seed=3) != st.hierarchical_bootstrap([d])
+def _seeds(rates, n=20, seed=0):
+    """One 0/1 group of ``n`` episodes per training seed, at the given success rates."""
+    rng = np.random.default_rng(seed)
+    return [(rng.random(n) < p).astype(int) for p in rates]
 
 
-def test_hierarchical_bootstrap_matches_a_direct_resampling_loop():
-    """The multinomial shortcut has the distribution of the two-level resampling written out."""
+def test_success_interval_with_several_seeds_is_wilson_at_the_effective_size():
+    """Seeds that agree: the pooled Wilson (design effect 1); seeds that disagree: Wilson at n / deff with
+    Korn-Graubard's (z / t_{S-1})^2, written out here."""
+    same = [np.array([1] * 7 + [0] * 3)] * 3
+    assert st.success_interval(same) == pytest.approx(st.wilson_interval(21, 30))
     groups = [np.array([1] * 7 + [0] * 3), np.array([1] * 2 + [0] * 8), np.array([1] * 5 + [0] * 5)]
-    rng = np.random.default_rng(7)
-    stat = []
-    for _ in range(20000):
-        picked = [groups[i] for i in rng.integers(0, len(groups), len(groups))]
-        stat.append(np.concatenate([rng.choice(g, g.size, replace=True) for g in picked]).mean())
-    ref = np.quantile(stat, [0.025, 0.975])
-    ours = st.hierarchical_bootstrap(groups, n_boot=20000)
-    assert ours == pytest.approx(tuple(ref), abs=0.035)
-    # the seed variance widens the interval beyond Wilson on the pooled episodes
+    p, n, s = 14 / 30, 30, 3
+    between = s / (s - 1) * sum(10 ** 2 * (g.mean() - p) ** 2 for g in groups) / n ** 2
+    deff = between / (p * (1 - p) / n)
+    n_eff = n / deff * (norm.ppf(0.975) / student_t.ppf(0.975, s - 1)) ** 2
+    lo, hi = proportion_confint(p * n_eff, n_eff, method="wilson")
+    assert deff > 1 and st.success_interval(groups) == pytest.approx((100 * lo, 100 * hi))
     pooled = st.wilson_interval(14, 30)
-    lo, hi = st.success_interval(groups)
-    assert lo < pooled[0] and hi > pooled[1]
-    # never narrower than Wilson: three seeds with no success bootstrap to [0, 0]
+    assert st.success_interval(groups)[0] < pooled[0] and st.success_interval(groups)[1] > pooled[1]
+    # no success in any seed: the pooled Wilson, never [0, 0]
     none = [np.zeros(20)] * 3
-    assert st.hierarchical_bootstrap(none) == (0.0, 0.0)
     assert st.success_interval(none) == pytest.approx(st.wilson_interval(0, 60)) and st.wilson_interval(0, 60)[1] > 5
-
-
-def test_pairs_to_settle_is_connors_formula():
-    n10, n01, n = 10, 2, 40
-    p10, p01 = n10 / n, n01 / n
-    psi, delta = p10 + p01, p10 - p01
-    direct = (norm.ppf(0.975) * math.sqrt(psi) + norm.ppf(0.8) * math.sqrt(psi - delta ** 2)) ** 2 / delta ** 2
-    assert st.pairs_to_settle(n10, n01, n) == max(math.ceil(direct), n + 1)
-    assert st.pairs_to_settle(1, 0, 8) == math.ceil((norm.ppf(0.975) * math.sqrt(1 / 8)
-                                                     + norm.ppf(0.8) * math.sqrt(1 / 8 - 1 / 64)) ** 2 * 64)
-    assert st.pairs_to_settle(3, 3, 20) is None and st.pairs_to_settle(0, 0, 8) is None
-    assert st.pairs_to_settle(20, 0, 20) == 21          # never fewer than the pairs at hand
 
 
 def test_average_interval_weighs_every_cell_equally():
     """25 unperturbed episodes at 60% and two perturbed cells of 4 at 0% and 25%: the average is 28.3%, which
-    the pooled episodes (16 / 33 = 48.5%) would misstate; the interval is about the equal-weight average."""
+    the pooled episodes (16 / 33 = 48.5%) would misstate; with one seed the interval is Wilson at the average's
+    binomial size K^2 / sum(1 / N_k)."""
     cells = [[[1] * 15 + [0] * 10], [[0] * 4], [[1] + [0] * 3]]
     lo, hi = st.average_interval(cells)
-    mean = 100 * (15 / 25 + 0 + 1 / 4) / 3
-    assert lo < mean < hi < 100 * 16 / 33
-    rng = np.random.default_rng(1)      # a direct bootstrap of the equal-weight average, cell by cell
-    direct = np.mean([rng.choice(np.asarray(c[0], float), size=(4000, len(c[0]))).mean(1) for c in cells], axis=0)
-    dlo, dhi = 100 * np.quantile(direct, [0.025, 0.975])
-    assert abs(lo - dlo) < 3.0 and abs(hi - dhi) < 3.0
+    mean = (15 / 25 + 0 + 1 / 4) / 3
+    n = 9 / (1 / 25 + 1 / 4 + 1 / 4)
+    w = proportion_confint(mean * n, n, method="wilson")
+    assert (lo, hi) == pytest.approx((100 * w[0], 100 * w[1])) and lo < 100 * mean < hi
     # several training seeds; a cell without episodes in one seed has no interval
     assert math.isnan(st.average_interval([[[1, 0], [1]], [[0], []]])[0])
     lo2, hi2 = st.average_interval([[[1, 0, 1], [0, 0, 1]], [[1], [0]]])
     assert 0 <= lo2 < hi2 <= 100
+    # equal counts: the same as the pooled cell's interval
+    a, b = _seeds([0.3, 0.6, 0.5], seed=1), _seeds([0.7, 0.2, 0.4], seed=2)
+    pooled = [np.concatenate([x, y]) for x, y in zip(a, b)]
+    assert st.average_interval([a, b]) == pytest.approx(st.success_interval(pooled))
 
 
 def test_claim_verdict_is_decided_by_the_interval():
@@ -111,29 +99,128 @@ def test_claim_verdict_is_decided_by_the_interval():
     assert st.claim_verdict((-1.0, 20.0)) == st.INCONCLUSIVE
     assert st.claim_verdict((0.0, 20.0)) == st.INCONCLUSIVE
     assert st.claim_verdict((math.nan, math.nan)) == st.INCONCLUSIVE
-    # an interval that excludes 0 on a handful of pairs while the exact test does not: inconclusive
+    # an interval that excludes 0 while the (adjusted) test does not: inconclusive
     assert st.claim_verdict((12.5, 62.5), pvalue=0.25) == st.INCONCLUSIVE
     assert st.claim_verdict((12.5, 62.5), pvalue=0.01) == st.REPRODUCED
 
 
-def test_paired_comparison():
+def test_paired_comparison_with_one_seed_is_mcnemar_and_a_t_interval_over_pairs():
     r = st.paired_comparison([(X, Y)])
-    assert (r["n"], r["n10"], r["n01"], r["groups"]) == (40, 10, 2, 1)
+    assert (r["n"], r["n10"], r["n01"], r["groups"], r["cluster"]) == (40, 10, 2, 1, "episode")
     assert (r["x_rate"], r["y_rate"], r["diff"]) == pytest.approx((75.0, 55.0, -20.0))
-    lo, hi = st.hierarchical_bootstrap([(Y - X).astype(float)])
-    assert r["ci"] == pytest.approx((100 * lo, 100 * hi))
+    ci = ttest_1samp(Y - X, 0).confidence_interval(0.95)
+    assert r["ci"] == pytest.approx((100 * ci.low, 100 * ci.high))
     assert r["pvalue"] == pytest.approx(mcnemar([[20, 10], [2, 8]], exact=True).pvalue)
-    assert r["ci"][1] < 0 and r["verdict"] == st.REPRODUCED and r["n_needed"] is None
-    # the small, one-sided case: 3 of 8 discordant, all for x
+    assert r["ci"][1] < 0 and r["verdict"] == st.REPRODUCED
+    # the small, one-sided case: 3 of 8 discordant, all for x: the interval may exclude 0, the exact test not
     small = st.paired_comparison([([1, 1, 1, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1, 0, 0])])
     assert small["pvalue"] == pytest.approx(0.25) and small["verdict"] == st.INCONCLUSIVE
-    assert small["n_needed"] == st.pairs_to_settle(3, 0, 8)
-    # a variant better than the reference everywhere: contradicted
     assert st.paired_comparison([(Y, X)])["verdict"] == st.CONTRADICTED
-    # several training seeds: pooled pairs, one seed-level bootstrap
-    two = st.paired_comparison([(X, Y), (X[:20], Y[:20])])
-    assert two["n"] == 60 and two["groups"] == 2
     assert st.paired_comparison([])["n"] == 0
+
+
+def _gee(d_groups, cov_type):
+    import statsmodels.api as sm
+    from statsmodels.genmod.cov_struct import Exchangeable
+    from statsmodels.genmod.generalized_estimating_equations import GEE
+
+    d = np.concatenate(d_groups).astype(float)
+    g = np.concatenate([[i] * len(x) for i, x in enumerate(d_groups)])
+    fit = GEE(d, np.ones((d.size, 1)), groups=g, cov_struct=Exchangeable(),
+              family=sm.families.Gaussian()).fit(cov_type=cov_type)
+    return float(fit.params[0]), float(fit.bse[0])
+
+
+def test_paired_comparison_with_seeds_is_statsmodels_gee_clustered_by_seed():
+    """Seeds of equal size: the estimate is statsmodels' GEE (exchangeable, clustered by training seed); its
+    variance is the GEE's plain sandwich times S/(S-1) and the bias-reduced (Mancl-DeRouen) sandwich times
+    (S-1)/S -- the Kauermann-Carroll one, i.e. the paired t test on the seed means (scipy)."""
+    xs, ys = _seeds([0.7, 0.4, 0.55, 0.6], n=30, seed=3), _seeds([0.5, 0.45, 0.3, 0.5], n=30, seed=4)
+    r = st.paired_comparison(list(zip(xs, ys)))
+    d = [y - x for x, y in zip(xs, ys)]
+    s = len(d)
+    est, robust = _gee(d, "robust")
+    _, md = _gee(d, "bias_reduced")
+    assert r["diff"] == pytest.approx(100 * est) and r["cluster"] == "training seed" and r["df"] == s - 1
+    assert (r["se"] / 100) ** 2 == pytest.approx(robust ** 2 * s / (s - 1))
+    assert (r["se"] / 100) ** 2 == pytest.approx(md ** 2 * (s - 1) / s)
+    t = ttest_1samp([g.mean() for g in d], 0)
+    assert r["pvalue"] == pytest.approx(t.pvalue)
+    ci = t.confidence_interval(0.95)
+    assert r["ci"] == pytest.approx((100 * ci.low, 100 * ci.high))
+    assert r["mcnemar_p"] == pytest.approx(st.mcnemar_exact(np.concatenate(xs), np.concatenate(ys))["pvalue"])
+    # the variance components the design calculator uses
+    within = sum(((g - g.mean()) ** 2).sum() for g in d) / (s * 30 - s)
+    assert r["within_var"] == pytest.approx(within)
+    assert r["between_var"] == pytest.approx(max(0.0, np.var([g.mean() for g in d], ddof=1) - within / 30))
+
+
+def test_seed_level_se_is_floored_at_the_episodes():
+    """Three seeds with the same mean difference: no seed variance is seen, yet their episodes vary; the
+    standard error is the episodes' (no p = 0 from three equal numbers)."""
+    x = np.array([1, 1, 0, 0, 1, 0, 1, 0, 1, 1])
+    y = np.array([0, 1, 0, 1, 0, 0, 1, 0, 0, 1])          # mean difference -0.2 in every seed
+    r = st.paired_comparison([(x, y)] * 3)
+    d = np.tile(y - x, 3)
+    within = 3 * ((y - x - (y - x).mean()) ** 2).sum() / (30 - 3)
+    assert r["se"] == pytest.approx(100 * math.sqrt(within / 30)) and r["pvalue"] > 0.05
+    assert d.mean() == pytest.approx(r["diff"] / 100)
+
+
+def test_family_wise_adjustment_is_statsmodels_holm_and_bh():
+    p = [0.0078, 0.03, None, 0.2, 0.012, math.nan]
+    finite = [0.0078, 0.03, 0.2, 0.012]
+    for method in ("holm", "fdr_bh"):
+        ref = multipletests(finite, alpha=0.05, method=method)[1]
+        got = st.adjust(p, method)
+        assert [got[i] for i in (0, 1, 3, 4)] == pytest.approx(list(ref))
+        assert math.isnan(got[2]) and math.isnan(got[5])
+    assert st.adjust([0.01] * 14, "holm")[0] == pytest.approx(0.14)
+
+
+def test_one_sided_bound_is_the_t_quantile():
+    r = st.paired_comparison([(x, y) for x, y in zip(_seeds([0.6, 0.5, 0.7]), _seeds([0.5, 0.5, 0.4], seed=9))])
+    assert st.one_sided_bound(r, upper=True) == pytest.approx(r["diff"] + student_t.ppf(0.95, 2) * r["se"])
+    assert st.one_sided_bound(r, upper=False) < r["ci"][1] and st.one_sided_bound(r, upper=False) > r["ci"][0]
+
+
+def test_design_calculator():
+    """Power is the noncentral t's; the pairs it names reach 80% and one fewer does not; where the seed variance
+    alone keeps the power below 80%, no number of episodes can at this many seeds, but more seeds can."""
+    w, b, delta = 0.4, 0.002, 0.05
+    q = student_t.ppf(0.975, 4)
+    ncp = delta / math.sqrt((b + w / 50) / 5)
+    assert st.detection_power(delta, 5, 50, w, b) == pytest.approx(nct.sf(q, 4, ncp) + nct.cdf(-q, 4, ncp))
+    r = {"groups": 3, "pairs_per_seed": 100, "within_var": w, "between_var": 0.0}
+    d = st.detection_design(5.0, r)
+    assert st.detection_power(delta, 3, d["pairs"], w, 0.0) >= 0.8 > st.detection_power(delta, 3, d["pairs"] - 1, w, 0.0)
+    assert st.detection_power(delta, d["seeds"], 100, w, 0.0) >= 0.8 > st.detection_power(delta, d["seeds"] - 1, 100, w, 0.0)
+    big = st.detection_design(5.0, {**r, "between_var": 0.01})
+    assert big["pairs"] is None and big["seeds"] is not None and big["seeds"] > 3
+    assert st.detection_design(5.0, {**r, "groups": 1}) == {}
+    # a stricter family level needs more
+    assert st.detection_design(5.0, r, alpha=0.05 / 14)["pairs"] > d["pairs"]
+
+
+def _calibration():
+    spec = importlib.util.spec_from_file_location("inference_calibration",
+                                                  Path(__file__).parents[1] / "benchmarks/inference_calibration.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_calibration_small_case(tmp_path, capsys):
+    """The simulation's two-cell case (3 seeds, 20 episodes, 50%, seed SD 0 and 0.6): the seed-level t test
+    holds its level and coverage; the plain sandwich with a normal quantile does not (3 clusters)."""
+    out = tmp_path / "ic.json"
+    assert _calibration().main(["--quick", "--replicates", "300", "--boot", "200", "--out", str(out)]) == 0
+    line = json.loads(capsys.readouterr().out)
+    assert line == json.loads(out.read_text()) and len(line["cells"]) == 2
+    m = line["methods"]
+    assert m["seed_t"]["type_I_max"] <= 0.06 and 0.91 <= m["seed_t"]["coverage_min"] <= m["seed_t"]["coverage_max"] <= 0.99
+    assert m["gee_sandwich_z"]["type_I_max"] > 0.15
+    assert m["cell_wilson_deff_t"]["coverage_min"] >= 0.91
 
 
 def test_existing_summaries_unchanged():

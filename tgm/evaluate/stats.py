@@ -165,107 +165,91 @@ def _clean(obj):
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Intervals and paired tests. Rates and differences are in PERCENT like everything above; the intervals and
-# the test come from statsmodels, the bootstraps are numpy with a fixed seed (a report compiles to the same
-# bytes every time).
+# Intervals and paired tests, clustered by training seed. Rates and differences are in PERCENT like everything
+# above. The methods are the ones benchmarks/inference_calibration.py found calibrated at the study's size
+# (3-8 training seeds, 20-100 episodes per task and seed): see docs/RESULTS.md's method note.
 # ----------------------------------------------------------------------------------------------------------
-ALPHA = 0.05                 # 95% intervals, two-sided tests
-POWER = 0.8                  # the power the "pairs that would settle it" figure is sized for
-BOOTSTRAP_SAMPLES = 4000
-BOOTSTRAP_SEED = 0
+ALPHA = 0.05                 # 95% intervals, two-sided tests, the family-wise level of the claims table
+POWER = 0.8                  # the power the design calculator sizes a study for
 REPRODUCED, CONTRADICTED, INCONCLUSIVE = "reproduced", "contradicted", "inconclusive at this size"
 
 
-def wilson_interval(successes: int, n: int, alpha: float = ALPHA) -> tuple[float, float]:
+def wilson_interval(successes: int, n: float, alpha: float = ALPHA) -> tuple[float, float]:
     """The Wilson score interval of a success rate, in percent (statsmodels ``proportion_confint``,
-    ``method="wilson"``); (nan, nan) without episodes."""
+    ``method="wilson"``); ``n`` may be an effective (non-integer) size; (nan, nan) without episodes."""
     if n <= 0:
         return (math.nan, math.nan)
     from statsmodels.stats.proportion import proportion_confint
 
-    lo, hi = proportion_confint(int(successes), int(n), alpha=alpha, method="wilson")
+    lo, hi = proportion_confint(successes, n, alpha=alpha, method="wilson")
     return (100.0 * float(lo), 100.0 * float(hi))
 
 
-def _value_groups(groups) -> list[tuple[np.ndarray, np.ndarray, int]]:
-    """Each non-empty group of values -> (distinct values, their frequencies, group size)."""
-    out = []
-    for g in groups:
-        v = np.asarray(list(g), float).ravel()
-        if v.size:
-            vals, counts = np.unique(v, return_counts=True)
-            out.append((vals, counts / v.size, int(v.size)))
-    return out
+def _groups(groups) -> list[np.ndarray]:
+    return [v for v in (np.asarray(list(g), float).ravel() for g in groups) if v.size]
 
 
-def hierarchical_bootstrap(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
-                           seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
-    """Percentile interval of the pooled mean of ``groups`` (one sequence of values per training seed, e.g.
-    0/1 episode outcomes or paired differences): each bootstrap sample draws as many groups as there are, with
-    replacement, then, within each drawn group, as many values as it holds, with replacement; the statistic is
-    the mean over every drawn value. With a single group this is the ordinary bootstrap over its values.
+def _t(df: float, q: float) -> float:
+    from scipy.stats import t
 
-    Drawing ``n_g`` values with replacement from a group is a multinomial draw over its distinct values, and a
-    group drawn ``m`` times contributes a multinomial draw of ``m * n_g``, which is how it is computed (exactly
-    that distribution, without a Python loop over samples). Returns (nan, nan) without values."""
-    gs = _value_groups(groups)
-    if not gs:
-        return (math.nan, math.nan)
-    rng = np.random.default_rng(seed)
-    picks = rng.integers(0, len(gs), size=(n_boot, len(gs)))
-    times = np.stack([(picks == g).sum(axis=1) for g in range(len(gs))], axis=1)     # (n_boot, groups)
-    total, count = np.zeros(n_boot), np.zeros(n_boot)
-    for g, (vals, probs, size) in enumerate(gs):
-        draws = rng.multinomial(times[:, g] * size, probs)                            # (n_boot, values)
-        total += draws @ vals
-        count += times[:, g] * size
-    stat = total / count
-    lo, hi = np.quantile(stat, [alpha / 2, 1 - alpha / 2])
-    return (float(lo), float(hi))
+    return float(t.ppf(q, df))
 
 
-def success_interval(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
-                     seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+def _effective_wilson(p: float, n_binomial: float, between: float, seeds: int,
+                      alpha: float) -> tuple[float, float]:
+    """Wilson at the effective size n / deff, deff = max(1, between-seed variance / binomial variance of the
+    estimate), with Korn and Graubard's degrees-of-freedom factor (z / t_{seeds-1})^2 where deff > 1."""
+    from scipy.stats import norm
+
+    binomial = p * (1 - p) / n_binomial
+    deff = max(1.0, between / binomial) if binomial > 0 else 1.0
+    n = n_binomial / deff
+    if deff > 1:
+        n *= (norm.ppf(1 - alpha / 2) / _t(seeds - 1, 1 - alpha / 2)) ** 2
+    return wilson_interval(p * n, n, alpha)
+
+
+def success_interval(groups, alpha: float = ALPHA) -> tuple[float, float]:
     """The 95% interval (percent) of a cell's success rate from its 0/1 episode outcomes, one group per training
-    seed: Wilson over the episodes with one training seed; with several, the hierarchical bootstrap (resample
-    seeds, then episodes within each), so the interval covers the training-seed variance too, widened to at least
-    the pooled episodes' Wilson interval (a bootstrap of 0/60 successes is [0, 0])."""
-    gs = [np.asarray(list(g), float).ravel() for g in groups]
-    gs = [g for g in gs if g.size]
+    seed: Wilson over the episodes with one training seed; with several, Wilson at the effective size (the
+    design effect of the between-seed variance, with Korn-Graubard's t_{seeds-1} factor where it is > 1). The
+    between-seed variance of the pooled rate is the cluster-robust one: S/(S-1) sum n_s^2 (p_s - p)^2 / N^2."""
+    gs = _groups(groups)
     if not gs:
         return (math.nan, math.nan)
-    w_lo, w_hi = wilson_interval(int(sum(g.sum() for g in gs)), int(sum(g.size for g in gs)), alpha)
+    k, n = sum(float(g.sum()) for g in gs), sum(g.size for g in gs)
     if len(gs) == 1:
-        return (w_lo, w_hi)
-    lo, hi = hierarchical_bootstrap(gs, alpha, n_boot, seed)
-    return (min(100.0 * lo, w_lo), max(100.0 * hi, w_hi))
+        return wilson_interval(k, n, alpha)
+    p, s = k / n, len(gs)
+    between = s / (s - 1) * sum(g.size ** 2 * (g.mean() - p) ** 2 for g in gs) / n ** 2
+    return _effective_wilson(p, n, between, s, alpha)
 
 
-def average_interval(cells, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
-                     seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
+def average_interval(cells, alpha: float = ALPHA) -> tuple[float, float]:
     """The 95% interval (percent) of the equally weighted average of several cells' success rates whose episode
     counts differ (e.g. a settings average: 25 unperturbed episodes per task against 4 perturbed ones).
-    ``cells``: per cell, one group of 0/1 outcomes per training seed (the same seeds in every cell). Each
-    bootstrap sample draws the training seeds with replacement, then, in every cell apart, as many episodes as
-    the cell holds in each drawn seed (a binomial draw at that seed's rate); the statistic is the mean of the
-    cells' rates, as the average is. (nan, nan) when a cell has no episodes in some seed."""
+    ``cells``: per cell, one group of 0/1 outcomes per training seed (the same seeds in every cell). As
+    ``success_interval``: Wilson at the average's binomial size K^2 / sum(1 / N_k), divided by the design effect
+    of the between-seed variance of the average. (nan, nan) when a cell has no episodes in some seed."""
     seeds = {len(c) for c in cells}
     if not cells or len(seeds) != 1:
         return (math.nan, math.nan)
-    n_seeds = seeds.pop()
-    sizes = np.array([[len(list(g)) for g in c] for c in cells])                         # (cells, seeds)
-    if (sizes == 0).any():
+    s = seeds.pop()
+    groups = [[np.asarray(list(g), float).ravel() for g in c] for c in cells]
+    if any(g.size == 0 for c in groups for g in c):
         return (math.nan, math.nan)
-    rates = np.array([[float(np.mean(list(g))) for g in c] for c in cells])
-    rng = np.random.default_rng(seed)
-    picks = rng.integers(0, n_seeds, size=(n_boot, n_seeds))
-    times = np.stack([(picks == s).sum(axis=1) for s in range(n_seeds)], axis=1)         # (n_boot, seeds)
-    avg = np.zeros(n_boot)
-    for k in range(len(cells)):
-        n = times * sizes[k]                                                              # (n_boot, seeds)
-        avg += rng.binomial(n, rates[k]).sum(axis=1) / n.sum(axis=1)
-    lo, hi = np.quantile(avg / len(cells), [alpha / 2, 1 - alpha / 2])
-    return (100.0 * float(lo), 100.0 * float(hi))
+    k = len(cells)
+    sizes = [sum(g.size for g in c) for c in groups]
+    rates = [sum(g.sum() for g in c) / n for c, n in zip(groups, sizes)]
+    avg = float(np.mean(rates))
+    n_binomial = k * k / sum(1 / n for n in sizes)
+    if s == 1:
+        return wilson_interval(avg * n_binomial, n_binomial, alpha)
+    # linearised: seed s's contribution to the average, sum_k (n_ks (p_ks - p_k) / N_k) / K
+    contrib = [sum(c[i].size * (c[i].mean() - p) / n for c, p, n in zip(groups, rates, sizes)) / k
+               for i in range(s)]
+    between = s / (s - 1) * float(np.sum(np.square(contrib)))
+    return _effective_wilson(avg, n_binomial, between, s, alpha)
 
 
 def mcnemar_exact(x, y) -> dict:
@@ -283,34 +267,11 @@ def mcnemar_exact(x, y) -> dict:
     return {"n": int(x.size), "n11": n11, "n10": n10, "n01": n01, "n00": n00, "pvalue": p}
 
 
-def pairs_to_settle(n10: int, n01: int, n: int, alpha: float = ALPHA, power: float = POWER) -> int | None:
-    """Paired episodes a McNemar test needs to detect the observed difference at level ``alpha`` with ``power``
-    (Connor 1987), taking the observed discordant rates as the truth:
-
-        p10 = n10 / n,  p01 = n01 / n,  psi = p10 + p01 (discordant rate),  delta = p10 - p01
-        N = (z_{1-alpha/2} * sqrt(psi) + z_{power} * sqrt(psi - delta^2))^2 / delta^2
-
-    rounded up, and at least ``n + 1`` (it is quoted only where the ``n`` pairs at hand did not settle the
-    question). None where no difference was observed (delta = 0: no size settles it at these rates). Training
-    seed variance is not in this formula; with several seeds it is a lower bound."""
-    if n <= 0 or n10 == n01:
-        return None
-    from scipy.stats import norm
-
-    p10, p01 = n10 / n, n01 / n
-    psi, delta = p10 + p01, p10 - p01
-    za, zb = norm.ppf(1 - alpha / 2), norm.ppf(power)
-    need = (za * math.sqrt(psi) + zb * math.sqrt(max(0.0, psi - delta * delta))) ** 2 / (delta * delta)
-    return max(math.ceil(need - 1e-9), n + 1)
-
-
 def claim_verdict(ci: tuple[float, float], pvalue: float | None = None, alpha: float = ALPHA) -> str:
     """The verdict on a claim "A beats B" from the 95% interval of (A - B), never from the point estimate:
-    entirely above 0 -> reproduced, entirely below 0 -> contradicted, else inconclusive at this size.
-
-    Where the exact paired test is given, a verdict also needs ``pvalue < alpha``: on a handful of pairs the
-    percentile bootstrap is too narrow (3 discordant pairs of 8, all one way: the bootstrap interval excludes 0,
-    the exact McNemar p is 0.25), and such a cell must read inconclusive."""
+    entirely above 0 -> reproduced, entirely below 0 -> contradicted, else inconclusive at this size. Where a
+    test's p is given (in the claims table: Holm-adjusted over the family), a verdict also needs p < alpha: the
+    interval and the test must agree."""
     lo, hi = ci
     if lo is None or hi is None or math.isnan(lo) or math.isnan(hi):
         return INCONCLUSIVE
@@ -322,16 +283,8 @@ def claim_verdict(ci: tuple[float, float], pvalue: float | None = None, alpha: f
     return INCONCLUSIVE
 
 
-def paired_comparison(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMPLES,
-                      seed: int = BOOTSTRAP_SEED) -> dict:
-    """Variant versus reference on shared evaluation seeds. ``groups``: one ``(x, y)`` per training seed, the
-    reference's (x, e.g. full) and the variant's (y) 0/1 outcomes on the same episodes, in the same order.
-
-    Returns ``n`` (pairs), ``x_rate``/``y_rate`` (percent), ``diff`` = y - x (points) with its 95% ``ci``
-    (the paired bootstrap: training seeds, then pairs within each; over pairs alone with one seed), the exact
-    McNemar test of all pairs pooled (``pvalue``, ``n10``, ``n01``), ``verdict`` on the claim "x beats y"
-    (``claim_verdict`` of x - y) and ``n_needed`` (``pairs_to_settle``, only when inconclusive)."""
-    xs, ys, diffs = [], [], []
+def _paired_arrays(groups):
+    xs, ys = [], []
     for x, y in groups:
         x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
         if x.shape != y.shape:
@@ -339,17 +292,126 @@ def paired_comparison(groups, alpha: float = ALPHA, n_boot: int = BOOTSTRAP_SAMP
         if x.size:
             xs.append(x)
             ys.append(y)
-            diffs.append(y - x)
+    return xs, ys
+
+
+def paired_comparison(groups, alpha: float = ALPHA) -> dict:
+    """Variant versus reference on shared evaluation episodes. ``groups``: one ``(x, y)`` per training seed, the
+    reference's (x, e.g. full) and the variant's (y) 0/1 outcomes on the same episodes, in the same order.
+
+    With two or more training seeds the unit of inference is the training seed: ``diff`` (y - x, points) is the
+    pooled mean difference (a GEE with identity link), its variance the cluster-robust one with the S/(S-1)
+    factor -- with seeds of equal size exactly the paired t test on the per-seed mean differences, i.e. the GEE
+    with the Kauermann-Carroll sandwich -- and ``ci``/``pvalue`` use t with S-1 df; where every seed's mean
+    difference is the same (discrete data at few episodes: a variance of exactly 0), the episodes' own variance
+    stands in. With one training seed the pairs are
+    the unit (t over pairs, conditional on that policy) and ``pvalue`` is the exact McNemar test.
+
+    Also: ``n`` (pairs), ``x_rate``/``y_rate``, ``se``, ``df``, ``cluster``, ``n10``/``n01`` and McNemar's p of
+    all pairs pooled (``mcnemar_p``, shown for reference, not used with several seeds), ``within_var`` (the
+    per-pair variance of y - x within a seed, fraction^2), ``between_var`` (the seed-by-variant variance of a
+    seed's mean difference beyond its episodes', fraction^2; nan with one seed), ``pairs_per_seed`` and
+    ``verdict`` on the claim "x beats y" (unadjusted; the claims table adjusts over its family)."""
+    xs, ys = _paired_arrays(groups)
     if not xs:
         return {"n": 0, "x_rate": math.nan, "y_rate": math.nan, "diff": math.nan, "ci": (math.nan, math.nan),
-                "pvalue": math.nan, "n10": 0, "n01": 0, "verdict": INCONCLUSIVE, "n_needed": None, "groups": 0}
+                "se": math.nan, "df": math.nan, "pvalue": math.nan, "mcnemar_p": math.nan, "n10": 0, "n01": 0,
+                "verdict": INCONCLUSIVE, "groups": 0, "cluster": None, "within_var": math.nan,
+                "between_var": math.nan, "pairs_per_seed": 0}
+    from scipy.stats import t as student_t
+
     x, y = np.concatenate(xs), np.concatenate(ys)
     test = mcnemar_exact(x, y)
-    lo, hi = hierarchical_bootstrap(diffs, alpha, n_boot, seed)
-    ci = (100.0 * lo, 100.0 * hi)
-    verdict = claim_verdict((-ci[1], -ci[0]), test["pvalue"], alpha)
-    return {"n": test["n"], "x_rate": 100.0 * float(x.mean()), "y_rate": 100.0 * float(y.mean()),
-            "diff": 100.0 * float((y - x).mean()), "ci": ci, "pvalue": test["pvalue"], "n10": test["n10"],
-            "n01": test["n01"], "verdict": verdict, "groups": len(xs),
-            "n_needed": pairs_to_settle(test["n10"], test["n01"], test["n"], alpha) if verdict == INCONCLUSIVE
-            else None}
+    ds = [b - a for a, b in zip(xs, ys)]
+    d = np.concatenate(ds)
+    n, s = d.size, len(ds)
+    est = float(d.mean())
+    within = (float(sum(((g - g.mean()) ** 2).sum() for g in ds) / (n - s)) if n > s else 0.0)
+    if s >= 2:
+        var = s / (s - 1) * sum(g.size ** 2 * (g.mean() - est) ** 2 for g in ds) / n ** 2
+        between = max(0.0, var * s - within / (n / s))
+        var, df, cluster = (var if var > 0 else within / n), s - 1, "training seed"
+    else:
+        var = float(d.var(ddof=1)) / n if n > 1 else 0.0
+        between, df, cluster = math.nan, max(n - 1, 1), "episode"
+    se = math.sqrt(var)
+    q = _t(df, 1 - alpha / 2)
+    ci = (100.0 * (est - q * se), 100.0 * (est + q * se))
+    if s == 1:
+        p = test["pvalue"]
+    elif se > 0:
+        p = float(2 * student_t.sf(abs(est) / se, df))
+    else:
+        p = 1.0 if est == 0 else 0.0
+    return {"n": n, "x_rate": 100.0 * float(x.mean()), "y_rate": 100.0 * float(y.mean()), "diff": 100.0 * est,
+            "ci": ci, "se": 100.0 * se, "df": df, "pvalue": p, "mcnemar_p": test["pvalue"], "n10": test["n10"],
+            "n01": test["n01"], "verdict": claim_verdict((-ci[1], -ci[0]), p, alpha), "groups": s,
+            "cluster": cluster, "within_var": within, "between_var": between, "pairs_per_seed": n / s}
+
+
+def one_sided_bound(r: dict, upper: bool, alpha: float = ALPHA) -> float:
+    """The one-sided (1 - alpha) bound (points) of a ``paired_comparison``'s difference y - x: the equivalence
+    half of a TOST against an effect of a given size."""
+    q = _t(r["df"], 1 - alpha)
+    return r["diff"] + q * r["se"] if upper else r["diff"] - q * r["se"]
+
+
+def adjust(pvalues, method: str = "holm") -> list[float]:
+    """Family-wise adjusted p-values (statsmodels ``multipletests``: "holm", or "fdr_bh" for Benjamini-Hochberg)
+    over the finite ones; nan stays nan and is not in the family."""
+    from statsmodels.stats.multitest import multipletests
+
+    p = [float("nan") if v is None else float(v) for v in pvalues]
+    have = [i for i, v in enumerate(p) if not math.isnan(v)]
+    out = [math.nan] * len(p)
+    if have:
+        adj = multipletests([p[i] for i in have], alpha=ALPHA, method=method)[1]
+        for i, v in zip(have, adj):
+            out[i] = float(v)
+    return out
+
+
+def detection_power(delta: float, seeds: int, pairs: float, within: float, between: float,
+                    alpha: float = ALPHA) -> float:
+    """Power of the two-sided seed-level t test (S - 1 df, level ``alpha``) to detect a difference ``delta``
+    (fraction) with ``seeds`` training seeds of ``pairs`` paired episodes each, when a seed's mean difference
+    varies by ``between + within / pairs`` (the noncentral t)."""
+    from scipy.stats import nct
+
+    if seeds < 2:
+        return math.nan
+    var = between + within / pairs if pairs else math.inf
+    if var <= 0:
+        return 1.0 if delta else alpha
+    df, ncp = seeds - 1, abs(delta) / math.sqrt(var / seeds)
+    q = _t(df, 1 - alpha / 2)
+    p = float(nct.sf(q, df, ncp) + nct.cdf(-q, df, ncp))
+    return p if math.isfinite(p) else 1.0          # scipy's nct gives nan far out in the tail (ncp >> q)
+
+
+def detection_design(delta: float, r: dict, alpha: float = ALPHA, power: float = POWER,
+                     max_seeds: int = 50, max_pairs: int = 100_000) -> dict:
+    """The design calculator: from a ``paired_comparison`` with several training seeds (its within-seed and
+    seed-by-variant variances), the paired episodes per seed that detect ``delta`` (points) with ``power`` at
+    this many seeds (``pairs``: None where no number can -- the seed variance alone keeps the power below
+    ``power``), and the training seeds that do at this many pairs per seed (``seeds``: None beyond
+    ``max_seeds``). ``power_now``: the power of the design at hand. Empty with one training seed (no estimate
+    of the seed variance)."""
+    s, m = int(r.get("groups") or 0), float(r.get("pairs_per_seed") or 0)
+    if s < 2 or math.isnan(r["within_var"]) or delta is None or delta == 0:
+        return {}
+    dl, w, b = delta / 100.0, r["within_var"], r["between_var"]
+
+    def pw(seeds, pairs):
+        return detection_power(dl, seeds, pairs, w, b, alpha)
+
+    pairs = None
+    if pw(s, max_pairs) >= power:
+        lo, hi = 1, max_pairs
+        while lo < hi:                                   # power rises with the pairs per seed
+            mid = (lo + hi) // 2
+            lo, hi = (lo, mid) if pw(s, mid) >= power else (mid + 1, hi)
+        pairs = lo
+    seeds = next((k for k in range(2, max_seeds + 1) if pw(k, m) >= power), None)
+    return {"pairs": pairs, "seeds": seeds, "at_seeds": s, "at_pairs": int(round(m)), "power_now": pw(s, m),
+            "alpha": alpha}
