@@ -128,15 +128,23 @@ def write_strip(path: str | Path, frames: list[np.ndarray], header: str, caption
 
 
 def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool = True,
-                strip_path: str | Path | None = None, strip_camera: str = "front", meta: dict | None = None) -> dict:
+                strip_path: str | Path | None = None, strip_camera: str = "front", meta: dict | None = None,
+                expert_reference: bool | None = None) -> dict:
     """Run one episode of ``policy`` in ``env`` on ``seed``; returns the episode record.
 
     ``render``: render the cameras for every observation (a policy that reads pixels needs it; the oracle
     does not). A strip is rendered regardless: ``strip_path`` gets the front camera at reset and after every
-    action, captioned with the action number and the gripper state.
+    action, captioned with the action number and the gripper state. ``expert_reference``: replay the expert on
+    the seed first, so each action record carries the expert's keyframe of its index (default: for policies
+    that read observations, i.e. not the oracle, whose actions are the expert's).
     """
+    from tgm.evaluate.actions import action_record, expert_plan
+
     t0, c0 = time.perf_counter(), time.process_time()
     env.max_actions = int(max_actions)
+    if expert_reference is None:
+        expert_reference = bool(getattr(policy, "needs_observation", True))
+    plan = expert_plan(env, seed, max_actions) if expert_reference else None
     want_frames = strip_path is not None
     observe = bool(render or want_frames)
     if observe:
@@ -147,6 +155,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         info, obs = env.info(), proprio_observation(env)
     instruction = info["instruction"]
     world = env.world
+    box = world.object_box()
     monitor = CollisionMonitor(world)
     world.step_hooks.append(monitor)
     frames, captions = ([_front_frame(obs, strip_camera)], ["reset"]) if want_frames else ([], [])
@@ -156,6 +165,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     dropped: list[str] = []
     wrong: set[str] = set()
     ik_failures = 0
+    actions: list[dict] = []
     try:
         while n_actions < max_actions:
             action = policy.act(obs, instruction)
@@ -170,6 +180,10 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
                     wrong.add(name)
             if step_info["motion"].get("ik_failed"):
                 ik_failures += 1
+            actions.append(action_record(world, action, step_info["motion"], n_actions - 1, box, plan,
+                                         probe=True))
+            actions[-1].update(dropped=sorted(step_info.get("dropped", [])),
+                               contacts=[monitor.table_hits, monitor.object_hits])
             if want_frames:
                 frames.append(_front_frame(obs, strip_camera))
                 grip = "open" if action.gripper_open else "closed"
@@ -198,7 +212,8 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         else:
             cause = "timeout"
     record = {
-        **(meta or {}),
+        **(meta or {}), "failed_at": None if success else failure_index(cause, actions, is_wrong=lambda n:
+                                                                        is_wrong_object(env.task, world, n)),
         "task": env.task_name, "variation": int(info["variation"]), "seed": int(seed),
         "perturbation": env.perturbation, "instruction": instruction, "success": bool(success),
         "n_actions": int(n_actions), "failure_cause": None if success else cause,
@@ -207,12 +222,34 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         "events": {"ik_failures": ik_failures, "dropped": sorted(set(dropped)), "wrong_object": sorted(wrong),
                    "table_contacts": monitor.table_hits, "object_contacts": monitor.object_hits},
         "perturbation_log": jsonable(getattr(world.perturbation, "log", {}) or {}),
+        "actions": actions, "expert_plan_length": None if plan is None else len(plan),
+        "object_region": [[round(float(v), 4) for v in box[0]], [round(float(v), 4) for v in box[1]]],
     }
     if want_frames:
         status = "success" if success else f"failed: {cause}"
         header = f"{env.task_name} [{env.perturbation or 'none'}] seed {seed}: '{instruction}' -> {status}"
         record["strip"] = str(write_strip(strip_path, frames, header, captions))
     return record
+
+
+def failure_index(cause: str | None, actions: list[dict], is_wrong=None) -> int | None:
+    """The index of the action at which an episode failed for ``cause``: the IK failure, the first action after
+    which a wrong object was held, the first drop, the first contact; a timeout fails at its last action."""
+    def first(pred):
+        return next((a["index"] for a in actions if pred(a)), None)
+
+    if not actions:
+        return None
+    found = None
+    if cause == "ik_failure":
+        found = first(lambda a: a["ik_failed"])
+    elif cause == "wrong_object" and is_wrong is not None:
+        found = first(lambda a: any(is_wrong(n) for n in a["held"]))
+    elif cause == "dropped":
+        found = first(lambda a: a.get("dropped"))
+    elif cause == "collision":
+        found = first(lambda a: any(a.get("contacts", [0, 0])))
+    return actions[-1]["index"] if found is None else found
 
 
 def crash_record(task: str, seed: int, perturbation: str | None, error: str, meta: dict | None = None,

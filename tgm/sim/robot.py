@@ -133,6 +133,28 @@ class Panda:
             pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
         return err <= tol_m and ang <= 0.1
 
+    def ik_restarts_ok(self, position, quaternion, starts: int = 64, seed: int = 0,
+                       tol_m: float = 0.01) -> bool:
+        """Whether IK from any of ``starts`` random joint configurations (within the limits; the first is the rest
+        pose) reaches the target: a robust reachability probe, closer to a sampling planner than one local
+        solve. The arm's state is restored after."""
+        rng = np.random.default_rng(seed)
+        saved = [pb.getJointState(self.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
+        ok = False
+        try:
+            for k in range(int(starts)):
+                start = REST_POSE if k == 0 else rng.uniform(self.lower, self.upper)
+                for j, v in zip(ARM_JOINTS, start):
+                    pb.resetJointState(self.id, j, float(v), physicsClientId=self.c)
+                err, ang = self.ik_error(self.ik(position, quaternion), position, quaternion)
+                if err <= tol_m and ang <= 0.1:
+                    ok = True
+                    break
+        finally:
+            for j, (v, dv) in zip(ARM_JOINTS, saved):
+                pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
+        return ok
+
     def hold(self, q) -> None:
         pb.setJointMotorControlArray(self.id, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=list(q),
                                      forces=self.max_force, positionGains=[0.3] * 7, velocityGains=[1.0] * 7,

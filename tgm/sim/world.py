@@ -255,6 +255,33 @@ class World:
         # PyBullet's IK is local: a pose far from the current configuration may need another starting point
         return self.robot.ik_from_rest_ok(position, quaternion, tol_m)
 
+    def reachability_probe(self, position, quaternion, starts: int = 64) -> dict:
+        """Why a target is or is not reachable: inside ``WORKSPACE``; reached by the controller's check
+        (``reachable``); by IK from ``starts`` random starts; the same with the gripper turned 180 degrees about
+        its own axis (the Panda hand's symmetric grasp)."""
+        position = np.asarray(position, float)
+        lo, hi = np.asarray(WORKSPACE[0]), np.asarray(WORKSPACE[1])
+        inside = bool(np.all(position >= lo) and np.all(position <= hi))
+        _, flipped = pb.multiplyTransforms([0, 0, 0], list(quaternion), [0, 0, 0], [0, 0, 1, 0])
+        probe = {"in_workspace": inside, "controller": bool(self.reachable(position, quaternion))}
+        probe["restarts"] = inside and self.robot.ik_restarts_ok(position, quaternion, starts)
+        probe["restarts_symmetric_yaw"] = inside and self.robot.ik_restarts_ok(position, flipped, starts)
+        return probe
+
+    def object_box(self, margin_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+        """The axis-aligned box around every scene object (all links), ``margin_m`` wider in x and y, from 1 cm
+        below the table to 0.3 m above the highest object: the task's object region for the failure analysis."""
+        los, his = [], []
+        for obj in self.objects.values():
+            for link in obj.links:
+                lo, hi = pb.getAABB(obj.body, link, physicsClientId=self.c)
+                los.append(lo), his.append(hi)
+        if not los:
+            return np.asarray(WORKSPACE[0], float), np.asarray(WORKSPACE[1], float)
+        lo, hi = np.min(los, axis=0), np.max(his, axis=0)
+        m = np.array([margin_m, margin_m, 0.0])
+        return np.array([*(lo - m)[:2], -0.01]), np.array([*(hi + m)[:2], hi[2] + 0.3])
+
     def move_to(self, position, quaternion, ignore_collisions: bool, speed_m_s: float = 0.5) -> MotionResult:
         if not self.reachable(position, quaternion):
             return MotionResult(False, float("inf"), ik_failed=True)

@@ -105,6 +105,7 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
             tr.log_dict(rid, diagnosis, "diagnosis.json")
         tr.log_metrics(rid, {c.WALL_TIME: wall, "samples_per_s": manifest.get("samples_per_s", 0.0),
                              "parameters": manifest.get("parameters", 0)})
+        tr.log_metrics(rid, manifest.get("action_errors") or {})   # translation (cm) / rotation (deg) errors
         tr.log_dict(rid, {k: v for k, v in manifest.items() if k != "history"}, c.MANIFEST_ARTIFACT)
         if register and manifest.get("policy") and Path(manifest["policy"]).is_dir():
             try:

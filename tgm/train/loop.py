@@ -363,6 +363,9 @@ def train_policy(cfg, replay_dir, out_dir, progress: bool = True, stop_after_ste
         "success_curve": success_curve, "diagnosis": _diagnosis(success_curve), "device": str(device), "parameters": sum(p.numel() for p in net.parameters()),
     }
     manifest["success_checks"] = _success_check_summary(success_curve, manifest["diagnosis"])
+    from tgm.train.action_errors import action_error_metrics   # translation / rotation errors (cm, deg)
+
+    manifest["action_errors"] = action_error_metrics(ema if ema is not None else net, cfg, samples, embedding, tc.seed)
     write_manifest(out_dir, manifest)
     return manifest
 

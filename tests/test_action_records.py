@@ -1,0 +1,96 @@
+"""Per-action episode records, the failure index, the reachability probe and the failure-analysis table."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tgm.core.action import Action
+from tgm.evaluate.actions import region_distance
+from tgm.evaluate.keyframes import action_errors, summary
+from tgm.evaluate.policies import OraclePolicy, RandomPolicy
+from tgm.evaluate.rollout import failure_index, run_episode
+from tgm.sim.env import TgmEnv
+from tgm.sim.world import down_quat
+from tgm_reports.failures import failure_table, summarise
+from tgm_reports.tables import to_markdown
+
+
+def test_oracle_records_every_action_and_no_expert_reference():
+    env = TgmEnv("stack_cups", image_size=32)
+    rec = run_episode(env, OraclePolicy(), 500000, render=False)
+    assert rec["success"] and rec["failed_at"] is None and rec["expert_plan_length"] is None
+    assert len(rec["actions"]) == rec["n_actions"]
+    first = rec["actions"][0]
+    assert not first["ik_failed"] and first["reached"] and first["held"]        # the first grasp holds a cup
+    assert np.linalg.norm(np.subtract(first["position"], first["reached_position"])) < 0.01
+    assert all(a["region_dist_m"] == 0.0 for a in rec["actions"])              # the expert stays by the cups
+
+
+def test_unreachable_target_is_probed_and_compared_with_the_expert():
+    """A random policy whose first pose is outside the workspace: an IK failure at action 0, probed, with the
+    expert's first keyframe beside it."""
+    class Far:
+        needs_observation = False
+
+        def reset(self, info):
+            pass
+
+        def act(self, obs, instruction):
+            return Action((0.2, 0.6, 0.1), (np.pi, 0.0, 0.0), True, False)
+
+    env = TgmEnv("stack_cups", image_size=32)
+    rec = run_episode(env, Far(), 500001, render=False, expert_reference=True)
+    assert rec["failure_cause"] == "ik_failure" and rec["failed_at"] == 0
+    a = rec["actions"][0]
+    assert a["reachability"]["in_workspace"] is False and a["reachability"]["restarts"] is False
+    assert a["region_dist_m"] > 0.2 and a["expert"]["position_error_m"] > 0.3
+    assert rec["expert_plan_length"] >= 4           # the expert ends at success
+
+
+def test_robust_probe_finds_what_one_local_solve_misses():
+    """A top-down pose with the gripper turned past the last joint's reach from the current configuration: the
+    controller's check rejects it, IK from random starts or the symmetric yaw reaches it."""
+    env = TgmEnv("stack_cups", image_size=32)
+    env.reset_state_only(500001)
+    probe = env.world.reachability_probe((-0.0342, 0.0257, 0.2876), down_quat(-2.6401))
+    assert probe["in_workspace"] and probe["restarts_symmetric_yaw"]
+    assert probe["restarts"] or not probe["controller"]
+
+
+def test_failure_index_by_cause():
+    acts = [{"index": 0, "ik_failed": False, "held": [], "contacts": [0, 0]},
+            {"index": 1, "ik_failed": False, "held": ["d"], "contacts": [2, 0], "dropped": []},
+            {"index": 2, "ik_failed": False, "held": [], "contacts": [3, 0], "dropped": ["d"]},
+            {"index": 3, "ik_failed": True, "held": [], "contacts": [3, 0]}]
+    assert failure_index("ik_failure", acts) == 3
+    assert failure_index("wrong_object", acts, is_wrong=lambda n: n == "d") == 1
+    assert failure_index("dropped", acts) == 2
+    assert failure_index("collision", acts) == 1
+    assert failure_index("timeout", acts) == 3
+    assert failure_index("timeout", []) is None
+
+
+def test_region_distance_and_action_errors():
+    box = (np.zeros(3), np.ones(3))
+    assert region_distance((0.5, 0.5, 0.5), box) == 0.0
+    assert abs(region_distance((1.3, 0.5, -0.4), box) - 0.5) < 1e-9
+    t = np.array([[0, 0, 0, np.pi, 0, 0.3, 1, 0]], float)
+    p = t.copy()
+    p[0, 0] += 0.03
+    p[0, 5] += np.pi                                   # the same grasp with the symmetric yaw
+    e = action_errors(p, t)
+    assert abs(e["translation_m"][0] - 0.03) < 1e-6
+    assert abs(e["rotation_deg"][0] - 180) < 1e-3 and e["rotation_sym_deg"][0] < 1e-3
+    s = summary(e, "val_")
+    assert s["val_translation_cm_median"] == 3.0 and s["val_n"] == 1
+
+
+def test_failure_table_counts_causes_from_records():
+    env = TgmEnv("stack_cups", image_size=32)
+    recs = [run_episode(env, RandomPolicy(seed=1), s, render=False, max_actions=3) for s in (500000, 500001)]
+    recs.append(run_episode(env, OraclePolicy(), 500002, render=False))
+    s = summarise(recs)
+    assert s["episodes"] == 3 and s["success"] == 1
+    assert sum(s[c] for c in ("ik_failure", "wrong_object", "dropped", "collision", "timeout")) == 2
+    md = to_markdown(failure_table({"random+oracle": recs}))
+    assert "stack_cups" in md and "random+oracle" in md

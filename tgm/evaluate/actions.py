@@ -1,0 +1,66 @@
+"""Per-action records of an episode: what the policy asked for, what the expert would have done from the same
+seed, and what the controller made of it (small: numbers only, no images).
+
+Each action of an episode record's ``actions`` list holds ``position`` (m), ``euler`` (rad), ``gripper_open``,
+``ignore_collisions``, the controller's outcome (``ik_failed``, ``reached``, ``error_m``), the grasp pose it
+reached (``reached_position``, ``reached_euler``), the objects held after it, ``region_dist_m`` (the target's
+distance outside the episode's object region, 0 inside; ``World.object_box``), the expert's keyframe of the same
+index where the seed's expert plan has one (``expert``, with ``position_error_m`` and ``rotation_error_deg``), and
+for an IK failure the reachability probe (``World.reachability_probe``: robust IK with restarts, symmetric yaw).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tgm.core.action import Action
+from tgm.core.geometry import quat_angle, quat_to_euler
+
+
+def _r(v, nd: int = 4) -> list[float]:
+    return [round(float(x), nd) for x in np.asarray(v, float).reshape(-1)]
+
+
+def expert_plan(env, seed: int, max_actions: int) -> list[list[float]]:
+    """The scripted expert's keyframes on ``seed`` (executed without rendering; the env is left mid-episode, so
+    reset it afterwards). Empty when the task's expert fails on the seed."""
+    env.reset_state_only(int(seed))
+    plan = []
+    try:
+        for action in env.expert_actions():
+            plan.append(_r(action.to_array()))
+            _, _, terminated, truncated, info = env.step(action, observe=False)
+            if terminated or truncated or len(plan) >= max_actions:
+                break
+    except Exception:  # noqa: BLE001 - a reference the record can do without
+        return []
+    return plan
+
+
+def region_distance(position, box) -> float:
+    """Distance (m) from a point to an axis-aligned box (lo, hi); 0 inside."""
+    p = np.asarray(position, float)
+    lo, hi = box
+    return float(np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi))))
+
+
+def action_record(world, action: Action, motion: dict, index: int, box, plan: list | None,
+                  probe: bool) -> dict:
+    """The record of one executed action (see the module docstring)."""
+    pos, quat = world.robot.grasp_pose()
+    rec = {"index": int(index), "position": _r(action.position), "euler": _r(action.euler),
+           "gripper_open": bool(action.gripper_open), "ignore_collisions": bool(action.ignore_collisions),
+           "ik_failed": bool(motion.get("ik_failed")), "reached": bool(motion.get("reached")),
+           "error_m": None if not np.isfinite(motion.get("error_m", np.inf)) else round(float(motion["error_m"]), 4),
+           "reached_position": _r(pos), "reached_euler": _r(quat_to_euler(quat)),
+           "held": sorted(world.grasped_objects()),
+           "region_dist_m": round(region_distance(action.position, box), 4)}
+    if plan and index < len(plan):
+        e = np.asarray(plan[index], float)
+        rec["expert"] = {"position": _r(e[:3]), "euler": _r(e[3:6]), "gripper_open": bool(e[6] > 0.5),
+                         "position_error_m": round(float(np.linalg.norm(np.asarray(action.position) - e[:3])), 4),
+                         "rotation_error_deg": round(float(np.degrees(quat_angle(
+                             action.quaternion, Action.from_array(e).quaternion))), 2)}
+    if probe and rec["ik_failed"]:
+        rec["reachability"] = world.reachability_probe(action.position, action.quaternion)
+    return rec

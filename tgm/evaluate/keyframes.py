@@ -1,0 +1,194 @@
+"""Open-loop action errors: the network's prediction against the expert's keyframe, on training samples and on
+held-out validation keyframes (the expert replayed on validation seeds, observed before each keyframe exactly as
+the evaluator observes the scene).
+
+Errors per sample: translation (m), the geodesic rotation angle (deg; circular by construction) and the same
+modulo the Panda hand's 180-degree symmetry about its axis, gripper state agreement; ``summary`` gives the
+median and 90th percentile. ``view_report`` adds, per stage-1 view, whether the target projects inside it, how
+many rendered pixels lie within 2 px of it and where the view's heatmap peak falls (cm from the target in the
+view's plane): the measurements behind a mislocalisation.
+
+    python -m tgm.evaluate.keyframes --policy POLICY_DIR --tasks stack_cups,... --episodes 10 [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from tgm.core.action import Action
+from tgm.core.geometry import quat_angle
+
+_FLIP = (0.0, 0.0, 1.0, 0.0)    # 180 degrees about the gripper's own z axis (xyzw)
+
+
+def _qmul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def action_errors(pred, target) -> dict[str, np.ndarray]:
+    """Per-row errors of predicted against target actions ([N, 8] each)."""
+    pred, target = np.asarray(pred, float).reshape(-1, 8), np.asarray(target, float).reshape(-1, 8)
+    trans = np.linalg.norm(pred[:, :3] - target[:, :3], axis=1)
+    rot, sym = [], []
+    for p, t in zip(pred, target):
+        qp, qt = Action.from_array(p).quaternion, Action.from_array(t).quaternion
+        a = quat_angle(qp, qt)
+        rot.append(a)
+        sym.append(min(a, quat_angle(_qmul(qp, _FLIP), qt)))
+    return {"translation_m": trans, "rotation_deg": np.degrees(rot), "rotation_sym_deg": np.degrees(sym),
+            "gripper_ok": (pred[:, 6] > 0.5) == (target[:, 6] > 0.5)}
+
+
+def summary(errors: dict, prefix: str = "") -> dict[str, float]:
+    """Median and 90th percentile of translation (cm) and rotation (deg) errors, gripper accuracy, count."""
+    t = 100 * np.asarray(errors["translation_m"], float)
+    if not t.size:
+        return {}
+    out = {f"{prefix}n": int(t.size)}
+    for name, v in (("translation_cm", t), ("rotation_deg", errors["rotation_deg"]),
+                    ("rotation_sym_deg", errors["rotation_sym_deg"])):
+        out[f"{prefix}{name}_median"] = round(float(np.median(v)), 3)
+        out[f"{prefix}{name}_p90"] = round(float(np.percentile(v, 90)), 3)
+    out[f"{prefix}gripper_acc"] = round(float(np.mean(errors["gripper_ok"])), 4)
+    return out
+
+
+def predict_samples(net, samples: list[dict], batch_size: int = 8) -> np.ndarray:
+    """The network's actions for samples (``tgm.model.batch`` samples carrying their ``embedding``)."""
+    import torch
+
+    from tgm.model.batch import collate
+
+    was_training = net.training
+    net.eval()
+    out = []
+    try:
+        with torch.no_grad():
+            for i in range(0, len(samples), batch_size):
+                out.append(net.predict_batch(collate(samples[i:i + batch_size])).numpy())
+    finally:
+        net.train(was_training)
+    return np.concatenate(out) if out else np.zeros((0, 8))
+
+
+def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, max_points: int = 8192,
+                         first: int = 0) -> list[dict]:
+    """Samples of the expert's keyframes on validation seeds ``val_seed(0, first .. first + episodes - 1)`` of
+    each task: the fused cloud observed before each keyframe (subsampled as ``CheckpointPolicy`` does), the
+    instruction, the gripper state and the keyframe index. Episodes where the expert fails are skipped."""
+    from tgm.data.pointcloud import fuse_cameras, subsample
+    from tgm.model.batch import make_sample
+    from tgm.sim.env import TgmEnv
+    from tgm.sim.seeds import val_seed
+
+    out = []
+    for task in tasks:
+        env = TgmEnv(task, **(sim_options or {}))
+        try:
+            for i in range(first, first + episodes):
+                seed = val_seed(0, i)
+                obs = env.stack(env.reset(seed=seed)[0])
+                episode, success = [], False
+                for k, action in enumerate(env.expert_actions()):
+                    xyz, rgb = fuse_cameras(obs["rgb"], obs["depth"], obs["intrinsics"], obs["extrinsics"])
+                    xyz, rgb = subsample(xyz, rgb, max_points, np.random.default_rng([0, seed, k]))
+                    episode.append(make_sample(xyz, rgb, env.instruction, action.to_array(), task, seed=seed,
+                                               gripper_open=float(obs["gripper_open"]), step=k))
+                    o, _, terminated, truncated, info = env.step(action)
+                    obs = env.stack(o)
+                    if terminated or truncated:
+                        success = bool(info["success"])
+                        break
+                    if k >= 24:
+                        break
+                if success:
+                    out.extend(episode)
+        finally:
+            env.close()
+    return out
+
+
+def with_embeddings(samples: list[dict], embed) -> list[dict]:
+    """Samples with ``embedding`` set by ``embed(instruction)``."""
+    return [{**s, "embedding": embed(s["instruction"])} for s in samples]
+
+
+def view_report(net, sample: dict) -> list[dict]:
+    """Per stage-1 view of one sample: target inside, occupied pixels within 2 px of the target, the heatmap
+    peak's distance (cm) from the target in the view's plane, and the rendered colour's brightness there."""
+    import torch
+
+    from tgm.model.batch import collate
+    from tgm.model.render import VIEWS, as_bounds, world_to_pixel
+
+    batch = collate([sample])
+    net.eval()
+    with torch.no_grad():
+        bounds = as_bounds(net.scene_bounds, 1)
+        views = net.render(batch, bounds, net.stage1.image_size)
+        out = net.stage1(views, batch["text"], batch.get("proprio"))
+    size = net.stage1.image_size
+    px_m = float((bounds[0, 3] - bounds[0, 0]) / size)
+    uv = world_to_pixel(torch.as_tensor(sample["action"][:3])[None], bounds, size)[0]      # [V, 2]
+    rows = []
+    for v, name in enumerate(VIEWS):
+        u, w = float(uv[v, 0]), float(uv[v, 1])
+        inside = 0 <= u < size and 0 <= w < size
+        occ = views.occupancy[0, v, 0]
+        cu, cw = int(np.clip(u, 0, size - 1)), int(np.clip(w, 0, size - 1))
+        near = occ[max(0, cw - 2):cw + 3, max(0, cu - 2):cu + 3]
+        rgb = views.rgb[0, v, :, max(0, cw - 2):cw + 3, max(0, cu - 2):cu + 3]
+        peak = int(out["heatmap_logits"][0, v].flatten().argmax())
+        pr, pc = divmod(peak, size)
+        rows.append({"view": name, "target_inside": bool(inside), "occupied_near": int(near.sum()),
+                     "brightness_near": round(float(rgb.sum() / max(1.0, 3 * float(near.sum()))), 3),
+                     "peak_error_cm": round(100 * px_m * float(np.hypot(pc + 0.5 - u, pr + 0.5 - w)), 2)})
+    return rows
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description="open-loop action errors on validation keyframes")
+    ap.add_argument("--policy", required=True)
+    ap.add_argument("--tasks", required=True)
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--image-size", type=int, default=128)
+    ap.add_argument("--views", action="store_true", help="add the per-view report of each sample")
+    ap.add_argument("--out")
+    a = ap.parse_args(argv)
+    import torch
+
+    from tgm.model.policy import load_checkpoint_policy
+
+    torch.set_num_threads(1)
+    pol = load_checkpoint_policy(a.policy)
+    samples = with_embeddings(validation_keyframes(a.tasks.split(","), a.episodes, {"image_size": a.image_size},
+                                                   pol.max_points), pol.embed)
+    pred = predict_samples(pol.net, samples)
+    err = action_errors(pred, [s["action"] for s in samples])
+    rows = []
+    for i, s in enumerate(samples):
+        row = {"task": s["task"], "seed": s["seed"], "step": s["step"], "target": [round(float(x), 4) for x in s["action"]],
+               "pred": [round(float(x), 4) for x in pred[i]],
+               **{k: round(float(v[i]), 4) if k != "gripper_ok" else bool(v[i]) for k, v in err.items()}}
+        if a.views:
+            row["views"] = view_report(pol.net, s)
+        rows.append(row)
+    tasks = sorted({s["task"] for s in samples})
+    res = {"all": summary(err), "tasks": {t: summary({k: v[[s["task"] == t for s in samples]] for k, v in err.items()})
+                                          for t in tasks}, "samples": rows}
+    text = json.dumps(res, indent=1)
+    if a.out:
+        from pathlib import Path
+
+        Path(a.out).write_text(text)
+    print(json.dumps({k: res[k] for k in ("all", "tasks")}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
