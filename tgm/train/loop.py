@@ -239,7 +239,7 @@ class Trainer:
 
         self.indices = StepIndices(self.sampler, start, stop)
         data = StepBatches(self.samples, self.cfg.augment, self.tc.seed, self.rank, self.world)
-        return step_loader(data, self.indices, self.tc.workers, pin_memory=self.device.type == "cuda")
+        return step_loader(data, self.indices, self.cfg.train.workers, pin_memory=self.device.type == "cuda")
 
     def heatmap_norm(self, batch: dict):
         """Data-parallel shards: each heatmap term divided by the global batch's valid views over the ranks."""
