@@ -2,7 +2,7 @@
 #   prefect work-pool create tgm-process --type process
 #   prefect deploy --all
 #   prefect worker start --pool tgm-process
-#   prefect deployment run 'ablation/tgm' --param preset=quick
+#   prefect deployment run 'ablation/tgm' --params '{"spec": {"preset": "quick"}}'   (a tgm_flows.spec.StudySpec)
 #   prefect deployment run 'report/tgm' --param experiment=tgm-quick
 name: tgm
 prefect-version: 3.9.4
@@ -22,7 +22,7 @@ deployments:
     entrypoint: tgm_flows.ablation.ablation
     description: "TGM-VLA ablation: demos -> replays -> train every variant -> RLBench/COLOSSEUM evaluation -> tables"
     parameters:
-      preset: quick
+      spec: {preset: quick}   # a StudySpec (tgm_flows.spec): the fields of `tgm ablate`'s options
     work_pool:
       name: tgm-process
       work_queue_name: default

@@ -16,7 +16,7 @@ from collections import Counter
 def main() -> None:
     from tgm.sim.env import TgmEnv
     from tgm.sim.expert import check_expert
-    from tgm.sim.tasks import available_tasks
+    from tgm.sim.tasks import TASK_NAMES
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--tasks", nargs="*", default=None)
@@ -24,7 +24,7 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--perturbations", nargs="*", default=[])
     args = ap.parse_args()
-    tasks = args.tasks or available_tasks()
+    tasks = args.tasks or list(TASK_NAMES)
     out = {}
     for task in tasks:
         for setting in [None, *args.perturbations]:

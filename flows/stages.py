@@ -3,14 +3,12 @@ ablation flow (``tgm.core.stage``), so each reuses what the other made."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from tgm.core.io import state_dir
-from tgm_flows.common import (
-    stage_dir,
-    text_cache_path,
-    use_embedded_prefect,
-)
+from tgm_flows.common import text_cache_path, use_embedded_prefect
+from tgm_flows.plan import stage_call
 
 use_embedded_prefect()
 
@@ -18,7 +16,7 @@ from prefect import flow  # noqa: E402
 
 from tgm.data.stage import DEMOS, REPLAY  # noqa: E402
 from tgm.evaluate.stage import EVALUATE  # noqa: E402
-from tgm_flows.tasks import submit_stage  # noqa: E402
+from tgm_flows.tasks import submit_call  # noqa: E402
 from tgm.train.stage import TRAIN  # noqa: E402
 
 
@@ -35,9 +33,8 @@ def _work(work_dir: str | None) -> Path:
 def run_stage(stage, cfg_json: dict, inputs: dict, name: str, out_dir: str | None = None,
               work_dir: str | None = None, isolate: bool = True, **options) -> tuple[dict, str]:
     """Run one stage (or find it finished) in its content-keyed folder under the work folder, or in ``out_dir``."""
-    key = stage.key(cfg_json, inputs, **{p: options[p] for p in stage.params if p in options})
-    out = out_dir or stage_dir(_work(work_dir), stage.name, name, key)
-    return submit_stage(stage, cfg_json, inputs, out, key, isolate, **options).result()
+    call = stage_call(stage, f"{stage.name}/{name}", name, cfg_json, inputs, _work(work_dir), **options)
+    return submit_call(replace(call, out=Path(out_dir)) if out_dir else call, isolate).result()
 
 
 @flow(name="demos")

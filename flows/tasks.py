@@ -8,10 +8,10 @@ from pathlib import Path
 from prefect import task
 from prefect.cache_policies import NO_CACHE
 
-from tgm.core.stage import Stage, owned
+from tgm.core.stage import CACHED, RAN, Stage
 from tgm_flows.common import run_isolated, stage_timeout_s
 
-CACHED, RAN = "cached", "ran"
+__all__ = ["CACHED", "RAN", "report_task", "stage_task", "submit_call", "submit_stage"]
 
 
 # No Prefect timeout_seconds: in a worker thread it cannot interrupt the blocked wait and only logs a warning per
@@ -24,12 +24,11 @@ def stage_task(stage: Stage, cfg_json: dict, inputs: dict[str, str], out_dir: st
     has one writer at a time (``owned``): another process making the same folder is waited for, then reused."""
     from tgm.config import validate_config
 
-    with owned(out_dir, wait_s=stage_timeout_s()):
-        if (m := stage.finished(out_dir, key)) is not None:
-            return m, CACHED
-        cfg = validate_config(cfg_json)
-        return run_isolated(stage.run, cfg, inputs, out_dir, key, isolate=isolate, timeout_s=stage_timeout_s(),
-                            **options), RAN
+    def make() -> dict:
+        return run_isolated(stage.run, validate_config(cfg_json), inputs, out_dir, key, isolate=isolate,
+                            timeout_s=stage_timeout_s(), **options)
+
+    return stage.obtain(out_dir, key, make, wait_s=stage_timeout_s())
 
 
 def submit_stage(stage: Stage, cfg_json: dict, inputs: dict[str, str | Path], out_dir: str | Path, key: str,
@@ -37,6 +36,11 @@ def submit_stage(stage: Stage, cfg_json: dict, inputs: dict[str, str | Path], ou
     """Submit ``stage_task`` under the stage's name (the Prefect UI shows demos / replay / train / evaluate)."""
     return stage_task.with_options(name=stage.name, task_run_name=f"{stage.name}-{key[:8]}").submit(
         stage, cfg_json, {n: str(p) for n, p in inputs.items()}, str(out_dir), key, isolate, **options)
+
+
+def submit_call(call, isolate: bool = True):
+    """Submit a planned stage call (``tgm_flows.plan.StageCall``)."""
+    return submit_stage(call.stage, call.cfg_json, call.inputs, call.out, call.key, isolate, **call.options)
 
 
 @task(name="report", cache_policy=NO_CACHE, retries=0)

@@ -161,7 +161,7 @@ def replay_size(study: Study, path: Path) -> Path:
         return _save(fig, path)
 
 
-def temporal_histogram(study: Study, path: Path) -> Path:
+def plot_temporal_histograms(study: Study, path: Path) -> Path:
     strategies = [s for s in sorted(study.replays) if study.replays[s].temporal_histogram]
     with plt.rc_context(_RC):
         fig, ax = plt.subplots(figsize=(7, 3.6))
@@ -186,7 +186,7 @@ def temporal_histogram(study: Study, path: Path) -> Path:
 
 ALL_PLOTS = {"training_curves.png": training_curves, "rlbench_tasks.png": task_bars,
              "colosseum_settings.png": setting_bars, "replay_size.png": replay_size,
-             "temporal_histogram.png": temporal_histogram}
+             "temporal_histogram.png": plot_temporal_histograms}
 
 
 def write_plots(study: Study, out_dir: Path) -> dict[str, Path]:

@@ -372,7 +372,8 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
     # stages a rerun took from the stage cache: their cost is in an earlier run's wall time, not this one's
     study.provenance.update(stages=len(chosen),
                             reused=sum(r.data.tags.get("cached") == "true" for r in chosen.values()))
-    ends = [r.info.end_time for r in chosen.values() if r.info.end_time]
+    # a run's end is its stage's (a reused stage's lies in the run that made it): the stages this study ran
+    ends = [r.info.end_time for r in chosen.values() if r.info.end_time and r.data.tags.get("cached") != "true"]
     if ends and parent.info.start_time:    # a study's own report runs before its study run ends
         study.provenance["to_last_stage_s"] = max(0.0, (max(ends) - parent.info.start_time) / 1000)
     evals: dict[tuple, dict[int, object]] = {}        # (variant, suite, setting, split) -> {train seed: run}

@@ -36,3 +36,39 @@ def test_each_shared_definition_has_one_home():
     for name, pattern in homes.items():
         found = [f for f in (ROOT / "tgm").rglob("*.py") if re.search(pattern, f.read_text(), re.M)]
         assert len(found) == 1, (name, found)
+
+
+# units known to be oversized, each with the issue that splits it; a unit that shrinks below the limit must leave
+# this list (the test fails), and no other unit may grow past it
+OVERSIZED = {
+    "tgm/train/loop.py:train_policy": "issue 25 (a trainer with setup / resume / step / finish)",
+    "tgm/evaluate/rollout.py:run_episode": "issue 24 (the rollout)",
+    "tgm/evaluate/suites.py:evaluate": "issue 23 (stage functions that take config sections)",
+    "tgm/data/demos.py:generate_demos": "issue 23 (stage functions that take config sections)",
+    "tgm/sim/tasks/empty_dishwasher.py:build": "issue 23 (not split yet)",
+
+}
+MAX_FILE_LINES, MAX_FUNCTION_LINES = 500, 80
+
+
+def oversized_units() -> set[str]:
+    """Files over ``MAX_FILE_LINES`` lines and functions over ``MAX_FUNCTION_LINES`` lines in flows/ and tgm/."""
+    import ast
+
+    found = set()
+    for root in ("tgm", "flows"):
+        for f in sorted((ROOT / root).rglob("*.py")):
+            rel, text = f.relative_to(ROOT).as_posix(), f.read_text()
+            if len(text.splitlines()) > MAX_FILE_LINES:
+                found.add(rel)
+            for node in ast.walk(ast.parse(text)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and \
+                        node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES:
+                    found.add(f"{rel}:{node.name}")
+    return found
+
+
+def test_no_file_over_500_lines_and_no_function_over_80_lines_beyond_the_known_ones():
+    found = oversized_units()
+    assert found <= set(OVERSIZED), f"oversized: {sorted(found - set(OVERSIZED))}"
+    assert set(OVERSIZED) <= found, f"no longer oversized (take them off OVERSIZED): {sorted(set(OVERSIZED) - found)}"

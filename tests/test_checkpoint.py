@@ -2,7 +2,7 @@ import pickle
 
 import torch
 
-from tgm.config import ModelConfig, section_dict
+from tgm.config import ModelConfig
 from tgm.model.policy import TGMPolicyNet
 from tgm.train.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 
@@ -21,7 +21,7 @@ def test_checkpoint_round_trip_model_and_optimizer(tmp_path):
     loss = sum(p.sum() for p in net.parameters())
     loss.backward()
     opt.step()
-    save_checkpoint(tmp_path, 7, net, section_dict(cfg), opt, metrics={"loss": 1.5}, extra={"rng": [1, 2]})
+    save_checkpoint(tmp_path, 7, net, cfg.model_dump(mode="json"), opt, metrics={"loss": 1.5}, extra={"rng": [1, 2]})
     assert latest_checkpoint(tmp_path).name == "step_000007.safetensors"
     assert not list(tmp_path.glob("*.tmp")) and not list(tmp_path.glob(".*"))  # atomic: no temporary left
 

@@ -121,15 +121,15 @@ def test_checkers_on_replay_reports_what_each_remedy_changed_and_its_seconds(tmp
     s_on, s_off = replay_summary(on), replay_summary(off)
     remedies = {"motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset"}
     assert set(s_on["cleaning"]) == remedies == set(s_off["cleaning"])
-    for r in remedies:
-        assert s_on["cleaning"][r]["num_changed"] == on["cleaning"]["remedies"][r]["num_changed"] >= 0
-        assert s_on["cleaning"][r]["check_seconds"] >= 0.0
+    for r in remedies:   # the summary reports the manifest's counts
+        assert s_on["cleaning"][r]["num_changed"] == on["cleaning"]["remedies"][r]["num_changed"]
+    # each remedy's seconds are part of the build's
+    assert 0.0 < sum(s_on["cleaning"][r]["check_seconds"] for r in remedies) <= on["build_seconds"]
     # the checkers ran: IK probes and sweeps take time, the scenes were rebuilt with the sim section's options
     assert s_on["cleaning"]["ik_retreat"]["status"] == {"applied": 1}
     assert s_on["cleaning"]["via_points"]["status"] == {"applied": 1}
     assert s_on["cleaning"]["ik_retreat"]["check_seconds"] > 0.0 and s_on["checker_setup_seconds"] > 0.0
     assert on["inputs"]["checker_env_options"] == opts and s_on["checkers"] == "scene_checkers"
-    assert scene_env("open_drawer", None, opts).world.robot is not None
     # without them the two remedies are skipped and cost nothing; the identity of the two replays differs
     assert s_off["cleaning"]["ik_retreat"]["status"] == {"skipped: no checker": 1}
     assert s_off["cleaning"]["via_points"]["num_changed"] == 0 and s_off["checker_setup_seconds"] == 0.0

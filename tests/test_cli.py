@@ -75,7 +75,7 @@ def test_replay_build_and_compare(store, tmp_path):
     (["demos", "generate", "--tasks", "stack_blokcs", "--out", "/tmp/x"], "valid tasks"),
     (["demos", "generate", "--perturbation", "mo_colour", "--out", "/tmp/x"], "valid: "),
     (["demos", "generate", "--preset", "quik", "--out", "/tmp/x"],
-     "Invalid value for '--preset': Value error, 'quik' is not one of 'smoke', 'quick', 'study', 'standard', 'paper'."),
+     "Invalid value for '--preset': Value error, 'quik' is not one of 'smoke', 'quick', 'study', 'standard', 'paper', 'tests'."),
     (["demos", "export", "/tmp", "--format", "zarr", "--out", "/tmp/x"],
      "Invalid value for '--format': Value error, 'zarr' is not one of 'lerobot', 'robomimic'."),
     (["replay", "build", "--demos", "/nonexistent", "--out", "/tmp/x"], "/nonexistent"),
@@ -96,7 +96,7 @@ def test_replay_build_and_compare(store, tmp_path):
      "Invalid value for '--split': Value error, 'TEST' is not one of 'train', 'val', 'test'."),
     (["ablate", "--preset", "smoke", "--runner", "ray"],
      "Invalid value for '--runner': 'ray' is not one of local, dask-local, dask://HOST:PORT"),
-    (["ablate", "--preset", "smok"], "'smok' is not one of 'smoke', 'quick', 'study', 'standard', 'paper'."),
+    (["ablate", "--preset", "smok"], "'smok' is not one of 'smoke', 'quick', 'study', 'standard', 'paper', 'tests'."),
 ])
 def test_bad_input_is_a_clear_error(args, message):
     """Choices are typer choice types (Literal): rejected before any work (exit 2, nothing written), the message
@@ -142,6 +142,6 @@ def test_tasks_names_the_paper_column_or_section_of_every_task():
                           text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     rows = _json.loads(proc.stdout[proc.stdout.index("["):])
-    by = {r["task"]: r.get("paper") for r in rows if r["available"]}
+    by = {r["task"]: r["paper"] for r in rows}
     assert by["stack_cups"] == "Table I: Stack Cups" and by["setup_chess"].startswith("Table III")
     assert all(v and v != "-" for v in by.values()), by

@@ -52,15 +52,8 @@ def test_overrides_are_typed():
         parse_override("train.steps")
 
 
-def test_variants_state_only_their_difference_from_full():
-    full = load_config("quick", "full").model_dump()
-    expected = {"wo_ctm": {"augment"}, "wo_itm": {"augment"}, "wo_cib": {"model"}, "depth_branch": {"model"},
-                "baseline": {"replay", "model", "augment"}}
-    for v, sections in expected.items():
-        cfg = load_config("quick", v).model_dump()
-        changed = {k for k in full if k not in ("variant",) and cfg[k] != full[k]}
-        assert changed == sections, v
-    assert yaml.safe_load((ABLATIONS_DIR / "variants" / "full.yaml").read_text()) in ({}, None)
+def test_the_baseline_is_the_conventional_recipe():
+    """(That every variant differs from full in exactly its file's keys: tests/test_variants.py.)"""
     b = load_config("quick", "baseline")
     assert b.replay.strategy == "conventional" and not b.replay.clean and b.model.color_stream == "none"
     assert not b.augment.mixup.intra_task and not b.augment.mixup.cross_task
@@ -210,7 +203,7 @@ def test_the_key_scan_sees_reads_through_their_section_only(tmp_path):
 def test_a_presets_training_seeds_are_the_studys_and_never_part_of_a_policys_key(tmp_path):
     from tgm.config import policy_config
     from tgm.core.io import write_manifest
-    from tgm_flows.ablation import check_train_seeds
+    from tgm_flows.spec import check_train_seeds
     from tgm.train.stage import TRAIN
 
     study = load_config("study", "full")

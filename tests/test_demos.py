@@ -31,7 +31,8 @@ def test_balanced_demos_give_every_variation_its_share(tmp_path):
         first.setdefault(seed_variation("open_drawer", s), s)
     assert seeds == sorted(first.values())
     # unbalanced: simply the first seeds
-    u = generate_demos(["open_drawer"], 3, tmp_path / "u", seed=0, workers=1, image_size=16, progress=False)
+    u = generate_demos(["open_drawer"], 3, tmp_path / "u", seed=0, workers=1, image_size=16, progress=False,
+                       balance_variations=False)
     want = Counter(str(seed_variation("open_drawer", s)) for s in range(3))
     assert u["variations"]["open_drawer"] == dict(want)
 
@@ -49,7 +50,7 @@ def test_demo_options_are_generate_demos_defaults_for_the_default_config():
             from tgm.sim.cameras import CAMERA_NAMES
 
             assert v == list(CAMERA_NAMES)
-        elif k != "balance_variations":     # the config balances; the function's default does not
+        else:
             assert params[k].default == v, k
     assert demo_options(DemoConfig().model_dump(), SimConfig().model_dump()) == opts
 

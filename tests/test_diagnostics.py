@@ -117,7 +117,7 @@ def test_the_training_manifest_diagnosis_reads_validation_success():
 def test_every_preset_runs_enough_success_checks_for_a_diagnosis():
     from tgm.config import PRESETS, load_config
 
-    for preset in PRESETS:
+    for preset in set(PRESETS) - {"tests"}:   # tests: the integration tests' 4 steps, no closed-loop check
         tc = load_config(preset, "full").train
         assert tc.success_check_every > 0, preset
         assert tc.steps // tc.success_check_every >= DiagnosticsConfig().min_points, preset

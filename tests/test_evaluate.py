@@ -16,7 +16,7 @@ from tgm.evaluate.plan import plan_episodes, record_key, resolve_settings, wants
 from tgm.evaluate.policies import OraclePolicy, PolicyLoadError, RandomPolicy
 from tgm.evaluate.records import RecordLog
 from tgm.sim.seeds import TEST_SEED_BASE
-from tgm.sim.tasks import available_tasks
+from tgm.sim.tasks import TASK_NAMES
 
 
 def _lines(path):
@@ -40,7 +40,7 @@ def test_oracle_high_on_stack_blocks(tmp_path, settings):
 
 def _other_tasks():
     try:
-        return [t for t in available_tasks() if t != "stack_blocks"]
+        return [t for t in TASK_NAMES if t != "stack_blocks"]
     except Exception:  # noqa: BLE001  (a task module being written elsewhere may not import yet)
         return []
 

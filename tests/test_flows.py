@@ -19,12 +19,12 @@ from cli_helpers import tgm_env as _env
 pytestmark = pytest.mark.integration
 
 ROOT = Path(__file__).resolve().parent.parent
-# the smallest study that still exercises every stage: two variants (both replay strategies), both suites
-SMOKE = ["--preset", "smoke", "--variants", "full,baseline", "--set", "demos.episodes_per_task=3",
+# the tests preset (ablations/presets/tests.yaml) grown to a study that exercises every stage and branch: two
+# variants (both replay strategies), both suites, the in-training checks and the physics checkers
+SMOKE = ["--preset", "tests", "--variants", "full,baseline", "--set", "demos.episodes_per_task=3",
          "--set", "train.steps=12", "--set", "train.checkpoint_every=4", "--set", "train.warmup_steps=2",
-         "--set", "eval.episodes=2", "--set", "eval.repeats=1", "--set", "eval.workers=1",
-         "--set", "train.success_check_every=6", "--set", "train.success_check_episodes=1",
-         "--set", "eval.max_actions=5"]
+         "--set", "eval.suites=[rlbench,colosseum]", "--set", "eval.max_actions=5", "--set", "replay.checkers=sim",
+         "--set", "train.success_check_every=6", "--set", "train.success_check_episodes=1"]
 
 
 def _tgm(home: Path, *args, timeout=900, check=True) -> dict:
@@ -63,6 +63,14 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
         assert runs[name].info.status == "FINISHED"
     train = runs["train/full"]
     assert train.data.tags["variant"] == "full" and train.data.tags["mlflow.source.git.commit"]
+    # each stage run's start and end are its stage's own (the manifest's interval), not when it was logged
+    from tgm.core.io import read_manifest
+
+    for name in ("train/full", "demos", "replay/optimized", "evaluate/full/rlbench/none"):
+        run = runs[name]
+        folder = home / ".tgm" / "work" / run.data.tags["stage"]
+        start, end = read_manifest(next(folder.glob(f"*-{run.data.tags['content_key']}")))["stage_interval"]
+        assert (run.info.start_time, run.info.end_time) == (int(start * 1000), int(end * 1000)), name
     assert train.data.tags["content_key"] != "[redacted]" and train.inputs.dataset_inputs   # lineage kept
     assert "loss" in train.data.metrics and "model.color_stream" in train.data.params
     assert any(k.startswith("train_success/") for k in train.data.metrics)    # the in-training check
@@ -73,7 +81,7 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
         assert (report / f).exists(), f
     assert "full" in (report / "tables/table1_rlbench.md").read_text()
     head = (report / "report.md").read_text()   # the run behind the tables, rebuilt from the study run
-    assert "| command | `tgm ablate --preset smoke --experiment tgm-smoke --variants full,baseline --set " in head
+    assert "| command | `tgm ablate --preset tests --experiment tgm-tests --variants full,baseline --set " in head
     assert "| machine | " in head and "cores" in head
     assert "| wall time | at least " in head and "the study run was still open" in head   # compiled in the run
 
@@ -94,6 +102,11 @@ def test_rerun_with_same_inputs_is_fully_cached(study):
     compile_report(again["experiment"], out, tracking_uri=f"sqlite:///{home / '.tgm' / 'mlflow.db'}",
                    parent_run_id=again["parent_run_id"])
     reused = sum(r.data.tags.get("cached") == "true" for r in runs.values())
+    # a reused stage's run says so, and carries the interval of the run that made it
+    before = _runs(home, first["experiment"], first["parent_run_id"])["train/full"].info
+    assert (runs["train/full"].info.start_time, runs["train/full"].info.end_time) == (before.start_time,
+                                                                                      before.end_time)
+    assert runs["train/full"].data.tags["mlflow.note.content"].startswith("Reused")
     head = (out / "report.md").read_text()
     assert reused and "| stages | " in head and f", {reused} of them reused from an earlier run" in head
 
@@ -102,7 +115,7 @@ def test_tgm_train_reuses_the_policy_the_ablation_trained(study):
     home, _ = study
     replay = next((home / ".tgm" / "work" / "replay").glob("optimized-*"))
     sets = [a for i, a in enumerate(SMOKE) if i and SMOKE[i - 1] == "--set"]
-    proc = run_tgm(["train", "--variant", "full", "--preset", "smoke", "--replay", str(replay),
+    proc = run_tgm(["train", "--variant", "full", "--preset", "tests", "--replay", str(replay),
                     *[x for s in sets for x in ("--set", s)]], _env(home), 300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout[proc.stdout.index("{"):])

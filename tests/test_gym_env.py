@@ -11,7 +11,7 @@ from gymnasium.utils.env_checker import check_env
 import tgm.sim  # noqa: F401 - registers the tasks
 from tgm.sim.env import TgmEnv
 from tgm.sim.registration import env_id, register_envs
-from tgm.sim.tasks import TASK_NAMES, available_tasks
+from tgm.sim.tasks import TASK_NAMES
 
 pytestmark = pytest.mark.integration
 SMALL = {"image_size": 32}
@@ -24,7 +24,7 @@ def test_every_task_is_registered_under_its_camel_case_id():
     assert set(ids) == {env_id(t) for t in TASK_NAMES} and set(ids) <= set(gym.registry)
 
 
-@pytest.mark.parametrize("task", available_tasks())
+@pytest.mark.parametrize("task", TASK_NAMES)
 def test_gymnasium_check_env_passes(task):
     env = gym.make(env_id(task), render_mode="rgb_array", **SMALL)
     try:

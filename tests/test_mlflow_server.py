@@ -17,10 +17,7 @@ from cli_helpers import run_tgm, tgm_env
 
 pytestmark = pytest.mark.integration
 BIN = Path(sys.executable).parent
-TINY = ["--preset", "smoke", "--variants", "full", "--set", "demos.episodes_per_task=2", "--set", "train.steps=4",
-        "--set", "train.checkpoint_every=4", "--set", "train.warmup_steps=1", "--set", "eval.episodes=1",
-        "--set", "eval.repeats=1", "--set", "eval.workers=1", "--set", "eval.suites=[rlbench]",
-        "--set", "eval.max_actions=3"]
+TINY = ["--preset", "tests", "--variants", "full"]   # ablations/presets/tests.yaml: every stage in seconds
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +61,7 @@ def test_a_smoke_ablation_tracks_to_a_real_mlflow_server(server, tmp_path):
     c = MlflowClient(tracking_uri=url)
     exp = c.get_experiment_by_name("tgm-server")
     runs = {r.info.run_name: r for r in c.search_runs([exp.experiment_id], max_results=100)}
-    assert {"ablation/smoke", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= set(runs)
+    assert {"ablation/tests", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= set(runs)
     ev = runs["evaluate/full/rlbench/none"]
     out = json.loads(Path(c.download_artifacts(ev.info.run_id, "outcomes.json", str(tmp_path))).read_text())
     assert out["rows"] and list(out["fields"])[:2] == ["task", "setting"]

@@ -21,11 +21,8 @@ from cli_helpers import tgm_env as _env
 from tgm.track.contract import PARENT_STAGE
 
 ROOT = Path(__file__).resolve().parent.parent
-# the smallest study that runs every stage: one variant, one suite, a few steps and episodes
-TINY = ["--preset", "smoke", "--variants", "full", "--set", "demos.episodes_per_task=2", "--set", "train.steps=4",
-        "--set", "train.checkpoint_every=2", "--set", "train.warmup_steps=1", "--set", "eval.episodes=2",
-        "--set", "eval.repeats=1", "--set", "eval.workers=1", "--set", "eval.suites=[rlbench]",
-        "--set", "train.success_check_every=0", "--set", "eval.max_actions=3", "--set", "replay.checkers=none"]
+# the smallest study that runs every stage (ablations/presets/tests.yaml), one variant
+TINY = ["--preset", "tests", "--variants", "full"]
 
 
 def _tgm(home: Path, *args, timeout=900) -> subprocess.CompletedProcess:
@@ -57,7 +54,7 @@ def _client(home: Path):
     return MlflowClient(tracking_uri=f"sqlite:///{home / '.tgm' / 'mlflow.db'}")
 
 
-def _runs(home: Path, experiment="tgm-smoke"):
+def _runs(home: Path, experiment="tgm-tests"):
     c = _client(home)
     exp = c.get_experiment_by_name(experiment)
     return c.search_runs([exp.experiment_id], "", max_results=1000) if exp else []
@@ -201,12 +198,15 @@ def test_names_that_would_escape_their_folder_are_refused(tmp_path, args):
 def test_deployment_parameters_are_checked_by_the_flows_themselves(tmp_path):
     from tgm_flows.ablation import AblationParameterError, ablation, report
 
+    # a deployment passes the StudySpec as a mapping: the flow validates it itself
     with pytest.raises(AblationParameterError, match="not a valid name"):
-        ablation.fn(preset="smoke", experiment="../../x", work_dir=str(tmp_path / "w"))
+        ablation.fn({"preset": "smoke", "experiment": "../../x", "work_dir": str(tmp_path / "w")})
     with pytest.raises(AblationParameterError, match="not a valid name"):
         report.fn(experiment="../x", out_dir=str(tmp_path / "r"))
     with pytest.raises(AblationParameterError, match="not a valid name"):
-        ablation.fn(preset="../presets/smoke", work_dir=str(tmp_path / "w"))
+        ablation.fn({"preset": "../presets/smoke", "work_dir": str(tmp_path / "w")})
+    with pytest.raises(AblationParameterError, match="presett: Extra inputs"):
+        ablation.fn({"preset": "smoke", "presett": "quick"})
     assert not (tmp_path / "w").exists()
 
 
@@ -228,7 +228,7 @@ def test_two_concurrent_studies_on_one_fresh_store_and_work_folder_one_refuses_c
         return re.sub(r"\b\d+(\.\d+)? s\b", "<s>", path.read_text())
 
     solo = Path(first["report_dir"]) / "tables" / "table1_rlbench.csv"
-    assert cells(tmp_path / ".tgm" / "work" / "reports" / "tgm-smoke" / "tables" / "table1_rlbench.csv") \
+    assert cells(tmp_path / ".tgm" / "work" / "reports" / "tgm-tests" / "tables" / "table1_rlbench.csv") \
         == cells(solo)
 
 
@@ -321,7 +321,7 @@ def test_runs_of_a_study_killed_outright_are_failed_by_the_next_and_report_uses_
                           key=lambda r: r.info.start_time)
     assert killed.info.start_time > newest_finished.info.start_time
     out = home / "report"
-    r = _tgm(home, "report", "--experiment", "tgm-smoke", "--out", str(out), timeout=300)
+    r = _tgm(home, "report", "--experiment", "tgm-tests", "--out", str(out), timeout=300)
     assert r.returncode == 0 and newest_finished.info.run_id in r.stderr, r.stderr[-2000:]
     assert newest_finished.info.run_id in (out / "report.md").read_text()
     _result(_tgm(home, "ablate", *TINY))   # the next study marks the dead one's runs FAILED
@@ -556,7 +556,7 @@ def test_sigterm_to_tgm_ui_stops_its_mlflow_server(tmp_path, when):
 def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_completes(tmp_path):
     # the experiment's artifact folder is a file: every artifact upload fails (as a full or broken disk would)
     (tmp_path / ".tgm" / "mlartifacts").mkdir(parents=True)
-    (tmp_path / ".tgm" / "mlartifacts" / "tgm-smoke").write_text("not a folder")
+    (tmp_path / ".tgm" / "mlartifacts" / "tgm-tests").write_text("not a folder")
     p = _tgm(tmp_path, "ablate", *TINY)
     assert p.returncode == 1, p.stderr[-3000:]   # reported as failures, not a crashed flow
     res = json.loads(p.stdout[p.stdout.index("{"):])
@@ -570,8 +570,8 @@ def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_
     assert failed, "the failed uploads left partial runs (the case the sync must not duplicate)"
 
     # the disk is repaired: tgm report logs what failed onto the same study run, once, then compiles from MLflow
-    (tmp_path / ".tgm" / "mlartifacts" / "tgm-smoke").unlink()
-    p = _tgm(tmp_path, "report", "--experiment", "tgm-smoke", "--out", str(tmp_path / "rep"))
+    (tmp_path / ".tgm" / "mlartifacts" / "tgm-tests").unlink()
+    p = _tgm(tmp_path, "report", "--experiment", "tgm-tests", "--out", str(tmp_path / "rep"))
     assert p.returncode == 0, p.stderr[-3000:]
     assert "logged onto study run" in p.stderr
     work = tmp_path / ".tgm" / "work"
@@ -586,5 +586,5 @@ def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_
     assert "success_avg" in ev.data.metrics and "success_avg" in train.data.metrics
     report = (tmp_path / "rep" / "report.md").read_text()
     assert "Unfinished runs" not in report and "| full |" in report, report[:3000]
-    again = _tgm(tmp_path, "report", "--experiment", "tgm-smoke", "--out", str(tmp_path / "rep2"))
+    again = _tgm(tmp_path, "report", "--experiment", "tgm-tests", "--out", str(tmp_path / "rep2"))
     assert again.returncode == 0 and "logged onto" not in again.stderr   # a second report has nothing to sync

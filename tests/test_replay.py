@@ -8,7 +8,7 @@ from tgm.config import ReplayConfig
 from tgm.core.bounds import SCENE_BOUNDS
 from tgm.core.types import Checkers
 from tgm.data.episodes import CorruptEpisodeError
-from tgm.data.pointcloud import depth_to_points, fuse_cameras
+from tgm.core.pointcloud import depth_to_points, fuse_cameras
 from tgm.data.replay.build import ReplayBuildError, build_replay, replay_summary
 from tgm.data.replay.compare import compare_replays
 from tgm.data.replay.format import decode_xyz, encode_xyz

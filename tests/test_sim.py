@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tgm.data.pointcloud import depth_to_points
+from tgm.core.pointcloud import depth_to_points
 from tgm.sim.cameras import CAMERA_NAMES
 from tgm.sim.env import TgmEnv
 from tgm.sim.expert import record_demo

@@ -27,7 +27,7 @@ def _rel(files):
 def test_import_closure_includes_function_level_and_dynamic_imports():
     train = _rel(import_closure(TRAIN.module))
     # the in-training closed-loop check runs the simulator and the evaluator (imported inside functions)
-    for f in ("tgm/train/loop.py", "tgm/sim/env.py", "tgm/evaluate/rollout.py", "tgm/data/pointcloud.py",
+    for f in ("tgm/train/loop.py", "tgm/sim/env.py", "tgm/evaluate/rollout.py", "tgm/core/pointcloud.py",
               "tgm/data/replay/reader.py", "tgm/sim/tasks/stack_cups.py", "tgm/config.py", "tgm/__init__.py"):
         assert f in train, f
     replay = _rel(import_closure(REPLAY.module))

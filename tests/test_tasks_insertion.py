@@ -13,7 +13,7 @@ import pytest
 from tgm.sim.env import TgmEnv
 from tgm.sim.expert import check_expert
 from tgm.sim.tasks import get_task
-from tgm.sim.tasks._insertion_util import plate_with_holes
+from tgm.sim.tasks._bodies import plate_with_holes
 from task_helpers import assert_expert_succeeds, assert_untouched_scene_fails, env_fixture
 
 TASKS = ["close_jar", "meat_off_grill", "insert_onto_square_peg", "place_shape_in_shape_sorter"]

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import json
 import shutil
+import re
 import subprocess
+import time
 import urllib.request
 from html.parser import HTMLParser
 
@@ -40,10 +42,15 @@ def _evaluation(folder, suite: str, setting: str, wins) -> str:
     return folder
 
 
+TRAIN_S = 270.0   # each training stage's interval: 4.5 minutes, an hour before the runs are logged
+
+
 def _train_manifest(variant: str) -> dict:
+    ended = time.time() - 3600
     return {"variant": variant, "replay_strategy": "conventional" if variant == "baseline" else "optimized",
             "device": "cpu", "steps": 100, "wall_time_s": 60.0, "samples_per_s": 40.0, "parameters": 812_345,
-            "history": [{"step": s, "loss": 1.0 / (1 + s)} for s in range(0, 101, 50)], "success_curve": []}
+            "history": [{"step": s, "loss": 1.0 / (1 + s)} for s in range(0, 101, 50)], "success_curve": [],
+            "stage_interval": [ended - TRAIN_S, ended]}
 
 
 @pytest.fixture(scope="module")
@@ -102,6 +109,8 @@ def test_ui_serves_the_study(ui):
         s = train.data.metrics[c.SUCCESS_AVG]
         assert s == evals[v].data.metrics[c.SUCCESS_AVG] == study[c.study_success_metric(v)]
         assert s == pytest.approx(100 * sum(WINS[v]) / (len(TASKS) * EPISODES))
+        # the run's start and end are the training stage's (its manifest's interval)
+        assert train.info.end_time - train.info.start_time == pytest.approx(TRAIN_S * 1000, abs=2)
 
 
 def _chromium() -> str | None:
@@ -132,6 +141,28 @@ class _Rows(HTMLParser):
     def handle_data(self, data):
         if self._stack and self._stack[-1] and data.strip():
             self.rows.setdefault(self._stack[-1], []).append(data.strip())
+
+
+def _text(dom: str) -> str:
+    """The visible text of a dumped page, without its scripts and styles."""
+    class Text(HTMLParser):
+        parts: list[str] = []
+        skip = 0
+
+        def handle_starttag(self, tag, attrs):
+            self.skip += tag in ("script", "style")
+
+        def handle_endtag(self, tag):
+            self.skip -= tag in ("script", "style") and self.skip > 0
+
+        def handle_data(self, data):
+            if not self.skip:
+                self.parts.append(data)
+
+    parser = Text()
+    parser.parts = []
+    parser.feed(dom)
+    return " ".join(parser.parts)
 
 
 def _shown(value: float) -> str:
@@ -167,6 +198,14 @@ def test_headless_browser_sees_each_variant_and_its_success(ui):
         row = parser.rows.get(train[v].info.run_id, [])
         assert name in row and value in row, f"{v}: {name} / {value} not in its row {row} ({len(dom)} chars)"
     assert not any("evaluate/" in w for row in parser.rows.values() for w in row)   # train runs only
+    # a train run's page shows the training's own duration (its manifest's interval), not the moment of logging
+    run = train["full"]
+    dom = render(f"{url.split('/#/')[0]}/#/experiments/{t.experiment_id}/runs/{run.info.run_id}", ["Duration"])
+    text = " ".join(_text(dom).split())
+    found = re.search(r"Duration\s*([0-9.]+)\s*(ms|s|min|h)\b", text)
+    assert found, f"no duration on the run's page ({len(dom)} chars of DOM): {text[:1500]}"
+    seconds = float(found[1]) * {"ms": 1e-3, "s": 1.0, "min": 60.0, "h": 3600.0}[found[2]]
+    assert abs(seconds - TRAIN_S) <= 0.1 * TRAIN_S, (found[0], TRAIN_S)
     # the study's page lists every stage run by name
     wanted = [c.train_run_name(v) for v in WINS] + [c.evaluate_run_name(v, "rlbench", "none") for v in WINS]
     dom = render(study_url(url.split("/#/")[0], t.experiment_id, parent), wanted)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import pytest
 import yaml
 
+from tgm import config
 from tgm.config import ABLATIONS_DIR, VARIANTS, load_config
 
 PRESET_FILES = sorted((ABLATIONS_DIR / "presets").glob("*.yaml"))
@@ -51,10 +52,11 @@ def _resolved(preset: str, variant: str) -> dict:
     return d
 
 
-def test_every_listed_variant_and_preset_has_a_file():
-    assert set(PRESETS) >= {"smoke", "quick", "standard", "paper"}
-    for v in VARIANTS:
-        assert (ABLATIONS_DIR / "variants" / f"{v}.yaml").exists(), v
+def test_the_configs_names_are_the_folders_files():
+    """``tgm.config.PRESETS`` and ``VARIANTS`` (the CLI's choices) name exactly the files of ablations/."""
+    assert set(config.PRESETS) == set(PRESETS) and len(config.PRESETS) == len(PRESETS)
+    assert set(VARIANTS) == {p.stem for p in (ABLATIONS_DIR / "variants").glob("*.yaml")}
+    assert len(set(VARIANTS)) == len(VARIANTS)
     assert _file_keys("variants", "full") == set()                 # full is the defaults
 
 

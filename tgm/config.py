@@ -18,7 +18,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 ABLATIONS_DIR = Path(str(resources.files("tgm_ablations")))   # the top-level ablations/, shipped in the wheel
-PRESETS = ("smoke", "quick", "study", "standard", "paper")
+PRESETS = ("smoke", "quick", "study", "standard", "paper", "tests")   # the files of ablations/presets (tests/test_variants.py)
 # the six of Tables I-III, then full with one Sec. III-A cleaning remedy off (the remedy table's measured column)
 REMEDY_VARIANTS = ("wo_motion_saliency", "wo_ik_retreat", "wo_via_points", "wo_curvature_peaks", "wo_clearance_offset")
 MODEL_VARIANTS = ("full", "wo_ctm", "wo_itm", "wo_cib", "depth_branch", "baseline")   # Tables I-III; a study's default
@@ -323,6 +323,23 @@ def policy_config(cfg: ExperimentConfig, seed: int | None = None) -> ExperimentC
     return cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": seed, "seeds": None})})
 
 
+def with_remedies(replay: ReplayConfig, names: list[str]) -> ReplayConfig:
+    """The replay section with the cleaning remedies ``names`` on and the others off: ``["all"]``, ``["none"]``
+    (no cleaning) or remedy names (``CleaningConfig``'s fields); none given: all for the optimized strategy, none
+    for the conventional one."""
+    remedies = tuple(CleaningConfig.model_fields)
+    names = list(names) or (["all"] if replay.strategy == "optimized" else ["none"])
+    if names == ["none"]:
+        return replay.model_copy(update={"clean": False})
+    chosen = set(remedies) if names == ["all"] else set(names)
+    unknown = chosen - set(remedies)
+    if unknown:
+        raise ConfigError(f"unknown remedy {sorted(unknown)}; valid: all, none, {', '.join(remedies)}")
+    cleaning = replay.cleaning.model_copy(update={
+        r: getattr(replay.cleaning, r).model_copy(update={"enabled": r in chosen}) for r in remedies})
+    return replay.model_copy(update={"clean": True, "cleaning": cleaning})
+
+
 def deep_merge(base: dict, over: dict) -> dict:
     out = dict(base)
     for k, v in over.items():
@@ -388,7 +405,7 @@ def load_config(preset: str = "quick", variant: str = "full", overrides: list[st
     if not variant_path.exists():
         valid = sorted(p.stem for p in (root / "variants").glob("*.yaml"))
         raise ConfigError(f"unknown variant {variant!r}; valid variants: {valid}")
-    data = deep_merge(_read_yaml(preset_path), _read_yaml(variant_path))
+    data = deep_merge(_preset_data(root, preset), _read_yaml(variant_path))
     if isinstance(overrides, dict):
         data = deep_merge(data, overrides)
     else:
@@ -398,12 +415,23 @@ def load_config(preset: str = "quick", variant: str = "full", overrides: list[st
     return validate_config(data)
 
 
+def _preset_data(root: Path, preset: str, seen: tuple[str, ...] = ()) -> dict:
+    """A preset's mapping, over the preset it ``extends:`` (if any), at any depth."""
+    if preset in seen:
+        raise ConfigError(f"presets extend each other in a cycle: {' -> '.join((*seen, preset))}")
+    path = root / "presets" / f"{preset}.yaml"
+    if not path.exists():
+        raise ConfigError(f"preset {seen[-1]!r} extends {preset!r}, which is no preset")
+    data = _read_yaml(path)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    return deep_merge(_preset_data(root, check_name(base, "extends"), (*seen, preset)), data)
+
+
 def validate_config(data: dict) -> ExperimentConfig:
     try:
         return ExperimentConfig.model_validate(data)
     except ValidationError as e:
         raise ConfigError(_format_validation_error(e)) from None
 
-
-def section_dict(cfg: BaseModel) -> dict:
-    return cfg.model_dump(mode="json")

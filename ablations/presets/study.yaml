@@ -1,9 +1,7 @@
 # study: the paper's claims on our suite in at most 2 h on a 2-core CPU. Scale only; quick's recipe (chosen on validation seeds). Sized by the paired 95% CI half-width h = 1.96 sqrt(d / n) at quick's discordance d = 0.4: n >= 154 pairs for h = 10 (full vs wo_cib on the dark-object trio stack_cups, setup_chess, meat_off_grill) and 107 for h = 12 (others); 3 training seeds x 25 episodes give 225 and 300 pairs (achieved half-widths: docs/RESULTS.md).
-demos: {tasks: [stack_cups, setup_chess, meat_off_grill, open_drawer], episodes_per_task: 40, workers: 2}
-model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15}}
+extends: quick
+demos: {tasks: [stack_cups, setup_chess, meat_off_grill, open_drawer]}
 # three training seeds (policies, not repeats of one policy: the CIs resample seeds, then episodes)
-train: {steps: 2400, batch_size: 4, lr: 0.002, checkpoint_every: 800, success_check_every: 800,
-        success_check_episodes: 1, success_check_max_actions: 12, seeds: [0, 1, 2]}
+train: {seeds: [0, 1, 2]}
 # 25 episodes per task and seed on the RLBench-style suite; 4 per task, setting and seed on two COLOSSEUM settings
-eval: {episodes: 25, colosseum_episodes: 4, repeats: 1, perturbations: [distractor, all_factors], workers: 2,
-       max_actions: 25}
+eval: {episodes: 25, colosseum_episodes: 4, repeats: 1}

@@ -21,6 +21,7 @@ from pathlib import Path
 from tgm.core.io import hash_obj, read_manifest, write_manifest
 
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]   # the tgm package folder
+CACHED, RAN = "cached", "ran"   # what a stage instance did: found finished, or ran
 
 
 def _module_file(module: str, root: Path) -> Path | None:
@@ -140,6 +141,14 @@ class Stage:
         """The manifest of ``out`` when it holds this stage's finished output for ``key``, else None."""
         m = read_manifest(out)
         return m if m and m.get("stage_key") == key and m.get("complete", True) else None
+
+    def obtain(self, out: str | Path, key: str, make: Callable[[], dict], wait_s: float = 0.0) -> tuple[dict, str]:
+        """(manifest, "cached" | "ran"): the finished output for ``key`` in ``out``, else ``make()``'s, with the
+        folder's lock held (``owned``: another writer is waited for up to ``wait_s``, then refused)."""
+        with owned(out, wait_s=wait_s):
+            if (m := self.finished(out, key)) is not None:
+                return m, CACHED
+            return make(), RAN
 
     def run(self, cfg, inputs: Mapping[str, str | Path], out: str | Path, key: str, **options) -> dict:
         """Run into ``out`` and mark it finished for ``key``; the manifest records when and where (host, process)

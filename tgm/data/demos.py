@@ -18,6 +18,7 @@ from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
+from tgm.config import DemoConfig, SimConfig
 from tgm.core.io import hash_obj, write_manifest
 from tgm.data.episodes import EpisodeStore, episode_filename, verify_episode
 from tgm.sim.seeds import train_seeds
@@ -96,10 +97,15 @@ def demo_options(demos, sim) -> dict:
             **env_options(s)}
 
 
-def generate_demos(tasks, episodes: int, out_dir, seed: int = 0, workers: int = 2, perturbation: str | None = None,
-                   image_size: int = 128, max_attempts_factor: float = 2.0, progress: bool = True,
-                   balance_variations: bool = False, cameras=None, control_hz: float = 5.0,
-                   physics_hz: float = 240.0, ik_iterations: int = 100, max_keyframes: int = 25) -> dict:
+_DEMOS, _SIM = DemoConfig(), SimConfig()   # the defaults' one home: tgm.config
+
+
+def generate_demos(tasks, episodes: int, out_dir, seed: int = _DEMOS.seed, workers: int = _DEMOS.workers,
+                   perturbation: str | None = None, image_size: int = _SIM.image_size,
+                   max_attempts_factor: float = _DEMOS.max_attempts_factor, progress: bool = True,
+                   balance_variations: bool = _DEMOS.balance_variations, cameras=None,
+                   control_hz: float = _SIM.control_hz, physics_hz: float = _SIM.physics_hz,
+                   ik_iterations: int = _SIM.ik_iterations, max_keyframes: int = _SIM.max_episode_keyframes) -> dict:
     """Generate ``episodes`` successful demos per task into ``out_dir``; returns the manifest.
 
     The environment options (``image_size`` ... ``ik_iterations``) are ``TgmEnv``'s; ``max_keyframes``: a demo

@@ -148,26 +148,12 @@ def load_policy(spec, **kwargs) -> Policy:
         return RandomPolicy(**kwargs)
     path = Path(text).expanduser()
     if path.is_dir():
+        from tgm.model.policy import load_checkpoint_policy   # here: the oracle's evaluator never imports torch
+
         try:
-            module = importlib.import_module("tgm.model.policy")
-        except ImportError as e:
-            raise PolicyLoadError(
-                f"cannot load checkpoint {path}: tgm.model.policy is not importable ({e}); the trained-policy "
-                "loader is not available in this installation") from e
-        loader = getattr(module, "load_checkpoint_policy", None)
-        if loader is None:
-            raise PolicyLoadError(
-                f"cannot load checkpoint {path}: tgm.model.policy defines no load_checkpoint_policy(path)")
-        try:
-            policy = loader(path)
+            return load_checkpoint_policy(path)
         except (OSError, ValueError, KeyError) as e:   # an empty, truncated or corrupt folder: name it
             raise PolicyLoadError(f"cannot load the policy in {path}: {e}") from None
-        if not hasattr(policy, "needs_observation"):
-            try:
-                policy.needs_observation = True
-            except AttributeError:
-                pass
-        return policy
     if ":" in text and not path.exists():
         mod_name, _, attr = text.partition(":")
         try:

@@ -18,6 +18,7 @@ import sys
 import time
 from pathlib import Path
 
+from tgm.config import EvalConfig, SimConfig
 from tgm.evaluate import stats
 from tgm.evaluate.plan import (
     EvaluationError,
@@ -38,11 +39,16 @@ def _progress(total: int, initial: int, enabled: bool, desc: str):
                 file=sys.stderr)
 
 
-def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None, episodes: int = 25,
-             repeats: int = 4, workers: int = 2, out_dir: str | Path = "eval", *, max_actions: int = 25,
-             image_size: int = 128, cameras=None, control_hz: float = 5.0, physics_hz: float = 240.0,
-             ik_iterations: int = 100, render: str = "auto", strip_episodes=(), retries: int = 1,
-             start_method: str = "spawn", progress: bool = True, limit: int | None = None,
+_EVAL, _SIM = EvalConfig(), SimConfig()   # the defaults' one home: tgm.config
+
+
+def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None, episodes: int = _EVAL.episodes,
+             repeats: int = _EVAL.repeats, workers: int = _EVAL.workers, out_dir: str | Path = "eval", *,
+             max_actions: int = _EVAL.max_actions, image_size: int = _SIM.image_size, cameras=None,
+             control_hz: float = _SIM.control_hz, physics_hz: float = _SIM.physics_hz,
+             ik_iterations: int = _SIM.ik_iterations, render: str = _EVAL.render, strip_episodes=(),
+             retries: int = _EVAL.retries, start_method: str = _EVAL.start_method, progress: bool = True,
+             limit: int | None = None,
              policy_kwargs: dict | None = None, ddof: int = 1, extra_manifest: dict | None = None,
              split: str = "test", train_first_seed: int = 0, episode_timeout_s: float | None = None) -> dict:
     """Run (or resume) an evaluation and return its summary dict.
@@ -60,7 +66,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     out_dir/episodes.jsonl, summary.json, manifest.json.
     """
     from tgm.core.io import atomic_write_json, hash_obj, sha256_file, write_manifest
-    from tgm.sim.tasks import available_tasks, check_tasks
+    from tgm.sim.tasks import TASK_NAMES, check_tasks
 
     t_start = time.perf_counter()
     check_split(split)
@@ -71,10 +77,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     if episodes < 1 or repeats < 1:
         raise EvaluationError("episodes and repeats must be at least 1")
     settings = resolve_settings(suite, perturbations)
-    tasks = check_tasks(tasks) if tasks else available_tasks()
-    missing = [t for t in tasks if t not in available_tasks()]
-    if missing:
-        raise EvaluationError(f"task(s) {missing} have no module yet; available: {available_tasks()}")
+    tasks = check_tasks(tasks) if tasks else list(TASK_NAMES)
     for sel in strip_episodes or ():
         wants_strip({"task": "", "setting": "", "repeat": 0, "episode": 0}, [sel])   # validates selectors
     in_process = workers <= 0

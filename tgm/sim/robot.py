@@ -23,6 +23,8 @@ GRASP_LINK = 11          # panda_grasptarget, between the fingertips
 REST_POSE = [0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785]
 FINGER_OPEN = 0.04
 ROBOT_BASE = (-0.45, 0.0, 0.0)
+ARM_LINKS = tuple(range(7))   # panda_link1 ... panda_link7 (their collision meshes)
+HAND_LINK = 8                 # panda_hand
 
 _LINK_COLORS = {  # white arm, dark joints, grey hand: roughly the real robot's look
     **{i: (0.92, 0.92, 0.92, 1) for i in range(-1, 7)}, 7: (0.25, 0.25, 0.25, 1), 8: (0.6, 0.6, 0.6, 1),

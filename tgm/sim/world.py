@@ -17,7 +17,7 @@ from tgm.core.action import Action
 from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
 from tgm.sim.colors import rgba
-from tgm.sim.robot import FINGER_JOINTS, MotionResult, Panda
+from tgm.sim.robot import ARM_JOINTS, ARM_LINKS, FINGER_JOINTS, HAND_LINK, MotionResult, Panda
 
 TABLE_HALF = (0.6, 0.7, 0.375)     # the table is a solid block from the floor (z = -0.75) to z = 0
 TABLE_COLOR = (0.62, 0.5, 0.38)
@@ -242,6 +242,43 @@ class World:
             return result
         self.actuate_gripper(action.gripper_open)
         return result
+
+    def arm_clear(self, moves, body: int, arm_margin: float, hand_margin: float, step_m: float = 0.04,
+                  turn_rad: float = 0.25) -> tuple[bool, list[float]]:
+        """Whether the arm's links keep ``arm_margin`` from ``body`` along ``moves`` [(position, quaternion,
+        ignore_collisions, hand)] from the arm's current configuration (and the hand ``hand_margin`` on the moves
+        marked ``hand``): each move along the motion layer's path (``motion_waypoints``: the lifted approach where
+        collisions are not ignored), in steps of at most ``step_m`` metres and ``turn_rad`` radians solved by IK
+        from the step before, as the motion tracks its path. Returns (clear, the configuration at the end); the
+        arm's state is restored."""
+        robot = self.robot
+        saved = [pb.getJointState(robot.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
+        ok = True
+        try:
+            p0, q0 = robot.grasp_pose()
+            for position, quaternion, ignore, hand in moves:
+                for p1, q1 in motion_waypoints(p0, q0, position, quaternion, ignore):
+                    n = max(1, int(np.ceil(max(np.linalg.norm(p1 - p0) / step_m, quat_angle(q0, q1) / turn_rad))))
+                    for i in range(1, n + 1):
+                        q = robot.ik(p0 + (p1 - p0) * i / n, pb.getQuaternionSlerp(list(q0), list(q1), i / n))
+                        for j, v in zip(ARM_JOINTS, q):
+                            pb.resetJointState(robot.id, j, v, physicsClientId=self.c)
+                        near = pb.getClosestPoints(robot.id, body, max(arm_margin, hand_margin),
+                                                   physicsClientId=self.c)
+                        if any((c[3] in ARM_LINKS and c[8] < arm_margin)
+                               or (hand and c[3] == HAND_LINK and c[8] < hand_margin) for c in near):
+                            ok = False
+                            break
+                    if not ok:
+                        break
+                    p0, q0 = np.asarray(p1, float), np.asarray(q1, float)
+                if not ok:
+                    break
+            q_end = [pb.getJointState(robot.id, j, physicsClientId=self.c)[0] for j in ARM_JOINTS]
+        finally:
+            for j, (v, dv) in zip(ARM_JOINTS, saved):
+                pb.resetJointState(robot.id, j, v, dv, physicsClientId=self.c)
+        return ok, q_end
 
     def reachable(self, position, quaternion, tol_m: float = 0.01) -> bool:
         position = np.asarray(position)

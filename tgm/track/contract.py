@@ -51,6 +51,7 @@ import re
 STAGES = ("demos", "replay", "train", "evaluate", "report")
 PARENT_STAGE = "study"
 PARENT_TAG = "mlflow.parentRunId"
+NOTE_TAG = "mlflow.note.content"   # a run's description in the MLflow UI
 NO_PERTURBATION = "none"          # the ``setting`` of an unperturbed evaluation
 TEST_SPLIT = "test"               # held-out seeds; "train" = the training seeds
 TRAIN_SPLIT = "train"

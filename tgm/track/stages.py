@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from tgm.core.io import read_manifest
 from tgm.data.cleaning import CLEANING_COUNTS
 from tgm.track import contract as c
 from tgm.track.mlflow_store import Tracker
@@ -16,15 +17,26 @@ from tgm.track.mlflow_store import Tracker
 HARDWARE_CPU = "1xCPU core"
 
 
+REUSED_NOTE = ("Reused: this stage's output was made by an earlier study run and found finished (its content key "
+               "matched); the run's start and end are that stage's own.")
+
+
 def _common_tags(stage: str, key: str, flow_run_id: str | None, cached: bool, **extra) -> dict:
+    note = {c.NOTE_TAG: REUSED_NOTE} if cached else {}   # the dashboard's description of the run
     return {"content_key": key, "prefect_flow_run_id": flow_run_id, "cached": str(bool(cached)).lower(),
-            "stage": stage, **extra}
+            "stage": stage, **note, **extra}
 
 
-def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=None, cached=False) -> str:
+def _interval(manifest: dict | None) -> list[float] | None:
+    """The stage's own [start, end] (``tgm.core.stage.Stage.run``), which its run's start and end show."""
+    iv = (manifest or {}).get("stage_interval")
+    return list(iv) if iv and len(iv) == 2 and iv[0] and iv[1] else None
+
+
+def log_demos(tr: Tracker, parent: str, manifest: dict, content_key: str, flow_run_id=None, cached=False) -> str:
     params = {k: manifest[k] for k in ("tasks", "episodes_per_task", "seed", "image_size")}
     with tr.child(parent, "demos", c.demos_run_name(), params=params,
-                  tags=_common_tags("demos", key, flow_run_id, cached)) as rid:
+                  tags=_common_tags("demos", content_key, flow_run_id, cached), interval=_interval(manifest)) as rid:
         tr.set_lineage(rid, input_hashes={"demos": manifest.get("content_hash", "")}, flow_run_id=flow_run_id,
                        stage="demos")
         tr.log_dataset(rid, "demos", manifest.get("content_hash", ""), context="output",
@@ -39,14 +51,15 @@ def log_demos(tr: Tracker, parent: str, manifest: dict, key: str, flow_run_id=No
     return rid
 
 
-def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: str, flow_run_id=None,
+def log_replay(tr: Tracker, parent: str, manifest: dict, content_key: str, demos_hash: str, flow_run_id=None,
                cached=False, name: str | None = None, variant: str | None = None) -> str:
     """One run per replay: ``replay/<strategy>``, or ``replay/<name>`` tagged with the ``variant`` it was built
     for when a study has several replays of one strategy (the wo_<remedy> variants)."""
     strategy = manifest["strategy"]
     extra = {"variant": variant} if variant else {}
     with tr.child(parent, "replay", c.replay_run_name(name or strategy),
-                  tags=_common_tags("replay", key, flow_run_id, cached, strategy=strategy, **extra)) as rid:
+                  tags=_common_tags("replay", content_key, flow_run_id, cached, strategy=strategy, **extra),
+                  interval=_interval(manifest)) as rid:
         tr.log_config(rid, manifest.get("config", {}))
         tr.set_lineage(rid, input_hashes={"demos": demos_hash}, flow_run_id=flow_run_id, stage="replay")
         tr.log_dataset(rid, "demos", demos_hash, context="training")
@@ -71,17 +84,17 @@ def log_replay(tr: Tracker, parent: str, manifest: dict, key: str, demos_hash: s
     return rid
 
 
-def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str, replay_key: str,
+def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, content_key: str, replay_key: str,
               flow_run_id=None, cached=False, register: bool = True, train_seed: int = c.DEFAULT_TRAIN_SEED) -> str:
     """One train run per (variant, training seed): ``train/<variant>`` for seed 0, ``train/<variant>/seed<k>``
     otherwise, tagged ``train_seed``."""
     variant = manifest["variant"]
     with tr.child(parent, "train", c.train_run_name(variant, train_seed),
-                  tags=_common_tags("train", key, flow_run_id, cached, variant=variant,
+                  tags=_common_tags("train", content_key, flow_run_id, cached, variant=variant,
                                     **{c.TRAIN_SEED_TAG: str(int(train_seed))},
                                     strategy=manifest.get("replay_strategy"),
                                     hardware=HARDWARE_CPU if manifest.get("device") == "cpu"
-                                    else manifest.get("device"))) as rid:
+                                    else manifest.get("device")), interval=_interval(manifest)) as rid:
         tr.log_config(rid, cfg_dict)
         tr.set_lineage(rid, input_hashes={"replay": replay_key}, flow_run_id=flow_run_id, variant=variant,
                        stage="train")
@@ -115,7 +128,7 @@ def log_train(tr: Tracker, parent: str, manifest: dict, cfg_dict: dict, key: str
     return rid
 
 
-def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, suite: str, key: str,
+def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, suite: str, content_key: str,
                  train_run: str | None = None, flow_run_id=None, cached=False, split: str = c.TEST_SPLIT,
                  train_seed: int = c.DEFAULT_TRAIN_SEED) -> dict:
     """One child run per (suite, setting) of the policy trained on ``train_seed``: success per task and repeat
@@ -127,12 +140,13 @@ def log_evaluate(tr: Tracker, parent: str, eval_dir: str | Path, variant: str, s
     eval_dir = Path(eval_dir)
     records = [json.loads(line) for line in (eval_dir / "episodes.jsonl").read_text().splitlines() if line.strip()]
     table = success_by_repeat(records, by=("task", "setting"))
+    interval = _interval(read_manifest(eval_dir))
     runs, averages = {}, []
     for setting, sub in table.groupby("setting"):
         with tr.child(parent, "evaluate", c.evaluate_run_name(variant, suite, setting, split, train_seed),
-                      tags=_common_tags("evaluate", key, flow_run_id, cached, variant=variant, suite=suite,
+                      tags=_common_tags("evaluate", content_key, flow_run_id, cached, variant=variant, suite=suite,
                                         setting=setting, split=split, train_run=train_run,
-                                        **{c.TRAIN_SEED_TAG: str(int(train_seed))})) as rid:
+                                        **{c.TRAIN_SEED_TAG: str(int(train_seed))}), interval=interval) as rid:
             metrics = {}
             for _, row in sub.iterrows():
                 metrics[c.success_metric(row["task"], int(row["repeat"]))] = float(row["success"])

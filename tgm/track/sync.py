@@ -3,8 +3,10 @@ stage's result is never lost, and replayed onto the same study run by a later ``
 
 from __future__ import annotations
 
+import inspect
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tgm.track import stages
@@ -15,19 +17,43 @@ SYNCED_FILE = "tracking_synced.json"
 # the only calls a record may name (a record is data read from a folder: it never names code to run)
 CALLS = {"log_demos": stages.log_demos, "log_replay": stages.log_replay, "log_train": stages.log_train,
          "log_evaluate": stages.log_evaluate, "log_report": stages.log_report}
-_KEY_ARG = {"log_demos": 1, "log_replay": 1, "log_train": 2, "log_evaluate": 3}   # index of the stage's content key
+STAGE_CALLS = ("log_demos", "log_replay", "log_train", "log_evaluate")   # those whose child runs carry a content key
 
 
-def record_failure(folder: str | Path, label: str, error: str, experiment: str, parent: str, fn,
-                   args: tuple = (), kwargs: dict | None = None) -> Path:
-    """Append one failed call to ``folder/tracking_error.json``; a call outside :data:`CALLS` is recorded for
-    the reader (``replayable: false``) and left to the next ``tgm ablate``."""
+@dataclass(frozen=True, kw_only=True)
+class TrackingCall:
+    """One tracking call of a study onto its study run, by name: ``call`` (a name of :data:`CALLS`) with
+    ``kwargs``, every argument after (tracker, parent) by its name, so a record read back never depends on
+    argument positions."""
+    call: str
+    kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.call not in CALLS:
+            raise ValueError(f"{self.call!r} is not a tracking call of a study; valid: {sorted(CALLS)}")
+        sig = inspect.signature(CALLS[self.call])
+        stray = set(self.kwargs) - set(list(sig.parameters)[2:])
+        if stray:
+            raise TypeError(f"{self.call} takes no argument(s) {sorted(stray)}")
+
+    def __call__(self, tracker, parent: str):
+        return CALLS[self.call](tracker, parent, **self.kwargs)
+
+    @property
+    def key(self) -> str | None:
+        """The content key of the stage whose child runs the call makes (None: the report's artifacts)."""
+        return self.kwargs.get("content_key") if self.call in STAGE_CALLS else None
+
+
+def record_failure(folder: str | Path, *, label: str, error: str, experiment: str, parent: str,
+                   call: TrackingCall | None) -> Path:
+    """Append one failed call to ``folder/tracking_error.json``; a call that is not a :class:`TrackingCall`
+    (None) is recorded for the reader (``replayable: false``) and left to the next ``tgm ablate``."""
     path = Path(folder) / ERROR_FILE
-    name = getattr(fn, "__name__", str(fn))
-    args, kwargs = _scrub(json.loads(json.dumps([list(args), kwargs or {}], default=str)))   # no secret on disk
+    kwargs = _scrub(json.loads(json.dumps(call.kwargs, default=str))) if call else {}   # no secret on disk
     _write(path, _read(path) + [{"label": label, "error": error, "time": time.time(), "experiment": experiment,
-                    "parent": parent, "call": name, "replayable": name in CALLS,
-                    "args": args if name in CALLS else [], "kwargs": kwargs if name in CALLS else {}}])
+                    "parent": parent, "call": call.call if call else None, "replayable": call is not None,
+                    "kwargs": kwargs}])
     return path
 
 
@@ -52,18 +78,18 @@ def sync(work: str | Path, tracker, log=print) -> list[str]:
     record that fails again is kept for the next try. Returns the labels synced."""
     done = []
     for path, rec in pending(work, tracker.experiment_name):
-        call, parent = rec["call"], rec["parent"]
-        args, kwargs = list(rec["args"]), dict(rec["kwargs"])
+        parent = rec["parent"]
         try:
-            if call in _KEY_ARG:   # a stage's child runs (artifacts, like the report's, are overwritten instead)
-                key = args[_KEY_ARG[call]]
-                partial = tracker.find_runs(filter=f"tags.stage = '{call.removeprefix('log_')}' and "
-                                                   f"tags.content_key = '{key}'", parent_id=parent)
+            call = TrackingCall(call=rec["call"], kwargs=dict(rec["kwargs"]))
+            if call.key is not None:   # a stage's child runs (artifacts, like the report's, are overwritten instead)
+                partial = tracker.find_runs(filter=f"tags.stage = '{call.call.removeprefix('log_')}' and "
+                                                   f"tags.content_key = '{call.key}'", parent_id=parent)
                 for run in partial:
                     tracker.client.delete_run(run.info.run_id)
-            if call == "log_evaluate" and args[4] is None:   # its train run may have been synced just now
-                args[4] = _train_run(tracker, parent, args[1], kwargs.get("train_seed", 0))
-            CALLS[call](tracker, parent, *args, **kwargs)
+            if call.call == "log_evaluate" and call.kwargs.get("train_run") is None:   # synced just now, perhaps
+                call.kwargs["train_run"] = _train_run(tracker, parent, call.kwargs["variant"],
+                                                      call.kwargs.get("train_seed", 0))
+            call(tracker, parent)
         except Exception as e:  # noqa: BLE001 - kept for the next sync, never lost
             log(f"{rec['label']}: still not logged ({type(e).__name__}: {str(e)[:200]}); kept in {path}")
             continue
@@ -114,4 +140,4 @@ def _read(path: Path) -> list[dict]:
     return data.get("failures", []) if isinstance(data, dict) else []
 
 
-__all__ = ["CALLS", "ERROR_FILE", "clear", "pending", "record_failure", "sync"]
+__all__ = ["CALLS", "ERROR_FILE", "TrackingCall", "clear", "pending", "record_failure", "sync"]

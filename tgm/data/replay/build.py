@@ -7,39 +7,19 @@ import shutil
 import tempfile
 import time
 from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from tgm.config import ReplayConfig
-from tgm.core.bounds import SCENE_BOUNDS
-from tgm.core.io import (
-    atomic_write_bytes,
-    atomic_write_json,
-    hash_obj,
-    sha256_file,
-    write_manifest,
-)
+from tgm.core.io import hash_obj, sha256_file, write_manifest
 from tgm.core.types import Checkers
 from tgm.data.cleaning import CLEANING_COUNTS, KeyframePlan, clean_keyframes, motion_saliency_filter
 from tgm.data.episodes import CorruptEpisodeError, EpisodeStore
-from tgm.data.pointcloud import crop_mask
-from tgm.data.replay.format import (
-    FORMAT_VERSION,
-    CompactChunkWriter,
-    ImageChunkWriter,
-    npz_bytes,
-    resolve_layout,
-    stored_columns,
-)
-from tgm.data.replay.observations import camera_images, observation_cloud
-from tgm.data.sampling import (
-    KINDS,
-    conventional_count,
-    conventional_samples,
-    optimized_count,
-    optimized_samples,
-)
+from tgm.data.replay.format import FORMAT_VERSION, resolve_layout
+from tgm.data.replay.writer import ReplayWriter
+from tgm.data.sampling import conventional_count, conventional_samples, optimized_count, optimized_samples
 
 HIST_BINS = 10  # normalised temporal histogram: target keyframe index / number of keyframes, in tenths
 
@@ -127,19 +107,8 @@ def _normalised_hist(target: np.ndarray, num: np.ndarray) -> list[int]:
     return np.bincount(b, minlength=HIST_BINS).astype(int).tolist()
 
 
-def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None, sim_options: dict | None = None) -> dict:
-    """Build a replay folder from the successful episodes of ``demos_dir``; return its manifest (JSON-able).
-
-    ``checkers``: None (``cfg.checkers`` decides), a ``Checkers``, a dict of its fields, a callable
-    ``episode -> Checkers`` (for scene-dependent collision checks), or "sim" / "none". ``sim_options``: the
-    environment options the simulator's checkers rebuild scenes with (``tgm.sim.env.env_options(cfg.sim)``; None:
-    the simulator's defaults). The manifest's ``cleaning.remedies.<remedy>`` reports ``num_changed`` and
-    ``check_seconds`` (time spent in that remedy, its checker queries included); ``cleaning.checker_setup_seconds``
-    is the time spent rebuilding the episodes' scenes for the checkers. Raises ``ReplayBuildError`` for a missing folder / index / empty store
-    and ``CorruptEpisodeError`` naming the episode file for a missing, truncated or inconsistent episode.
-    """
-    t_start = time.perf_counter()
-    demos_dir, out_dir = Path(demos_dir), Path(out_dir)
+def open_demos(demos_dir: Path) -> tuple[EpisodeStore, list[dict]]:
+    """The demo store and its successful episodes, every listed file present (checked before any work)."""
     if not demos_dir.is_dir():
         raise ReplayBuildError(f"demo folder {demos_dir} does not exist")
     store = EpisodeStore(demos_dir)
@@ -148,169 +117,103 @@ def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None, sim_optio
     entries = store.entries()
     if not entries:
         raise ReplayBuildError(f"demo folder {demos_dir} lists no successful episode")
-    for e in entries:  # fail fast, before any work, on files the index lists but the folder lacks
+    for e in entries:
         if not (demos_dir / e["file"]).exists():
             raise CorruptEpisodeError(f"episode file missing: {demos_dir / e['file']} (listed in "
                                       f"{store.index_path})")
-    conventional = cfg.strategy == "conventional"
-    layout = resolve_layout(cfg)
-    images = layout == "per_camera_images"
+    return store, entries
+
+
+def resolve_checkers(checkers, cfg: ReplayConfig, sim_options: dict | None):
+    """(the checkers the remedies query, whether they are the simulator's): ``checkers`` None takes
+    ``cfg.checkers``; "sim" is the simulator's factory (``_sim_checkers``) with ``sim_options``, "none" none; a
+    ``Checkers``, a dict of its fields or a callable ``episode -> Checkers`` as given (``_resolve_checkers``)."""
     if checkers is None and getattr(cfg, "checkers", "none") == "sim":
         checkers = "sim"
     uses_sim = isinstance(checkers, str) and checkers == "sim" and cfg.clean
     if isinstance(checkers, str):
-        if checkers == "sim":
-            checkers = _sim_checkers(sim_options)
-        elif checkers == "none":
-            checkers = None
-        else:
+        if checkers not in ("sim", "none"):
             raise ValueError(f"checkers={checkers!r}: valid strings are 'sim' and 'none'")
+        checkers = _sim_checkers(sim_options) if checkers == "sim" else None
+    return checkers, uses_sim
+
+
+class _Plans:
+    """Each episode's keyframe plan and samples after cleaning, with what the remedies did (``cleaning``: per
+    remedy; ``modified``: the plans they changed) and the closed-form sample counts."""
+
+    def __init__(self, cfg: ReplayConfig, checkers):
+        self.cfg, self.checkers = cfg, checkers
+        self.cleaning: dict = {}
+        self.modified: dict[str, dict] = {}
+        self.expected = {"conventional_closed_form": 0, "optimized_closed_form": 0}
+        self.setup_seconds = 0.0
+
+    def of(self, ep, name: str):
+        """(plan, samples) of episode ``ep`` (file ``name``)."""
+        cfg = self.cfg
+        if cfg.clean:
+            t0 = time.perf_counter()
+            ep_checkers = _resolve_checkers(self.checkers, ep)
+            self.setup_seconds += time.perf_counter() - t0
+            plan, reports = clean_keyframes(ep, cfg.cleaning, ep_checkers)
+        else:
+            plan, reports = KeyframePlan.from_episode(ep), []
+        frames = plan.frames.tolist()
+        self.expected["conventional_closed_form"] += conventional_count(frames, cfg.demo_aug_every)
+        self.expected["optimized_closed_form"] += optimized_count(frames, cfg.demo_aug_every)["total"]
+        if cfg.strategy == "conventional":
+            samples = conventional_samples(frames, ep.num_frames, cfg.demo_aug_every)
+        else:
+            kf, da = optimized_samples(frames, ep.num_frames, cfg.demo_aug_every)
+            samples = kf + da
+        if cfg.clean:
+            t0 = time.perf_counter()
+            samples, rep = motion_saliency_filter(samples, ep.gripper_pose[:, :3], plan.actions,
+                                                  cfg.cleaning.motion_saliency)
+            reports.append({**rep, "seconds": time.perf_counter() - t0})
+        _merge_reports(self.cleaning, name, reports)
+        if any(plan.sources[j] != "expert" or plan.modified[j] for j in range(len(plan))):
+            self.modified[name] = plan.to_dict()
+        return plan, samples
+
+
+def build_replay(demos_dir, cfg: ReplayConfig, out_dir, checkers=None, sim_options: dict | None = None) -> dict:
+    """Build a replay folder from the successful episodes of ``demos_dir``; return its manifest (JSON-able).
+
+    ``checkers``: what the IK-retreat and via-point remedies query (``resolve_checkers``). ``sim_options``: the
+    environment options the simulator's checkers rebuild scenes with (``tgm.sim.env.env_options(cfg.sim)``; None:
+    the simulator's defaults). The manifest's ``cleaning.remedies.<remedy>`` reports ``num_changed`` and
+    ``check_seconds`` (time spent in that remedy, its checker queries included); ``cleaning.checker_setup_seconds``
+    is the time spent rebuilding the episodes' scenes for the checkers. Raises ``ReplayBuildError`` for a missing
+    folder / index / empty store and ``CorruptEpisodeError`` naming the episode file for a missing, truncated or
+    inconsistent episode.
+    """
+    t_start = time.perf_counter()
+    demos_dir, out_dir = Path(demos_dir), Path(out_dir)
+    store, entries = open_demos(demos_dir)
+    layout = resolve_layout(cfg)
+    checkers, uses_sim = resolve_checkers(checkers, cfg, sim_options)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".building", dir=out_dir.parent))
     try:
-        if images:
-            writer = ImageChunkWriter(tmp / "obs", cfg.chunk_size)
-        else:
-            writer = CompactChunkWriter(tmp / "obs", cfg.chunk_size, cfg.xyz_encoding)
-        # data bytes of the written observations in each layout (the unwritten one computed, not written)
-        xyz_item = 2  # int16 or float16
-        layout_bytes = {"per_camera_images": 0, "compact": 0}
-        cols: dict[str, list] = {k: [] for k in ("obs_index", "action", "kind", "task", "episode", "frame",
-                                                 "target_keyframe", "num_targets", "gripper_pose", "gripper_open",
-                                                 "instruction", "variation")}
-        tasks: list[str] = []
-        instructions: list[str] = []
-        episodes: list[str] = []
-        cleaning_agg: dict = {}
-        plans: dict[str, dict] = {}
-        expected = {"conventional_closed_form": 0, "optimized_closed_form": 0}
-        t_clouds = t_setup = 0.0
+        writer = ReplayWriter(tmp, cfg, layout, cfg.strategy == "conventional")
+        plans = _Plans(cfg, checkers)
         for entry in entries:
             name = entry["file"]
             ep = store.load(entry)  # CorruptEpisodeError names the file
             _check_episode(ep, name)
-            e_idx = len(episodes)
-            episodes.append(name)
-            if ep.task not in tasks:
-                tasks.append(ep.task)
-            if ep.instruction not in instructions:
-                instructions.append(ep.instruction)
-            if cfg.clean:
-                t0 = time.perf_counter()
-                ep_checkers = _resolve_checkers(checkers, ep)
-                t_setup += time.perf_counter() - t0
-                plan, reports = clean_keyframes(ep, cfg.cleaning, ep_checkers)
-            else:
-                plan, reports = KeyframePlan.from_episode(ep), []
-            frames = plan.frames.tolist()
-            expected["conventional_closed_form"] += conventional_count(frames, cfg.demo_aug_every)
-            expected["optimized_closed_form"] += optimized_count(frames, cfg.demo_aug_every)["total"]
-            if conventional:
-                samples = conventional_samples(frames, ep.num_frames, cfg.demo_aug_every)
-            else:
-                kf, da = optimized_samples(frames, ep.num_frames, cfg.demo_aug_every)
-                samples = kf + da
-            if cfg.clean:
-                t0 = time.perf_counter()
-                samples, rep = motion_saliency_filter(samples, ep.gripper_pose[:, :3], plan.actions,
-                                                      cfg.cleaning.motion_saliency)
-                reports.append({**rep, "seconds": time.perf_counter() - t0})
-            _merge_reports(cleaning_agg, name, reports)
-            if any(plan.sources[j] != "expert" or plan.modified[j] for j in range(len(plan))):
-                plans[name] = plan.to_dict()
-            clouds: dict[int, tuple] = {}
-            obs_of_frame: dict[int, int] = {}
-            for s in samples:
-                if s.frame not in clouds:
-                    t0 = time.perf_counter()
-                    if images:
-                        rgb_i, pcd_i, low_i = camera_images(ep, s.frame)
-                        n_pts = min(int(crop_mask(pcd_i.transpose(0, 2, 3, 1).reshape(-1, 3)).sum()),
-                                    cfg.max_points if cfg.max_points > 0 else 1 << 62)
-                        clouds[s.frame] = ((rgb_i, pcd_i, low_i, e_idx, s.frame, name),
-                                           (rgb_i.nbytes + pcd_i.nbytes + low_i.nbytes + 8, n_pts * (3 * xyz_item + 3)
-                                            + 8))
-                    else:
-                        cloud = observation_cloud(ep, s.frame, cfg.max_points, cfg.seed, name)
-                        c_, h_, w_ = ep.depth.shape[1:]
-                        low_n = 1 + 7 + int(np.asarray(ep.joint_positions).reshape(ep.num_frames, -1).shape[1])
-                        clouds[s.frame] = (cloud, (c_ * h_ * w_ * (3 + 12) + 4 * low_n + 8,
-                                                   cloud[0].shape[0] * (3 * xyz_item + 3) + 8))
-                    t_clouds += time.perf_counter() - t0
-                payload, (b_img, b_cmp) = clouds[s.frame]
-                if conventional or s.frame not in obs_of_frame:
-                    oi = writer.add(*payload)
-                    obs_of_frame[s.frame] = oi
-                    layout_bytes["per_camera_images"] += b_img
-                    layout_bytes["compact"] += b_cmp
-                else:
-                    oi = obs_of_frame[s.frame]
-                cols["obs_index"].append(oi)
-                cols["action"].append(plan.actions[s.target_keyframe])
-                cols["kind"].append(KINDS.index(s.kind))
-                cols["task"].append(tasks.index(ep.task))
-                cols["episode"].append(e_idx)
-                cols["frame"].append(s.frame)
-                cols["target_keyframe"].append(s.target_keyframe)
-                cols["num_targets"].append(len(plan))
-                cols["gripper_pose"].append(ep.gripper_pose[s.frame])
-                cols["gripper_open"].append(ep.gripper_open[s.frame])
-                cols["instruction"].append(instructions.index(ep.instruction))
-                cols["variation"].append(int(ep.variation))
-            del ep, clouds
-        if images:
-            writer.close()
-            image_shape = list(writer.shape[0]) if writer.shape else None
-            low_dim = writer.shape[1] if writer.shape else None
-        else:
-            writer.flush()
-            image_shape = low_dim = None
-        arrays = {
-            "obs_index": np.asarray(cols["obs_index"], np.int64),
-            "action": np.asarray(cols["action"], np.float32).reshape(-1, 8),
-            "kind": np.asarray(cols["kind"], np.uint8),
-            "task": np.asarray(cols["task"], np.int16),
-            "episode": np.asarray(cols["episode"], np.int32),
-            "frame": np.asarray(cols["frame"], np.int32),
-            "target_keyframe": np.asarray(cols["target_keyframe"], np.int16),
-            "num_targets": np.asarray(cols["num_targets"], np.int16),
-            "gripper_pose": np.asarray(cols["gripper_pose"], np.float32).reshape(-1, 7),
-            "gripper_open": np.asarray(cols["gripper_open"], np.float32),
-            "instruction": np.asarray(cols["instruction"], np.int32),
-            "variation": np.asarray(cols["variation"], np.int32),
-        }
-        atomic_write_bytes(tmp / "samples.npz", npz_bytes(stored_columns(arrays)))
-        tables = {"format_version": FORMAT_VERSION, "strategy": cfg.strategy, "kinds": list(KINDS),
-                  "tasks": tasks, "episodes": episodes, "instructions": instructions,
-                  "xyz_encoding": cfg.xyz_encoding, "bounds": list(SCENE_BOUNDS), "chunk_size": cfg.chunk_size,
-                  "num_observations": writer.count, "num_chunks": writer.chunks,
-                  "observation_layout": layout, "image_shape": image_shape, "low_dim": low_dim,
-                  "max_points": cfg.max_points, "seed": cfg.seed}
-        atomic_write_json(tmp / "tables.json", tables)
+            writer.add_episode(ep, name, *plans.of(ep, name))
+            del ep
+        arrays, tables = writer.finish()
         nbytes, files = _dir_bytes(tmp)
-        manifest = _manifest(cfg, demos_dir, store, entries, arrays, tables, cleaning_agg, plans, expected,
-                             nbytes, files, checkers, sim_options if uses_sim else None)
-        manifest["cleaning"]["checker_setup_seconds"] = round(t_setup, 3)
-        manifest["storage"] = {
-            "observation_layout": layout,
-            "compressed": False,
-            "note": ("uncompressed memory-mappable .npy chunks; per_camera_images = for every stored observation "
-                     "and camera the RGB image uint8 [3,H,W] and the uncropped world-xyz point-cloud image "
-                     "float32 [3,H,W] plus low-dim state, as YARR's UniformReplayBuffer keeps them for PerAct / "
-                     "RVT-2 (no compression there either); compact = the fused cloud cropped to the scene bounds "
-                     "and subsampled to max_points, xyz int16/float16 + rgb uint8"),
-            "image_shape_per_camera_chw": None if image_shape is None else [image_shape[1], image_shape[2],
-                                                                            image_shape[3]],
-            "cameras": None if image_shape is None else image_shape[0],
-            "observations_written": int(writer.count),
-            "unique_observation_frames": int(np.unique(arrays["episode"].astype(np.int64) * (1 << 32)
-                                                       + arrays["frame"]).size),
-            # data bytes (no file headers) this replay's written observations take in each layout: the
-            # written one equals bytes_observations up to headers; the other one is computed, not written
-            "observation_data_bytes_by_layout": {k: int(v) for k, v in layout_bytes.items()},
-        }
+        manifest = _manifest(cfg, ReplaySource(demos_dir, store, entries, checkers,
+                                               sim_options if uses_sim else None),
+                             arrays, tables, plans, nbytes, files)
+        manifest["cleaning"]["checker_setup_seconds"] = round(plans.setup_seconds, 3)
+        manifest["storage"] = writer.storage(arrays, tables)
         manifest["build_seconds"] = round(time.perf_counter() - t_start, 3)
-        manifest["cloud_seconds"] = round(t_clouds, 3)
+        manifest["cloud_seconds"] = round(writer.cloud_seconds, 3)
         write_manifest(tmp, manifest)
         _replace_dir(tmp, out_dir)
     except BaseException:
@@ -339,8 +242,18 @@ def _checker_names(checkers) -> dict | str | None:
     return getattr(checkers, "__qualname__", type(checkers).__name__)
 
 
-def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, expected, nbytes, files,
-              checkers, sim_options: dict | None = None) -> dict:
+@dataclass(frozen=True)
+class ReplaySource:
+    """What a replay is built from: the demos (folder, store, episodes) and the checkers its remedies queried
+    (``sim_options``: the scenes the simulator's checkers rebuilt, None when they are not the simulator's)."""
+    demos_dir: Path
+    store: EpisodeStore
+    entries: list
+    checkers: object
+    sim_options: dict | None
+
+
+def _manifest(cfg, src: ReplaySource, a: dict, tables: dict, plans: _Plans, nbytes: int, files: list) -> dict:
     kinds = tables["kinds"]
     tasks = tables["tasks"]
     n = int(a["kind"].shape[0])
@@ -357,24 +270,25 @@ def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, ex
                  for i, k in enumerate(kinds)}
     pairs = a["episode"].astype(np.int64) * (1 << 40) + a["frame"].astype(np.int64) * (1 << 16) + target
     cleaning = {}
-    for remedy, agg in cleaning_agg.items():
+    for remedy, agg in plans.cleaning.items():
         cleaning[remedy] = {"status": dict(agg["status"]), "num_changed": agg["num_changed"],
                             "episodes_changed": agg["episodes_changed"],
                             "check_seconds": round(agg["check_seconds"], 3), "per_episode": agg["per_episode"],
                             **{k: agg[k] for k in CLEANING_COUNTS if k in agg}}
-    demos_hash = store.content_hash()
+    demos_hash = src.store.content_hash()
     cfg_dump = cfg.model_dump(mode="json")
-    ident = {"demos": demos_hash, "config": cfg_dump, "checkers": _checker_names(checkers), "format": FORMAT_VERSION}
-    if sim_options is not None:      # the scenes the simulator's checkers rebuilt
-        ident["sim_options"] = sim_options
+    ident = {"demos": demos_hash, "config": cfg_dump, "checkers": _checker_names(src.checkers),
+             "format": FORMAT_VERSION}
+    if src.sim_options is not None:      # the scenes the simulator's checkers rebuilt
+        ident["sim_options"] = src.sim_options
     content_hash = hash_obj(ident)
     return {
         "stage": "replay",
         "format_version": FORMAT_VERSION,
         "strategy": cfg.strategy,
         "config": cfg_dump,
-        "inputs": {"demos_dir": str(demos_dir), "demos_hash": demos_hash, "episodes": len(entries),
-                   "checkers": _checker_names(checkers), "checker_env_options": sim_options},
+        "inputs": {"demos_dir": str(src.demos_dir), "demos_hash": demos_hash, "episodes": len(src.entries),
+                   "checkers": _checker_names(src.checkers), "checker_env_options": src.sim_options},
         "content_hash": content_hash,
         "output_hash": hash_obj([f["sha256"] for f in files]),
         "bytes_on_disk": int(nbytes),
@@ -389,8 +303,8 @@ def _manifest(cfg, demos_dir, store, entries, a, tables, cleaning_agg, plans, ex
         "temporal_histogram_by_kind": hist_kind,
         "temporal_histogram_by_task": hist_task,
         "temporal_histogram_normalized": _normalised_hist(target, a["num_targets"].astype(np.int64)),
-        "closed_form_counts": expected,
-        "cleaning": {"enabled": bool(cfg.clean), "remedies": cleaning, "modified_plans": plans},
+        "closed_form_counts": plans.expected,
+        "cleaning": {"enabled": bool(cfg.clean), "remedies": cleaning, "modified_plans": plans.modified},
         "files": files,
     }
 

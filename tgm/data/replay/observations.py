@@ -11,7 +11,7 @@ import zlib
 import numpy as np
 
 from tgm.core.bounds import SCENE_BOUNDS
-from tgm.data.pointcloud import crop_mask, depth_to_points, fuse_cameras, subsample
+from tgm.core.pointcloud import crop_mask, depth_to_points, fuse_cameras, subsample
 
 
 def _episode_seed(name: str) -> int:

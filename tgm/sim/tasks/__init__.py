@@ -74,18 +74,6 @@ def task_instructions(names) -> list[str]:
     return sorted(out)
 
 
-def available_tasks() -> list[str]:
-    """Tasks whose module exists (all of TASK_NAMES once every task is written)."""
-    out = []
-    for n in TASK_NAMES:
-        try:
-            importlib.import_module(f"tgm.sim.tasks.{n}")
-            out.append(n)
-        except ModuleNotFoundError:
-            pass
-    return out
-
-
 def __getattr__(name):
     if name == "Task":
         from tgm.sim.tasks.base import Task
@@ -94,4 +82,4 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["TASK_NAMES", "get_task", "check_tasks", "available_tasks", "UnknownTaskError"]
+__all__ = ["TASK_NAMES", "get_task", "check_tasks", "UnknownTaskError"]

@@ -8,7 +8,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.core.geometry import wrap_angle
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     fold_gripper_yaw,
     gripper_target,
     held_offset,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     add_parts,
     gripper_target,
     held_offset,

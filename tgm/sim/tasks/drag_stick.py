@@ -7,7 +7,7 @@ lowers it onto the table beyond the cube with its long side across the line from
 (the cube meets the stick's middle, so the hand passes about 9 cm beside the cube), drags it straight towards
 the target (``ignore_collisions``) with the stick's underside a few millimetres above the table until the
 cube's centre lies on the target, and lifts the stick away: five keyframes. The drag is planned from the grasp
-as it was measured after closing (tgm.sim.tasks._insertion_util.held_offset), so a stick that slipped a little
+as it was measured after closing (tgm.sim.tasks._bodies.held_offset), so a stick that slipped a little
 in the fingers is still placed right. Success (RLBench's condition): the cube's centre inside the named square,
 the cube upright on the table.
 
@@ -25,7 +25,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import role_scale
+from tgm.sim.tasks._bodies import role_scale
 from tgm.sim.tasks._shapes import add_colour_pads, rot2
 from tgm.sim.tasks._tool_util import (
     LIFT_Z,

@@ -23,7 +23,7 @@ import pybullet as pb
 
 from tgm.core.geometry import down_quat
 from tgm.sim.colors import COLOR_NAMES, COLORS, rgba
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     fold_gripper_yaw,
     reserve_footprint,
     role_scale,

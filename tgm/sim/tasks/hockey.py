@@ -28,7 +28,7 @@ from typing import ClassVar
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import add_parts, role_scale
+from tgm.sim.tasks._bodies import add_parts, role_scale
 from tgm.sim.tasks._shapes import rot2
 from tgm.sim.tasks._tool_util import (
     LIFT_Z,

@@ -13,7 +13,7 @@ import numpy as np
 
 from tgm.core.geometry import down_quat
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     add_parts,
     fold_gripper_yaw,
     gripper_target,

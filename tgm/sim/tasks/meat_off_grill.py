@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     add_parts,
     fold_gripper_yaw,
     gripper_target,

@@ -19,12 +19,14 @@ tree (touching it, touching neither the table nor the gripper) and nothing is gr
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pybullet as pb
 
-from tgm.core.geometry import down_quat, euler_to_quat, quat_angle, quat_to_euler, wrap_angle
+from tgm.core.geometry import down_quat, euler_to_quat, quat_to_euler, wrap_angle
 from tgm.sim.colors import COLOR_NAMES, COLORS
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     fold_gripper_yaw,
     gripper_heading,
     heading_to_act_yaw,
@@ -32,9 +34,9 @@ from tgm.sim.tasks._insertion_util import (
     role_scale,
 )
 from tgm.sim.tasks._shapes import add_shapes, quat_rpy, touching, unit
-from tgm.sim.robot import ARM_JOINTS
+from tgm.sim.robot import ARM_JOINTS, ROBOT_BASE
 from tgm.sim.tasks.base import Task
-from tgm.sim.world import motion_waypoints, yaw_of
+from tgm.sim.world import yaw_of
 
 # the cup (nominal, before MO-SIZE)
 CUP_R = 0.041             # wall centre-line radius (the open inner finger must clear the far wall)
@@ -67,13 +69,11 @@ HAND_BOXES = ((0.106, 0.037, (0.034, 0.3)), (0.072, 0.016, (-0.012, 0.034)))
 HAND_HALF_D = HAND_BOXES[0][1]
 HAND_MARGIN = 0.005
 # the arm's links (Panda links 1 to 7, their collision meshes) keep this from the tree along the expert's paths
-ARM_LINKS = tuple(range(7))
 ARM_MARGIN = 0.01
 ARM_PATH_STEP = 0.04      # the expert's paths checked in steps of at most this many metres
 ARM_PATH_TURN = 0.25      # and radians
 # the hand (its collision mesh) keeps this from the tree at the branch: the hand tilts to set upright a cup tipped
 # in the fingers, by up to about 10 degrees
-HAND_LINK = 8
 HAND_PLACE_MARGIN = 0.015
 PLACE_REACH_TOL = 0.005   # the placement poses planned within this IK error (the executed ones within 1 cm)
 NUMBER_WORDS = ("one", "two", "three")
@@ -106,6 +106,25 @@ def cup_parts(s: float) -> list[tuple]:
     parts.append(("box", (hb, hw, up_half), (inner + hl - hb, 0, (HANDLE_TOP + HANDLE_BOT) / 2 * s - z0),
                   [0, 0, 0, 1]))
     return parts
+
+
+@dataclass(frozen=True)
+class GraspOption:
+    """One way to take a cup and hang it: its cost, the grasp position ``g``, the wrist yaw at the pick and the
+    hand's side of the branch (``sign``), whether the hand clears the tree there, and the wall's and the wrist's
+    yaw at the branch."""
+    cost: float
+    g: np.ndarray
+    psi_pick: float
+    sign: int
+    clear: bool
+    th_place: float
+    psi_place: float
+
+    @property
+    def chosen(self) -> tuple:
+        """(cost, grasp position, act yaw, sign): what the planner returns of an option."""
+        return self.cost, self.g, self.psi_pick, self.sign
 
 
 class PlaceCups(Task):
@@ -291,7 +310,7 @@ class PlaceCups(Task):
         is carried from one cup to the next as the expert's motions leave it (IK is local: where the arm comes
         from decides where its elbow goes)."""
         robot = world.robot
-        base = np.array([-0.45, 0.0])
+        base = np.array(ROBOT_BASE[:2])
         order = sorted(range(len(spots)), key=lambda k: np.linalg.norm(spots[k] - base))
         saved = [pb.getJointState(robot.id, j, physicsClientId=world.c)[:2] for j in ARM_JOINTS]
         try:
@@ -306,43 +325,6 @@ class PlaceCups(Task):
             for j, (v, dv) in zip(ARM_JOINTS, saved):
                 pb.resetJointState(robot.id, j, v, dv, physicsClientId=world.c)
         return True
-
-    def _arm_clear(self, world, moves, tree_body):
-        """Whether the arm's links (their collision meshes) keep ARM_MARGIN from the tree along ``moves``
-        [(position, quaternion, ignore_collisions, hand)] from the arm's current configuration (and the hand
-        HAND_PLACE_MARGIN from it on the moves marked ``hand``): each move along the
-        motion layer's path (the lifted approach where collisions are not ignored), in steps solved by IK from
-        the step before, as the motion tracks its path. Returns (clear, the configuration at the end); the arm's
-        state is restored."""
-        robot = world.robot
-        saved = [pb.getJointState(robot.id, j, physicsClientId=world.c)[:2] for j in ARM_JOINTS]
-        ok = True
-        try:
-            p0, q0 = robot.grasp_pose()
-            for position, quaternion, ignore, hand in moves:
-                for p1, q1 in motion_waypoints(p0, q0, position, quaternion, ignore):
-                    n = max(1, int(np.ceil(max(np.linalg.norm(p1 - p0) / ARM_PATH_STEP,
-                                               quat_angle(q0, q1) / ARM_PATH_TURN))))
-                    for i in range(1, n + 1):
-                        q = robot.ik(p0 + (p1 - p0) * i / n, pb.getQuaternionSlerp(list(q0), list(q1), i / n))
-                        for j, v in zip(ARM_JOINTS, q):
-                            pb.resetJointState(robot.id, j, v, physicsClientId=world.c)
-                        near = pb.getClosestPoints(robot.id, tree_body, max(ARM_MARGIN, HAND_PLACE_MARGIN),
-                                                   physicsClientId=world.c)
-                        if any((c[3] in ARM_LINKS and c[8] < ARM_MARGIN)
-                               or (hand and c[3] == HAND_LINK and c[8] < HAND_PLACE_MARGIN) for c in near):
-                            ok = False
-                            break
-                    if not ok:
-                        break
-                    p0, q0 = np.asarray(p1, float), np.asarray(q1, float)
-                if not ok:
-                    break
-            q_end = [pb.getJointState(robot.id, j, physicsClientId=world.c)[0] for j in ARM_JOINTS]
-        finally:
-            for j, (v, dv) in zip(ARM_JOINTS, saved):
-                pb.resetJointState(robot.id, j, v, dv, physicsClientId=world.c)
-        return ok, q_end
 
     def _grasp_options(self, world, xy, bottom, alpha, s, b, rho, zh, z0, tree_body):
         """(best feasible option or None, cheapest option) as (cost, grasp position, act yaw, sign) for a cup
@@ -373,12 +355,13 @@ class PlaceCups(Task):
                 pole_side = np.cos(th + turn - b["yaw"]) < 0
                 cost = (abs(psi_place) + 0.3 * abs(psi_pick) + 1.5 * abs(abs(wrap_angle(th_rel)) - np.pi / 2)
                         + 0.5 * pole_side + 0.5 * abs(wrap_angle(psi_pick - current)))
-                options.append((cost, g, psi_pick, sign, clear, th + turn, psi_place))
+                options.append(GraspOption(cost, g, psi_pick, sign, clear, th + turn, psi_place))
         # cheapest first; the IK-based checks only until one passes (the cheapest feasible option)
-        options.sort(key=lambda o: o[0])
-        fallback = options[0][:4] if options else None
-        for cost, g, psi_pick, sign, clear, th_place, psi_place in options:
-            if not (clear and abs(psi_place) < 2.2):
+        options.sort(key=lambda o: o.cost)
+        fallback = options[0].chosen if options else None
+        for o in options:
+            cost, g, psi_pick, sign, th_place, psi_place = o.cost, o.g, o.psi_pick, o.sign, o.th_place, o.psi_place
+            if not (o.clear and abs(psi_place) < 2.2):
                 continue
             if not world.reachable(g, down_quat(psi_pick)):
                 continue
@@ -406,14 +389,15 @@ class PlaceCups(Task):
             up = np.array([*gps[1][:2], max(gps[1][2] + 0.05, self.tree_top + 0.04)])
             moves = [(g, qg, False, False), (np.array([*gps[0][:2], top]), qp, False, False),
                      (gps[0], qp, False, True), (gps[1], qp, True, True), (up, qp, True, True)]
-            ok, q_end = self._arm_clear(world, moves, tree_body)
+            ok, q_end = world.arm_clear(moves, tree_body, ARM_MARGIN, HAND_PLACE_MARGIN, ARM_PATH_STEP,
+                                        ARM_PATH_TURN)
             if ok:
                 return (cost, g, psi_pick, sign), fallback, q_end
         return None, fallback, None
 
     def _assignments(self, world):
         """Which branches get cups, in order: those whose tip is nearest the robot's base first."""
-        base = np.array([-0.45, 0.0])
+        base = np.array(ROBOT_BASE[:2])
         return sorted(self.branches, key=lambda b: np.linalg.norm(b["root"][:2] + b["d"] * b["length"] - base))
 
     @staticmethod
@@ -428,7 +412,7 @@ class PlaceCups(Task):
         rho, zh = handle_hole(self.ms)
         z0 = COM_Z * self.ms
         branches = self._assignments(world)[: self.n_target]
-        base = np.array([-0.45, 0.0])
+        base = np.array(ROBOT_BASE[:2])
         cups = sorted(self.cups, key=lambda c: np.linalg.norm(world.pose(c.name)[0][:2] - base))
         for cup, b in zip(cups, branches):
             grasp, yaw, sign = self._plan_grasp(world, cup, b, rho, zh, z0)

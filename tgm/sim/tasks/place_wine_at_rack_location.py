@@ -16,7 +16,7 @@ import numpy as np
 
 from tgm.core.geometry import down_quat
 from tgm.sim.colors import COLORS
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     add_parts,
     gripper_target,
     held_offset,

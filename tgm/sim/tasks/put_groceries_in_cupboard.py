@@ -17,7 +17,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.core.geometry import down_quat, euler_to_quat
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     add_parts,
     fold_gripper_yaw,
     role_scale,

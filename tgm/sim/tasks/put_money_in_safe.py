@@ -14,7 +14,7 @@ import pybullet as pb
 
 from tgm.sim.colors import COLOR_NAMES, COLORS
 from tgm.sim.tasks import _articulated_util as au
-from tgm.sim.tasks._insertion_util import reserve_points
+from tgm.sim.tasks._bodies import reserve_points
 from tgm.sim.tasks.base import Task
 from tgm.sim.world import yaw_of
 

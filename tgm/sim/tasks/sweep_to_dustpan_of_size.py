@@ -26,7 +26,7 @@ import pybullet as pb
 
 from tgm.sim.colors import COLORS
 from tgm.sim.tasks._shapes import add_shapes, rot2
-from tgm.sim.tasks._insertion_util import (
+from tgm.sim.tasks._bodies import (
     fold_gripper_yaw,
     gripper_target,
     held_offset,

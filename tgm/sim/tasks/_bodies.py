@@ -1,6 +1,6 @@
-"""Helpers shared by the insertion-group tasks (close_jar, meat_off_grill, insert_onto_square_peg,
-place_shape_in_shape_sorter): bodies scaled by their role's size factor, box-decomposition of a plate with holes,
-and the transform bookkeeping of a held object (grasp offset -> gripper target)."""
+"""Body and grasp helpers shared by a dozen tasks: multi-part bodies scaled by their role's size factor,
+box-decomposition of a plate with holes, the transform bookkeeping of a held object (grasp offset -> gripper
+target) and reserving a body's footprint in the layout."""
 
 from __future__ import annotations
 

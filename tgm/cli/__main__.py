@@ -1,0 +1,5 @@
+"""``python -m tgm.cli``."""
+
+from tgm.cli import app
+
+app()
