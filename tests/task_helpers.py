@@ -50,3 +50,23 @@ def assert_same_episode(task: str, seed: int, first=None) -> None:
         assert a.instruction == b.instruction == c.instruction
     finally:
         env.close(), other.close()
+
+
+def assert_laid_out(world, task: str, penetration_m: float = 0.003) -> None:
+    """The scene ``task`` built fits: every object lies inside the scene bounds, and no two objects overlap by
+    more than ``penetration_m`` (the depth PyBullet reports between their collision shapes)."""
+    import pybullet as pb
+
+    from tgm.core.bounds import SCENE_BOUNDS
+
+    objs = list(world.objects.values())
+    for o in objs:
+        lo, hi = pb.getAABB(o.body, physicsClientId=world.c)
+        assert SCENE_BOUNDS[0] <= lo[0] and hi[0] <= SCENE_BOUNDS[3] and SCENE_BOUNDS[1] <= lo[1] \
+            and hi[1] <= SCENE_BOUNDS[4], f"{task}: {o.name} outside the scene bounds ({lo}, {hi})"
+    pb.performCollisionDetection(physicsClientId=world.c)
+    for i, a in enumerate(objs):
+        for b in objs[i + 1:]:
+            deepest = min((c[8] for c in pb.getClosestPoints(a.body, b.body, 0.0, physicsClientId=world.c)),
+                          default=0.0)
+            assert deepest >= -penetration_m, f"{task}: {a.name} and {b.name} overlap by {-deepest * 1000:.1f} mm"

@@ -8,7 +8,7 @@ import pybullet as pb
 import pytest
 
 from tgm.sim.env import TgmEnv
-from task_helpers import assert_expert_succeeds, assert_same_episode, assert_untouched_scene_fails, env_fixture
+from task_helpers import assert_expert_succeeds, assert_laid_out, assert_same_episode, assert_untouched_scene_fails, env_fixture
 
 TASKS = ("drag_stick", "hockey")
 
@@ -73,6 +73,7 @@ def test_layout_fits_extreme_sizes(task):
                 world.reset(PerturbationState("mo_size", seed, {"mo_size", "ro_size"},
                                               {"manipulated": ms, "receiver": rs}))
                 t.build(world, np.random.default_rng(seed), seed % t.n_variations)
+                assert_laid_out(world, f"{task} mo_size={ms} ro_size={rs} seed {seed}")
     finally:
         world.close()
 
