@@ -108,6 +108,11 @@ class Study:
     train_runs: dict[tuple[str, int], TrainResult] = field(default_factory=dict)   # (variant, train seed) -> run
     warnings: list[str] = field(default_factory=list)   # e.g. outcomes that disagree with a run's metrics
     provenance: dict = field(default_factory=dict)       # the study run's command, commit, machine, wall time
+    task_tags: dict[str, tuple[str, ...]] = field(default_factory=dict)   # task -> its tags (the demos run's)
+
+    def tasks_tagged(self, tag: str) -> list[str]:
+        """The study's tasks with ``tag`` (e.g. ``dark_objects``: Table III's), as its demos run logged them."""
+        return [t for t, tags in self.task_tags.items() if tag in tags]
 
     def train_seeds(self, variant: str) -> list[int]:
         return sorted(s for v, s in self.train_runs if v == variant)
@@ -370,6 +375,8 @@ def load_study(experiment: str, tracking_uri: str | None = None, parent_run_id: 
     study = Study(experiment, parent.info.run_id, parent.info.run_name, variants, failed=unfinished,
                   provenance=provenance(parent, experiment))
     # stages a rerun took from the stage cache: their cost is in an earlier run's wall time, not this one's
+    demos = [r for r in chosen.values() if r.data.tags.get("stage") == "demos"]
+    study.task_tags = c.parse_task_tags(demos[0].data.tags) if demos else {}
     study.provenance.update(stages=len(chosen),
                             reused=sum(r.data.tags.get("cached") == "true" for r in chosen.values()))
     # a run's end is its stage's (a reused stage's lies in the run that made it): the stages this study ran

@@ -174,3 +174,21 @@ def test_register_policy_and_champion(store, tmp_path, monkeypatch):
     assert {Path(a.path).name for a in arts} == {"config.json", "model.safetensors"}
 
     # loading and predicting: tests/test_ecosystem.py, in a fresh process (code_paths replaces tgm modules)
+
+
+def test_the_demos_run_carries_each_tasks_tags_and_the_report_reads_them(tmp_path):
+    """Reports group tasks by what the study logged (Table III's dark-object tasks), not by the simulator's code."""
+    from tgm.track import Tracker
+    from tgm.track import contract as c
+    from tgm.track.stages import log_demos
+    from tgm_reports.study import load_study
+
+    t = Tracker(f"sqlite:///{tmp_path / 'mlflow.db'}", "tags")
+    parent = t.start_parent(c.study_run_name("tags"))
+    manifest = {"tasks": ["stack_cups", "open_drawer", "setup_chess"], "episodes_per_task": 1, "seed": 0,
+                "image_size": 16, "content_hash": "h", "episodes": {}}
+    log_demos(t, parent, manifest, "dk")
+    t.end(parent)
+    study = load_study("tags", f"sqlite:///{tmp_path / 'mlflow.db'}", parent)
+    assert sorted(study.tasks_tagged("dark_objects")) == ["setup_chess", "stack_cups"]
+    assert "open_drawer" not in study.task_tags

@@ -195,6 +195,19 @@ def parse_success_mean_metric(name: str) -> str | None:
     return m["task"] if m else None
 
 
+TASK_TAGS_PREFIX = "task_tags/"    # the demos run's task_tags/<task> = its tags, comma-separated
+
+
+def task_tags_tag(task: str) -> str:
+    return f"{TASK_TAGS_PREFIX}{task}"
+
+
+def parse_task_tags(tags: dict) -> dict[str, tuple[str, ...]]:
+    """{task: its tags} from a demos run's tags."""
+    return {k[len(TASK_TAGS_PREFIX):]: tuple(t for t in v.split(",") if t) for k, v in tags.items()
+            if k.startswith(TASK_TAGS_PREFIX)}
+
+
 def study_success_metric(variant: str) -> str:
     """The study run's ``success_avg/<variant>``."""
     return f"{SUCCESS_AVG}/{variant}"

@@ -34,9 +34,13 @@ def _interval(manifest: dict | None) -> list[float] | None:
 
 
 def log_demos(tr: Tracker, parent: str, manifest: dict, content_key: str, flow_run_id=None, cached=False) -> str:
+    from tgm.sim.tasks import task_tags
+
     params = {k: manifest[k] for k in ("tasks", "episodes_per_task", "seed", "image_size")}
+    kinds = {c.task_tags_tag(t): ",".join(task_tags(t)) for t in manifest["tasks"] if task_tags(t)}   # table groups
     with tr.child(parent, "demos", c.demos_run_name(), params=params,
-                  tags=_common_tags("demos", content_key, flow_run_id, cached), interval=_interval(manifest)) as rid:
+                  tags=_common_tags("demos", content_key, flow_run_id, cached, **kinds),
+                  interval=_interval(manifest)) as rid:
         tr.set_lineage(rid, input_hashes={"demos": manifest.get("content_hash", "")}, flow_run_id=flow_run_id,
                        stage="demos")
         tr.log_dataset(rid, "demos", manifest.get("content_hash", ""), context="output",

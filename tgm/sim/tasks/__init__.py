@@ -40,6 +40,16 @@ def paper_source(name: str) -> str:
     return f"Table I: {TABLE1_COLUMNS[name]}" if name in TABLE1_COLUMNS else OTHER_SOURCES.get(name, "-")
 
 
+DARK_OBJECTS = "dark_objects"   # a task tag: its objects are dark on a dark background (Table III, colour inversion)
+
+
+def task_tags(name: str) -> tuple[str, ...]:
+    """What kind of task ``name`` is, as the tables group tasks (logged on a study's demos run, read by reports)."""
+    from tgm.sim.colors import DARK_TASKS
+
+    return (DARK_OBJECTS,) if name in DARK_TASKS else ()
+
+
 class UnknownTaskError(ValueError):
     pass
 
@@ -82,4 +92,4 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["TASK_NAMES", "get_task", "check_tasks", "UnknownTaskError"]
+__all__ = ["DARK_OBJECTS", "TASK_NAMES", "UnknownTaskError", "check_tasks", "get_task", "task_tags"]
