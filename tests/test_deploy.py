@@ -65,10 +65,9 @@ def test_prefect_deploy_and_deployment_run_against_a_real_server(tmp_path):
         worker = subprocess.Popen([str(BIN / "prefect"), "worker", "start", "--pool", "tgm-process"], cwd=tmp_path,
                                   env=env, stdout=open(tmp_path / "worker.log", "w"), stderr=subprocess.STDOUT,
                                   start_new_session=True)
-        params = {"preset": "smoke", "variants": ["full"], "experiment": "tgm-deploy-test", "runner": "dask-local",
-                  "overrides": ["demos.episodes_per_task=2", "train.steps=4", "train.checkpoint_every=4",
-                                "train.warmup_steps=1", "eval.episodes=1", "eval.repeats=1", "eval.workers=1",
-                                "eval.suites=[rlbench]"]}
+        # the flow's one parameter: a StudySpec (tgm_flows.spec), as a mapping
+        params = {"spec": {"preset": "tests", "variants": ["full"], "experiment": "tgm-deploy-test",
+                           "runner": "dask-local", "overrides": ["eval.episodes=1"]}}
         out = prefect("deployment", "run", "ablation/tgm", "--params", json.dumps(params), "--watch",
                       "--watch-timeout", "1200", timeout=1300)
         assert "Completed" in out, out[-3000:]
@@ -77,9 +76,9 @@ def test_prefect_deploy_and_deployment_run_against_a_real_server(tmp_path):
         client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'home' / '.tgm' / 'mlflow.db'}")
         exp = client.get_experiment_by_name("tgm-deploy-test")
         runs = {r.info.run_name: r for r in client.search_runs([exp.experiment_id], max_results=100)}
-        assert {"ablation/smoke", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= set(runs)
+        assert {"ablation/tests", "demos", "replay/optimized", "train/full", "evaluate/full/rlbench/none"} <= set(runs)
         # the deployment run honoured the runner parameter, as `tgm ablate --runner dask-local` does
-        assert runs["ablation/smoke"].data.tags["task_runner"] == "DaskTaskRunner"
+        assert runs["ablation/tests"].data.tags["task_runner"] == "DaskTaskRunner"
     finally:
         for p in (worker, server):
             if p is not None:
