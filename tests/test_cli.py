@@ -113,7 +113,7 @@ def test_help_lists_the_choices_and_completion_offers_them():
     env = {**os.environ, "_TGM_COMPLETE": "complete_bash", "COMP_WORDS": "tgm train --preset ", "COMP_CWORD": "3"}
     c = subprocess.run([str(Path(sys.executable).parent / "tgm")], env=env, capture_output=True, text=True,
                        timeout=120)
-    assert c.stdout.split() == ["smoke", "quick", "study", "standard", "paper"], c.stdout + c.stderr
+    assert c.stdout.split() == ["smoke", "quick", "study", "standard", "paper", "tests"], c.stdout + c.stderr
 
 
 def test_eval_caps_the_actions_per_episode(tmp_path):
