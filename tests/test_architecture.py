@@ -41,7 +41,6 @@ def test_each_shared_definition_has_one_home():
 # units known to be oversized, each with the issue that splits it; a unit that shrinks below the limit must leave
 # this list (the test fails), and no other unit may grow past it
 OVERSIZED = {
-    "tgm/train/loop.py:train_policy": "issue 25 (a trainer with setup / resume / step / finish)",
     "tgm/evaluate/rollout.py:run_episode": "issue 24 (the rollout)",
     "tgm/evaluate/suites.py:evaluate": "issue 23 (stage functions that take config sections)",
     "tgm/data/demos.py:generate_demos": "issue 23 (stage functions that take config sections)",
