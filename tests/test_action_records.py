@@ -94,3 +94,24 @@ def test_failure_table_counts_causes_from_records():
     assert sum(s[c] for c in ("ik_failure", "wrong_object", "dropped", "collision", "timeout")) == 2
     md = to_markdown(failure_table({"random+oracle": recs}))
     assert "stack_cups" in md and "random+oracle" in md
+
+
+def test_controller_samples_ik_like_rlbench():
+    """A pose the local IK misses but sampled IK reaches is executed (joint-space motion); one outside the
+    workspace still fails; the symmetric grasp is the hand's half turn about its own axis."""
+    from tgm.core.action import symmetric_grasp_euler
+    from tgm.core.geometry import euler_to_quat, quat_angle
+
+    e = (np.pi, 0.0, -2.6401)
+    assert abs(symmetric_grasp_euler(e)[2] - (-2.6401 + np.pi)) < 1e-6
+    env = TgmEnv("stack_cups", image_size=32)
+    env.reset_state_only(500001)
+    w = env.world
+    a = Action((-0.0342, 0.0257, 0.2876), e, True, False)
+    assert not w.reachable(a.position, a.quaternion)
+    r = w.execute(a)
+    assert not r.ik_failed and r.reached
+    p, q = w.robot.grasp_pose()
+    assert np.linalg.norm(p - a.position) < 0.01
+    assert min(quat_angle(q, a.quaternion), quat_angle(q, euler_to_quat(symmetric_grasp_euler(e)))) < 0.05
+    assert w.execute(Action((0.2, 0.6, 0.1), (np.pi, 0, 0), True, False)).ik_failed

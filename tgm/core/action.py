@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tgm.core.geometry import canonical_euler, euler_to_quat, wrap_angle
+from tgm.core.geometry import canonical_euler, euler_to_quat, quat_to_euler, wrap_angle
 
 ROTATION_RESOLUTION_DEG = 5.0
 ROTATION_BINS = int(round(360.0 / ROTATION_RESOLUTION_DEG))  # 72
@@ -55,6 +55,13 @@ def bins_to_euler(bins) -> np.ndarray:
     """Bin indices -> the bin-centre Euler angles in radians."""
     b = np.asarray(bins, dtype=np.float64)
     return wrap_angle(-np.pi + (b + 0.5) * np.deg2rad(ROTATION_RESOLUTION_DEG))
+
+
+def symmetric_grasp_euler(euler) -> np.ndarray:
+    """The same grasp with the hand turned half a turn about its own z axis (the Panda's parallel fingers look
+    the same): R Rz(pi), as canonical Euler angles."""
+    x, y, z, w = euler_to_quat(euler)
+    return canonical_euler(quat_to_euler((y, -x, w, -z)))      # q * (0, 0, 1, 0), xyzw
 
 
 def encode_rotation(euler) -> np.ndarray:

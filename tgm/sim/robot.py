@@ -133,27 +133,29 @@ class Panda:
             pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
         return err <= tol_m and ang <= 0.1
 
-    def ik_restarts_ok(self, position, quaternion, starts: int = 64, seed: int = 0,
-                       tol_m: float = 0.01) -> bool:
-        """Whether IK from any of ``starts`` random joint configurations (within the limits; the first is the rest
-        pose) reaches the target: a robust reachability probe, closer to a sampling planner than one local
-        solve. The arm's state is restored after."""
+    def ik_restarts(self, position, quaternion, starts: int = 64, seed: int = 0, tol_m: float = 0.01):
+        """A joint configuration reaching the target by IK from the first of ``starts`` starting points that
+        works (the rest pose, then random configurations within the limits), or None: a robust solve, as
+        RLBench's action mode samples IK configurations. The arm's state is restored after."""
         rng = np.random.default_rng(seed)
         saved = [pb.getJointState(self.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
-        ok = False
         try:
             for k in range(int(starts)):
                 start = REST_POSE if k == 0 else rng.uniform(self.lower, self.upper)
                 for j, v in zip(ARM_JOINTS, start):
                     pb.resetJointState(self.id, j, float(v), physicsClientId=self.c)
-                err, ang = self.ik_error(self.ik(position, quaternion), position, quaternion)
+                q = self.ik(position, quaternion)
+                err, ang = self.ik_error(q, position, quaternion)
                 if err <= tol_m and ang <= 0.1:
-                    ok = True
-                    break
+                    return q
         finally:
             for j, (v, dv) in zip(ARM_JOINTS, saved):
                 pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
-        return ok
+        return None
+
+    def ik_restarts_ok(self, position, quaternion, starts: int = 64, seed: int = 0, tol_m: float = 0.01) -> bool:
+        """Whether ``ik_restarts`` finds a configuration."""
+        return self.ik_restarts(position, quaternion, starts, seed, tol_m) is not None
 
     def hold(self, q) -> None:
         pb.setJointMotorControlArray(self.id, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=list(q),

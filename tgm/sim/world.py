@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import pybullet as pb
 
-from tgm.core.action import Action
+from tgm.core.action import Action, symmetric_grasp_euler
 from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
 from tgm.sim.colors import rgba
@@ -235,13 +235,61 @@ class World:
     # --- the motion layer: one keyframe action -----------------------------------------------------------
     def execute(self, action: Action, speed_m_s: float = 0.5) -> MotionResult:
         """Move the grasp frame to the action's pose (IK + Cartesian path through physics), then set the
-        gripper. A lifted approach when collisions are not ignored; a straight path when they are."""
-        result = self.move_to(np.asarray(action.position), np.asarray(action.quaternion),
-                              action.ignore_collisions, speed_m_s)
+        gripper. A lifted approach when collisions are not ignored; a straight path when they are.
+
+        A pose the local IK does not reach is solved as RLBench's action mode does, by sampling IK
+        configurations (``ik_samples``): the pose, else the hand's half-turn symmetric grasp (the Panda's
+        parallel fingers look the same), from random starts; a configuration found is reached by a joint-space
+        motion (after the lift). Poses the local IK reaches (every expert keyframe) move as before."""
+        position, quat = np.asarray(action.position, float), np.asarray(action.quaternion)
+        if self.reachable(position, quat):
+            result = self.move_to(position, quat, action.ignore_collisions, speed_m_s)
+        else:
+            q = self.ik_samples(position, action.euler)
+            if q is None:
+                return MotionResult(False, float("inf"), ik_failed=True)
+            result = self.move_joints(q, position, action.ignore_collisions)
         if result.ik_failed:
             return result
         self.actuate_gripper(action.gripper_open)
         return result
+
+    def ik_samples(self, position, euler, starts: int = 32):
+        """A joint configuration for the pose or its symmetric grasp from ``starts`` IK starts each, or None
+        (outside ``WORKSPACE``: None)."""
+        lo, hi = np.asarray(WORKSPACE[0]), np.asarray(WORKSPACE[1])
+        if np.any(position < lo) or np.any(position > hi):
+            return None
+        for e in (euler, symmetric_grasp_euler(euler)):
+            q = self.robot.ik_restarts(position, euler_to_quat(e), starts, seed=self._step_count)
+            if q is not None:
+                return q
+        return None
+
+    def move_joints(self, q_target, position, ignore_collisions: bool, speed_rad_s: float = 1.5) -> MotionResult:
+        """A joint-space motion to ``q_target`` (after lifting 6 cm straight up unless collisions are ignored),
+        settled through physics; the grasp point's error to ``position`` decides ``reached``."""
+        substeps = 4
+        if not ignore_collisions:
+            start, start_q = self.robot.grasp_pose()
+            lift = np.array([start[0], start[1], max(start[2], position[2]) + 0.06])
+            if lift[2] - start[2] > 0.01 and self.reachable(lift, start_q):
+                self.move_to(lift, start_q, True)
+        q0 = np.asarray(self.robot.joint_state()[0][:7], float)
+        q1 = np.asarray(q_target, float)
+        ticks = max(2, int(np.ceil(np.abs(q1 - q0).max() / speed_rad_s * self.physics_hz / substeps)))
+        for i in range(1, ticks + 1):
+            self.robot.hold(q0 + (q1 - q0) * i / ticks)
+            self.step(substeps)
+        for _ in range(int(0.6 * self.physics_hz / substeps)):
+            self.robot.hold(q1)
+            self.step(substeps)
+            _, dq = self.robot.joint_state()
+            if np.abs(dq[:7]).max() < 0.05:
+                break
+        pos, _ = self.robot.grasp_pose()
+        err = float(np.linalg.norm(pos - np.asarray(position)))
+        return MotionResult(err < 0.02, err)
 
     def reachable(self, position, quaternion, tol_m: float = 0.01) -> bool:
         position = np.asarray(position)
