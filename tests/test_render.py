@@ -142,3 +142,19 @@ def test_multi_peak_target_adds_and_renormalises():
     assert torch.allclose(h, (ha + hb) / 2, atol=1e-6)
     masked = gaussian_heatmaps(torch.stack([a, b])[None], UNIT, 20, mask=torch.tensor([[True, False]]))
     assert torch.allclose(masked, ha, atol=1e-6)
+
+
+def test_back_project_keeps_to_the_action_space():
+    """A heatmap peaked below the table decodes to the lowest voxel the action space allows; with no voxel of
+    the cube inside it, or ``allowed=None``, to the peak itself."""
+    from tgm.core.bounds import ACTION_BOUNDS
+
+    t = torch.tensor([[[0.1, 0.0, -0.015]]])
+    b = torch.tensor([[0.025, -0.075, -0.017, 0.175, 0.075, 0.133]])
+    h = gaussian_heatmaps(t, b, 24, 1.5)
+    free, kept = back_project(h, b, allowed=None), back_project(h, b)
+    assert free[0, 2] < ACTION_BOUNDS[2] <= kept[0, 2] < ACTION_BOUNDS[2] + 0.15 / 24
+    assert torch.allclose(free[0, :2], kept[0, :2])
+    below = torch.tensor([[0.025, -0.075, -0.5, 0.175, 0.075, -0.35]])
+    hb = gaussian_heatmaps(torch.tensor([[[0.1, 0.0, -0.4]]]), below, 24, 1.5)
+    assert torch.allclose(back_project(hb, below), back_project(hb, below, allowed=None))

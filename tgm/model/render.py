@@ -29,7 +29,7 @@ from typing import NamedTuple, Sequence
 import torch
 
 # A 0.9 m cube in metres; table top at z = 0 (the scene frame of tgm.sim).
-from tgm.core.bounds import SCENE_BOUNDS
+from tgm.core.bounds import ACTION_BOUNDS, SCENE_BOUNDS
 
 VIEWS = ("top", "front", "side")
 
@@ -228,14 +228,25 @@ def view_grid_scores(heatmaps: torch.Tensor) -> torch.Tensor:
     return t[:, :, :, None] + f[:, None, :, :] + s[:, :, None, :]
 
 
-def back_project(heatmaps: torch.Tensor, bounds) -> torch.Tensor:
-    """Heatmaps [B, 3, S, S] -> the world xyz [B, 3] of the grid voxel with the highest summed score."""
+def back_project(heatmaps: torch.Tensor, bounds, allowed=ACTION_BOUNDS) -> torch.Tensor:
+    """Heatmaps [B, 3, S, S] -> the world xyz [B, 3] of the grid voxel with the highest summed score among the
+    voxels whose centres lie inside ``allowed`` (the action space: a pose outside it ends an episode as an IK
+    failure; None, or a cube with no voxel inside, for all voxels)."""
     bsz, _, size, _ = heatmaps.shape
-    scores = view_grid_scores(heatmaps).reshape(bsz, -1)
-    best = scores.argmax(dim=1)
+    b = as_bounds(bounds, bsz, heatmaps.device)
+    scores = view_grid_scores(heatmaps)
+    if allowed is not None:
+        lo, hi = b[:, :3], b[:, 3:]
+        centres = lo[:, :, None] + (torch.arange(size, device=b.device) + 0.5)[None, None] * ((hi - lo) / size)[:, :, None]
+        a = torch.as_tensor(allowed, dtype=centres.dtype, device=b.device)
+        ok = (centres >= a[:3, None]) & (centres <= a[3:, None])                       # [B, 3, S]
+        inside = ok[:, 0, :, None, None] & ok[:, 1, None, :, None] & ok[:, 2, None, None, :]
+        has = inside.flatten(1).any(1)[:, None, None, None]
+        scores = scores.masked_fill(has & ~inside, float("-inf"))
+    best = scores.reshape(bsz, -1).argmax(dim=1)
     ix, iy, iz = best // (size * size), (best // size) % size, best % size
     n = (torch.stack([ix, iy, iz], dim=1).float() + 0.5) / size
-    return denormalise(n, as_bounds(bounds, bsz, heatmaps.device))
+    return denormalise(n, b)
 
 
 def gaussian_heatmaps(targets: torch.Tensor, bounds, size: int, sigma: float = 1.5,

@@ -14,6 +14,7 @@ import numpy as np
 import pybullet as pb
 
 from tgm.core.action import Action, symmetric_grasp_euler
+from tgm.core.bounds import ACTION_BOUNDS
 from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
 from tgm.sim.colors import rgba
@@ -22,7 +23,7 @@ from tgm.sim.robot import FINGER_JOINTS, MotionResult, Panda
 TABLE_HALF = (0.6, 0.7, 0.375)     # the table is a solid block from the floor (z = -0.75) to z = 0
 TABLE_COLOR = (0.62, 0.5, 0.38)
 FLOOR_Z = -0.75
-WORKSPACE = ((-0.32, -0.42, -0.005), (0.52, 0.42, 0.85))   # reachable, rendered region (inside SCENE_BOUNDS)
+WORKSPACE = (ACTION_BOUNDS[:3], ACTION_BOUNDS[3:])   # reachable, rendered region (inside SCENE_BOUNDS)
 
 
 @dataclass
