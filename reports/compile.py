@@ -15,6 +15,7 @@ from pathlib import Path
 
 from tgm_reports import plots, sampling, tables
 from tgm_reports.claims import table_claims
+from tgm_reports.failures import failure_table, load_records
 from tgm_reports.study import Study, load_study
 
 # the report's tables in its order: the claims first, then the paper's tables
@@ -39,7 +40,7 @@ def _study_head(study: Study) -> list[str]:
 
 
 def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md",
-                remedies: Study | None = None) -> dict[str, Path]:
+                remedies: Study | None = None, failures: dict | None = None) -> dict[str, Path]:
     """Every table (md, tex, csv), the figures and one Markdown file; ``remedies``: a second study whose remedy
     pairs (Sec. III-A) get their own section, headed by the run that made them."""
     out = Path(out_dir)
@@ -66,6 +67,8 @@ def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md",
                    + ", ".join(f"`{n}`" for n in study.failed), ""]
     for t in build_tables(study):
         emit(t)
+    if failures:   # the episode records' failure analysis (tgm_reports.failures)
+        emit(failure_table(failures))
     if remedies is not None:
         md_all += [f"## Sec. III-A: the remedy pairs (experiment {remedies.experiment})", "",
                    "Full against each wo_<remedy> on the task that remedy targets, from their own study:", "",
@@ -119,7 +122,8 @@ def compile_report(experiment: str, out_dir: str | Path, tracking_uri: str | Non
     ``log_to_parent`` also logs the output folder to the parent run under ``report/``."""
     study = load_study(experiment, tracking_uri, parent_run_id)
     remedies = load_study(remedies_experiment, tracking_uri) if remedies_experiment else None
-    written = write_study(study, out_dir, markdown, remedies)
+    written = write_study(study, out_dir, markdown, remedies,
+                          failures=load_records(experiment, tracking_uri, study.parent_id))
     if log_to_parent:
         from tgm.track import Tracker
 

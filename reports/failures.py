@@ -8,6 +8,11 @@ and the first action's translation and rotation error against the expert's first
 state is the expert's). Records without per-action data count in the causes only.
 
     python -m tgm_reports.failures --records EVAL_DIR/episodes.jsonl [--variant NAME] [--out failures.md]
+    python -m tgm_reports.failures --records BEFORE/episodes.jsonl --records AFTER/episodes.jsonl --paired
+
+``--paired``: the second set against the first on their shared (task, seed) episodes, per task and pooled:
+successes, the exact McNemar test (n10 = only the first succeeds, n01 = only the second), IK failures and
+episodes with a target outside the object region.
 """
 
 from __future__ import annotations
@@ -65,8 +70,51 @@ def failure_table(by_variant: dict[str, list[dict]]) -> Table:
                  "task", [Column(k, best=b) for k, b in COLUMNS], blocks,
                  notes=["ik_robust_reachable / ik_symmetric_reachable: IK failures whose target IK reaches from "
                         "64 random starts / with the gripper turned 180 degrees about its axis.",
-                        "outside_region: episodes with a target more than 5 cm (x, y) outside the box around the "
-                        "scene's objects; first_action_*: the first action against the expert's first keyframe."])
+                        "outside_region: episodes with a target outside the task's object region "
+                        "(Task.object_region: stack_cups where a cup can stand, plus a cup radius, from the "
+                        "action space's floor to 0.45 m; other tasks the box 5 cm around the scene's objects "
+                        "at the start); first_action_*: the first action against the expert's first keyframe."])
+
+
+def refresh_regions(records: list[dict]) -> list[dict]:
+    """Records with ``object_region`` and each action's ``region_dist_m`` recomputed from the task's current
+    ``object_region`` (the scene rebuilt from the record's seed and setting, not rendered)."""
+    from tgm.evaluate.actions import region_distance
+    from tgm.sim.env import TgmEnv
+
+    envs, out = {}, []
+    for r in records:
+        key = (r["task"], r.get("perturbation"))
+        env = envs.get(key) or envs.setdefault(key, TgmEnv(r["task"], image_size=16, perturbation=key[1]))
+        env.reset_state_only(int(r["seed"]))
+        box = env.task.object_region(env.world)
+        acts = [{**a, "region_dist_m": round(region_distance(a["position"], box), 4)} for a in r.get("actions", [])]
+        out.append({**r, "actions": acts, "object_region": [[round(float(v), 4) for v in b] for b in box]})
+    for env in envs.values():
+        env.close()
+    return out
+
+
+def paired_summary(before: list[dict], after: list[dict]) -> dict:
+    """``after`` against ``before`` on their shared (task, seed) episodes: per task and ``all``."""
+    from tgm.evaluate.stats import mcnemar_exact
+
+    a = {(r["task"], r["seed"]): r for r in before}
+    b = {(r["task"], r["seed"]): r for r in after}
+    keys = sorted(set(a) & set(b))
+    out = {}
+    for task in sorted({k[0] for k in keys}) + ["all"]:
+        ks = [k for k in keys if task in ("all", k[0])]
+        x = [int(bool(a[k]["success"])) for k in ks]
+        y = [int(bool(b[k]["success"])) for k in ks]
+        t = mcnemar_exact(x, y)
+        sa, sb = summarise([a[k] for k in ks]), summarise([b[k] for k in ks])
+        out[task] = {"n": len(ks), "before": sum(x), "after": sum(y), "n10": int(t["n10"]), "n01": int(t["n01"]),
+                     "pvalue": round(float(t["pvalue"]), 4),
+                     "ik_failure": [sa["ik_failure"], sb["ik_failure"]],
+                     "outside_region": [sa["outside_region"], sb["outside_region"]],
+                     "causes_after": {c: sb[c] for c in CAUSES if sb[c]}}
+    return out
 
 
 def load_records(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None
@@ -105,10 +153,18 @@ def main(argv=None) -> None:
     ap.add_argument("--variant", action="append", help="a name per --records (default: the folder names)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--json", action="store_true", help="print the per-task numbers as JSON")
+    ap.add_argument("--paired", action="store_true", help="the second --records against the first")
+    ap.add_argument("--refresh-regions", action="store_true", help="recompute the object regions from the tasks")
     a = ap.parse_args(argv)
     names = a.variant or [p.parent.name for p in a.records]
     by_variant = {n: [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
                   for n, p in zip(names, a.records)}
+    if a.refresh_regions:
+        by_variant = {n: refresh_regions(rs) for n, rs in by_variant.items()}
+    if a.paired:
+        first, second = list(by_variant.values())[:2]
+        print(json.dumps(paired_summary(first, second), indent=1))
+        return
     if a.json:
         print(json.dumps({v: {t: summarise([r for r in rs if r["task"] == t]) for t in sorted({r["task"] for r in rs})}
                           for v, rs in by_variant.items()}, indent=1))

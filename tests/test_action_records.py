@@ -23,7 +23,9 @@ def test_oracle_records_every_action_and_no_expert_reference():
     first = rec["actions"][0]
     assert not first["ik_failed"] and first["reached"] and first["held"]        # the first grasp holds a cup
     assert np.linalg.norm(np.subtract(first["position"], first["reached_position"])) < 0.01
-    assert all(a["region_dist_m"] == 0.0 for a in rec["actions"])              # the expert stays by the cups
+    assert all(a["region_dist_m"] == 0.0 for a in rec["actions"])              # the expert stays in the region
+    lo, hi = rec["object_region"]
+    assert lo[2] == -0.005 and hi[2] == 0.45                                  # stack_cups states its own region
 
 
 def test_unreachable_target_is_probed_and_compared_with_the_expert():

@@ -4,7 +4,7 @@ seed, and what the controller made of it (small: numbers only, no images).
 Each action of an episode record's ``actions`` list holds ``position`` (m), ``euler`` (rad), ``gripper_open``,
 ``ignore_collisions``, the controller's outcome (``ik_failed``, ``reached``, ``error_m``), the grasp pose it
 reached (``reached_position``, ``reached_euler``), the objects held after it, ``region_dist_m`` (the target's
-distance outside the episode's object region, 0 inside; ``World.object_box``), the expert's keyframe of the same
+distance outside the task's object region, 0 inside; ``Task.object_region``), the expert's keyframe of the same
 index where the seed's expert plan has one (``expert``, with ``position_error_m`` and ``rotation_error_deg``), and
 for an IK failure the reachability probe (``World.reachability_probe``: robust IK with restarts, symmetric yaw).
 """

@@ -155,7 +155,8 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         info, obs = env.info(), proprio_observation(env)
     instruction = info["instruction"]
     world = env.world
-    box = world.object_box()
+    region = getattr(env.task, "object_region", None)      # tasks outside tgm.sim.tasks may not define it
+    box = region(world) if callable(region) else world.object_box()
     monitor = CollisionMonitor(world)
     world.step_hooks.append(monitor)
     frames, captions = ([_front_frame(obs, strip_camera)], ["reset"]) if want_frames else ([], [])

@@ -37,6 +37,11 @@ class Task:
     def success(self, world: World) -> bool:
         raise NotImplementedError
 
+    def object_region(self, world: World) -> tuple[np.ndarray, np.ndarray]:
+        """The box (lo, hi) every target of a sensible action lies in, for the failure analysis: by default the
+        box around the scene's objects at the episode's start (``World.object_box``); a task may state its own."""
+        return world.object_box()
+
     # --- helpers shared by tasks ------------------------------------------------------------------------
     @staticmethod
     def act(position, yaw: float = 0.0, open_: bool = True, ignore_collisions: bool = False,

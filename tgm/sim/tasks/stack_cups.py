@@ -30,6 +30,7 @@ GRASP_DEPTH = 0.016      # grasp point below the rim
 PLACE_GAP = 0.006        # drop height when setting a cup on the stack
 MAXIMAL = True
 MODES = ("random", "black", "dark")
+X_RANGE, Y_RANGE = (-0.1, 0.24), (-0.22, 0.22)     # where the cups' centres are sampled
 
 
 def _build_cup(world, name, position, yaw, color, scale, role, semantic):
@@ -100,11 +101,17 @@ class StackCups(Task):
         s_m = pert.scale_for("manipulated") if pert is not None else 1.0
         s_r = pert.scale_for("receiver") if pert is not None else 1.0
         r_out = (CUP_R + WALL_T / 2) * max(s_m, s_r)
-        spots = self.sample_positions(rng, 3, 2 * r_out + 0.075, x_range=(-0.1, 0.24), y_range=(-0.22, 0.22))
+        spots = self.sample_positions(rng, 3, 2 * r_out + 0.075, x_range=X_RANGE, y_range=Y_RANGE)
         yaws = rng.uniform(0, 2 * np.pi / N_WALLS, size=3)
         self.base = _build_cup(world, "cup_base", spots[0], yaws[0], COLORS[base_color], s_r, "receiver", True)
         self.cups = [_build_cup(world, f"cup_{i}", spots[1 + i], yaws[1 + i], COLORS[c], s_m, "manipulated",
                                 False) for i, c in enumerate(colors)]
+
+    def object_region(self, world):
+        """Where a cup can stand (the layout's ranges plus a cup's outer radius), from the action space's floor
+        to 0.45 m (a stack of three and the retreat above it)."""
+        r = max(o.size[0] + o.size[1] / 2 for o in [self.base, *self.cups])
+        return np.array([X_RANGE[0] - r, Y_RANGE[0] - r, -0.005]), np.array([X_RANGE[1] + r, Y_RANGE[1] + r, 0.45])
 
     def _grasp(self, world, obj):
         """Grasp pose on the wall facing the table's centre line (y = 0): position and gripper yaw."""
