@@ -51,6 +51,7 @@ import re
 STAGES = ("demos", "replay", "train", "evaluate", "report")
 PARENT_STAGE = "study"
 PARENT_TAG = "mlflow.parentRunId"
+NOTE_TAG = "mlflow.note.content"   # a run's description in the MLflow UI
 NO_PERTURBATION = "none"          # the ``setting`` of an unperturbed evaluation
 TEST_SPLIT = "test"               # held-out seeds; "train" = the training seeds
 TRAIN_SPLIT = "train"
@@ -192,6 +193,19 @@ def success_n_metric(task: str) -> str:
 def parse_success_mean_metric(name: str) -> str | None:
     m = _MEAN.match(name)
     return m["task"] if m else None
+
+
+TASK_TAGS_PREFIX = "task_tags/"    # the demos run's task_tags/<task> = its tags, comma-separated
+
+
+def task_tags_tag(task: str) -> str:
+    return f"{TASK_TAGS_PREFIX}{task}"
+
+
+def parse_task_tags(tags: dict) -> dict[str, tuple[str, ...]]:
+    """{task: its tags} from a demos run's tags."""
+    return {k[len(TASK_TAGS_PREFIX):]: tuple(t for t in v.split(",") if t) for k, v in tags.items()
+            if k.startswith(TASK_TAGS_PREFIX)}
 
 
 def study_success_metric(variant: str) -> str:

@@ -244,7 +244,7 @@ class Trainer:
 
         self.indices = StepIndices(self.sampler, start, stop)
         data = StepBatches(self.samples, self.cfg.augment, self.tc.seed, self.rank, self.world)
-        return step_loader(data, self.indices, self.tc.workers, pin_memory=self.device.type == "cuda")
+        return step_loader(data, self.indices, self.cfg.train.workers, pin_memory=self.device.type == "cuda")
 
     def heatmap_norm(self, batch: dict):
         """Data-parallel shards: each heatmap term divided by the global batch's valid views over the ranks."""
@@ -388,6 +388,10 @@ class Trainer:
             "devices": self.world, "parameters": sum(p.numel() for p in self.net.parameters()),
         }
         manifest["success_checks"] = _success_check_summary(success_curve, manifest["diagnosis"])
+        from tgm.train.action_errors import action_error_metrics   # translation / rotation errors (cm, deg)
+
+        manifest["action_errors"] = action_error_metrics(self.ema if self.ema is not None else self.net, self.cfg,
+                                                         self.samples, self.embedding, tc.seed)
         write_manifest(self.out_dir, manifest)
         return manifest
 
