@@ -137,6 +137,8 @@ class Trainer:
         self.rank, self.world = world()
         self.device = rank_device(select_device(self.tc.device) if device is None else torch.device(device),
                                   self.rank)
+        if self.device.type == "cuda":
+            torch.cuda.set_device(self.device)      # NCCL's collectives (the setup's barrier) use the current device
         self.config_dict = cfg.model_dump(mode="json")
         self.start, self.history, self.wall_before = 0, [], 0.0
         self.mixed = {"samples": 0, "intra_task": 0, "cross_task": 0, "both": 0}   # the mixup rates' counts
