@@ -180,14 +180,21 @@ def dask_resources(gpus: int):
 
 
 def check_dask_workers(address: str) -> None:
-    """Every worker of the Dask cluster at ``address`` must reach the flow's Prefect server: a worker without
-    ``PREFECT_API_URL`` is given the flow's one, and without one on the flow either the run is refused (a worker
-    would start a server of its own, whose task runs the flow never sees)."""
+    """Every worker of the Dask cluster at ``address`` must reach the flow's Prefect server: a worker on another
+    host without ``PREFECT_API_URL`` is given the flow's one, and without one on the flow either the run is
+    refused (the worker would start a server of its own, whose task runs the flow never sees). Workers on this
+    host (127.0.0.1) share its Prefect home and need none."""
+    from urllib.parse import urlparse
+
     from distributed import Client
+
+    def remote(worker: str) -> bool:
+        return (urlparse(worker).hostname or "") not in ("127.0.0.1", "localhost", "::1")
 
     url = os.environ.get("PREFECT_API_URL")
     with Client(address, timeout=30) as client:
-        missing = [w for w, v in client.run(lambda: os.environ.get("PREFECT_API_URL")).items() if not v]
+        missing = [w for w, v in client.run(lambda: os.environ.get("PREFECT_API_URL")).items()
+                   if not v and remote(w)]
         if not missing:
             return
         if not url:

@@ -112,7 +112,12 @@ def test_dask_workers_get_the_flows_prefect_server_or_the_run_is_refused(monkeyp
 
     from tgm_flows.common import make_task_runner
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None,
+    from distributed.utils import get_ip
+
+    host = get_ip()          # the machine's outward address: a worker "on another host" than 127.0.0.1
+    if host.startswith("127."):
+        pytest.skip("this machine has no address but the loopback one")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None, host=host,
                       env={"PREFECT_API_URL": ""}) as cl:
         spec = "dask://" + cl.scheduler_address.split("://", 1)[1]
         monkeypatch.delenv("PREFECT_API_URL", raising=False)
