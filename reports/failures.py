@@ -43,6 +43,9 @@ def summarise(records: list[dict]) -> dict:
     out["ik_symmetric_reachable"] = sum(bool(p.get("restarts_symmetric_yaw")) for p in probes)
     out["outside_region"] = sum(any((a.get("region_dist_m") or 0) > 0 for a in r.get("actions", []))
                                 for r in records)
+    out["outside_by_failure"] = sum(any((a.get("region_dist_m") or 0) > 0 and (r.get("failed_at") is None
+                                                                              or a["index"] <= r["failed_at"])
+                                        for a in r.get("actions", [])) for r in records)
     first = [r["actions"][0]["expert"] for r in records if r.get("actions") and "expert" in r["actions"][0]]
     out["first_action_cm_median"] = _median([100 * e["position_error_m"] for e in first])
     out["first_action_deg_median"] = _median([e["rotation_error_deg"] for e in first])
@@ -51,7 +54,7 @@ def summarise(records: list[dict]) -> dict:
 
 COLUMNS = [("episodes", None), ("success", "max"), *[(c, "min") for c in CAUSES[:5]],
            ("failed_at_median", None), ("ik_robust_reachable", None), ("ik_symmetric_reachable", None),
-           ("outside_region", "min"), ("first_action_cm_median", "min"), ("first_action_deg_median", "min")]
+           ("outside_region", "min"), ("outside_by_failure", "min"), ("first_action_cm_median", "min"), ("first_action_deg_median", "min")]
 
 
 def failure_table(by_variant: dict[str, list[dict]]) -> Table:
@@ -73,7 +76,8 @@ def failure_table(by_variant: dict[str, list[dict]]) -> Table:
                         "outside_region: episodes with a target outside the task's object region "
                         "(Task.object_region: stack_cups where a cup can stand, plus a cup radius, from the "
                         "action space's floor to 0.45 m; other tasks the box 5 cm around the scene's objects "
-                        "at the start); first_action_*: the first action against the expert's first keyframe."])
+                        "at the start and the expert's keyframes); outside_by_failure: those with such a target at or "
+                        "before the action the episode failed at; first_action_*: the first action against the expert's first keyframe."])
 
 
 def refresh_regions(records: list[dict]) -> list[dict]:
@@ -87,7 +91,8 @@ def refresh_regions(records: list[dict]) -> list[dict]:
         key = (r["task"], r.get("perturbation"))
         env = envs.get(key) or envs.setdefault(key, TgmEnv(r["task"], image_size=16, perturbation=key[1]))
         env.reset_state_only(int(r["seed"]))
-        box = env.task.object_region(env.world)
+        plan = r.get("expert_plan") or [a["expert"]["position"] for a in r.get("actions", []) if "expert" in a]
+        box = env.task.object_region(env.world, plan or None)
         acts = [{**a, "region_dist_m": round(region_distance(a["position"], box), 4)} for a in r.get("actions", [])]
         out.append({**r, "actions": acts, "object_region": [[round(float(v), 4) for v in b] for b in box]})
     for env in envs.values():
@@ -113,6 +118,7 @@ def paired_summary(before: list[dict], after: list[dict]) -> dict:
                      "pvalue": round(float(t["pvalue"]), 4),
                      "ik_failure": [sa["ik_failure"], sb["ik_failure"]],
                      "outside_region": [sa["outside_region"], sb["outside_region"]],
+                     "outside_by_failure": [sa["outside_by_failure"], sb["outside_by_failure"]],
                      "causes_after": {c: sb[c] for c in CAUSES if sb[c]}}
     return out
 

@@ -8,7 +8,8 @@ median and 90th percentile. ``view_report`` adds, per stage-1 view, whether the 
 many rendered pixels lie within 2 px of it and where the view's heatmap peak falls (cm from the target in the
 view's plane): the measurements behind a mislocalisation.
 
-    python -m tgm.evaluate.keyframes --policy POLICY_DIR --tasks stack_cups,... --episodes 10 [--out FILE]
+    python -m tgm.evaluate.keyframes --policy POLICY_DIR --tasks stack_cups,... --episodes 10 [--views] [--out FILE]
+    python -m tgm.evaluate.keyframes --summarise FILE       # the per-view summary of a --views run
 """
 
 from __future__ import annotations
@@ -152,15 +153,43 @@ def view_report(net, sample: dict) -> list[dict]:
     return rows
 
 
+def views_summary(rows: list[dict]) -> dict:
+    """Per task and view, over samples with a view report: the share with the target inside the view, the median
+    occupied pixels within 2 px of it, and the median and 90th percentile of the peak's error (cm); and how
+    often the translation error exceeds 5 cm while that view's peak is within 5 cm (the other views chose)."""
+    out = {}
+    for task in sorted({r["task"] for r in rows if r.get("views")}):
+        rs = [r for r in rows if r["task"] == task and r.get("views")]
+        per = {}
+        for v, name in enumerate(("top", "front", "side")):
+            pk = np.array([r["views"][v]["peak_error_cm"] for r in rs])
+            per[name] = {"inside": round(float(np.mean([r["views"][v]["target_inside"] for r in rs])), 3),
+                         "occupied_near_median": float(np.median([r["views"][v]["occupied_near"] for r in rs])),
+                         "peak_cm_median": round(float(np.median(pk)), 2),
+                         "peak_cm_p90": round(float(np.percentile(pk, 90)), 2),
+                         "peak_within_5cm_but_miss": int(sum(r["views"][v]["peak_error_cm"] <= 5
+                                                             and r["translation_m"] > 0.05 for r in rs))}
+        out[task] = {"n": len(rs), "miss_over_5cm": int(sum(r["translation_m"] > 0.05 for r in rs)), **per}
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description="open-loop action errors on validation keyframes")
-    ap.add_argument("--policy", required=True)
-    ap.add_argument("--tasks", required=True)
+    ap.add_argument("--policy")
+    ap.add_argument("--tasks")
+    ap.add_argument("--summarise", help="print the views summary of an --out file of an earlier --views run")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--views", action="store_true", help="add the per-view report of each sample")
     ap.add_argument("--out")
     a = ap.parse_args(argv)
+    if a.summarise:
+        from pathlib import Path
+
+        print(json.dumps(views_summary(json.loads(Path(a.summarise).read_text())["samples"]), indent=1))
+        return
+    if not (a.policy and a.tasks):
+        ap.error("--policy and --tasks are required")
     import torch
 
     from tgm.model.policy import load_checkpoint_policy

@@ -156,7 +156,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     instruction = info["instruction"]
     world = env.world
     region = getattr(env.task, "object_region", None)      # tasks outside tgm.sim.tasks may not define it
-    box = region(world) if callable(region) else world.object_box()
+    box = region(world, plan) if callable(region) else world.object_box()
     monitor = CollisionMonitor(world)
     world.step_hooks.append(monitor)
     frames, captions = ([_front_frame(obs, strip_camera)], ["reset"]) if want_frames else ([], [])
@@ -224,6 +224,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
                    "table_contacts": monitor.table_hits, "object_contacts": monitor.object_hits},
         "perturbation_log": jsonable(getattr(world.perturbation, "log", {}) or {}),
         "actions": actions, "expert_plan_length": None if plan is None else len(plan),
+        "expert_plan": None if plan is None else [a[:3] for a in plan],
         "object_region": [[round(float(v), 4) for v in box[0]], [round(float(v), 4) for v in box[1]]],
     }
     if want_frames:

@@ -37,10 +37,16 @@ class Task:
     def success(self, world: World) -> bool:
         raise NotImplementedError
 
-    def object_region(self, world: World) -> tuple[np.ndarray, np.ndarray]:
+    def object_region(self, world: World, plan=None, margin_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
         """The box (lo, hi) every target of a sensible action lies in, for the failure analysis: by default the
-        box around the scene's objects at the episode's start (``World.object_box``); a task may state its own."""
-        return world.object_box()
+        box around the scene's objects at the episode's start (``World.object_box``) and the expert's keyframe
+        positions ``plan`` ([K, 3], where known), ``margin_m`` wider in x and y; a task may state its own."""
+        lo, hi = world.object_box(margin_m)
+        if plan is not None and len(plan):
+            p = np.asarray(plan, float)[:, :3]
+            m = np.array([margin_m, margin_m, 0.0])
+            lo, hi = np.minimum(lo, p.min(0) - m), np.maximum(hi, p.max(0) + m)
+        return lo, hi
 
     # --- helpers shared by tasks ------------------------------------------------------------------------
     @staticmethod

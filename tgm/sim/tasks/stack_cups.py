@@ -107,7 +107,7 @@ class StackCups(Task):
         self.cups = [_build_cup(world, f"cup_{i}", spots[1 + i], yaws[1 + i], COLORS[c], s_m, "manipulated",
                                 False) for i, c in enumerate(colors)]
 
-    def object_region(self, world):
+    def object_region(self, world, plan=None, margin_m: float = 0.05):
         """Where a cup can stand (the layout's ranges plus a cup's outer radius), from the action space's floor
         to 0.45 m (a stack of three and the retreat above it)."""
         r = max(o.size[0] + o.size[1] / 2 for o in [self.base, *self.cups])
