@@ -30,6 +30,8 @@ Methods of one policy's cell (full's success rate):
                             where deff > 1 (tgm.evaluate.stats.success_interval)
 
 Usage: python benchmarks/inference_calibration.py [--replicates 400] [--quick] [--out FILE]
+       python benchmarks/inference_calibration.py --confirm FILE [--confirm-replicates 3000]   (the second stage)
+       python benchmarks/inference_calibration.py --markdown docs/results/inference_calibration.json
 """
 
 from __future__ import annotations
@@ -100,11 +102,12 @@ def diff_methods(rng, x, y, boot: int) -> dict:
     est = d.mean((1, 2))
     ds = d.mean(2)                                                       # per-seed mean differences
     out = {}
-    lo, hi = _hier_boot(rng, d, boot)
-    n10, n01 = (d < 0).sum((1, 2)), (d > 0).sum((1, 2))
-    k = n10 + n01
-    p = np.where(k > 0, np.minimum(1.0, 2 * binom.cdf(np.minimum(n10, n01), np.maximum(k, 1), 0.5)), 1.0)
-    out["pooled_mcnemar_bootstrap"] = (lo, hi, ((lo > 0) | (hi < 0)) & (p < ALPHA))
+    if boot:                                   # boot=0: the report's methods alone (the confirmation runs)
+        lo, hi = _hier_boot(rng, d, boot)
+        n10, n01 = (d < 0).sum((1, 2)), (d > 0).sum((1, 2))
+        k = n10 + n01
+        p = np.where(k > 0, np.minimum(1.0, 2 * binom.cdf(np.minimum(n10, n01), np.maximum(k, 1), 0.5)), 1.0)
+        out["pooled_mcnemar_bootstrap"] = (lo, hi, ((lo > 0) | (hi < 0)) & (p < ALPHA))
     ss = ((ds - est[:, None]) ** 2).sum(1)
     se_z = np.sqrt(ss) / seeds                                           # plain sandwich
     z = norm.ppf(1 - ALPHA / 2)
@@ -134,8 +137,9 @@ def cell_methods(rng, x, boot: int) -> dict:
     out = {}
     wlo, whi = _wilson(p, seeds * n, z)
     out["wilson"] = (wlo, whi)
-    lo, hi = _hier_boot(rng, x, boot)
-    out["bootstrap_union_wilson"] = (np.minimum(lo, wlo), np.maximum(hi, whi))
+    if boot:
+        lo, hi = _hier_boot(rng, x, boot)
+        out["bootstrap_union_wilson"] = (np.minimum(lo, wlo), np.maximum(hi, whi))
     deff = design_effect(ps, p, n)
     n_eff = seeds * n / deff
     out["wilson_deff"] = _wilson(p, n_eff, z)
@@ -160,11 +164,11 @@ def run_cell(rng, reps: int, seeds: int, tasks: int, m: int, rate: float, sd: fl
     full_rate, delta = truth(rate, sd, tasks, BETA)
     alt = diff_methods(rng, x1, y1, boot)
     cells = cell_methods(rng, x1, boot)
-    for name in DIFF_METHODS:
+    for name in (m for m in DIFF_METHODS if m in alt):
         lo, hi, _ = alt[name]
         row[name] = dict(coverage=round(float(((lo <= delta) & (delta <= hi)).mean()), 4),
                          type_I=round(float(null[name][2].mean()), 4))
-    for name in CELL_METHODS:
+    for name in (m for m in CELL_METHODS if m in cells):
         lo, hi = cells[name]
         row["cell_" + name] = dict(coverage=round(float(((lo <= full_rate) & (full_rate <= hi)).mean()), 4))
     row["true_difference"], row["true_full_rate"] = round(delta, 4), round(full_rate, 4)
@@ -185,8 +189,90 @@ def summarize(rows: list[dict], reps: int) -> dict:
                      cells_type_I_over=int((t1 > TYPE_I_MAX).sum()),
                      worst_type_I_cell={k: rows[int(t1.argmax())][k] for k in ("seeds", "tasks", "episodes", "rate", "sd")})
         out[name] = s
-    # Monte Carlo standard error of a coverage of 95% from this many replicates
-    return dict(methods=out, mc_se_at_95=round(float(np.sqrt(0.95 * 0.05 / reps)), 4))
+    # what Monte Carlo noise alone gives an exactly calibrated method at this many replicates: cells outside the
+    # band, cells over the type-I limit (their binomial tail probabilities times the cells)
+    k = np.arange(reps + 1) / reps
+    pmf = binom.pmf(np.arange(reps + 1), reps, 1 - ALPHA)
+    outside = float(pmf[(k < lo_band - 1e-9) | (k > hi_band + 1e-9)].sum())
+    over = float(binom.sf(np.floor(TYPE_I_MAX * reps + 1e-9), reps, ALPHA))
+    return dict(methods=out, mc_se_at_95=round(float(np.sqrt(0.95 * 0.05 / reps)), 4),
+                calibrated_by_noise=dict(cells_coverage_outside_band=round(outside * len(rows), 1),
+                                         cells_type_I_over=round(over * len(rows), 1)))
+
+
+KEYS = ("seeds", "tasks", "episodes", "rate", "sd")
+CHOSEN = {"seed_t": True, "cell_wilson_deff_t": False}      # the report's methods (True: has a type-I error)
+
+
+def confirm(result: dict, reps: int, seed: int) -> dict:
+    """Every cell where a method the report uses falls outside the band (or over the type-I limit) at the first
+    stage's replicates, simulated again with ``reps`` (the report's methods alone: no bootstrap)."""
+    rng = np.random.default_rng(seed)
+    lo_band, hi_band = COVERAGE_BAND
+    flagged = [c for c in result["cells"] if any(
+        not lo_band <= c[m]["coverage"] <= hi_band or (t1 and c[m]["type_I"] > TYPE_I_MAX) for m, t1 in CHOSEN.items())]
+    rows = [run_cell(rng, reps, *(c[k] for k in ("seeds", "tasks", "episodes", "rate", "sd")), 0) for c in flagged]
+    out = {}
+    for m, t1 in CHOSEN.items():
+        cov = [r[m]["coverage"] for r in rows]
+        bad = [dict(**{k: r[k] for k in KEYS}, **r[m]) for r in rows
+               if not lo_band <= r[m]["coverage"] <= hi_band or (t1 and r[m]["type_I"] > TYPE_I_MAX)]
+        out[m] = dict(coverage_min=min(cov), coverage_max=max(cov), still_outside=bad,
+                      **({"type_I_max": max(r[m]["type_I"] for r in rows)} if t1 else {}))
+    return dict(replicates=reps, seed=seed, cells=len(rows), mc_se_at_95=round(float(np.sqrt(0.95 * 0.05 / reps)), 4),
+                methods=out, rows=rows)
+
+
+def _cell(c: dict) -> str:
+    return f"{c['seeds']} seeds, {c['tasks']} task(s), {c['episodes']} ep., {c['rate']:.0%}, SD {c['sd']}"
+
+
+def markdown(result: dict) -> str:
+    """The calibration table of docs/RESULTS.md's method note, from this script's JSON."""
+    lo, hi = result["coverage_band"]
+    n = len(result["cells"])
+    out = [f"| Method | Coverage of the 95% interval: min / mean / max | Cells outside {lo:.0%}-{hi:.0%} | "
+           f"Type-I error: mean / max | Cells over {result['type_I_max']:.0%} | Worst cell |",
+           "|:---|---:|---:|---:|---:|:---|"]
+    for name, m in result["methods"].items():
+        t1 = (f"{m['type_I_mean']:.1%} / {m['type_I_max']:.1%}", f"{m['cells_type_I_over']} of {n}") \
+            if "type_I_max" in m else ("—", "—")
+        worst = m.get("worst_type_I_cell") if "type_I_max" in m and m["type_I_max"] > result["type_I_max"] \
+            else m["worst_coverage_cell"]
+        out.append(f"| {name} | {m['coverage_min']:.1%} / {m['coverage_mean']:.1%} / {m['coverage_max']:.1%} | "
+                   f"{m['cells_coverage_outside_band']} of {n} | {t1[0]} | {t1[1]} | {_cell(worst)} |")
+    groups = sorted({(c["seeds"], c["sd"]) for c in result["cells"]})
+    out += ["", "Pooled over the cells of each (training seeds, seed SD): mean coverage / mean type-I error", "",
+            "| Method | " + " | ".join(f"{s} seeds, SD {sd}" for s, sd in groups) + " |",
+            "|:---|" + "---:|" * len(groups)]
+    for name in result["methods"]:
+        cells = []
+        for g in groups:
+            mine = [c[name] for c in result["cells"] if (c["seeds"], c["sd"]) == g]
+            txt = f"{np.mean([c['coverage'] for c in mine]):.1%}"
+            if "type_I" in mine[0]:
+                txt += f" / {np.mean([c['type_I'] for c in mine]):.1%}"
+            cells.append(txt)
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    reps = result["replicates"]
+    noise = summarize(result["cells"], reps)["calibrated_by_noise"]
+    out += ["", f"{reps} replicates per cell (Monte Carlo SE of a 95% coverage: {result['mc_se_at_95']:.1%}); an "
+            f"exactly calibrated method would, by that noise alone, have ~{noise['cells_coverage_outside_band']:.0f} "
+            f"cells outside the band and ~{noise['cells_type_I_over']:.0f} over the type-I limit."]
+    conf = result.get("confirmation")
+    if conf:
+        out += ["", f"Confirmation: the {conf['cells']} cells where a method the report uses missed, simulated again "
+                f"with {conf['replicates']} replicates (Monte Carlo SE {conf['mc_se_at_95']:.1%}):", "",
+                "| Method | Coverage: min / max | Type-I max | Cells still outside | Where |", "|:---|---:|---:|---:|:---|"]
+        for name, m in conf["methods"].items():
+            where = "; ".join(f"{_cell(c)}: {c['coverage']:.1%}" + (f", type-I {c['type_I']:.1%}" if "type_I" in c
+                                                                     else "") for c in m["still_outside"][:12])
+            more = len(m["still_outside"]) - 12
+            out.append(f"| {name} | {m['coverage_min']:.1%} / {m['coverage_max']:.1%} | "
+                       f"{m['type_I_max']:.1%} | " if "type_I_max" in m else
+                       f"| {name} | {m['coverage_min']:.1%} / {m['coverage_max']:.1%} | — | ")
+            out[-1] += f"{len(m['still_outside'])} | {where}{f'; {more} more' if more > 0 else ''} |"
+    return "\n".join(out) + "\n"
 
 
 def main(argv=None) -> int:
@@ -196,7 +282,26 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="two cells only (the default test suite's case)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", help="also write the JSON here")
+    ap.add_argument("--markdown", metavar="JSON", help="print the calibration table of a result file and exit")
+    ap.add_argument("--confirm", metavar="JSON", help="rerun the cells where the report's methods miss, in place")
+    ap.add_argument("--confirm-replicates", type=int, default=3000)
     a = ap.parse_args(argv)
+    if a.markdown:
+        with open(a.markdown) as f:
+            print(markdown(json.load(f)), end="")
+        return 0
+    if a.confirm:
+        with open(a.confirm) as f:
+            result = json.load(f)
+        t0 = time.perf_counter()
+        result["confirmation"] = confirm(result, a.confirm_replicates, a.seed + 1)
+        result["confirmation"].update(wall_time_s=round(time.perf_counter() - t0, 1),
+                                      command="python benchmarks/inference_calibration.py " + " ".join(
+                                          argv if argv is not None else sys.argv[1:]))
+        print(json.dumps(result))
+        with open(a.out or a.confirm, "w") as f:
+            f.write(json.dumps(result, indent=1) + "\n")
+        return 0
     grid = QUICK if a.quick else dict(seeds=SEEDS, episodes=EPISODES, rates=RATES, sds=SDS, tasks=TASKS)
     rng = np.random.default_rng(a.seed)
     t0 = time.perf_counter()

@@ -58,7 +58,8 @@ def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md",
     seeds = {v: study.train_seeds(v) for v in study.variants if len(study.train_seeds(v)) > 1}
     if seeds:
         md_all += ["Training seeds: " + "; ".join(f"{v}: {', '.join(map(str, s))}" for v, s in seeds.items())
-                   + " (cells pool their episodes; intervals resample seeds, then episodes).", ""]
+                   + " (cells pool their episodes; ± and tests are over the training seeds, whose variance the "
+                   "intervals carry).", ""]
     if study.warnings:
         md_all += ["Warnings:", ""] + [f"- {w}" for w in study.warnings] + [""]
     if study.failed:

@@ -228,3 +228,27 @@ def test_existing_summaries_unchanged():
     ms = st.mean_std(recs)
     assert ms.loc[0, "mean"] == pytest.approx(62.5) and ms.loc[0, "std"] == pytest.approx(17.677669529)
     assert st.summarize(recs)["episodes"] == 8
+
+
+@pytest.mark.slow
+def test_calibration_full_grid_reproduces_the_committed_result(tmp_path, capsys):
+    """The whole grid (about 35 CPU-minutes on this machine's cores under load): the committed
+    docs/results/inference_calibration.json, both stages, comes out of the script again (fixed seeds), and what
+    RESULTS.md's method note says of it holds: the pooled McNemar + bootstrap rule breaks its level with seed
+    variance, the seed-level t test does not on average in any (seeds, SD) group."""
+    committed = json.loads((Path(__file__).parents[1] / "docs/results/inference_calibration.json").read_text())
+    out = tmp_path / "ic.json"
+    mod = _calibration()
+    assert mod.main(["--replicates", str(committed["replicates"]), "--seed", str(committed["seed"]),
+                     "--out", str(out)]) == 0
+    assert mod.main(["--confirm", str(out), "--confirm-replicates",
+                     str(committed["confirmation"]["replicates"])]) == 0
+    capsys.readouterr()
+    got = json.loads(out.read_text())
+    assert got["cells"] == committed["cells"]
+    assert got["confirmation"]["rows"] == committed["confirmation"]["rows"]
+    assert got["methods"]["pooled_mcnemar_bootstrap"]["type_I_max"] > 0.15
+    for g in {(c["seeds"], c["sd"]) for c in got["cells"]}:
+        mine = [c["seed_t"] for c in got["cells"] if (c["seeds"], c["sd"]) == g]
+        assert np.mean([c["type_I"] for c in mine]) <= 0.06
+        assert 0.94 <= np.mean([c["coverage"] for c in mine]) <= 0.97
