@@ -33,7 +33,9 @@ from tgm.track.contract import cleaning_metric, parse_cleaning_metric
 MISSING = "—"
 INTERVAL_NOTE = ("[a, b]: 95% interval of the success rate over the cell's episodes (Wilson; with several training "
                  "seeds Wilson at the effective size n / deff, deff from the between-seed variance, with "
-                 "Korn-Graubard's t(seeds - 1) factor; calibration: docs/results/inference_calibration.json).")
+                 "Korn-Graubard's t(seeds - 1) factor; calibrated by simulation, docs/results/inference_calibration.json: "
+                 "conservative without seed variance and somewhat below 95% at three seeds with large seed "
+                 "variance, as docs/RESULTS.md's method note says).")
 TEST_NOTE = ("Test: with two or more training seeds the seed is the unit: the paired t test on the per-seed mean "
              "differences, t with seeds - 1 df (a GEE clustered by training seed with the Kauermann-Carroll "
              "sandwich; where every seed's mean difference is the same, the episodes' own error); the interval is "

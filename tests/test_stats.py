@@ -176,6 +176,9 @@ def test_family_wise_adjustment_is_statsmodels_holm_and_bh():
         assert [got[i] for i in (0, 1, 3, 4)] == pytest.approx(list(ref))
         assert math.isnan(got[2]) and math.isnan(got[5])
     assert st.adjust([0.01] * 14, "holm")[0] == pytest.approx(0.14)
+    # the quick preset's old "contradicted" (p = 0.012 on 24 pairs, one of 14 rows) does not survive the family
+    holm = st.adjust([0.012] + [0.3] * 13, "holm")[0]
+    assert holm == pytest.approx(0.168) and st.claim_verdict((-30.0, -2.0), holm) == st.INCONCLUSIVE
 
 
 def test_one_sided_bound_is_the_t_quantile():
