@@ -23,6 +23,8 @@ GRASP_LINK = 11          # panda_grasptarget, between the fingertips
 REST_POSE = [0.0, -0.35, 0.0, -2.3, 0.0, 1.95, 0.785]
 FINGER_OPEN = 0.04
 ROBOT_BASE = (-0.45, 0.0, 0.0)
+ARM_LINKS = tuple(range(7))   # panda_link1 ... panda_link7 (their collision meshes)
+HAND_LINK = 8                 # panda_hand
 
 _LINK_COLORS = {  # white arm, dark joints, grey hand: roughly the real robot's look
     **{i: (0.92, 0.92, 0.92, 1) for i in range(-1, 7)}, 7: (0.25, 0.25, 0.25, 1), 8: (0.6, 0.6, 0.6, 1),
@@ -132,6 +134,30 @@ class Panda:
         for j, (v, dv) in zip(ARM_JOINTS, saved):
             pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
         return err <= tol_m and ang <= 0.1
+
+    def ik_restarts(self, position, quaternion, starts: int = 64, seed: int = 0, tol_m: float = 0.01):
+        """A joint configuration reaching the target by IK from the first of ``starts`` starting points that
+        works (the rest pose, then random configurations within the limits), or None: a robust solve, as
+        RLBench's action mode samples IK configurations. The arm's state is restored after."""
+        rng = np.random.default_rng(seed)
+        saved = [pb.getJointState(self.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
+        try:
+            for k in range(int(starts)):
+                start = REST_POSE if k == 0 else rng.uniform(self.lower, self.upper)
+                for j, v in zip(ARM_JOINTS, start):
+                    pb.resetJointState(self.id, j, float(v), physicsClientId=self.c)
+                q = self.ik(position, quaternion)
+                err, ang = self.ik_error(q, position, quaternion)
+                if err <= tol_m and ang <= 0.1:
+                    return q
+        finally:
+            for j, (v, dv) in zip(ARM_JOINTS, saved):
+                pb.resetJointState(self.id, j, v, dv, physicsClientId=self.c)
+        return None
+
+    def ik_restarts_ok(self, position, quaternion, starts: int = 64, seed: int = 0, tol_m: float = 0.01) -> bool:
+        """Whether ``ik_restarts`` finds a configuration."""
+        return self.ik_restarts(position, quaternion, starts, seed, tol_m) is not None
 
     def hold(self, q) -> None:
         pb.setJointMotorControlArray(self.id, ARM_JOINTS, pb.POSITION_CONTROL, targetPositions=list(q),

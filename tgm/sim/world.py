@@ -13,16 +13,17 @@ from typing import Callable
 import numpy as np
 import pybullet as pb
 
-from tgm.core.action import Action
+from tgm.core.action import Action, symmetric_grasp_euler
+from tgm.core.bounds import ACTION_BOUNDS
 from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
 from tgm.sim.colors import rgba
-from tgm.sim.robot import FINGER_JOINTS, MotionResult, Panda
+from tgm.sim.robot import ARM_JOINTS, ARM_LINKS, FINGER_JOINTS, HAND_LINK, MotionResult, Panda
 
 TABLE_HALF = (0.6, 0.7, 0.375)     # the table is a solid block from the floor (z = -0.75) to z = 0
 TABLE_COLOR = (0.62, 0.5, 0.38)
 FLOOR_Z = -0.75
-WORKSPACE = ((-0.32, -0.42, -0.005), (0.52, 0.42, 0.85))   # reachable, rendered region (inside SCENE_BOUNDS)
+WORKSPACE = (ACTION_BOUNDS[:3], ACTION_BOUNDS[3:])   # reachable, rendered region (inside SCENE_BOUNDS)
 
 
 @dataclass
@@ -235,13 +236,98 @@ class World:
     # --- the motion layer: one keyframe action -----------------------------------------------------------
     def execute(self, action: Action, speed_m_s: float = 0.5) -> MotionResult:
         """Move the grasp frame to the action's pose (IK + Cartesian path through physics), then set the
-        gripper. A lifted approach when collisions are not ignored; a straight path when they are."""
-        result = self.move_to(np.asarray(action.position), np.asarray(action.quaternion),
-                              action.ignore_collisions, speed_m_s)
+        gripper. A lifted approach when collisions are not ignored; a straight path when they are.
+
+        A pose the local IK does not reach is solved as RLBench's action mode does, by sampling IK
+        configurations (``ik_samples``): the pose, else the hand's half-turn symmetric grasp (the Panda's
+        parallel fingers look the same), from random starts; a configuration found is reached by a joint-space
+        motion (after the lift). Poses the local IK reaches (every expert keyframe) move as before."""
+        position, quat = np.asarray(action.position, float), np.asarray(action.quaternion)
+        if self.reachable(position, quat):
+            result = self.move_to(position, quat, action.ignore_collisions, speed_m_s)
+        else:
+            q = self.ik_samples(position, action.euler)
+            if q is None:
+                return MotionResult(False, float("inf"), ik_failed=True)
+            result = self.move_joints(q, position, action.ignore_collisions)
         if result.ik_failed:
             return result
         self.actuate_gripper(action.gripper_open)
         return result
+
+    def arm_clear(self, moves, body: int, arm_margin: float, hand_margin: float, step_m: float = 0.04,
+                  turn_rad: float = 0.25) -> tuple[bool, list[float]]:
+        """Whether the arm's links keep ``arm_margin`` from ``body`` along ``moves`` [(position, quaternion,
+        ignore_collisions, hand)] from the arm's current configuration (and the hand ``hand_margin`` on the moves
+        marked ``hand``): each move along the motion layer's path (``motion_waypoints``: the lifted approach where
+        collisions are not ignored), in steps of at most ``step_m`` metres and ``turn_rad`` radians solved by IK
+        from the step before, as the motion tracks its path. Returns (clear, the configuration at the end); the
+        arm's state is restored."""
+        robot = self.robot
+        saved = [pb.getJointState(robot.id, j, physicsClientId=self.c)[:2] for j in ARM_JOINTS]
+        ok = True
+        try:
+            p0, q0 = robot.grasp_pose()
+            for position, quaternion, ignore, hand in moves:
+                for p1, q1 in motion_waypoints(p0, q0, position, quaternion, ignore):
+                    n = max(1, int(np.ceil(max(np.linalg.norm(p1 - p0) / step_m, quat_angle(q0, q1) / turn_rad))))
+                    for i in range(1, n + 1):
+                        q = robot.ik(p0 + (p1 - p0) * i / n, pb.getQuaternionSlerp(list(q0), list(q1), i / n))
+                        for j, v in zip(ARM_JOINTS, q):
+                            pb.resetJointState(robot.id, j, v, physicsClientId=self.c)
+                        near = pb.getClosestPoints(robot.id, body, max(arm_margin, hand_margin),
+                                                   physicsClientId=self.c)
+                        if any((c[3] in ARM_LINKS and c[8] < arm_margin)
+                               or (hand and c[3] == HAND_LINK and c[8] < hand_margin) for c in near):
+                            ok = False
+                            break
+                    if not ok:
+                        break
+                    p0, q0 = np.asarray(p1, float), np.asarray(q1, float)
+                if not ok:
+                    break
+            q_end = [pb.getJointState(robot.id, j, physicsClientId=self.c)[0] for j in ARM_JOINTS]
+        finally:
+            for j, (v, dv) in zip(ARM_JOINTS, saved):
+                pb.resetJointState(robot.id, j, v, dv, physicsClientId=self.c)
+        return ok, q_end
+
+    def ik_samples(self, position, euler, starts: int = 32):
+        """A joint configuration for the pose or its symmetric grasp from ``starts`` IK starts each, or None
+        (outside ``WORKSPACE``: None)."""
+        lo, hi = np.asarray(WORKSPACE[0]), np.asarray(WORKSPACE[1])
+        if np.any(position < lo) or np.any(position > hi):
+            return None
+        for e in (euler, symmetric_grasp_euler(euler)):
+            q = self.robot.ik_restarts(position, euler_to_quat(e), starts, seed=self._step_count)
+            if q is not None:
+                return q
+        return None
+
+    def move_joints(self, q_target, position, ignore_collisions: bool, speed_rad_s: float = 1.5) -> MotionResult:
+        """A joint-space motion to ``q_target`` (after lifting 6 cm straight up unless collisions are ignored),
+        settled through physics; the grasp point's error to ``position`` decides ``reached``."""
+        substeps = 4
+        if not ignore_collisions:
+            start, start_q = self.robot.grasp_pose()
+            lift = np.array([start[0], start[1], max(start[2], position[2]) + 0.06])
+            if lift[2] - start[2] > 0.01 and self.reachable(lift, start_q):
+                self.move_to(lift, start_q, True)
+        q0 = np.asarray(self.robot.joint_state()[0][:7], float)
+        q1 = np.asarray(q_target, float)
+        ticks = max(2, int(np.ceil(np.abs(q1 - q0).max() / speed_rad_s * self.physics_hz / substeps)))
+        for i in range(1, ticks + 1):
+            self.robot.hold(q0 + (q1 - q0) * i / ticks)
+            self.step(substeps)
+        for _ in range(int(0.6 * self.physics_hz / substeps)):
+            self.robot.hold(q1)
+            self.step(substeps)
+            _, dq = self.robot.joint_state()
+            if np.abs(dq[:7]).max() < 0.05:
+                break
+        pos, _ = self.robot.grasp_pose()
+        err = float(np.linalg.norm(pos - np.asarray(position)))
+        return MotionResult(err < 0.02, err)
 
     def reachable(self, position, quaternion, tol_m: float = 0.01) -> bool:
         position = np.asarray(position)
@@ -254,6 +340,33 @@ class World:
             return True
         # PyBullet's IK is local: a pose far from the current configuration may need another starting point
         return self.robot.ik_from_rest_ok(position, quaternion, tol_m)
+
+    def reachability_probe(self, position, quaternion, starts: int = 64) -> dict:
+        """Why a target is or is not reachable: inside ``WORKSPACE``; reached by the controller's check
+        (``reachable``); by IK from ``starts`` random starts; the same with the gripper turned 180 degrees about
+        its own axis (the Panda hand's symmetric grasp)."""
+        position = np.asarray(position, float)
+        lo, hi = np.asarray(WORKSPACE[0]), np.asarray(WORKSPACE[1])
+        inside = bool(np.all(position >= lo) and np.all(position <= hi))
+        _, flipped = pb.multiplyTransforms([0, 0, 0], list(quaternion), [0, 0, 0], [0, 0, 1, 0])
+        probe = {"in_workspace": inside, "controller": bool(self.reachable(position, quaternion))}
+        probe["restarts"] = inside and self.robot.ik_restarts_ok(position, quaternion, starts)
+        probe["restarts_symmetric_yaw"] = inside and self.robot.ik_restarts_ok(position, flipped, starts)
+        return probe
+
+    def object_box(self, margin_m: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+        """The axis-aligned box around every scene object (all links), ``margin_m`` wider in x and y, from 1 cm
+        below the table to 0.3 m above the highest object: the task's object region for the failure analysis."""
+        los, his = [], []
+        for obj in self.objects.values():
+            for link in obj.links:
+                lo, hi = pb.getAABB(obj.body, link, physicsClientId=self.c)
+                los.append(lo), his.append(hi)
+        if not los:
+            return np.asarray(WORKSPACE[0], float), np.asarray(WORKSPACE[1], float)
+        lo, hi = np.min(los, axis=0), np.max(his, axis=0)
+        m = np.array([margin_m, margin_m, 0.0])
+        return np.array([*(lo - m)[:2], -0.01]), np.array([*(hi + m)[:2], hi[2] + 0.3])
 
     def move_to(self, position, quaternion, ignore_collisions: bool, speed_m_s: float = 0.5) -> MotionResult:
         if not self.reachable(position, quaternion):
