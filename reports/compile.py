@@ -56,7 +56,7 @@ def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md",
             written[f"tables/{t.key}.{ext}"] = p
         md_all.append(tables.to_markdown(t))
 
-    seeds = {v: study.train_seeds(v) for v in study.variants if len(study.train_seeds(v)) > 1}
+    seeds = {v: study.train_seeds(v) for v in tables.ordered_variants(study.variants) if len(study.train_seeds(v)) > 1}
     if seeds:
         md_all += ["Training seeds: " + "; ".join(f"{v}: {', '.join(map(str, s))}" for v, s in seeds.items())
                    + " (cells pool their episodes; ± and tests are over the training seeds, whose variance the "
