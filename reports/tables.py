@@ -156,7 +156,7 @@ def fmt(c, latex: bool = False) -> str:
 def _latex_escape(s: str) -> str:
     for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("_", r"\_"), ("#", r"\#"),
                  ("$", r"\$"), ("—", "--"), ("±", r"$\pm$"), ("→", r"$\rightarrow$"), ("Δ", r"$\Delta$"),
-                 ("−", "-"), ("~", r"$\sim$"), ("<", r"$<$"), (">", r"$>$")):
+                 ("−", "-"), ("~", r"$\sim$"), ("<", r"$<$"), (">", r"$>$"), ("×", r"$\times$"), ("≥", r"$\geq$")):
         s = s.replace(a, b)
     return s
 

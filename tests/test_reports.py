@@ -513,6 +513,8 @@ def test_claims_table(study):
         d = by[(label, "Δ full − variant [95% CI]")]
         assert by[(label, "Verdict (Holm)")]["text"] == claim_verdict((float(d["ci_low"]), float(d["ci_high"])), h)
     assert f"Family: the {len(ps)} claims of this table with a test" in notes
+    tex = (out / "tables/claims.tex").read_text()
+    assert r"1 $\times$ " in tex and "×" not in tex and "≥" not in tex
     report = (out / "report.md").read_text()
     assert report.index("The paper's claims on our suite") < report.index("Table I: multi-task success")
 
