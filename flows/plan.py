@@ -15,8 +15,10 @@ from tgm.config import ExperimentConfig, policy_config
 from tgm.core.stage import Stage
 from tgm.data.stage import DEMOS, REPLAY
 from tgm.evaluate.stage import EVALUATE
+from tgm.sim.tasks import DARK_OBJECTS, task_tags
 from tgm.train.stage import TRAIN
 from tgm_flows.common import cores, stage_dir, text_cache_path
+from tgm_reports.tables import CIB_VARIANTS
 
 
 @dataclass(frozen=True)
@@ -123,3 +125,9 @@ def suites_in_order(cfg: ExperimentConfig) -> list[str]:
     """The suites a policy is evaluated on, the long COLOSSEUM one first: the pool runs tasks in submission
     order, and a short one left for last keeps the final minutes from running on one core."""
     return sorted(cfg.eval.suites, key=lambda s: s != "colosseum")
+
+
+def train_split_tasks(variant: str, tasks) -> list[str]:
+    """The tasks (of ``tasks``) on which ``variant`` is also evaluated on its training seeds for Table III (its
+    dark-object tasks); empty when Table III has no such cell."""
+    return [t for t in tasks if DARK_OBJECTS in task_tags(t)] if variant in CIB_VARIANTS else []

@@ -113,8 +113,6 @@ def run_demos_and_replays(run: StudyRun) -> dict[str, StageCall]:
 def run_trainings_and_evaluations(run: StudyRun, replays: dict[str, StageCall]) -> dict[str, float]:
     """Every variant on every training seed, each trained policy evaluated as it finishes; the mean headline
     success of each variant over its training seeds."""
-    from tgm_reports.tables import train_split_tasks
-
     spec, fid, cfgs = run.spec, run.flow_run_id, run.spec.configs
     trains = plan.train_calls(cfgs, spec.seeds, {v: c.out for v, c in replays.items()}, spec.work)
     train_futs = {vs: run.submit(c) for vs, c in trains.items()}
@@ -132,7 +130,7 @@ def run_trainings_and_evaluations(run: StudyRun, replays: dict[str, StageCall]) 
         for suite in plan.suites_in_order(cfgs[v]):
             e = plan.eval_call(call, suite, workers, spec.work)
             evals.append((e, run.submit(e)))
-        dark = train_split_tasks(v, cfgs[v].demos.tasks)
+        dark = plan.train_split_tasks(v, cfgs[v].demos.tasks)
         if dark:   # Table III also reports success on the training seeds
             train_split.append((call, dark))
     for call, dark in train_split:   # the short training-seed evaluations go last, so the pool's final tasks are short

@@ -21,13 +21,14 @@ from tgm_reports.tables import (
     Table,
     fmt_p,
     ordered_variants,
+    table3_tasks,
 )
-from tgm.sim.colors import DARK_TASKS
 
 PUBLISHED_NAME = {"full": "TGM-VLA", "wo_ctm": "TGM-VLA w/o CTM", "wo_itm": "TGM-VLA w/o ITM", "baseline": "RVT-2"}
 CIB_PUBLISHED = {"full": "Ours", "wo_cib": "w/o CIB"}
-# the dark-object tasks the colour-inversion claims pool: Table III's two and meat_off_grill (a near-black grill)
-CIB_CLAIM_TASKS = (*DARK_TASKS, "meat_off_grill")
+# the colour-inversion claims pool the study's dark-object tasks (its demos run's task tags) and meat_off_grill
+# (a near-black grill)
+CIB_EXTRA_TASKS = ("meat_off_grill",)
 
 
 class Paper(NamedTuple):
@@ -90,10 +91,13 @@ def claim_specs(study: Study) -> list[dict]:
                               variant=v, suite="colosseum", settings=colosseum, split="test", tasks=None,
                               paper=_published("colosseum_published.csv", "setting", v,
                                                [SETTINGS[s] for s in colosseum])))
+    tagged = study.tasks_tagged("dark_objects")
+    cib_tasks = [*(t for t in table3_tasks() if t in tagged), *sorted(set(tagged) - set(table3_tasks())),
+                 *CIB_EXTRA_TASKS]
     for v in (v for v in ("wo_cib", "depth_branch") if v in variants):
         for split in ("test", "train"):
             e = study.eval("full", "rlbench", "none", split)
-            tasks = [t for t in CIB_CLAIM_TASKS if e is not None and t in e.tasks]
+            tasks = [t for t in cib_tasks if e is not None and t in e.tasks]
             where = ", ".join(tasks) or "dark-object tasks"
             specs.append(dict(label=f"Table III: full > {v} ({split} seeds; {where})", variant=v,
                               suite="rlbench", settings="none", split=split, tasks=set(tasks),

@@ -80,26 +80,6 @@ def failure_table(by_variant: dict[str, list[dict]]) -> Table:
                         "before the action the episode failed at; first_action_*: the first action against the expert's first keyframe."])
 
 
-def refresh_regions(records: list[dict]) -> list[dict]:
-    """Records with ``object_region`` and each action's ``region_dist_m`` recomputed from the task's current
-    ``object_region`` (the scene rebuilt from the record's seed and setting, not rendered)."""
-    from tgm.evaluate.actions import region_distance
-    from tgm.sim.env import TgmEnv
-
-    envs, out = {}, []
-    for r in records:
-        key = (r["task"], r.get("perturbation"))
-        env = envs.get(key) or envs.setdefault(key, TgmEnv(r["task"], image_size=16, perturbation=key[1]))
-        env.reset_state_only(int(r["seed"]))
-        plan = r.get("expert_plan") or [a["expert"]["position"] for a in r.get("actions", []) if "expert" in a]
-        box = env.task.object_region(env.world, plan or None)
-        acts = [{**a, "region_dist_m": round(region_distance(a["position"], box), 4)} for a in r.get("actions", [])]
-        out.append({**r, "actions": acts, "object_region": [[round(float(v), 4) for v in b] for b in box]})
-    for env in envs.values():
-        env.close()
-    return out
-
-
 def paired_summary(before: list[dict], after: list[dict]) -> dict:
     """``after`` against ``before`` on their shared (task, seed) episodes: per task and ``all``."""
     from tgm.evaluate.stats import mcnemar_exact
@@ -166,6 +146,8 @@ def main(argv=None) -> None:
     by_variant = {n: [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
                   for n, p in zip(names, a.records)}
     if a.refresh_regions:
+        from tgm.evaluate.actions import refresh_regions
+
         by_variant = {n: refresh_regions(rs) for n, rs in by_variant.items()}
     if a.paired:
         first, second = list(by_variant.values())[:2]

@@ -27,7 +27,6 @@ from tgm_reports.reference import (
     read_reference,
 )
 from tgm_reports.study import REPEATS_SPREAD, SEEDS_SPREAD, Cell, Study, average_cells, cell_interval
-from tgm.sim.colors import DARK_TASKS
 from tgm.track.contract import cleaning_metric, parse_cleaning_metric
 
 MISSING = "—"
@@ -354,26 +353,26 @@ def table2_colosseum(study: Study) -> Table:
 
 
 # ------------------------------------------------------------------------------------------ Table III
-def train_split_tasks(variant: str, tasks) -> list[str]:
-    """The tasks (of ``tasks``) on which ``variant`` is also evaluated on its training seeds for Table III;
-    empty when Table III has no such cell."""
-    return [t for t in tasks if t in DARK_TASKS] if variant in CIB_VARIANTS else []
+def table3_tasks() -> tuple[str, ...]:
+    """Table III's tasks: the paper's (its published file), in its order."""
+    return tuple(dict.fromkeys(r["task"] for r in read_reference("color_inversion_published.csv")))
 
 
 def table3_color_inversion(study: Study) -> Table:
-    cols = [Column(t, group=split.capitalize()) for split in ("train", "test") for t in DARK_TASKS]
+    tasks = table3_tasks()
+    cols = [Column(t, group=split.capitalize()) for split in ("train", "test") for t in tasks]
     rows = []
     for v in ordered_variants(list(CIB_VARIANTS)):
         cells = []
         for split in ("train", "test"):
             e = study.eval(v, "rlbench", "none", split)
-            cells += [e.tasks.get(t) if e else None for t in DARK_TASKS]
+            cells += [e.tasks.get(t) if e else None for t in tasks]
         rows.append((v, cells))
     pub = read_reference("color_inversion_published.csv")
     prow = []
     for model in models_in_order(pub, "variant"):
         d = {(r["split"], r["task"]): published_cell(r) for r in pub if r["variant"] == model}
-        prow.append((model, [d.get((s, t)) for s in ("train", "test") for t in DARK_TASKS]))
+        prow.append((model, [d.get((s, t)) for s in ("train", "test") for t in tasks]))
     blocks = [Block(MEASURED_LABEL, rows), Block(PUBLISHED_LABEL, prow)]
     return Table("table3_color_inversion", "Table III: colour inversion branch on dark-object tasks",
                  "Success rate (%) on training seeds (Train) and held-out seeds (Test): full model (colour "

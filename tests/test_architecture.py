@@ -12,7 +12,7 @@ def test_layers_contract_is_kept():
     out = subprocess.run([str(lint), "--config", str(ROOT / ".importlinter"), "--no-cache"], cwd=ROOT,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
-    assert "1 kept, 0 broken" in out.stdout
+    assert "2 kept, 0 broken" in out.stdout
     config = (ROOT / ".importlinter").read_text()
     assert "ignore_imports" not in config and "unmatched_ignore" not in config     # no exception is kept
     for root in ("tgm", "tgm_flows", "tgm_reports"):                                  # every root package is covered

@@ -120,12 +120,12 @@ def test_domain_constants_have_one_home():
     assert REMEDIES == ("motion_saliency", "ik_retreat", "via_points", "curvature_peaks", "clearance_offset")
     assert REMEDIES == tuple(CleaningConfig.model_fields) and tables.REMEDIES is REMEDIES
     assert DARK_TASKS == ("stack_cups", "setup_chess") and set(DARK_TASKS) <= set(TASK_NAMES)
-    assert tables.DARK_TASKS is DARK_TASKS and tables.VARIANT_ORDER is VARIANTS
+    assert tables.table3_tasks() == DARK_TASKS and tables.VARIANT_ORDER is VARIANTS
     assert tables.CIB_VARIANTS == ("full", "wo_cib", "depth_branch")
 
 
 def test_table3_train_split_tasks():
-    from tgm_reports.tables import train_split_tasks
+    from tgm_flows.plan import train_split_tasks
 
     quick = ["close_jar", "stack_cups", "setup_chess", "meat_off_grill"]
     assert train_split_tasks("full", quick) == ["stack_cups", "setup_chess"]

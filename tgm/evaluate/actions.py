@@ -64,3 +64,22 @@ def action_record(world, action: Action, motion: dict, index: int, box, plan: li
     if probe and rec["ik_failed"]:
         rec["reachability"] = world.reachability_probe(action.position, action.quaternion)
     return rec
+
+
+def refresh_regions(records: list[dict]) -> list[dict]:
+    """Records with ``object_region`` and each action's ``region_dist_m`` recomputed from the task's current
+    ``object_region`` (the scene rebuilt from the record's seed and setting, not rendered)."""
+    from tgm.sim.env import TgmEnv
+
+    envs, out = {}, []
+    for r in records:
+        key = (r["task"], r.get("perturbation"))
+        env = envs.get(key) or envs.setdefault(key, TgmEnv(r["task"], image_size=16, perturbation=key[1]))
+        env.reset_state_only(int(r["seed"]))
+        plan = r.get("expert_plan") or [a["expert"]["position"] for a in r.get("actions", []) if "expert" in a]
+        box = env.task.object_region(env.world, plan or None)
+        acts = [{**a, "region_dist_m": round(region_distance(a["position"], box), 4)} for a in r.get("actions", [])]
+        out.append({**r, "actions": acts, "object_region": [[round(float(v), 4) for v in b] for b in box]})
+    for env in envs.values():
+        env.close()
+    return out

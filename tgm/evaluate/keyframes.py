@@ -83,7 +83,7 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
     """Samples of the expert's keyframes on validation seeds ``val_seed(0, first .. first + episodes - 1)`` of
     each task: the fused cloud observed before each keyframe (subsampled as ``CheckpointPolicy`` does), the
     instruction, the gripper state and the keyframe index. Episodes where the expert fails are skipped."""
-    from tgm.data.pointcloud import fuse_cameras, subsample
+    from tgm.core.pointcloud import fuse_cameras, subsample
     from tgm.model.batch import make_sample
     from tgm.sim.env import TgmEnv
     from tgm.sim.seeds import val_seed

@@ -259,7 +259,7 @@ class CheckpointPolicy:
 
     def _cloud(self, observation: dict) -> tuple[np.ndarray, np.ndarray]:
         """The observation's fused, cropped and subsampled cloud (the replay's), seeded by (seed, episode, step)."""
-        from tgm.data.pointcloud import fuse_cameras, subsample
+        from tgm.core.pointcloud import fuse_cameras, subsample
 
         xyz, rgb = fuse_cameras(observation["rgb"], observation["depth"], observation["intrinsics"],
                                 observation["extrinsics"])
