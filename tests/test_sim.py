@@ -151,3 +151,18 @@ def test_env_options_carry_the_sim_config_and_its_defaults_are_the_envs():
         assert obs["camera_names"] == ["front", "wrist"] and obs["rgb"].shape == (2, 16, 16, 3)
     finally:
         env.close()
+
+
+def test_the_low_poly_robot_names_meshes_of_this_install(tmp_path, monkeypatch):
+    """The cached URDF holds absolute mesh paths: a copy made by another install (a deleted venv) is never reused."""
+    import re
+    from pathlib import Path
+
+    from tgm.sim.robot import low_poly_urdf
+
+    monkeypatch.setenv("TGM_CACHE", str(tmp_path))
+    stale = tmp_path / "panda_lowpoly.urdf"            # the old fixed name, as another install left it
+    stale.write_text('<robot><mesh filename="/gone/venv/link0.obj"/></robot>')
+    text = Path(low_poly_urdf()).read_text()
+    meshes = re.findall(r'filename="([^"]+)"', text)
+    assert meshes and all(Path(m).is_file() for m in meshes)

@@ -7,6 +7,7 @@ gear constraint between the fingers (PyBullet ignores the URDF's mimic tag). Mea
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,9 @@ _LINK_COLORS = {  # white arm, dark joints, grey hand: roughly the real robot's 
 def low_poly_urdf() -> str:
     """A copy of pybullet_data's panda.urdf whose visual meshes are its collision meshes (absolute paths)."""
     src_dir = Path(pybullet_data.getDataPath()) / "franka_panda"
-    out = cache_dir() / "panda_lowpoly.urdf"
+    # named by the source folder: the copy holds its absolute mesh paths, so another install needs its own copy
+    tag = hashlib.sha1(src_dir.resolve().as_posix().encode()).hexdigest()[:12]
+    out = cache_dir() / f"panda_lowpoly_{tag}.urdf"
     if not out.exists():
         text = (src_dir / "panda.urdf").read_text()
         text = text.replace("meshes/visual/", "meshes/collision/")
