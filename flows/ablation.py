@@ -2,6 +2,7 @@
 
     demos ──► replay[conventional | optimized] ──► train[variant] ──► evaluate[variant x suite] ──► report
 
+A sweep (``StudySpec.sweep``) runs that study once per value, then the scaling report over its points.
 Its one parameter is a ``StudySpec`` (``tgm_flows.spec``): ``tgm ablate`` builds it, the deployment
 (prefect.yaml) passes it as a mapping; it is validated once, before any work.
 """
@@ -13,8 +14,8 @@ from prefect.runtime import flow_run
 
 from tgm.core.io import state_dir
 from tgm_flows.common import make_task_runner
-from tgm_flows.spec import AblationParameterError, StudySpec, check_experiment
-from tgm_flows.tasks import report_task
+from tgm_flows.spec import AblationParameterError, StudySpec, check_experiment, parse_sweep
+from tgm_flows.tasks import report_task, scaling_task
 
 __all__ = ["AblationParameterError", "StudySpec", "ablation", "report", "run_ablation", "study"]
 
@@ -52,6 +53,8 @@ def ablation(spec: StudySpec | None = None) -> dict:
     use_http_defaults(uri)
     with exclusive(spec.work / ".lock", f"the work folder {spec.work}"), store_lock(uri):
         try:   # the subflow's parameters keep the ${env:NAME} references, never the secrets
+            if spec.points:
+                return _sweep(spec, study.with_options(task_runner=task_runner))
             return study.with_options(task_runner=task_runner)(spec=spec, flow_run_id=_flow_run_id())
         except BaseException as e:
             _end_open_runs(uri, spec.experiment_name, e)
@@ -70,6 +73,17 @@ def study(spec: StudySpec, flow_run_id: str | None = None) -> dict:
     except BaseException as e:
         _end_open_runs(spec.uri(), spec.experiment_name, e)
         raise
+
+
+def _sweep(spec: StudySpec, run_point) -> dict:
+    """Each point's study in the order given (a rerun reuses every finished stage), then the scaling report in
+    ``<work>/reports/<experiment>/scaling/``."""
+    results = {p.sweep_value: run_point(spec=p.hidden(), flow_run_id=_flow_run_id()) for p in spec.points}
+    out = spec.work / "reports" / spec.experiment_name / "scaling"
+    written = scaling_task(spec.experiment_name, parse_sweep(spec.sweep)[0], str(out), spec.uri())
+    return {"sweep": spec.sweep, "experiment": spec.experiment_name, "points": results,
+            "failures": {f"{v}/{k}": m for v, r in results.items() for k, m in r["failures"].items()},
+            "scaling_dir": str(out), "scaling_files": {k: str(p) for k, p in written.items()}}
 
 
 def _end_open_runs(uri: str, experiment: str, error: BaseException) -> None:

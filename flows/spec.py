@@ -15,6 +15,7 @@ class AblationParameterError(ValueError):
 
 
 RUNNERS = "local, dask-local, dask://HOST:PORT"
+SWEEP_LABELS = {"demos.episodes_per_task": "demos per task"}   # a sweep's x axis, where not the key itself
 
 
 def check_runner(value: str) -> str:
@@ -28,7 +29,8 @@ class StudySpec(BaseModel):
     """What a study runs. ``variants``: default the six of Tables I-III; ``seed``: the demos' first seed;
     ``train_seeds``: default the preset's ``train.seeds``, else ``train.seed``; ``overrides`` (``key=value``) apply
     to every variant, ``variant_overrides`` to one; ``refresh``: stages to recompute; ``runner``: the task runner
-    (``make_task_runner``). Strings may name environment variables (``${env:NAME}``, ``tgm.track.secrets``)
+    (``make_task_runner``); ``sweep`` (``KEY=V1,V2,..``, a numeric config key of scale): one study per value
+    (``points``), each with ``sweep_value`` set and ``KEY=V`` added to ``overrides``. Strings may name environment variables (``${env:NAME}``, ``tgm.track.secrets``)
     instead of holding secrets: the flow-run parameters keep the references."""
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -44,13 +46,17 @@ class StudySpec(BaseModel):
     overrides: list[str] = []
     variant_overrides: dict[str, list[str]] = {}
     work_dir: str | None = None
+    sweep: str | None = None
+    sweep_value: str | None = None
     _configs: dict | None = PrivateAttr(default=None)
+    _points: list | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _plannable(self):
         """Every value is checked, and every variant's config built, before any work starts."""
         self.configs   # noqa: B018 - builds (and caches) the configs, or raises
         self.work      # noqa: B018 - a work_dir that is not a local path is refused here
+        self.points    # noqa: B018 - every point of a sweep is planned too
         return self
 
     @classmethod
@@ -81,12 +87,45 @@ class StudySpec(BaseModel):
         return self._configs
 
     @property
+    def points(self) -> list[StudySpec]:
+        """The studies of a sweep, one per value in the order given (each validated); [] for a single study."""
+        if self._points is None:
+            self._points = []
+            if self.sweep:
+                key, values = parse_sweep(self.sweep)
+                if self.sweep_value is not None:
+                    if self.sweep_value not in values or f"{key}={self.sweep_value}" not in self.overrides:
+                        raise AblationParameterError(f"sweep_value {self.sweep_value!r} is not a point of {self.sweep!r}")
+                    check_scale_key(key, self.configs)
+                else:
+                    if any(o.split("=", 1)[0].strip() == key for o in self.overrides):
+                        raise AblationParameterError(f"--set {key}=... and --sweep {key}=... both set {key}")
+                    self._points = [StudySpec.of(self.model_dump(), sweep_value=v,
+                                                 overrides=[*self.overrides, f"{key}={v}"]) for v in values]
+        return self._points
+
+    def sweep_tags(self) -> dict[str, str]:
+        """A sweep point's study-run tags (``tgm.track.contract``): the key, the value and the point's x
+        (training samples = steps x the global batch for ``train.steps``, else the value)."""
+        if not (self.sweep and self.sweep_value is not None):
+            return {}
+        from tgm.track import contract as c
+
+        key, _ = parse_sweep(self.sweep)
+        train = next(iter(self.configs.values())).train
+        x, label = ((train.steps * train.batch_size, "training samples (steps x batch)") if key == "train.steps"
+                    else (float(self.sweep_value), SWEEP_LABELS.get(key, key)))
+        return {c.SWEEP_KEY_TAG: key, c.SWEEP_VALUE_TAG: self.sweep_value, c.SWEEP_X_TAG: str(x),
+                c.SWEEP_X_LABEL_TAG: label}
+
+    @property
     def variant_names(self) -> list[str]:
         return list(self.configs)
 
     @property
     def experiment_name(self) -> str:
-        return check_experiment(self.experiment, self.preset)
+        """``experiment``, default ``tgm-<preset>`` (a sweep's: ``tgm-<preset>-sweep``, every point in it)."""
+        return check_experiment(self.experiment, self.preset + ("-sweep" if self.sweep else ""))
 
     @property
     def seeds(self) -> list[int]:
@@ -114,14 +153,15 @@ class StudySpec(BaseModel):
         out = self.model_copy(update={
             "tracking_uri": hide(self.tracking_uri), "overrides": hide_overrides(self.overrides),
             "variant_overrides": {v: hide_overrides(o) for v, o in self.variant_overrides.items()}})
-        out._configs = self._configs
+        out._configs, out._points = self._configs, None   # a sweep's points are re-planned from the references
         return out
 
     def logged_params(self) -> dict:
         """The study run's parameters (the secrets stay references)."""
         return {"preset": self.preset, "variants": self.variant_names,
                 "tasks": next(iter(self.configs.values())).demos.tasks, "train_seeds": self.seeds,
-                "overrides": list(self.overrides), "variant_overrides": dict(self.variant_overrides)}
+                "overrides": list(self.overrides), "variant_overrides": dict(self.variant_overrides),
+                **({"sweep": self.sweep} if self.sweep else {})}
 
 
 def _message(err: dict) -> str:
@@ -129,6 +169,37 @@ def _message(err: dict) -> str:
     msg = msg.removeprefix("Value error, ")
     loc = ".".join(str(x) for x in err.get("loc", ()))
     return f"{loc}: {msg}" if loc else msg
+
+
+def parse_sweep(sweep: str) -> tuple[str, list[str]]:
+    """``KEY=V1,V2,..`` -> (KEY, [V1, V2, ..]): two or more distinct numbers."""
+    key, sep, vals = str(sweep).partition("=")
+    key, values = key.strip(), [v.strip() for v in vals.split(",") if v.strip()]
+    if not sep or "." not in key or len(values) < 2:
+        raise AblationParameterError(f"--sweep {sweep!r} must look like section.key=V1,V2[,...] (two values or more)")
+    try:
+        numbers = [float(v) for v in values]
+    except ValueError:
+        raise AblationParameterError(f"--sweep {sweep!r}: the values must be numbers") from None
+    if len(set(numbers)) != len(numbers):
+        raise AblationParameterError(f"--sweep {sweep!r} repeats a value")
+    return key, values
+
+
+def check_scale_key(key: str, configs: dict) -> None:
+    """A sweep's key names a number of the config (steps, demos per task, ...), the same in every variant."""
+    values = set()
+    for cfg in configs.values():
+        node = cfg
+        for part in key.split("."):
+            if not hasattr(node, part):
+                raise AblationParameterError(f"--sweep: {key!r} is not a config key")
+            node = getattr(node, part)
+        if isinstance(node, bool) or not isinstance(node, (int, float)):
+            raise AblationParameterError(f"--sweep: {key!r} is not a number of the config (it is {node!r})")
+        values.add(node)
+    if len(values) > 1:
+        raise AblationParameterError(f"--sweep: {key!r} differs between the variants ({sorted(values)})")
 
 
 def check_refresh(refresh) -> set[str]:

@@ -89,7 +89,7 @@ def start_study_run(spec: StudySpec, tracker: Tracker, flow_run_id: str | None, 
     return tracker.start_parent(study_run_name(spec.preset), params=spec.logged_params(),
                                 tags={"preset": spec.preset, "prefect_flow_run_id": flow_run_id,
                                       "runner": spec.runner, "task_runner": task_runner,
-                                      "machine": machine_description()})
+                                      "machine": machine_description(), **spec.sweep_tags()})
 
 
 def run_demos_and_replays(run: StudyRun) -> dict[str, StageCall]:

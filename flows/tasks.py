@@ -11,7 +11,7 @@ from prefect.cache_policies import NO_CACHE
 from tgm.core.stage import CACHED, RAN, Stage
 from tgm_flows.common import dask_resources, run_isolated, stage_gpus, stage_timeout_s
 
-__all__ = ["CACHED", "RAN", "report_task", "stage_task", "submit_call", "submit_stage"]
+__all__ = ["CACHED", "RAN", "report_task", "scaling_task", "stage_task", "submit_call", "submit_stage"]
 
 
 # No Prefect timeout_seconds: in a worker thread it cannot interrupt the blocked wait and only logs a warning per
@@ -50,3 +50,10 @@ def report_task(experiment: str, out_dir: str, tracking_uri: str | None, parent_
     from tgm_reports.compile import compile_report
 
     return compile_report(experiment, out_dir, tracking_uri=tracking_uri, parent_run_id=parent_run_id)
+
+
+@task(name="scaling-report", cache_policy=NO_CACHE, retries=0)
+def scaling_task(experiment: str, key: str, out_dir: str, tracking_uri: str | None) -> dict:
+    from tgm_reports.scaling import compile_scaling
+
+    return compile_scaling(experiment, key, out_dir, tracking_uri)

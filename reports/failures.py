@@ -103,9 +103,10 @@ def paired_summary(before: list[dict], after: list[dict]) -> dict:
     return out
 
 
-def load_records(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None
-                 ) -> dict[str, list[dict]]:
-    """The episode records of every evaluate run below the study run, by variant (MLflow alone)."""
+def load_records(experiment: str, tracking_uri: str | None = None, parent_run_id: str | None = None,
+                 suite: str | None = None, split: str | None = None) -> dict[str, list[dict]]:
+    """The episode records of every evaluate run below the study run (of ``suite`` and ``split`` where given), by
+    variant (MLflow alone)."""
     import tempfile
 
     from tgm.track import contract as c
@@ -121,7 +122,9 @@ def load_records(experiment: str, tracking_uri: str | None = None, parent_run_id
         kids = [r for pid in frontier for r in tracker.find_runs(parent_id=pid)]
         frontier = [r.info.run_id for r in kids]
         for r in kids:
-            if r.data.tags.get("stage") != "evaluate" or r.info.status != "FINISHED":
+            tags = r.data.tags
+            if tags.get("stage") != "evaluate" or r.info.status != "FINISHED" or \
+                    (suite and tags.get("suite") != suite) or (split and tags.get("split", c.TEST_SPLIT) != split):
                 continue
             with tempfile.TemporaryDirectory() as d:
                 try:

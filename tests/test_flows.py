@@ -216,9 +216,54 @@ def test_a_dask_cluster_on_localhost_runs_every_stage_with_the_local_runners_fig
         log.close()
 
 
+def test_sweep_runs_a_study_per_value_and_draws_the_scaling_curve(study, tmp_path):
+    """``--sweep train.steps=12,16`` on the module study's recipe: the 12-step point reuses its full policy, the
+    16-step point trains; each point is a study run with its sweep tags, and the scaling table's cells are the
+    points' own evaluations; ``tgm report --sweep`` regenerates the same files from MLflow."""
+    import csv
+
+    from mlflow import MlflowClient
+
+    home, _ = study
+    args = _without(SMOKE, "train.steps=12")
+    args[args.index("full,baseline")] = "full"
+    res = _tgm(home, *args, "--sweep", "train.steps=12,16")
+    assert res["failures"] == {} and res["experiment"] == "tgm-tests-sweep" and list(res["points"]) == ["12", "16"]
+    assert res["points"]["12"]["stages"]["train/full"] == "cached" and res["points"]["16"]["stages"]["train/full"] == "ran"
+    client = MlflowClient(tracking_uri=f"sqlite:///{home / '.tgm' / 'mlflow.db'}")
+    success = {}
+    for value, point in res["points"].items():
+        tags = client.get_run(point["parent_run_id"]).data.tags
+        assert (tags["sweep.key"], tags["sweep.value"], float(tags["sweep.x"])) == ("train.steps", value, 8 * int(value))
+        runs = _runs(home, "tgm-tests-sweep", point["parent_run_id"])
+        success[8 * int(value)] = runs["evaluate/full/rlbench/none"].data.metrics["success_avg"]
+    out = Path(res["scaling_dir"])
+    rows = list(csv.DictReader((out / "tables" / "scaling.csv").open()))
+    avg = {float(r["mean"]): r for r in rows if r["row"].endswith("· average") and r["column"] == "x"}
+    assert sorted(avg) == sorted(success)
+    means = {float(r["row"].split("=")[1].split(" ")[0]) * 8: float(r["mean"]) for r in rows
+             if r["row"].endswith("· average") and r["column"] == "success %"}
+    assert means == pytest.approx(success)
+    assert (out / "figures" / "scaling.png").stat().st_size > 10_000
+    again = tmp_path / "again"
+    proc = run_tgm(["report", "--experiment", "tgm-tests-sweep", "--sweep", "train.steps", "--out", str(again)],
+                   _env(home), 300)
+    assert proc.returncode == 0, proc.stderr
+    for f in ("scaling.md", "tables/scaling.csv", "figures/scaling.png"):
+        assert (again / f).read_bytes() == (out / f).read_bytes(), f
+
+
+def _without(args: list[str], value: str) -> list[str]:
+    """``args`` without the ``--set value`` pair."""
+    i = args.index(value)
+    return args[:i - 1] + args[i + 1:]
+
+
 def test_bad_parameters_fail_before_any_work(tmp_path):
     for args, msg in ((["--variants", "fulll"], "unknown variant"), (["--preset", "quik"], "'quik' is not one of"),
-                      (["--tasks", "stack_blokcs"], "unknown task"), (["--set", "train.stepz=3"], "stepz")):
+                      (["--tasks", "stack_blokcs"], "unknown task"), (["--set", "train.stepz=3"], "stepz"),
+                      (["--sweep", "train.steps=4"], "two values or more"),
+                      (["--sweep", "replay.clean=0,1"], "not a number of the config")):
         proc = run_tgm(["ablate", *args], _env(tmp_path), 120)
         assert proc.returncode == 2, proc.stderr
         assert msg in proc.stderr

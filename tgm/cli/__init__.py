@@ -228,6 +228,10 @@ def ablate(
     train_seeds: Optional[List[str]] = typer.Option(None, "--train-seeds",
                                                     help="train every variant on each seed, e.g. 0,1,2 "
                                                          "(tables pool the seeds; CIs cover seed variance)"),
+    sweep: Optional[str] = typer.Option(None, "--sweep", metavar="KEY=V1,V2,..",
+                                        help="the study once per value of a numeric config key (e.g. "
+                                             "train.steps=2400,9600,19200 or demos.episodes_per_task=10,20,40), "
+                                             "then the scaling report; default experiment tgm-<preset>-sweep"),
 ):
     """Run the whole study as a Prefect flow: demos, replays, training of every variant, both evaluation
     suites, and the paper's tables compiled from MLflow. Reruns reuse every finished stage."""
@@ -253,7 +257,7 @@ def ablate(
         spec = StudySpec.of(preset=preset, variants=_split(variants) or None, tasks=_split(tasks) or None, seed=seed,
                             train_seeds=seeds, tracking_uri=tracking_uri, experiment=experiment, runner=runner,
                             refresh=_split(refresh), overrides=list(overrides or []), variant_overrides=vo,
-                            work_dir=str(work_dir) if work_dir else None)
+                            work_dir=str(work_dir) if work_dir else None, sweep=sweep)
         res = run_ablation(spec)
     except (AblationParameterError, ValueError, LockBusy, TrackingError) as e:
         _fail(str(e))
@@ -275,6 +279,8 @@ def report(
     remedies_experiment: Optional[str] = typer.Option(
         None, "--remedies-experiment", help="a study of full against wo_<remedy> variants in the same store "
         "(e.g. tgm-remedies): its remedy pairs get their own section"),
+    sweep: Optional[str] = typer.Option(None, "--sweep", metavar="KEY", help="the scaling report of the "
+                                        "experiment's sweep over KEY (tgm ablate --sweep) instead of one study's"),
 ):
     """Regenerate every table and plot from the tracking store (deterministic: same runs, same files), after
     logging what a study could not log (``tracking_error.json`` in its stage folders) onto its study run."""
@@ -301,6 +307,13 @@ def report(
         check_name(markdown, "--markdown")
         if remedies_experiment is not None:
             check_name(remedies_experiment, "--remedies-experiment")
+        if sweep is not None:
+            from tgm_reports.scaling import compile_scaling
+
+            written = compile_scaling(experiment, sweep, out, tracking_uri,
+                                      markdown if markdown != "report.md" else "scaling.md")
+            _print_json({k: str(v) for k, v in written.items()})
+            return
         written = compile_report(experiment, out, tracking_uri=tracking_uri, parent_run_id=parent_run,
                                  markdown=markdown, remedies_experiment=remedies_experiment)
     except (LookupError, ConfigError, TrackingError) as e:

@@ -37,6 +37,10 @@ demos run       run name demos; metrics bytes, wall_time_s, episodes/<task>, fai
                          keyframe_agreement/<k>
 study run       run name ablation/<preset>; metrics wall_time_s, stage_time_s, orchestration_share,
                          success_avg/<variant>; tag failures
+sweep point     a study run of ``tgm ablate --sweep KEY=V1,V2,..`` also has tags sweep.key=<KEY>,
+                         sweep.value=<V>, sweep.x=<the point's x: training samples for train.steps, else V>,
+                         sweep.x_label=<what x is>; one experiment holds every point (the newest finished study
+                         run of each value is the point)
 remedy effect   optional: evaluate runs of variant wo_<remedy> (rlbench, none, test) give the measured
                 success change full - wo_<remedy>.
 training seeds  runs of one variant with different train_seed tags are one variant trained on several seeds: the
@@ -63,6 +67,8 @@ OUTCOME_FIELDS = ("task", "setting", "repeat", "episode", "seed", "success")
 TRAIN_SEED_TAG = "train_seed"             # train and evaluate runs; absent = DEFAULT_TRAIN_SEED
 DEFAULT_TRAIN_SEED = 0
 HEADLINE_SUITE = "rlbench"                # its test success_avg is a variant's headline success (train runs too)
+SWEEP_KEY_TAG, SWEEP_VALUE_TAG = "sweep.key", "sweep.value"    # a sweep point's study run
+SWEEP_X_TAG, SWEEP_X_LABEL_TAG = "sweep.x", "sweep.x_label"
 
 # metric names without parameters
 SUCCESS_AVG = "success_avg"
