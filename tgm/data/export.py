@@ -4,8 +4,9 @@ Both export every frame of every successful episode of a demo store, with the fr
 next keyframe action (the 8-D ``tgm.core.action`` vector: xyz, Euler xyz, gripper open, ignore collisions; a
 frame after the last keyframe takes the last one), a keyframe flag, the instruction, the four RGB images and
 metric depth, and the proprioception ``state`` = gripper pose (xyz + quaternion xyzw) and gripper open (8 numbers).
-Intrinsics follow the OpenCV pinhole convention (``tgm.sim.cameras``). Each library is an optional extra:
-``pip install 'tgm-vla[lerobot]'`` / ``'tgm-vla[robomimic]'``.
+Intrinsics follow the OpenCV pinhole convention (``tgm.sim.cameras``). The LeRobot folder is written with
+pyarrow (``tgm.data.lerobot_format``), no lerobot needed (loading it with ``LeRobotDataset``: the ``lerobot`` extra);
+robomimic's file needs h5py: ``pip install 'tgm-vla[robomimic]'``.
 """
 
 from __future__ import annotations
@@ -55,10 +56,10 @@ def _episodes(store_dir):
         yield store.load(entry)
 
 
-def export_demos(store_dir, out, fmt: str, **kwargs) -> dict:
+def export_demos(store_dir, out, fmt: str) -> dict:
     """Write the demo store ``store_dir`` to ``out`` in ``fmt`` (``FORMATS``); returns a summary."""
     if fmt == "lerobot":
-        return export_lerobot(store_dir, out, **kwargs)
+        return export_lerobot(store_dir, out)
     if fmt == "robomimic":
         return export_robomimic(store_dir, out)
     raise ExportError(f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
@@ -78,43 +79,35 @@ def lerobot_features(camera_names, size: int) -> dict:
     return feats
 
 
-def export_lerobot(store_dir, out, repo_id: str = "tgm/demos") -> dict:
-    """A LeRobotDataset at ``out`` (images as PNG frames, no video: no codec needed), one LeRobot episode per
-    demo, the instruction as its task; camera intrinsics and extrinsics in ``meta/tgm_cameras.json``."""
-    try:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except ImportError as e:
-        raise ExportError("the LeRobot export needs lerobot 0.4.x: pip install 'tgm-vla[lerobot]'") from e
+def export_lerobot(store_dir, out) -> dict:
+    """A LeRobotDataset folder at ``out`` (format v3.0, images as PNG frames, no video: no codec needed), one
+    LeRobot episode per demo, the instruction as its task; camera intrinsics and extrinsics in
+    ``meta/tgm_cameras.json``. Written by ``tgm.data.lerobot_format`` (pyarrow): lerobot need not be installed."""
+    from tgm.data.lerobot_format import LeRobotWriter
 
     out = Path(out)
     if out.exists():
         raise ExportError(f"{out} exists; LeRobot writes a new dataset folder")
-    ds, n_frames, cameras, episodes = None, 0, {}, 0
+    writer, n_frames, cameras = None, 0, {}
     for ep in _episodes(store_dir):
-        size = int(ep.rgb.shape[2])
-        if ds is None:
+        if writer is None:
             fps = int(round(ep.control_hz)) or 5
-            ds = LeRobotDataset.create(repo_id, fps, lerobot_features(ep.camera_names, size), root=out,
-                                       robot_type="franka_panda", use_videos=False)
-        actions = frame_actions(ep.keyframes, ep.keyframe_actions, ep.num_frames)
-        flags = keyframe_flags(ep.keyframes, ep.num_frames)
-        state = frame_state(ep)
-        for t in range(ep.num_frames):
-            frame = {"task": ep.instruction, "observation.state": state[t], "action": actions[t],
-                     "keyframe": np.array([flags[t]])}
-            for c, cam in enumerate(ep.camera_names):
-                frame[f"observation.images.{cam}"] = np.asarray(ep.rgb[t, c], np.uint8)
-                frame[f"observation.depth.{cam}"] = np.asarray(ep.depth[t, c], np.float32)
-            ds.add_frame(frame)
-        ds.save_episode()
-        cameras[str(episodes)] = {"task": ep.task, "seed": int(ep.seed), "camera_names": list(ep.camera_names),
-                                  "intrinsics": np.asarray(ep.intrinsics).tolist(),
-                                  "extrinsics_first_frame": np.asarray(ep.extrinsics[0]).tolist()}
-        episodes += 1
+            writer = LeRobotWriter(out, fps, lerobot_features(ep.camera_names, int(ep.rgb.shape[2])),
+                                   robot_type="franka_panda")
+        frames = {"observation.state": frame_state(ep),
+                  "action": frame_actions(ep.keyframes, ep.keyframe_actions, ep.num_frames),
+                  "keyframe": keyframe_flags(ep.keyframes, ep.num_frames)}
+        for c, cam in enumerate(ep.camera_names):
+            frames[f"observation.images.{cam}"] = np.asarray(ep.rgb[:, c], np.uint8)
+            frames[f"observation.depth.{cam}"] = np.asarray(ep.depth[:, c], np.float32)
+        writer.add_episode(frames, ep.instruction)
+        cameras[str(len(cameras))] = {"task": ep.task, "seed": int(ep.seed), "camera_names": list(ep.camera_names),
+                                      "intrinsics": np.asarray(ep.intrinsics).tolist(),
+                                      "extrinsics_first_frame": np.asarray(ep.extrinsics[0]).tolist()}
         n_frames += ep.num_frames
-    ds.finalize()
+    writer.close()
     (out / "meta" / "tgm_cameras.json").write_text(json.dumps(cameras))
-    return {"format": "lerobot", "out": str(out), "episodes": episodes, "frames": n_frames}
+    return {"format": "lerobot", "out": str(out), "episodes": len(cameras), "frames": n_frames}
 
 
 # ----------------------------------------------------------------------------------------------- robomimic
