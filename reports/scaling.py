@@ -79,13 +79,14 @@ def scaling_table(points: list[Point], key: str) -> Table:
             recs = p.records.get(v, [])
             for task, cell in sorted(e.tasks.items()) + [(AVERAGE, e.average())]:
                 s = summarise([r for r in recs if task in (AVERAGE, r.get("task"))])
-                rows.append((f"{key}={p.value} · {task}", [p.x, cell, cell.episodes if cell else None,
+                x = int(p.x) if float(p.x).is_integer() else p.x
+                rows.append((f"{key}={p.value} · {task}", [x, cell, cell.episodes if cell else None,
                                                          *[s[k] if recs else None for k in CAUSES[:5]]]))
         blocks.append(Block(v, rows))
     x_label = points[0].x_label if points else key
     return Table("scaling", f"Scaling over {key}", f"Success on the {c.HEADLINE_SUITE} suite's test seeds against "
                  f"{x_label}, per variant and task; failure causes of the same episodes.", "point · task",
-                 [Column("x", best=None), Column("success %"), Column("episodes", best=None),
+                 [Column("x", best=None), Column("success %", best=None), Column("episodes", best=None),
                   *[Column(k, best=None) for k in CAUSES[:5]]], blocks,
                  notes=[INTERVAL_NOTE, f"x: {x_label}. Each point is its own study run (its command and commit: "
                         "the points' list below); the average is the mean over the tasks."])
@@ -103,11 +104,13 @@ def scaling_plot(points: list[Point], key: str, path: Path) -> Path:
     with plt.rc_context(_RC):
         fig, axes = plt.subplots(1, len(tasks), figsize=(3.2 * len(tasks), 3.0), sharey=True, squeeze=False)
         for ax, task in zip(axes[0], tasks):
-            for i, v in enumerate(ordered_variants(data)):
+            names = ordered_variants(data)
+            for i, v in enumerate(names):
                 pts = data[v].get(task, [])
                 if not pts:
                     continue
-                xs, ys = [x for x, _ in pts], [cell.mean for _, cell in pts]
+                shift = 1 + 0.03 * (i - (len(names) - 1) / 2)   # side by side at each x (log scale)
+                xs, ys = [x * shift for x, _ in pts], [cell.mean for _, cell in pts]
                 bars = [error_bar(cell) for _, cell in pts]
                 ax.errorbar(xs, ys, yerr=[[y - lo for y, (lo, _) in zip(ys, bars)],
                                           [hi - y for y, (_, hi) in zip(ys, bars)]],
