@@ -128,8 +128,8 @@ def setting_bars(study: Study, path: Path) -> Path:
             for v in ordered_variants(study.variants + [e.variant for e in evals]):
                 if v in evaluated and v not in {e.variant for e in evals}:
                     continue                  # evaluated, just not on this suite: leave it out of the plot
-                series[v] = [(study.eval(v, "colosseum", s).average() if study.eval(v, "colosseum", s) else None)
-                             for s in settings]
+                found = [study.eval(v, "colosseum", s) for s in settings]
+                series[v] = [e.average() if e else None for e in found]
             _grouped_bars(ax, [SETTINGS.get(s, s) for s in settings], series, "success (%)", variant_colors(study))
         else:
             _no_data(ax, "COLOSSEUM-style evaluations")

@@ -141,8 +141,12 @@ def write_scaling(points: list[Point], key: str, out_dir: str | Path, markdown: 
         written[f"tables/{stem}.{ext}"] = p
     fig = scaling_plot(points, key, out / "figures" / f"{stem}.png")
     written[f"figures/{stem}.png"] = fig
-    md = [f"# Scaling over {key} (experiment {points[0].study.experiment if points else '?'})", "",
-          f"![{stem}](figures/{stem}.png)", "", to_markdown(t), "## The points", ""]
+    experiment = points[0].study.experiment if points else "?"
+    md = [f"# Scaling over {key} (experiment {experiment})", "",
+          f"Generated from MLflow by `tgm report --experiment {experiment} --sweep {key} --out DIR"
+          + ("" if markdown == "scaling.md" else f" --markdown {markdown}") + "`; each point's own command is in "
+          "the list of points at the end.", "", f"![{stem}](figures/{stem}.png)", "", to_markdown(t),
+          "## The points", ""]
     for p in points:
         md += [f"### {key} = {p.value} (x = {p.x:g}): study run `{p.study.parent_id}`", "",
                *provenance_lines(p.study.provenance)]
