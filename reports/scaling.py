@@ -13,8 +13,10 @@ from pathlib import Path
 
 from tgm.track import contract as c
 from tgm_reports.failures import CAUSES, load_records, summarise
-from tgm_reports.study import Cell, Study, load_study
-from tgm_reports.tables import Block, Column, INTERVAL_NOTE, Table, ordered_variants, to_csv, to_latex, to_markdown
+from tgm.evaluate.stats import adjust, paired_comparison
+from tgm_reports.study import Cell, EvalResult, Study, load_study
+from tgm_reports.tables import (INTERVAL_NOTE, TEST_NOTE, Block, Column, Table, fmt_p, ordered_variants, to_csv,
+                                to_latex, to_markdown)
 
 AVERAGE = "average"
 
@@ -66,12 +68,25 @@ def curve(points: list[Point]) -> dict[str, dict[str, list[tuple[float, Cell]]]]
     return out
 
 
+def _pairs(a: EvalResult, b: EvalResult, task: str) -> list[tuple[list[int], list[int]]]:
+    """a's and b's 0/1 outcomes on their shared episodes (of ``task``, or every task for the average), one pair
+    of lists per training seed both have."""
+    pa, pb = a.paired_outcomes(), b.paired_outcomes()
+    groups = []
+    for seed in sorted(set(pa) & set(pb)):
+        keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if task in (AVERAGE, k[0]))
+        if keys:
+            groups.append(([int(pa[seed][k]) for k in keys], [int(pb[seed][k]) for k in keys]))
+    return groups
+
+
 def scaling_table(points: list[Point], key: str) -> Table:
-    """One block per variant, one row per (point, task) and the point's average: success with its interval,
+    """One block per variant, one row per (point, task) and the point's average: success with its interval, the
+    change from the previous point on the same episodes (``paired_comparison``; Holm over the table's tests),
     the episodes and the failure causes of the headline episodes."""
-    blocks = []
+    blocks, tests = [], []
     for v in ordered_variants({v for p in points for v in p.study.variants}):
-        rows = []
+        rows, prev = [], None
         for p in points:
             e = p.study.eval(v, c.HEADLINE_SUITE)
             if e is None:
@@ -79,17 +94,29 @@ def scaling_table(points: list[Point], key: str) -> Table:
             recs = p.records.get(v, [])
             for task, cell in sorted(e.tasks.items()) + [(AVERAGE, e.average())]:
                 s = summarise([r for r in recs if task in (AVERAGE, r.get("task"))])
+                r = paired_comparison(groups) if prev is not None and (groups := _pairs(prev, e, task)) else None
+                delta = Cell(r["diff"], ci=r["ci"]) if r else None
+                if r:
+                    tests.append((len(blocks), len(rows), r["pvalue"]))
                 x = int(p.x) if float(p.x).is_integer() else p.x
-                rows.append((f"{key}={p.value} · {task}", [x, cell, cell.episodes if cell else None,
+                rows.append((f"{key}={p.value} · {task}", [x, cell, delta, fmt_p(r["pvalue"]) if r else None, None,
+                                                         cell.episodes if cell else None,
                                                          *[s[k] if recs else None for k in CAUSES[:5]]]))
+            prev = e
         blocks.append(Block(v, rows))
+    for (b, i, _), h in zip(tests, adjust([t[2] for t in tests])):
+        blocks[b].rows[i][1][4] = fmt_p(h)
     x_label = points[0].x_label if points else key
     return Table("scaling", f"Scaling over {key}", f"Success on the {c.HEADLINE_SUITE} suite's test seeds against "
                  f"{x_label}, per variant and task; failure causes of the same episodes.", "point · task",
-                 [Column("x", best=None), Column("success %", best=None), Column("episodes", best=None),
+                 [Column("x", best=None), Column("success %", best=None), Column("Δ vs previous point", best=None),
+                  Column("p", best=None), Column("Holm p", best=None), Column("episodes", best=None),
                   *[Column(k, best=None) for k in CAUSES[:5]]], blocks,
                  notes=[INTERVAL_NOTE, f"x: {x_label}. Each point is its own study run (its command and commit: "
-                        "the points' list below); the average is the mean over the tasks."])
+                        "the points' list below); the average is the mean over the tasks.",
+                        f"Δ vs previous point: this point's success minus the previous point's, same variant, on the "
+                        f"episodes both were evaluated on [95% interval]; Holm over the {len(tests)} rows with a "
+                        "test (a change needs Holm p < 0.05 and its interval on one side of 0).", TEST_NOTE])
 
 
 def scaling_plot(points: list[Point], key: str, path: Path) -> Path:
@@ -116,6 +143,9 @@ def scaling_plot(points: list[Point], key: str, path: Path) -> Path:
                                           [hi - y for y, (_, hi) in zip(ys, bars)]],
                             marker="o", capsize=3, label=v, color=cycle[i % len(cycle)])
             ax.set_xscale("log")
+            ax.minorticks_off()
+            ticks = sorted({p.x for p in points})
+            ax.set_xticks(ticks, [f"{x:,.0f}" if x >= 100 else f"{x:g}" for x in ticks])
             ax.set_ylim(0, 100)
             ax.set_title(task)
             ax.set_xlabel(points[0].x_label if points else key)
