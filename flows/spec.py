@@ -30,8 +30,9 @@ class StudySpec(BaseModel):
     ``train_seeds``: default the preset's ``train.seeds``, else ``train.seed``; ``overrides`` (``key=value``) apply
     to every variant, ``variant_overrides`` to one; ``refresh``: stages to recompute; ``runner``: the task runner
     (``make_task_runner``); ``sweep`` (``KEY=V1,V2,..``, a numeric config key of scale): one study per value
-    (``points``), each with ``sweep_value`` set and ``KEY=V`` added to ``overrides``. Strings may name environment variables (``${env:NAME}``, ``tgm.track.secrets``)
-    instead of holding secrets: the flow-run parameters keep the references."""
+    (``points``), each with ``sweep_value`` set and ``KEY=V`` added to ``overrides``. Strings may name environment
+    variables (``${env:NAME}``, ``tgm.track.secrets``) instead of holding secrets: the flow-run parameters keep the
+    references."""
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     preset: str = "quick"
