@@ -14,7 +14,7 @@ from pathlib import Path
 from tgm.track import contract as c
 from tgm_reports.failures import CAUSES, load_records, summarise
 from tgm.evaluate.stats import adjust, paired_comparison
-from tgm_reports.study import Cell, EvalResult, Study, load_study
+from tgm_reports.study import Cell, Study, load_study, pair_outcomes
 from tgm_reports.tables import (INTERVAL_NOTE, TEST_NOTE, Block, Column, Table, fmt_p, ordered_variants, to_csv,
                                 to_latex, to_markdown)
 
@@ -68,18 +68,6 @@ def curve(points: list[Point]) -> dict[str, dict[str, list[tuple[float, Cell]]]]
     return out
 
 
-def _pairs(a: EvalResult, b: EvalResult, task: str) -> list[tuple[list[int], list[int]]]:
-    """a's and b's 0/1 outcomes on their shared episodes (of ``task``, or every task for the average), one pair
-    of lists per training seed both have."""
-    pa, pb = a.paired_outcomes(), b.paired_outcomes()
-    groups = []
-    for seed in sorted(set(pa) & set(pb)):
-        keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if task in (AVERAGE, k[0]))
-        if keys:
-            groups.append(([int(pa[seed][k]) for k in keys], [int(pb[seed][k]) for k in keys]))
-    return groups
-
-
 def scaling_table(points: list[Point], key: str) -> Table:
     """One block per variant, one row per (point, task) and the point's average: success with its interval, the
     change from the previous point on the same episodes (``paired_comparison``; Holm over the table's tests),
@@ -94,7 +82,9 @@ def scaling_table(points: list[Point], key: str) -> Table:
             recs = p.records.get(v, [])
             for task, cell in sorted(e.tasks.items()) + [(AVERAGE, e.average())]:
                 s = summarise([r for r in recs if task in (AVERAGE, r.get("task"))])
-                r = paired_comparison(groups) if prev is not None and (groups := _pairs(prev, e, task)) else None
+                groups = [] if prev is None else [g for g in pair_outcomes(
+                    prev, e, None if task == AVERAGE else [task]).values() if g[0]]
+                r = paired_comparison(groups) if groups else None
                 delta = Cell(r["diff"], ci=r["ci"]) if r else None
                 if r:
                     tests.append((len(blocks), len(rows), r["pvalue"]))

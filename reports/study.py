@@ -134,12 +134,10 @@ class Study:
             a, b = self.eval(reference, suite, one, split), self.eval(variant, suite, one, split)
             if a is None or b is None:
                 continue
-            pa, pb = a.paired_outcomes(), b.paired_outcomes()
-            for seed in sorted(set(pa) & set(pb)):
-                keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if tasks is None or k[0] in tasks)
+            for seed, (x, y) in pair_outcomes(a, b, tasks).items():
                 xs, ys = by_seed.setdefault(seed, ([], []))
-                xs += [int(pa[seed][k]) for k in keys]
-                ys += [int(pb[seed][k]) for k in keys]
+                xs += x
+                ys += y
         return [g for _, g in sorted(by_seed.items()) if g[0]]
 
     def eval(self, variant: str, suite: str, setting: str = c.NO_PERTURBATION,
@@ -151,6 +149,16 @@ class Study:
             # COLOSSEUM's unperturbed "RLBench" column is the RLBench-style suite's run (the same protocol)
             return self.eval(variant, "rlbench", c.NO_PERTURBATION, split)
         return None
+
+
+def pair_outcomes(a: EvalResult, b: EvalResult, tasks=None) -> dict[int, tuple[list[int], list[int]]]:
+    """{train seed: (a's, b's 0/1 outcomes)} on the episodes both have (of ``tasks`` only, when given)."""
+    pa, pb = a.paired_outcomes(), b.paired_outcomes()
+    out = {}
+    for seed in sorted(set(pa) & set(pb)):
+        keys = sorted(k for k in set(pa[seed]) & set(pb[seed]) if tasks is None or k[0] in tasks)
+        out[seed] = ([int(pa[seed][k]) for k in keys], [int(pb[seed][k]) for k in keys])
+    return out
 
 
 def _std(xs: list[float]) -> float | None:
