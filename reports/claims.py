@@ -144,12 +144,19 @@ def design_text(paper: Paper | None, r: dict, alpha: float) -> str | None:
     return f"{now}; {here}; {more}"
 
 
-def claim_rows(study: Study, specs: list[dict]) -> list[tuple[str, list]]:
-    """The rows of ``specs``; the family is every row with a test (its size sets Holm's and the design's level)."""
+def claim_results(study: Study, specs: list[dict]) -> list[tuple[list, dict | None]]:
+    """Per spec: its pairs (one (full, variant) per training seed) and their ``paired_comparison`` (None
+    without pairs). The family is every spec with a test (its size sets Holm's and the design's level)."""
     results = []
     for spec in specs:
         pairs = study.paired(spec["variant"], spec["suite"], spec["settings"], spec["split"], tasks=spec["tasks"])
         results.append((pairs, paired_comparison(pairs) if pairs else None))
+    return results
+
+
+def claim_rows(study: Study, specs: list[dict]) -> list[tuple[str, list]]:
+    """The rows of ``specs``."""
+    results = claim_results(study, specs)
     ps = [r["pvalue"] if r else None for _, r in results]
     holm, bh = adjust(ps, "holm"), adjust(ps, "fdr_bh")
     family = sum(r is not None for _, r in results)

@@ -15,12 +15,13 @@ from pathlib import Path
 
 from tgm_reports import plots, sampling, tables
 from tgm_reports.claims import table_claims, table_paired_vs_full
+from tgm_reports.design import table_design
 from tgm_reports.failures import failure_table, load_records
 from tgm_reports.study import Study, load_study
 
-# the report's tables in its order: the claims first, then the paper's tables
-ALL_TABLES = (table_claims, tables.table1_rlbench, tables.table2_colosseum, tables.table3_color_inversion,
-              table_paired_vs_full, sampling.sampling_replay, sampling.sampling_training,
+# the report's tables in its order: the claims and the next study's design first, then the paper's tables
+ALL_TABLES = (table_claims, table_design, tables.table1_rlbench, tables.table2_colosseum,
+              tables.table3_color_inversion, table_paired_vs_full, sampling.sampling_replay, sampling.sampling_training,
               tables.cleaning_remedies, tables.table_diagnosis)
 
 

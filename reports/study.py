@@ -46,6 +46,7 @@ class Outcome(NamedTuple):
     episode: int | None
     seed: int
     success: bool
+    seconds: float | None = None      # the episode's wall time (None in stores from before it was logged)
 
 
 @dataclass
@@ -281,13 +282,17 @@ def _artifact_json(client, run_id: str, name: str):
 
 
 def _outcomes(client, run, train_seed: int) -> list[Outcome]:
-    """The per-episode outcomes of an evaluate run: ``outcomes.json``, else the records of ``episodes.json``."""
+    """The per-episode outcomes of an evaluate run: ``outcomes.json``, else (or where it has no episode seconds,
+    as in older stores) the records of ``episodes.json``."""
+    found = []
     for name in (c.OUTCOMES_ARTIFACT, c.EPISODES_ARTIFACT):
         obj = _artifact_json(client, run.info.run_id, name)
         if obj is not None:
-            return [Outcome(train_seed, o["task"], o["setting"], o["repeat"], o["episode"], o["seed"], o["success"])
-                    for o in c.parse_outcomes(obj)]
-    return []
+            found = [Outcome(train_seed, o["task"], o["setting"], o["repeat"], o["episode"], o["seed"], o["success"],
+                             o["seconds"]) for o in c.parse_outcomes(obj)]
+            if all(o.seconds is not None for o in found):
+                break
+    return found
 
 
 def _agrees(cell: Cell, outcomes: list[Outcome]) -> bool:

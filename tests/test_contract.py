@@ -37,7 +37,7 @@ def test_names_are_the_stored_ones():
     assert c.TRAIN_SERIES == ("loss", "loss_heatmap1", "stage1_error_m", "rotation_acc")
     assert c.HISTOGRAM_ARTIFACT == "temporal_histogram.json"
     assert (c.OUTCOMES_ARTIFACT, c.EPISODES_ARTIFACT) == ("outcomes.json", "episodes.json")
-    assert c.OUTCOME_FIELDS == ("task", "setting", "repeat", "episode", "seed", "success")
+    assert c.OUTCOME_FIELDS == ("task", "setting", "repeat", "episode", "seed", "success", "seconds")
     assert (c.TRAIN_SEED_TAG, c.DEFAULT_TRAIN_SEED) == ("train_seed", 0)
     assert (c.PARENT_STAGE, c.PARENT_TAG) == ("study", "mlflow.parentRunId")
     assert c.STAGES == ("demos", "replay", "train", "evaluate", "report")
@@ -86,19 +86,27 @@ def test_training_seed_names():
 
 
 def test_outcomes_round_trip():
-    recs = [{"task": "b", "setting": "none", "repeat": 1, "episode": 0, "seed": 7, "success": True, "events": {}},
+    recs = [{"task": "b", "setting": "none", "repeat": 1, "episode": 0, "seed": 7, "success": True, "events": {},
+             "wall_time_s": 2.4137},
             {"task": "a", "perturbation": "mo_color", "repeat": 0, "episode": 1, "seed": 3, "success": False},
             {"task": "a", "setting": "mo_color", "repeat": 0, "episode": 0, "seed": 2, "success": 1}]
     body = c.outcomes_payload(recs)
     assert body == {"fields": list(c.OUTCOME_FIELDS),
-                    "rows": [["a", "mo_color", 0, 0, 2, 1], ["a", "mo_color", 0, 1, 3, 0], ["b", "none", 1, 0, 7, 1]]}
+                    "rows": [["a", "mo_color", 0, 0, 2, 1, None], ["a", "mo_color", 0, 1, 3, 0, None],
+                             ["b", "none", 1, 0, 7, 1, 2.41]]}
     parsed = c.parse_outcomes(body)
-    assert parsed[2] == {"task": "b", "setting": "none", "repeat": 1, "episode": 0, "seed": 7, "success": True}
+    assert parsed[2] == {"task": "b", "setting": "none", "repeat": 1, "episode": 0, "seed": 7, "success": True,
+                         "seconds": 2.41}
+    # a store from before the episode's seconds were logged
+    old = {"fields": list(c.OUTCOME_FIELDS[:-1]), "rows": [row[:-1] for row in body["rows"]]}
+    assert [o["seconds"] for o in c.parse_outcomes(old)] == [None, None, None]
     # the full records (episodes.json) parse to the same outcomes
     def key(o):
         return (o["task"], o["seed"])
 
-    assert sorted(c.parse_outcomes(recs), key=key) == sorted(parsed, key=key)
+    full = sorted(c.parse_outcomes(recs), key=key)
+    assert full[-1]["seconds"] == 2.4137
+    assert [o | {"seconds": None} for o in full] == [o | {"seconds": None} for o in sorted(parsed, key=key)]
     assert c.parse_outcomes([{"task": "a", "seed": 1, "success": False}])[0]["setting"] == "none"
 
 

@@ -776,3 +776,49 @@ def test_one_value_has_no_spread():
     assert one.std is None and one.spread is None and fmt(one) == "40.0"
     assert fmt(average_cells([one, cell_from_values([60.0])])) == "50.0"
     assert fmt(Cell(50.0, 10.0)) == "50.0 ± 10.0"
+
+
+def test_equal_compute_designs_spend_the_studys_compute():
+    from tgm_reports.design import Costs, equal_compute_designs
+
+    # 3 seeds of 100 s of training and 100 s of 25 episodes each: 600 s
+    got = equal_compute_designs(Costs(3, 100.0, {"eval.episodes": 100.0}, {"eval.episodes": 25}))
+    assert [(s, eps["eval.episodes"]) for s, eps, _ in got] == [(2, 50), (3, 25), (4, 12), (5, 5)]   # 6: no episode
+    assert [round(share, 3) for *_, share in got] == [1.0, 1.0, 0.987, 1.0]
+
+
+def test_design_table_from_the_studys_own_costs_and_variances(seed_study):
+    """The design table of the three-seed study (full and wo_ctm, logged by the real writers): the costs are the
+    trainings' wall times and the episodes' seconds in MLflow, and each power is the noncentral t's for the
+    claim's own variances at that design; a one-seed study says why it has none."""
+    from tgm.evaluate.stats import ALPHA, detection_power
+    from tgm_reports.claims import claim_results, claim_specs
+    from tgm_reports.design import study_costs, table_design
+
+    uri, _, base = seed_study
+    s = load_study(SEED_EXP, uri)
+    assert study_costs(s) is None                      # wo_cib and baseline: a store without wall times
+    s.variants = ["full", "wo_ctm"]
+    s.evals = [e for e in s.evals if e.variant in s.variants]
+    s.train_runs = {k: v for k, v in s.train_runs.items() if k[0] in s.variants}
+    costs = study_costs(s)
+    assert (costs.seeds, costs.train_s) == (3, 180.0)                 # 90 s per variant and seed
+    assert costs.episodes == {"eval.episodes": EPISODES}
+    assert costs.eval_s == {"eval.episodes": pytest.approx(2 * len(TASKS) * REPEATS * EPISODES * 0.5)}
+    t = table_design(s)
+    specs = claim_specs(s)
+    results = claim_results(s, specs)
+    (spec, (_, r)), = [(sp, x) for sp, x in zip(specs, results) if sp["paper"] is not None]
+    rows = dict(t.blocks[0].rows)
+    this = rows["3 training seeds (this study)"]
+    assert this[0] == EPISODES and this[2].text == "100%"
+    want = 100 * detection_power(spec["paper"].delta / 100, 3, r["pairs_per_seed"], r["within_var"],
+                                 r["between_var"], ALPHA / sum(x is not None for _, x in results))
+    assert this[3].value == pytest.approx(want) and this[4].value == pytest.approx(want)
+    two = rows["2 training seeds"]
+    assert two[0] > EPISODES and two[3].value == pytest.approx(100 * detection_power(
+        spec["paper"].delta / 100, 2, r["pairs_per_seed"] * two[0] / EPISODES, r["within_var"], r["between_var"],
+        ALPHA / sum(x is not None for _, x in results)))
+    assert any("`tgm ablate --preset study --train-seeds " in n for n in t.notes)
+    one = table_design(load_study(EXP, uri))
+    assert not one.blocks and "Not computed" in one.notes[0]

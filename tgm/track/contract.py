@@ -15,8 +15,10 @@ evaluate runs   tags:    stage=evaluate, variant=<full|wo_ctm|...>, suite=<rlben
                          only: success_mean/<task>, success_std/<task> [, success_n/<task>], or success/<task>;
                          success_avg (mean over tasks of the per-task mean)
                 artifacts: outcomes.json  the per-episode outcomes, compact (``outcomes_payload``):
-                         {"fields": ["task", "setting", "repeat", "episode", "seed", "success"],
-                          "rows": [["close_jar", "none", 0, 0, 1000, 1], ...]}   (success 0/1)
+                         {"fields": ["task", "setting", "repeat", "episode", "seed", "success", "seconds"],
+                          "rows": [["close_jar", "none", 0, 0, 1000, 1, 2.41], ...]}   (success 0/1; seconds:
+                         the episode's wall time, the cost the design calculator sizes a study by; older
+                         stores have no seconds)
                          episodes.json  the evaluator's full records (read for the outcomes where a run has no
                          outcomes.json)
                 run name: evaluate/<variant>/<suite>/<setting>[/<split> unless test][/seed<k> unless k = 0]
@@ -63,7 +65,7 @@ HISTOGRAM_ARTIFACT = "temporal_histogram.json"
 MANIFEST_ARTIFACT = "manifest.json"           # every stage run: its stage manifest
 OUTCOMES_ARTIFACT = "outcomes.json"       # evaluate runs: the per-episode outcomes, compact
 EPISODES_ARTIFACT = "episodes.json"       # evaluate runs: the evaluator's full episode records
-OUTCOME_FIELDS = ("task", "setting", "repeat", "episode", "seed", "success")
+OUTCOME_FIELDS = ("task", "setting", "repeat", "episode", "seed", "success", "seconds")
 TRAIN_SEED_TAG = "train_seed"             # train and evaluate runs; absent = DEFAULT_TRAIN_SEED
 DEFAULT_TRAIN_SEED = 0
 HEADLINE_SUITE = "rlbench"                # its test success_avg is a variant's headline success (train runs too)
@@ -141,27 +143,30 @@ def outcomes_payload(records) -> dict:
     for r in records:
         setting = r.get("setting") or r.get("perturbation") or NO_PERTURBATION
         episode = r.get("episode")
+        seconds = r.get("wall_time_s")
         rows.append([str(r["task"]), str(setting), int(r.get("repeat", 0)),
-                     None if episode is None else int(episode), int(r["seed"]), int(bool(r["success"]))])
+                     None if episode is None else int(episode), int(r["seed"]), int(bool(r["success"])),
+                     None if seconds is None else round(float(seconds), 2)])
     rows.sort(key=lambda row: (row[0], row[1], row[2], -1 if row[3] is None else row[3], row[4]))
     return {"fields": list(OUTCOME_FIELDS), "rows": rows}
 
 
 def parse_outcomes(obj) -> list[dict]:
     """An ``outcomes.json`` body, or an ``episodes.json`` list of full records -> one dict per episode with the
-    keys ``OUTCOME_FIELDS`` (``success`` a bool, ``episode`` None where the record had none)."""
+    keys ``OUTCOME_FIELDS`` (``success`` a bool, ``episode`` and ``seconds`` None where the record had none)."""
     if isinstance(obj, dict):
         fields = list(obj.get("fields", OUTCOME_FIELDS))
         out = [dict(zip(fields, row)) for row in obj.get("rows", [])]
     else:
-        out = [{f: r.get(f) for f in OUTCOME_FIELDS} | {"setting": r.get("setting") or r.get("perturbation")}
-               for r in obj]
+        out = [{f: r.get(f) for f in OUTCOME_FIELDS} | {"setting": r.get("setting") or r.get("perturbation"),
+                                                         "seconds": r.get("wall_time_s")} for r in obj]
     for o in out:
         o["setting"] = o.get("setting") or NO_PERTURBATION
         o["repeat"] = int(o.get("repeat") or 0)
         o["seed"] = int(o["seed"])
         o["episode"] = None if o.get("episode") is None else int(o["episode"])
         o["success"] = bool(o["success"])
+        o["seconds"] = None if o.get("seconds") is None else float(o["seconds"])
     return out
 
 
