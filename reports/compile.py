@@ -19,6 +19,8 @@ from tgm_reports.design import table_design
 from tgm_reports.failures import failure_table, load_records
 from tgm_reports.study import Study, load_study
 
+# how the report infers (methods and their calibration), after the tables of every report
+METHOD_NOTE = Path(__file__).with_name("method_note.md")
 # the report's tables in its order: the claims and the next study's design first, then the paper's tables
 ALL_TABLES = (table_claims, table_design, tables.table1_rlbench, tables.table2_colosseum,
               tables.table3_color_inversion, table_paired_vs_full, sampling.sampling_replay, sampling.sampling_training,
@@ -80,7 +82,8 @@ def write_study(study: Study, out_dir: str | Path, markdown: str = "report.md",
     figs = plots.write_plots(study, out / "figures")
     for name, p in figs.items():
         written[f"figures/{name}"] = p
-    md_all += ["## Figures", ""] + [f"![{n}](figures/{n})" for n in sorted(figs)]
+    md_all += [METHOD_NOTE.read_text(encoding="utf-8"), "## Figures", ""]
+    md_all += [f"![{n}](figures/{n})" for n in sorted(figs)]
     p = out / markdown
     p.write_text("\n".join(md_all) + "\n", encoding="utf-8")
     written[markdown] = p

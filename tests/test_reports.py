@@ -608,6 +608,9 @@ def test_the_report_names_the_run_that_made_it(study):
     sha, _ = git_state()
     assert f"| commit | `{sha[:12]}" in md and "| machine | Test CPU, 2 cores, 24.0 GiB (runner: local) |" in md
     assert "| started | 20" in md and "UTC |" in md and "| wall time |" in md
+    # after the tables: the next study's design (one seed here: not computed) and how the report infers
+    assert "### Sizing the next study at this study's compute" in md and "Not computed: fewer than two" in md
+    assert md.index("### Sizing the next") < md.index("## Method note: the inference behind the verdicts")
 
 
 # ----------------------------------------------------------------------------------- training seeds
