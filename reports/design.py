@@ -55,18 +55,21 @@ def study_costs(study: Study) -> Costs | None:
                  {k: max(c.values()) for k, c in sorted(cells.items())})
 
 
-def equal_compute_designs(costs: Costs, max_seeds: int = 12) -> list[tuple[int, dict[str, int], float]]:
+def equal_compute_designs(costs: Costs, max_seeds: int = 12,
+                          over: float = 0.1) -> list[tuple[int, dict[str, int], float]]:
     """(training seeds, episodes per key, compute / this study's) for 2..``max_seeds`` seeds, each with the
-    episodes (scaled alike for every key, rounded) that spend this study's compute; stops where a key would get
-    no episode."""
+    episodes (scaled alike for every key, rounded, at least one) that spend this study's compute; stops where
+    the trainings alone would spend it or one episode per key would overspend it by more than ``over``."""
     out = []
     per_seed_eval = sum(costs.eval_s.values())
     for s in range(2, max_seeds + 1):
         f = (costs.total_s / s - costs.train_s) / per_seed_eval
-        eps = {k: round(n * f) for k, n in costs.episodes.items()}
-        if min(eps.values()) < 1:
+        if f <= 0:
             break
+        eps = {k: max(1, round(n * f)) for k, n in costs.episodes.items()}
         spent = s * (costs.train_s + sum(costs.eval_s[k] * eps[k] / costs.episodes[k] for k in eps))
+        if spent / costs.total_s > 1 + over:
+            break
         out.append((s, eps, spent / costs.total_s))
     return out
 
@@ -109,11 +112,11 @@ def table_design(study: Study) -> Table:
                                                   r["between_var"], alpha))
         mean = sum(powers) / len(powers)
         if best is None or mean > best[1]:
-            best = (s, mean, eps)
+            best = (s, mean, eps, sum(p >= 100 * POWER for p in powers))
         label = f"{s} training seeds" + (" (this study)" if s == costs.seeds else "")
         rows.append((label, [eps.get(EPISODES_KEY), eps.get(COLOSSEUM_KEY), Stat(100 * share, f"{share:.0%}"),
                              *(Stat(p, f"{p:.0f}%") for p in powers), Stat(mean, f"{mean:.0f}%")]))
-    s, mean, eps = best
+    s, mean, eps, reach = best
     seeds_arg = ",".join(map(str, range(s)))
     sets = " ".join(f"--set {k}={v}" for k, v in sorted(eps.items()))
     notes = [
@@ -127,5 +130,7 @@ def table_design(study: Study) -> Table:
          f"at α = {ALPHA:.2f}/{family} (the claims table's family, Holm's first step); its pairs per seed scale with "
          "the episodes."),
         (f"Best mean power at this compute: {s} training seeds × {eps.get(EPISODES_KEY)} episodes per task "
-         f"({mean:.0f}%): `tgm ablate --preset study --train-seeds {seeds_arg} {sets}`.")]
+         f"({mean:.0f}%; {reach} of {len(measured)} claims at {POWER:.0%} or more): `tgm ablate --preset study "
+         f"--train-seeds {seeds_arg} {sets}`. The claims table's design column gives, per claim, the seeds that "
+         "would reach it at any compute.")]
     return Table("design", title, caption, "Design", cols, [Block(MEASURED_LABEL, rows)], notes=notes)

@@ -788,6 +788,10 @@ def test_equal_compute_designs_spend_the_studys_compute():
     got = equal_compute_designs(Costs(3, 100.0, {"eval.episodes": 100.0}, {"eval.episodes": 25}))
     assert [(s, eps["eval.episodes"]) for s, eps, _ in got] == [(2, 50), (3, 25), (4, 12), (5, 5)]   # 6: no episode
     assert [round(share, 3) for *_, share in got] == [1.0, 1.0, 0.987, 1.0]
+    # a key that would round to no episode keeps one, where that overspends by at most 10%
+    two = equal_compute_designs(Costs(3, 100.0, {"eval.episodes": 80.0, "eval.colosseum_episodes": 20.0},
+                                      {"eval.episodes": 25, "eval.colosseum_episodes": 2}))
+    assert two[-1][:2] == (5, {"eval.episodes": 5, "eval.colosseum_episodes": 1}) and two[-1][2] == pytest.approx(1.05)
 
 
 def test_design_table_from_the_studys_own_costs_and_variances(seed_study):
