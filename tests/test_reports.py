@@ -829,3 +829,28 @@ def test_design_table_from_the_studys_own_costs_and_variances(seed_study):
     assert any("`tgm ablate --preset study --train-seeds " in n for n in t.notes)
     one = table_design(load_study(EXP, uri))
     assert not one.blocks and "Not computed" in one.notes[0]
+
+
+def test_outcomes_without_seconds_read_them_from_the_episode_records(study):
+    """A store from before outcomes.json had the episode's seconds: the reader takes them from episodes.json, and
+    keeps the outcomes (without seconds) where that was not logged."""
+    from tgm_reports.study import _outcomes
+
+    uri = study[0]
+    t = Tracker(uri, "writer-old-outcomes")
+    parent = t.start_parent(c.study_run_name("old"))
+    recs = episode_records("full", "rlbench", "none", "test", 50)
+    body = c.outcomes_payload(recs)
+    old = {"fields": body["fields"][:-1], "rows": [row[:-1] for row in body["rows"]]}
+    runs = []
+    for with_records in (True, False):
+        with t.child(parent, "evaluate", f"evaluate/full/rlbench/none/{with_records}",
+                     tags={"stage": "evaluate", "variant": "full"}) as rid:
+            t.log_dict(rid, old, c.OUTCOMES_ARTIFACT)
+            if with_records:
+                t.log_dict(rid, recs, c.EPISODES_ARTIFACT)
+        runs.append(t.client.get_run(rid))
+    t.end(parent)
+    full, bare = (_outcomes(t.client, r, 0) for r in runs)
+    assert len(full) == len(bare) == len(recs) and sorted(o[:7] for o in full) == sorted(o[:7] for o in bare)
+    assert {o.seconds for o in full} == {0.5} and {o.seconds for o in bare} == {None}
