@@ -1,0 +1,56 @@
+"""When a study's wrong-object failures happen: per variant, on one task, the action at which the episode first
+held an object other than the ones the expert moves, the first object it held there, and how many actions the
+episode ran against the expert's plan (MLflow's episode records alone). Prints one JSON line.
+
+    python benchmarks/wrong_object.py --experiment tgm-study --task stack_cups [--tracking-uri URI]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without install
+from tgm_reports.failures import load_records
+
+
+def wrong_grasps(records: list[dict], task: str) -> dict:
+    """Figures of ``task``'s wrong-object episodes in ``records``."""
+    wrong = [r for r in records if r["task"] == task and r.get("failure_cause") == "wrong_object"]
+    at, objects, first_ok = Counter(), Counter(), 0
+    for r in wrong:
+        bad = set(r["events"].get("wrong_object") or ())
+        holds = [(a["index"], a["held"][0]) for a in r.get("actions", []) if a.get("held")]
+        first = next(((i, h) for i, h in holds if h in bad), None)
+        at["none held" if first is None else str(first[0])] += 1
+        objects[first[1] if first else "none"] += 1
+        first_ok += bool(holds) and holds[0][1] not in bad
+    n = len(wrong)
+    return {"episodes": sum(r["task"] == task for r in records), "wrong_object": n,
+            "first_wrong_grasp_at": dict(sorted(at.items(), key=lambda kv: (not kv[0].isdigit(), int(kv[0])
+                                                                             if kv[0].isdigit() else 0))),
+            "wrong_object_held": dict(objects.most_common()),
+            "first_grasp_was_right": first_ok,
+            "actions_median": statistics.median(r["n_actions"] for r in wrong) if wrong else None,
+            "expert_plan_length_median": statistics.median(r["expert_plan_length"] for r in wrong
+                                                           if r.get("expert_plan_length")) if wrong else None}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--experiment", default="tgm-study")
+    ap.add_argument("--task", default="stack_cups")
+    ap.add_argument("--tracking-uri", default=None)
+    a = ap.parse_args(argv)
+    by_variant = load_records(a.experiment, a.tracking_uri)
+    print(json.dumps({"benchmark": "wrong_object", "experiment": a.experiment, "task": a.task,
+                      "variants": {v: wrong_grasps(recs, a.task) for v, recs in sorted(by_variant.items())}}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
