@@ -255,3 +255,23 @@ def test_calibration_full_grid_reproduces_the_committed_result(tmp_path, capsys)
         mine = [c["seed_t"] for c in got["cells"] if (c["seeds"], c["sd"]) == g]
         assert np.mean([c["type_I"] for c in mine]) <= 0.06
         assert 0.94 <= np.mean([c["coverage"] for c in mine]) <= 0.97
+
+
+def test_wrong_object_benchmark_finds_the_first_wrong_grasp():
+    spec = importlib.util.spec_from_file_location("wrong_object", Path(__file__).parents[1] / "benchmarks/wrong_object.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def rec(held, wrong, n=6):
+        return {"task": "stack_cups", "failure_cause": "wrong_object" if wrong else None, "n_actions": n,
+                "expert_plan_length": 4, "events": {"wrong_object": wrong},
+                "actions": [{"index": i, "held": [h] if h else []} for i, h in enumerate(held)]}
+
+    records = [rec(["cup_0", None, "cup_base", None], ["cup_base"]),      # right first grasp, wrong at action 2
+               rec(["cup_base", None], ["cup_base"], n=25),              # wrong from the start
+               rec(["cup_0", None, "cup_1", None], []),                  # a success
+               {**rec([], []), "task": "open_drawer"}]
+    got = mod.wrong_grasps(records, "stack_cups")
+    assert got["episodes"] == 3 and got["wrong_object"] == 2 and got["first_grasp_was_right"] == 1
+    assert got["first_wrong_grasp_at"] == {"0": 1, "2": 1} and got["wrong_object_held"] == {"cup_base": 2}
+    assert got["actions_median"] == 15.5 and got["expert_plan_length_median"] == 4
