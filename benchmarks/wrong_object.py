@@ -26,13 +26,13 @@ def wrong_grasps(records: list[dict], task: str) -> dict:
         bad = set(r["events"].get("wrong_object") or ())
         holds = [(a["index"], a["held"][0]) for a in r.get("actions", []) if a.get("held")]
         first = next(((i, h) for i, h in holds if h in bad), None)
-        at["none held" if first is None else str(first[0])] += 1
+        at[None if first is None else first[0]] += 1
         objects[first[1] if first else "none"] += 1
         first_ok += bool(holds) and holds[0][1] not in bad
     n = len(wrong)
     return {"episodes": sum(r["task"] == task for r in records), "wrong_object": n,
-            "first_wrong_grasp_at": dict(sorted(at.items(), key=lambda kv: (not kv[0].isdigit(), int(kv[0])
-                                                                             if kv[0].isdigit() else 0))),
+            "first_wrong_grasp_at": {("none held" if k is None else str(k)): v
+                                     for k, v in sorted(at.items(), key=lambda kv: (kv[0] is None, kv[0] or 0))},
             "wrong_object_held": dict(objects.most_common()),
             "first_grasp_was_right": first_ok,
             "actions_median": statistics.median(r["n_actions"] for r in wrong) if wrong else None,

@@ -95,10 +95,10 @@ def table_design(study: Study) -> Table:
     measured = [(sp, r) for sp, (_, r) in zip(specs, results)
                 if r is not None and sp["paper"] is not None and sp["paper"].delta and r["groups"] >= 2]
     if costs is None or not measured:
-        why = ("fewer than two training seeds (no estimate of the seed variance)" if costs is None
-               and len({s for _, s in study.train_runs}) < 2 else
-               "no training wall time or episode seconds in the store" if costs is None
-               else "no claim with a published Δ and two or more training seeds")
+        seeds = len({s for _, s in study.train_runs})
+        why = ("no claim with a published Δ and two or more training seeds" if costs is not None else
+               "fewer than two training seeds (no estimate of the seed variance)" if seeds < 2 else
+               "no training wall time or episode seconds in the store")
         return Table("design", title, caption, "Design", cols, notes=[f"Not computed: {why}."])
     alpha = ALPHA / max(family, 1)
     cols += [Column(_short(sp), "max") for sp, _ in measured] + [Column("Mean power", "max")]
