@@ -207,7 +207,7 @@ def test_a_presets_training_seeds_are_the_studys_and_never_part_of_a_policys_key
     from tgm.train.stage import TRAIN
 
     study = load_config("study", "full")
-    assert check_train_seeds(None, study) == [0, 1, 2] and check_train_seeds([4], study) == [4]
+    assert check_train_seeds(None, study) == list(range(6)) and check_train_seeds([4], study) == [4]
     assert check_train_seeds(None, load_config("quick", "full")) == [0]
     one = load_config("study", "full", ["train.seeds=[0]"])
     write_manifest(tmp_path, {"stage_key": "r"})     # a finished replay folder, as the key reads its identity
