@@ -1,8 +1,13 @@
 """When a study's wrong-object failures happen: per variant, on one task, the action at which the episode first
 held an object other than the ones the expert moves, the first object it held there, and how many actions the
-episode ran against the expert's plan (MLflow's episode records alone). Prints one JSON line.
+episode ran against the expert's plan; and where the episode first let go of what it held, against the expert's
+keyframe of that action (a release farther than ``--far-m`` is set down at another place than the expert's:
+for stack_cups, not on the base cup). MLflow's episode records alone. Prints one JSON line.
 
-    python benchmarks/wrong_object.py --experiment tgm-study --task stack_cups [--tracking-uri URI]
+    python benchmarks/wrong_object.py --experiment tgm-study --task stack_cups [--far-m 0.13] [--groups 20]
+                                      [--tracking-uri URI]
+
+``--groups N`` also counts the releases by ``variation // N`` (stack_cups: 0 random, 1 black, 2 dark other cups).
 """
 
 from __future__ import annotations
@@ -40,15 +45,51 @@ def wrong_grasps(records: list[dict], task: str) -> dict:
                                                            if r.get("expert_plan_length")) if wrong else None}
 
 
+def first_release(records: list[dict], task: str, far_m: float, groups: int | None = None) -> dict:
+    """Per outcome (success or failure cause): episodes of ``task`` whose first release (an opening action after
+    one that held an object) has the expert's keyframe of the same index, also a release, and how many of those
+    lie farther than ``far_m`` from it; the median distance; the same by variation group."""
+    by_outcome, by_group, dists = Counter(), Counter(), []
+    far_outcome, far_group = Counter(), Counter()
+    for r in records:
+        if r["task"] != task:
+            continue
+        acts = r.get("actions", [])
+        i = next((k for k in range(1, len(acts)) if acts[k - 1].get("held") and acts[k].get("gripper_open")), None)
+        expert = acts[i].get("expert") if i is not None else None
+        if not expert or not expert.get("gripper_open"):
+            continue
+        d = float(expert["position_error_m"])
+        far = d > far_m
+        outcome = r.get("failure_cause") or "success"
+        dists.append(d)
+        by_outcome[outcome] += 1
+        far_outcome[outcome] += far
+        if groups:
+            g = str(int(r["variation"]) // groups)
+            by_group[g] += 1
+            far_group[g] += far
+    out = {"far_m": far_m, "releases": len(dists), "far": sum(far_outcome.values()),
+           "median_m": round(statistics.median(dists), 4) if dists else None,
+           "by_outcome": {k: {"releases": n, "far": far_outcome[k]} for k, n in sorted(by_outcome.items())}}
+    if groups:
+        out["by_variation_group"] = {k: {"releases": n, "far": far_group[k]} for k, n in sorted(by_group.items())}
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--experiment", default="tgm-study")
     ap.add_argument("--task", default="stack_cups")
+    ap.add_argument("--far-m", type=float, default=0.13, help="a release farther than this from the expert's")
+    ap.add_argument("--groups", type=int, default=None, help="also count releases by variation // GROUPS")
     ap.add_argument("--tracking-uri", default=None)
     a = ap.parse_args(argv)
     by_variant = load_records(a.experiment, a.tracking_uri)
     print(json.dumps({"benchmark": "wrong_object", "experiment": a.experiment, "task": a.task,
-                      "variants": {v: wrong_grasps(recs, a.task) for v, recs in sorted(by_variant.items())}}))
+                      "variants": {v: {**wrong_grasps(recs, a.task),
+                                       "first_release": first_release(recs, a.task, a.far_m, a.groups)}
+                                   for v, recs in sorted(by_variant.items())}}))
     return 0
 
 

@@ -275,3 +275,25 @@ def test_wrong_object_benchmark_finds_the_first_wrong_grasp():
     assert got["episodes"] == 3 and got["wrong_object"] == 2 and got["first_grasp_was_right"] == 1
     assert got["first_wrong_grasp_at"] == {"0": 1, "2": 1} and got["wrong_object_held"] == {"cup_base": 2}
     assert got["actions_median"] == 15.5 and got["expert_plan_length_median"] == 4
+
+
+def test_wrong_object_benchmark_measures_the_first_release_against_the_experts():
+    spec = importlib.util.spec_from_file_location("wrong_object", Path(__file__).parents[1] / "benchmarks/wrong_object.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def rec(variation, release_err, cause=None, expert_opens=True):
+        grasp = {"held": ["cup_0"], "gripper_open": False, "expert": {"gripper_open": False, "position_error_m": 0.01}}
+        release = {"held": [], "gripper_open": True,
+                   "expert": {"gripper_open": expert_opens, "position_error_m": release_err}}
+        return {"task": "stack_cups", "variation": variation, "failure_cause": cause,
+                "actions": [{"held": [], "gripper_open": True}, grasp, release]}
+
+    records = [rec(3, 0.02), rec(25, 0.30, "wrong_object"), rec(45, 0.20, "wrong_object"),
+               rec(5, 0.5, expert_opens=False),                          # the expert does not let go there: skipped
+               {"task": "stack_cups", "variation": 0, "actions": [{"held": [], "gripper_open": True}]}]
+    got = mod.first_release(records, "stack_cups", far_m=0.13, groups=20)
+    assert got["releases"] == 3 and got["far"] == 2 and got["median_m"] == 0.2
+    assert got["by_outcome"] == {"success": {"releases": 1, "far": 0}, "wrong_object": {"releases": 2, "far": 2}}
+    assert got["by_variation_group"] == {"0": {"releases": 1, "far": 0}, "1": {"releases": 1, "far": 1},
+                                         "2": {"releases": 1, "far": 1}}
