@@ -107,7 +107,7 @@ def test_inference_builds_its_inputs_on_the_networks_device():
 @pytest.mark.integration
 def test_the_in_training_check_feeds_the_network_on_its_device():
     """The closed-loop check (a PyBullet episode) renders, fuses and predicts with the network where it lives."""
-    from tgm.train.loop import ClosedLoopCheck
+    from tgm.train.closed_loop import ClosedLoopCheck
 
     cfg = load_config("smoke", "full", ["train.success_check_episodes=1", "train.success_check_max_actions=1",
                                         "sim.image_size=48"])

@@ -95,7 +95,7 @@ def test_scenario_c_fires_from_validation_curves_with_three_checks():
 
 def test_the_training_manifest_diagnosis_reads_validation_success():
     from tgm.train.diagnostics import diagnosis_rows
-    from tgm.train.loop import _diagnosis
+    from tgm.train.closed_loop import _diagnosis
 
     def check(step, train, val):
         return {"step": step, "success": {"tasks": {"meat_off_grill": train}, "variations": {},

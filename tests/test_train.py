@@ -138,7 +138,7 @@ def test_lamb_minimises_a_quadratic_and_checkpoints_like_adamw():
 
 
 def test_success_check_action_cap_defaults_to_the_evaluation_one():
-    from tgm.train.loop import ClosedLoopCheck
+    from tgm.train.closed_loop import ClosedLoopCheck
 
     cfg = load_config("smoke", "full", ["eval.max_actions=9", "train.success_check_max_actions=null"])
     assert ClosedLoopCheck(cfg, {}, {}).max_actions == 9

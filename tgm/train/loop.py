@@ -23,12 +23,7 @@ import numpy as np
 import torch
 
 from tgm.core.io import hash_obj, read_manifest, write_manifest
-from tgm.train.closed_loop import (  # noqa: F401 - the check's names, importable from the loop as before
-    ClosedLoopCheck,
-    _diagnosis,
-    _success_check_summary,
-    training_episodes,
-)
+from tgm.train.closed_loop import ClosedLoopCheck, _diagnosis, _success_check_summary, training_episodes
 
 LOG_EVERY = 10        # the history's steps get the detailed metrics; host syncs happen on these steps only
 
