@@ -38,15 +38,6 @@ def test_each_shared_definition_has_one_home():
         assert len(found) == 1, (name, found)
 
 
-# units known to be oversized, each with the issue that splits it; a unit that shrinks below the limit must leave
-# this list (the test fails), and no other unit may grow past it
-OVERSIZED = {
-    "tgm/evaluate/rollout.py:run_episode": "issue 24 (the rollout)",
-    "tgm/evaluate/suites.py:evaluate": "issue 23 (stage functions that take config sections)",
-    "tgm/data/demos.py:generate_demos": "issue 23 (stage functions that take config sections)",
-    "tgm/sim/tasks/empty_dishwasher.py:build": "issue 23 (not split yet)",
-
-}
 MAX_FILE_LINES, MAX_FUNCTION_LINES = 500, 80
 
 
@@ -67,7 +58,5 @@ def oversized_units() -> set[str]:
     return found
 
 
-def test_no_file_over_500_lines_and_no_function_over_80_lines_beyond_the_known_ones():
-    found = oversized_units()
-    assert found <= set(OVERSIZED), f"oversized: {sorted(found - set(OVERSIZED))}"
-    assert set(OVERSIZED) <= found, f"no longer oversized (take them off OVERSIZED): {sorted(set(OVERSIZED) - found)}"
+def test_no_file_over_500_lines_and_no_function_over_80_lines():
+    assert oversized_units() == set()

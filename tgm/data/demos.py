@@ -111,12 +111,8 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = _DEMOS.seed, worke
     The environment options (``image_size`` ... ``ik_iterations``) are ``TgmEnv``'s; ``max_keyframes``: a demo
     whose expert needs more keyframe actions is discarded. ``demo_options(cfg.demos, cfg.sim)`` gives all of them
     (and seed, workers, max_attempts_factor, balance_variations) from a config."""
-    import math
-
     from tgm.sim.cameras import CAMERA_NAMES
-    from tgm.sim.env import seed_variation
     from tgm.sim.perturb import check_factor
-    from tgm.sim.tasks import get_task
 
     tasks = check_tasks(tasks)
     if perturbation:
@@ -137,49 +133,93 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = _DEMOS.seed, worke
               ("control_hz", float(control_hz)), ("physics_hz", float(physics_hz)),
               ("ik_iterations", int(ik_iterations)))
     t0 = time.perf_counter()
-    max_attempts = int(episodes * max_attempts_factor) + 5
-    state = {t: {"next": seed, "attempts": 0} for t in tasks}
-    task_objs = {t: get_task(t) for t in tasks}
-    quota = {t: math.ceil(episodes / task_objs[t].n_variations) if balance_variations else episodes for t in tasks}
+    planner = _SeedPlanner(tasks, episodes, seed, perturbation, eps, failed, max_attempts_factor,
+                           balance_variations, (env_kw, int(max_keyframes), str(store.root)))
+    bar = _progress(episodes * len(tasks), initial=sum(min(episodes, planner.have(t)) for t in tasks),
+                    enabled=progress)
+    n_new, n_failed = _record_demos(planner, workers, store, index, bar)
+    per_task = {t: planner.have(t) for t in tasks}
+    manifest = {
+        "stage": "demos", "tasks": tasks, "episodes_per_task": episodes, "seed": seed,
+        "perturbation": perturbation, "image_size": image_size, "episodes": per_task,
+        "failed_discarded": {t: sum(1 for k in failed if k.startswith(f"{t}/{perturbation}/")) for t in tasks},
+        "new_episodes": n_new, "new_failures": n_failed,
+        "bytes": sum(e.get("bytes", 0) for e in eps.values()), "wall_time_s": round(time.perf_counter() - t0, 2),
+        "content_hash": store.content_hash(),
+        "config_hash": hash_obj([tasks, episodes, seed, perturbation, image_size, balance_variations,
+                                 {k: list(v) if isinstance(v, tuple) else v for k, v in env_kw},
+                                 max_keyframes, max_attempts_factor]),
+        "balance_variations": balance_variations,
+        "variations": {t: {str(v): n for v, n in sorted(_variation_counts(eps.values(), t, perturbation).items())}
+                       for t in tasks},
+        "heuristic_keyframe_agreement": _mean_agreement(eps.values()),
+        "incomplete": {t: n for t, n in per_task.items() if n < episodes},
+    }
+    write_manifest(store.root, manifest)
+    return manifest
 
-    def have(task):
-        return sum(1 for e in eps.values() if e["task"] == task and e.get("perturbation") == perturbation)
 
-    def known(task, s):
-        return (episode_filename(task, s, perturbation) in eps) or (f"{task}/{perturbation}/{s}" in failed)
+class _SeedPlanner:
+    """Which seeds to record next, per task: consecutive seeds from ``seed``, skipping those recorded or failed
+    before, at most ``max_attempts`` per task, and (balanced) at most ``quota`` demos per variation."""
 
-    def next_jobs():
+    def __init__(self, tasks, episodes, seed, perturbation, eps, failed, max_attempts_factor, balance_variations,
+                 job_args):
+        import math
+
+        from tgm.sim.tasks import get_task
+
+        self.tasks, self.episodes, self.perturbation, self.eps, self.failed = tasks, episodes, perturbation, eps, \
+            failed
+        self.job_args = job_args   # (env options, max keyframes, the store's root) of every job
+        self.max_attempts = int(episodes * max_attempts_factor) + 5
+        self.state = {t: {"next": seed, "attempts": 0} for t in tasks}
+        self.task_objs = {t: get_task(t) for t in tasks}
+        self.quota = {t: math.ceil(episodes / self.task_objs[t].n_variations) if balance_variations else episodes
+                      for t in tasks}
+
+    def have(self, task) -> int:
+        return sum(1 for e in self.eps.values() if e["task"] == task and e.get("perturbation") == self.perturbation)
+
+    def _known(self, task, s) -> bool:
+        return (episode_filename(task, s, self.perturbation) in self.eps) or \
+            (f"{task}/{self.perturbation}/{s}" in self.failed)
+
+    def next_jobs(self) -> list:
+        """The next batch of jobs (each batch is recorded before the next is planned)."""
+        from tgm.sim.env import seed_variation
+
         jobs = []
-        for t in tasks:
-            need = episodes - have(t) - sum(1 for j in pending if j[0] == t)
-            st = state[t]
-            balanced = quota[t] < episodes
-            if balanced:   # demos per variation: recorded or in flight, then counting this batch's as queued
-                counts = _variation_counts(eps.values(), t, perturbation)
-                counts.update(seed_variation(task_objs[t], j[1]) for j in pending if j[0] == t)
+        for t in self.tasks:
+            need = self.episodes - self.have(t)
+            st, obj = self.state[t], self.task_objs[t]
+            balanced = self.quota[t] < self.episodes
+            if balanced:   # demos per variation: recorded, then counting this batch's as queued
+                counts = _variation_counts(self.eps.values(), t, self.perturbation)
             skipped = 0
-            while need > 0 and st["attempts"] < max_attempts:
+            while need > 0 and st["attempts"] < self.max_attempts:
                 s = st["next"]
                 st["next"] += 1
                 train_seeds(s, 1)
-                if known(t, s):
+                if self._known(t, s):
                     st["attempts"] += 1
                     continue
                 # a variation at its quota waits (bounded: a variation whose expert keeps failing cannot stall)
                 if balanced:
-                    v = seed_variation(task_objs[t], s)
-                    if counts[v] >= quota[t] and skipped < 100 * task_objs[t].n_variations:
+                    v = seed_variation(obj, s)
+                    if counts[v] >= self.quota[t] and skipped < 100 * obj.n_variations:
                         skipped += 1
                         continue
                     counts[v] += 1
                 st["attempts"] += 1
-                jobs.append((t, s, perturbation, env_kw, int(max_keyframes), str(store.root)))
+                jobs.append((t, s, self.perturbation, *self.job_args))
                 need -= 1
         return jobs
 
-    pending: list = []
-    total = episodes * len(tasks)
-    bar = _progress(total, initial=sum(min(episodes, have(t)) for t in tasks), enabled=progress)
+
+def _record_demos(planner: _SeedPlanner, workers: int, store, index: dict, bar) -> tuple[int, int]:
+    """Record the planner's batches until it has none (the index written after every result); (new, failed)."""
+    eps, failed = index["episodes"], index["failed"]
     ctx = mp.get_context("spawn")
     # a ProcessPoolExecutor, not multiprocessing.Pool: a worker that dies (a simulator abort) breaks the pool and
     # every pending result raises, where Pool would replace the worker and wait forever for its lost job
@@ -187,10 +227,9 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = _DEMOS.seed, worke
     n_new, n_failed = 0, 0
     try:
         while True:
-            jobs = next_jobs()
+            jobs = planner.next_jobs()
             if not jobs:
                 break
-            pending = jobs
             results = _pool_results(pool, jobs, store.root) if pool else map(_record, jobs)
             for r in results:
                 if r["success"]:
@@ -201,7 +240,6 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = _DEMOS.seed, worke
                     failed[f"{r['task']}/{r['perturbation']}/{r['seed']}"] = r.get("failure")
                     n_failed += 1
                 store.write_index(index)
-            pending = []
     except BaseException:
         if pool:   # in-flight demos are lost anyway (their files are atomic): do not wait for them
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
@@ -211,27 +249,7 @@ def generate_demos(tasks, episodes: int, out_dir, seed: int = _DEMOS.seed, worke
         if pool:
             pool.shutdown(wait=True, cancel_futures=True)
         bar.close()
-    wall = time.perf_counter() - t0
-    per_task = {t: have(t) for t in tasks}
-    short = {t: n for t, n in per_task.items() if n < episodes}
-    failed_per_task = {t: sum(1 for k in failed if k.startswith(f"{t}/{perturbation}/")) for t in tasks}
-    manifest = {
-        "stage": "demos", "tasks": tasks, "episodes_per_task": episodes, "seed": seed,
-        "perturbation": perturbation, "image_size": image_size, "episodes": per_task,
-        "failed_discarded": failed_per_task, "new_episodes": n_new, "new_failures": n_failed,
-        "bytes": sum(e.get("bytes", 0) for e in eps.values()), "wall_time_s": round(wall, 2),
-        "content_hash": store.content_hash(),
-        "config_hash": hash_obj([tasks, episodes, seed, perturbation, image_size, balance_variations,
-                                 {k: list(v) if isinstance(v, tuple) else v for k, v in env_kw},
-                                 max_keyframes, max_attempts_factor]),
-        "balance_variations": balance_variations,
-        "variations": {t: {str(v): n for v, n in sorted(_variation_counts(eps.values(), t, perturbation).items())}
-                       for t in tasks},
-        "heuristic_keyframe_agreement": _mean_agreement(eps.values()),
-        "incomplete": short,
-    }
-    write_manifest(store.root, manifest)
-    return manifest
+    return n_new, n_failed
 
 
 def _mean_agreement(entries) -> dict:

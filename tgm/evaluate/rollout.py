@@ -138,7 +138,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     the seed first, so each action record carries the expert's keyframe of its index (default: for policies
     that read observations, i.e. not the oracle, whose actions are the expert's).
     """
-    from tgm.evaluate.actions import action_record, expert_plan
+    from tgm.evaluate.actions import expert_plan
 
     t0, c0 = time.perf_counter(), time.process_time()
     env.max_actions = int(max_actions)
@@ -159,14 +159,10 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     box = region(world, plan) if callable(region) else world.object_box()
     monitor = CollisionMonitor(world)
     world.step_hooks.append(monitor)
-    frames, captions = ([_front_frame(obs, strip_camera)], ["reset"]) if want_frames else ([], [])
+    trace = _Trace(env, box, plan, monitor, strip_camera if want_frames else None, obs)
     policy.reset({**info, "env": env, "seed": int(seed)})
 
     success, cause, n_actions = False, None, 0
-    dropped: list[str] = []
-    wrong: set[str] = set()
-    ik_failures = 0
-    actions: list[dict] = []
     try:
         while n_actions < max_actions:
             action = policy.act(obs, instruction)
@@ -175,20 +171,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
             obs, _, terminated, truncated, step_info = env.step(action, observe=observe)
             n_actions += 1
             obs = env.stack(obs) if observe else proprio_observation(env)
-            dropped += step_info.get("dropped", [])
-            for name in world.grasped_objects():
-                if is_wrong_object(env.task, world, name):
-                    wrong.add(name)
-            if step_info["motion"].get("ik_failed"):
-                ik_failures += 1
-            actions.append(action_record(world, action, step_info["motion"], n_actions - 1, box, plan,
-                                         probe=True))
-            actions[-1].update(dropped=sorted(step_info.get("dropped", [])),
-                               contacts=[monitor.table_hits, monitor.object_hits])
-            if want_frames:
-                frames.append(_front_frame(obs, strip_camera))
-                grip = "open" if action.gripper_open else "closed"
-                captions.append(f"{n_actions}: {grip}{' OK' if step_info['success'] else ''}")
+            trace.add(action, step_info, obs, n_actions)
             if terminated:        # success, or a failure no later action can undo (an unreachable pose)
                 success = bool(step_info["success"])
                 cause = None if success else step_info.get("failure_cause")
@@ -201,26 +184,18 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
             world.step_hooks.remove(monitor)
         except ValueError:
             pass
-    if not success:
-        if cause == "ik_failure":
-            pass
-        elif wrong:
-            cause = "wrong_object"
-        elif dropped:
-            cause = "dropped"
-        elif monitor.collided:
-            cause = "collision"
-        else:
-            cause = "timeout"
+    cause = None if success else trace.cause(cause)
+    actions = trace.actions
     record = {
         **(meta or {}), "failed_at": None if success else failure_index(cause, actions, is_wrong=lambda n:
                                                                         is_wrong_object(env.task, world, n)),
         "task": env.task_name, "variation": int(info["variation"]), "seed": int(seed),
         "perturbation": env.perturbation, "instruction": instruction, "success": bool(success),
-        "n_actions": int(n_actions), "failure_cause": None if success else cause,
+        "n_actions": int(n_actions), "failure_cause": cause,
         "wall_time_s": round(time.perf_counter() - t0, 4),
         "cpu_time_s": round(time.process_time() - c0, 4), "rendered": observe,
-        "events": {"ik_failures": ik_failures, "dropped": sorted(set(dropped)), "wrong_object": sorted(wrong),
+        "events": {"ik_failures": trace.ik_failures, "dropped": sorted(set(trace.dropped)),
+                   "wrong_object": sorted(trace.wrong),
                    "table_contacts": monitor.table_hits, "object_contacts": monitor.object_hits},
         "perturbation_log": jsonable(getattr(world.perturbation, "log", {}) or {}),
         "actions": actions, "expert_plan_length": None if plan is None else len(plan),
@@ -230,8 +205,50 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     if want_frames:
         status = "success" if success else f"failed: {cause}"
         header = f"{env.task_name} [{env.perturbation or 'none'}] seed {seed}: '{instruction}' -> {status}"
-        record["strip"] = str(write_strip(strip_path, frames, header, captions))
+        record["strip"] = str(write_strip(strip_path, trace.frames, header, trace.captions))
     return record
+
+
+class _Trace:
+    """What an episode did, action by action: the action records, drops, wrong grasps, IK failures, and the
+    strip's frames when ``strip_camera`` is given."""
+
+    def __init__(self, env, box, plan, monitor, strip_camera: str | None, obs):
+        self.env, self.box, self.plan, self.monitor, self.strip_camera = env, box, plan, monitor, strip_camera
+        self.dropped: list[str] = []
+        self.wrong: set[str] = set()
+        self.ik_failures = 0
+        self.actions: list[dict] = []
+        self.frames, self.captions = ([_front_frame(obs, strip_camera)], ["reset"]) if strip_camera else ([], [])
+
+    def add(self, action, step_info: dict, obs, n_actions: int) -> None:
+        from tgm.evaluate.actions import action_record
+
+        world = self.env.world
+        self.dropped += step_info.get("dropped", [])
+        for name in world.grasped_objects():
+            if is_wrong_object(self.env.task, world, name):
+                self.wrong.add(name)
+        if step_info["motion"].get("ik_failed"):
+            self.ik_failures += 1
+        self.actions.append(action_record(world, action, step_info["motion"], n_actions - 1, self.box, self.plan,
+                                          probe=True))
+        self.actions[-1].update(dropped=sorted(step_info.get("dropped", [])),
+                                contacts=[self.monitor.table_hits, self.monitor.object_hits])
+        if self.strip_camera:
+            self.frames.append(_front_frame(obs, self.strip_camera))
+            grip = "open" if action.gripper_open else "closed"
+            self.captions.append(f"{n_actions}: {grip}{' OK' if step_info['success'] else ''}")
+
+    def cause(self, cause: str | None) -> str:
+        """A failed episode's cause: the IK failure as the env reported it, else what the trace saw."""
+        if cause == "ik_failure":
+            return cause
+        if self.wrong:
+            return "wrong_object"
+        if self.dropped:
+            return "dropped"
+        return "collision" if self.monitor.collided else "timeout"
 
 
 def failure_index(cause: str | None, actions: list[dict], is_wrong=None) -> int | None:

@@ -65,10 +65,55 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     (default ``default_episode_timeout(max_actions)``; worker processes only). Writes
     out_dir/episodes.jsonl, summary.json, manifest.json.
     """
-    from tgm.core.io import atomic_write_json, hash_obj, sha256_file, write_manifest
     from tgm.sim.tasks import TASK_NAMES, check_tasks
 
     t_start = time.perf_counter()
+    _check_options(split, render, start_method, episodes, repeats, strip_episodes)
+    settings = resolve_settings(suite, perturbations)
+    tasks = check_tasks(tasks) if tasks else list(TASK_NAMES)
+    policy_label = _policy_label(policy_spec, workers, policy_kwargs)
+    out = Path(out_dir)
+    _claim_folder(out, {"policy": policy_label,
+                        "policy_kwargs": json.loads(json.dumps(policy_kwargs or {}, default=str)),
+                        "suite": suite, "split": split, "max_actions": max_actions, "image_size": image_size,
+                        "cameras": list(cameras) if cameras else None})
+
+    specs, skipped = plan_episodes(suite, tasks, settings, episodes, repeats, split, train_first_seed)
+    log = RecordLog(out / "episodes.jsonl")
+    existing = log.load(repair=True)
+    done = {record_key(r) for r in existing}
+    todo = [s for s in specs if record_key(s) not in done]
+    if limit is not None:
+        todo = todo[: max(0, int(limit))]
+    env_kwargs = {"image_size": image_size, "cameras": list(cameras) if cameras else None,
+                  "control_hz": control_hz, "physics_hz": physics_hz, "ik_iterations": ik_iterations,
+                  "max_actions": max_actions}
+    init_args = (policy_spec, policy_kwargs or {}, env_kwargs, render, retries)
+    bar = _progress(len(specs), len(specs) - len([s for s in specs if record_key(s) not in done]),
+                    progress, f"eval {policy_label} [{suite}]")
+    new_records = _run_episodes(todo, log, bar, init_args, out / "strips", strip_episodes, workers, start_method,
+                                retries, episode_timeout_s or default_episode_timeout(max_actions))
+
+    planned = {record_key(s) for s in specs}
+    records = [r for r in existing + new_records if record_key(r) in planned]
+    summary = stats.summarize(records, ddof=ddof)
+    summary.update({
+        "policy": policy_label, "suite": suite, "split": split, "planned_tasks": tasks,
+        "planned_settings": settings,
+        "episodes_per_repeat": episodes, "repeats": repeats, "max_actions": max_actions,
+        "planned_episodes": len(specs), "recorded_episodes": len(records),
+        "complete": len(records) == len(specs), "skipped": skipped,
+        "sim_crashes": sum(1 for r in records if r.get("failure_cause") == "sim_crash"),
+        "sim_hangs": sum(1 for r in records if r.get("failure_cause") == "sim_hang"),
+        "new_episodes": len(new_records), "resumed_episodes": len(records) - len(new_records),
+        "wall_time_s": round(time.perf_counter() - t_start, 3), "workers": workers,
+        "rendered": _rendered(records),
+    })
+    _write_outputs(out, log, summary, policy_spec, policy_label, tasks, settings, env_kwargs, extra_manifest)
+    return summary
+
+
+def _check_options(split, render, start_method, episodes, repeats, strip_episodes) -> None:
     check_split(split)
     if render not in ("auto", "always", "never"):
         raise EvaluationError("render must be 'auto', 'always' or 'never'")
@@ -76,28 +121,30 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
         raise EvaluationError("start_method must be 'spawn' or 'forkserver'")
     if episodes < 1 or repeats < 1:
         raise EvaluationError("episodes and repeats must be at least 1")
-    settings = resolve_settings(suite, perturbations)
-    tasks = check_tasks(tasks) if tasks else list(TASK_NAMES)
     for sel in strip_episodes or ():
         wants_strip({"task": "", "setting": "", "repeat": 0, "episode": 0}, [sel])   # validates selectors
-    in_process = workers <= 0
-    if not in_process and not isinstance(policy_spec, (str, Path)):
-        raise EvaluationError("worker processes need a policy spec string (oracle, random, a checkpoint "
-                              "directory or module:factory); pass workers=0 to evaluate a policy object")
-    if not in_process:
-        # fail fast with the loader's own message rather than as broken worker pools
+
+
+def _policy_label(policy_spec, workers: int, policy_kwargs: dict | None) -> str:
+    """The policy's name in the folder's records; worker processes need a spec string, and a spec that does not
+    load fails here with the loader's own message rather than as broken worker pools."""
+    if workers > 0:
+        if not isinstance(policy_spec, (str, Path)):
+            raise EvaluationError("worker processes need a policy spec string (oracle, random, a checkpoint "
+                                  "directory or module:factory); pass workers=0 to evaluate a policy object")
         from tgm.evaluate.policies import load_policy
 
         load_policy(policy_spec, **(policy_kwargs or {}))
-    policy_label = str(policy_spec) if isinstance(policy_spec, (str, Path)) else type(policy_spec).__name__
-    if isinstance(policy_spec, (str, Path)) and Path(policy_spec).is_dir():
-        policy_label = str(Path(policy_spec).resolve())
+    if isinstance(policy_spec, (str, Path)):
+        return str(Path(policy_spec).resolve()) if Path(policy_spec).is_dir() else str(policy_spec)
+    return type(policy_spec).__name__
 
-    out = Path(out_dir)
+
+def _claim_folder(out: Path, run_info: dict) -> None:
+    """``out``'s run.json: written on the first run, and a resume into a folder of other settings refused."""
+    from tgm.core.io import atomic_write_json
+
     out.mkdir(parents=True, exist_ok=True)
-    run_info = {"policy": policy_label, "policy_kwargs": json.loads(json.dumps(policy_kwargs or {}, default=str)),
-                "suite": suite, "split": split, "max_actions": max_actions, "image_size": image_size,
-                "cameras": list(cameras) if cameras else None}
     run_path = out / "run.json"
     if run_path.exists():
         prev = json.loads(run_path.read_text())
@@ -108,15 +155,11 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     else:
         atomic_write_json(run_path, run_info)
 
-    specs, skipped = plan_episodes(suite, tasks, settings, episodes, repeats, split, train_first_seed)
-    log = RecordLog(out / "episodes.jsonl")
-    existing = log.load(repair=True)
-    done = {record_key(r) for r in existing}
-    todo = [s for s in specs if record_key(s) not in done]
-    if limit is not None:
-        todo = todo[: max(0, int(limit))]
-    strip_dir = out / "strips"
 
+def _run_episodes(todo, log, bar, init_args, strip_dir: Path, strip_episodes, workers: int, start_method: str,
+                  retries: int, limit_s: float) -> list[dict]:
+    """Run ``todo`` in this process (``workers <= 0``) or in worker processes, each record appended to ``log``
+    as it comes; the new records."""
     def strip_for(spec):
         if not wants_strip(spec, strip_episodes):
             return None
@@ -124,13 +167,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
                                f"_e{spec['episode']}_s{spec['seed']}.png")
 
     new_records: list[dict] = []
-    env_kwargs = {"image_size": image_size, "cameras": list(cameras) if cameras else None,
-                  "control_hz": control_hz, "physics_hz": physics_hz, "ik_iterations": ik_iterations,
-                  "max_actions": max_actions}
-    init_args = (policy_spec, policy_kwargs or {}, env_kwargs, render, retries)
-    n_planned = len(specs)
-    bar = _progress(n_planned, n_planned - len([s for s in specs if record_key(s) not in done]),
-                    progress, f"eval {policy_label} [{suite}]")
+
     def emit(rec):
         log.append(rec)
         new_records.append(rec)
@@ -138,36 +175,28 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
 
     try:
         if todo:
-            if in_process:
+            if workers <= 0:
                 run_in_process(todo, strip_for, emit, init_args)
             else:
-                limit_s = episode_timeout_s or default_episode_timeout(max_actions)
                 pool = CrashRecoveringPool(init_args, min(workers, len(todo)), start_method, retries, limit_s)
                 pool.run(todo, strip_for, emit)
     finally:
         bar.close()
+    return new_records
 
-    planned = {record_key(s) for s in specs}
-    records = [r for r in existing + new_records if record_key(r) in planned]
-    summary = stats.summarize(records, ddof=ddof)
-    summary.update({
-        "policy": policy_label, "suite": suite, "split": split, "planned_tasks": tasks,
-        "planned_settings": settings,
-        "episodes_per_repeat": episodes, "repeats": repeats, "max_actions": max_actions,
-        "planned_episodes": n_planned, "recorded_episodes": len(records),
-        "complete": len(records) == n_planned, "skipped": skipped,
-        "sim_crashes": sum(1 for r in records if r.get("failure_cause") == "sim_crash"),
-        "sim_hangs": sum(1 for r in records if r.get("failure_cause") == "sim_hang"),
-        "new_episodes": len(new_records), "resumed_episodes": len(records) - len(new_records),
-        "wall_time_s": round(time.perf_counter() - t_start, 3), "workers": workers,
-        "rendered": _rendered(records),
-    })
+
+def _write_outputs(out: Path, log, summary: dict, policy_spec, policy_label: str, tasks, settings, env_kwargs,
+                   extra_manifest: dict | None) -> None:
+    from tgm.core.io import atomic_write_json, hash_obj, sha256_file, write_manifest
+
     atomic_write_json(out / "summary.json", summary)
+    episodes, repeats = summary["episodes_per_repeat"], summary["repeats"]
+    max_actions, image_size = summary["max_actions"], env_kwargs["image_size"]
     manifest = {
-        "stage": "evaluate", "policy": policy_label, "suite": suite, "split": split, "tasks": tasks,
-        "settings": settings,
+        "stage": "evaluate", "policy": policy_label, "suite": summary["suite"], "split": summary["split"],
+        "tasks": tasks, "settings": settings,
         "episodes": episodes, "repeats": repeats, "max_actions": max_actions, "image_size": image_size,
-        "config_hash": hash_obj([policy_label, suite, tasks, settings, episodes, repeats, max_actions,
+        "config_hash": hash_obj([policy_label, summary["suite"], tasks, settings, episodes, repeats, max_actions,
                                  image_size, env_kwargs["cameras"]]),
         "inputs": _policy_inputs(policy_spec),
         "outputs": {"episodes.jsonl": sha256_file(log.path) if log.path.exists() else None,
@@ -176,12 +205,12 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
                     **({"perturbed_average": summary["perturbed_average"]["mean"]}
                        if "perturbed_average" in summary else {}),
                     **{f"setting/{k}": v["mean"] for k, v in summary["settings"].items()}},
-        "complete": summary["complete"], "recorded_episodes": len(records), "planned_episodes": n_planned,
-        "skipped": skipped, "sim_crashes": summary["sim_crashes"], "wall_time_s": summary["wall_time_s"],
+        "complete": summary["complete"], "recorded_episodes": summary["recorded_episodes"],
+        "planned_episodes": summary["planned_episodes"],
+        "skipped": summary["skipped"], "sim_crashes": summary["sim_crashes"], "wall_time_s": summary["wall_time_s"],
         **(extra_manifest or {}),
     }
     write_manifest(out, manifest)
-    return summary
 
 
 def _rendered(records) -> bool | None:

@@ -59,6 +59,45 @@ SLOT_NAMES = ("front", "middle", "back")
 SLOT_PHRASES = {"front": "nearest to you", "middle": "in the middle", "back": "furthest from you"}
 
 
+def _place_rack_and_mat(world, rng, half_len: float, mat_half: float, set_down_z: float):
+    """(rack yaw, rack centre, mat centre): the mat in front of the rack (towards the robot), so every plate
+    leaves over the rack's front end, and the back ones over their neighbours; resampled until the set-down
+    pose above the mat and 8 cm over it are reachable."""
+    for _ in range(500):
+        ryaw = rng.uniform(-0.3, 0.3)
+        rc = np.array([rng.uniform(0.1, 0.18), rng.uniform(-0.12, 0.12)])
+        ahead = half_len + mat_half * np.sqrt(2) + 0.01
+        mc = rc + rot2(ryaw) @ np.array([-ahead, rng.uniform(-0.05, 0.05)])
+        down = down_quat(fold_gripper_yaw(ryaw + np.pi / 2))
+        if (mc[0] >= -0.2 and abs(mc[1]) <= 0.25
+                and world.reachable((mc[0], mc[1], set_down_z), down)
+                and world.reachable((mc[0], mc[1], set_down_z + 0.08), down)):
+            return ryaw, rc, mc
+    raise RuntimeError("could not place the rack and the mat")
+
+
+def _add_plates(world, rng, slot_x, rc, ryaw: float, r: float, ht: float, zc: float, ms: float) -> list:
+    """One plate per slot, standing in the rack (axis along the rack's), each of a different colour."""
+    names = list(COLOR_NAMES)
+    picks = rng.choice(len(names), size=N_SLOTS, replace=False)
+    c = world.c
+    plates = []
+    q = quat_rpy(0.0, np.pi / 2, ryaw)    # the cylinder's axis along the rack's axis
+    for k, x in enumerate(slot_x):
+        xy = rc + rot2(ryaw) @ np.array([x, 0.0])
+        color = COLORS[names[picks[k]]]
+        col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=2 * ht, physicsClientId=c)
+        vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=2 * ht, rgbaColor=rgba(color),
+                                   physicsClientId=c)
+        body = pb.createMultiBody(PLATE_MASS, col, vis, [xy[0], xy[1], zc], q, physicsClientId=c)
+        pb.changeDynamics(body, -1, lateralFriction=PLATE_FRICTION, spinningFriction=0.002,
+                          rollingFriction=0.0001, physicsClientId=c)
+        obj = world.register(f"plate_{SLOT_NAMES[k]}", body, "cylinder", (r, ht), color, role="manipulated")
+        obj.scale = ms
+        plates.append(obj)
+    return plates
+
+
 class EmptyDishwasher(Task):
     name = "empty_dishwasher"
     n_variations = N_SLOTS
@@ -84,20 +123,7 @@ class EmptyDishwasher(Task):
         mat_half = MAT_HALF * rs
         # the set-down point above the mat's centre (the grasp height over the plate's bottom edge)
         set_down_z = 2 * MAT_HT * rs + 0.005 + 2 * r - GRASP_DEPTH * ms
-        for _ in range(500):
-            # the mat lies in front of the rack (towards the robot), so every plate leaves over the rack's front
-            # end, and the back ones over their neighbours
-            ryaw = rng.uniform(-0.3, 0.3)
-            rc = np.array([rng.uniform(0.1, 0.18), rng.uniform(-0.12, 0.12)])
-            ahead = half_len + mat_half * np.sqrt(2) + 0.01
-            mc = rc + rot2(ryaw) @ np.array([-ahead, rng.uniform(-0.05, 0.05)])
-            down = down_quat(fold_gripper_yaw(ryaw + np.pi / 2))
-            if (mc[0] >= -0.2 and abs(mc[1]) <= 0.25
-                    and world.reachable((mc[0], mc[1], set_down_z), down)
-                    and world.reachable((mc[0], mc[1], set_down_z + 0.08), down)):
-                break
-        else:
-            raise RuntimeError("could not place the rack and the mat")
+        ryaw, rc, mc = _place_rack_and_mat(world, rng, half_len, mat_half, set_down_z)
         self.rack_yaw = float(ryaw)
         rail_top = 2 * BASE_HT * rs + 2 * RAIL_HALF[1] * rs
         parts = [("box", (half_len, half_w, BASE_HT * rs), (0, 0, BASE_HT * rs), [0, 0, 0, 1])]
@@ -137,23 +163,7 @@ class EmptyDishwasher(Task):
         reserve_footprint(world, self.rack)
         self.mat = world.add_box("mat", (MAT_HALF, MAT_HALF, MAT_HT), (mc[0], mc[1], MAT_HT), MAT_COLOR,
                                  mass=0.0, orientation=quat_rpy(yaw=rng.uniform(-0.4, 0.4)), role="receiver")
-        names = list(COLOR_NAMES)
-        picks = rng.choice(len(names), size=N_SLOTS, replace=False)
-        c = world.c
-        self.plates = []
-        q = quat_rpy(0.0, np.pi / 2, ryaw)    # the cylinder's axis along the rack's axis
-        for k, x in enumerate(self.slot_x):
-            xy = rc + rot2(ryaw) @ np.array([x, 0.0])
-            color = COLORS[names[picks[k]]]
-            col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=2 * ht, physicsClientId=c)
-            vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=2 * ht, rgbaColor=rgba(color),
-                                       physicsClientId=c)
-            body = pb.createMultiBody(PLATE_MASS, col, vis, [xy[0], xy[1], zc], q, physicsClientId=c)
-            pb.changeDynamics(body, -1, lateralFriction=PLATE_FRICTION, spinningFriction=0.002,
-                              rollingFriction=0.0001, physicsClientId=c)
-            obj = world.register(f"plate_{SLOT_NAMES[k]}", body, "cylinder", (r, ht), color, role="manipulated")
-            obj.scale = ms
-            self.plates.append(obj)
+        self.plates = _add_plates(world, rng, self.slot_x, rc, ryaw, r, ht, zc, ms)
         self.target = self.plates[self.slot]
         self.targets = [self.target.name]   # holding another plate is a wrong-object choice
 
