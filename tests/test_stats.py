@@ -297,3 +297,16 @@ def test_wrong_object_benchmark_measures_the_first_release_against_the_experts()
     assert got["by_outcome"] == {"success": {"releases": 1, "far": 0}, "wrong_object": {"releases": 2, "far": 2}}
     assert got["by_variation_group"] == {"0": {"releases": 1, "far": 0}, "1": {"releases": 1, "far": 1},
                                          "2": {"releases": 1, "far": 1}}
+
+
+def test_junit_compare_sums_the_tests_both_runs_have(tmp_path):
+    spec = importlib.util.spec_from_file_location("junit_compare", Path(__file__).parents[1] / "benchmarks/junit_compare.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    (tmp_path / "old.xml").write_text('<testsuites><testsuite><testcase classname="tests.test_a" name="t1" time="2"/>'
+                                      '<testcase classname="tests.test_a" name="t2" time="1"/></testsuite></testsuites>')
+    (tmp_path / "new.xml").write_text('<testsuites><testsuite><testcase classname="tests.test_a" name="t1" time="5"/>'
+                                      '<testcase classname="tests.test_b" name="t3" time="4"/></testsuite></testsuites>')
+    got = mod.compare(mod.test_seconds(tmp_path / "old.xml"), mod.test_seconds(tmp_path / "new.xml"))
+    assert (got["common_tests"], got["common_old_s"], got["common_new_s"], got["only_new_s"]) == (1, 2.0, 5.0, 4.0)
+    assert got["largest_changes_s"] == [["tests.test_a", 3.0]]
