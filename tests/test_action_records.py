@@ -49,6 +49,19 @@ def test_unreachable_target_is_probed_and_compared_with_the_expert():
     assert rec["expert_plan_length"] >= 4           # the expert ends at success
 
 
+def test_the_experts_plan_is_replayed_once_per_seed_then_read_from_the_cache(tmp_path, monkeypatch):
+    from tgm.evaluate.actions import expert_plan
+
+    monkeypatch.setenv("TGM_CACHE", str(tmp_path))
+    env = TgmEnv("open_drawer", image_size=32)
+    plan = expert_plan(env, 500001, 25)
+    assert plan and len(list((tmp_path / "expert_plans").glob("*.json"))) == 1
+    env.reset_state_only(500002)
+    assert expert_plan(env, 500001, 25) == plan and env.seed == 500002     # read, not replayed
+    assert expert_plan(env, 500001, 3) == plan[:3]                         # the cap is in the key: replayed
+    assert len(list((tmp_path / "expert_plans").glob("*.json"))) == 2
+
+
 def test_robust_probe_finds_what_one_local_solve_misses():
     """A top-down pose with the gripper turned past the last joint's reach from the current configuration: the
     controller's check rejects it, IK from random starts or the symmetric yaw reaches it."""

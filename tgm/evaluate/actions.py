@@ -23,7 +23,27 @@ def _r(v, nd: int = 4) -> list[float]:
 
 def expert_plan(env, seed: int, max_actions: int) -> list[list[float]]:
     """The scripted expert's keyframes on ``seed`` (executed without rendering; the env is left mid-episode, so
-    reset it afterwards). Empty when the task's expert fails on the seed."""
+    reset it afterwards). Empty when the task's expert fails on the seed. Kept on disk per (task, setting, seed,
+    action cap, physics, simulator code), so the variants of a study, which share their seeds, replay it once."""
+    import json
+
+    from tgm.core.io import atomic_write_text, cache_dir, hash_obj
+    from tgm.core.stage import code_hash
+
+    w = env.world
+    key = hash_obj([env.task_name, env.perturbation, int(seed), int(max_actions), w.physics_hz, w.control_hz,
+                    w.ik_iterations, code_hash("tgm.sim.env")])
+    path = cache_dir("expert_plans") / f"{key}.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        pass
+    plan = _replay_expert(env, seed, max_actions)
+    atomic_write_text(path, json.dumps(plan))
+    return plan
+
+
+def _replay_expert(env, seed: int, max_actions: int) -> list[list[float]]:
     env.reset_state_only(int(seed))
     plan = []
     try:
