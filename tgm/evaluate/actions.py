@@ -25,14 +25,15 @@ def expert_plan(env, seed: int, max_actions: int) -> list[list[float]]:
     """The scripted expert's keyframes on ``seed`` (executed without rendering; the env is left mid-episode, so
     reset it afterwards). Empty when the task's expert fails on the seed. Kept on disk per (task, setting, seed,
     action cap, physics, simulator code), so the variants of a study, which share their seeds, replay it once."""
+    import inspect
     import json
 
-    from tgm.core.io import atomic_write_text, cache_dir, hash_obj
+    from tgm.core.io import atomic_write_text, cache_dir, hash_obj, sha256_file
     from tgm.core.stage import code_hash
 
     w = env.world
     key = hash_obj([env.task_name, env.perturbation, int(seed), int(max_actions), w.physics_hz, w.control_hz,
-                    w.ik_iterations, code_hash("tgm.sim.env")])
+                    w.ik_iterations, code_hash("tgm.sim.env"), sha256_file(inspect.getfile(type(env.task)))])
     path = cache_dir("expert_plans") / f"{key}.json"
     try:
         return json.loads(path.read_text())
