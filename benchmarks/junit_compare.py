@@ -22,7 +22,7 @@ def compare(old: dict, new: dict, top: int = 8) -> dict:
     common = set(old) & set(new)
     by_file: dict[str, list[float]] = {}
     for k in common:
-        f = by_file.setdefault(k[0].split("::")[0].rsplit(".", 1)[0] if k[0].count(".") > 1 else k[0], [0.0, 0.0])
+        f = by_file.setdefault(k[0].rsplit(".", 1)[0] if k[0].count(".") > 1 else k[0], [0.0, 0.0])  # module
         f[0] += old[k]
         f[1] += new[k]
     return {"old_tests": len(old), "new_tests": len(new), "common_tests": len(common),

@@ -22,9 +22,9 @@ def _r(v, nd: int = 4) -> list[float]:
 
 
 def expert_plan(env, seed: int, max_actions: int) -> list[list[float]]:
-    """The scripted expert's keyframes on ``seed`` (executed without rendering; the env is left mid-episode, so
-    reset it afterwards). Empty when the task's expert fails on the seed. Kept on disk per (task, setting, seed,
-    action cap, physics, simulator code), so the variants of a study, which share their seeds, replay it once."""
+    """The scripted expert's keyframes on ``seed``, empty when the task's expert fails on it. Kept on disk per
+    (task, setting, seed, action cap, physics, simulator code), so the variants of a study, which share their
+    seeds, replay it once; a replay (without rendering) leaves the env mid-episode, so reset it afterwards."""
     import inspect
     import json
 

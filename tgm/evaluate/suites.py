@@ -82,15 +82,13 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     log = RecordLog(out / "episodes.jsonl")
     existing = log.load(repair=True)
     done = {record_key(r) for r in existing}
-    todo = [s for s in specs if record_key(s) not in done]
-    if limit is not None:
-        todo = todo[: max(0, int(limit))]
+    missing = [s for s in specs if record_key(s) not in done]
+    todo = missing if limit is None else missing[: max(0, int(limit))]
     env_kwargs = {"image_size": image_size, "cameras": list(cameras) if cameras else None,
                   "control_hz": control_hz, "physics_hz": physics_hz, "ik_iterations": ik_iterations,
                   "max_actions": max_actions}
     init_args = (policy_spec, policy_kwargs or {}, env_kwargs, render, retries)
-    bar = _progress(len(specs), len(specs) - len([s for s in specs if record_key(s) not in done]),
-                    progress, f"eval {policy_label} [{suite}]")
+    bar = _progress(len(specs), len(specs) - len(missing), progress, f"eval {policy_label} [{suite}]")
     new_records = _run_episodes(todo, log, bar, init_args, out / "strips", strip_episodes, workers, start_method,
                                 retries, episode_timeout_s or default_episode_timeout(max_actions))
 
