@@ -243,6 +243,9 @@ class AugmentConfig(Strict):
     translation_frac: Fraction = 0.125
     yaw_deg: Annotated[float, Field(ge=0, le=180, allow_inf_nan=False)] = 45.0
     mixup: MixupConfig = MixupConfig()
+    # the object the instruction names by colour recoloured, and the instruction renamed, with this probability
+    # per sample (tgm.augment.color_swap; a recipe choice every variant shares: docs/decisions.md)
+    color_swap_prob: Fraction = 0.0
 
 
 class TrainConfig(Strict):

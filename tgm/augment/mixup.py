@@ -30,10 +30,17 @@ import numpy as np
 Sample = dict
 
 
-def _concat(samples: Sequence[Sample]) -> tuple[np.ndarray, np.ndarray]:
+def _concat(samples: Sequence[Sample], named: Sequence[bool]) -> dict:
+    """Concatenated points and colours; the semantic mask kept for the samples ``named`` marks (the ones whose
+    instruction the mix keeps: a distractor's named object is not the instruction's), zeros for the others."""
     points = np.concatenate([np.asarray(s["points"], np.float32).reshape(-1, 3) for s in samples])
     rgb = np.concatenate([np.asarray(s["rgb"], np.uint8).reshape(-1, 3) for s in samples])
-    return points, rgb
+    out = {"points": points, "rgb": rgb}
+    if any(s.get("semantic") is not None for s in samples):
+        out["semantic"] = np.concatenate([
+            np.asarray(s["semantic"], np.uint8) if keep and s.get("semantic") is not None
+            else np.zeros(len(np.asarray(s["points"]).reshape(-1, 3)), np.uint8) for s, keep in zip(samples, named)])
+    return out
 
 
 def _targets(s: Sample) -> np.ndarray:
@@ -46,9 +53,9 @@ def intra_task_mixup(first: Sample, second: Sample) -> Sample:
     """Eq. 1: P~ = Concat(P1, P2), H~ = H1 + H2, for two samples with the same instruction (``goal_key``)."""
     if goal_key(first) != goal_key(second):
         raise ValueError("intra-task mixup needs two samples that share an instruction")
-    points, rgb = _concat([first, second])
     out = dict(first)
-    out.update(points=points, rgb=rgb,
+    out.update(_concat([first, second], [True, True]),
+               scene_colors=sorted(set(first.get("scene_colors") or []) | set(second.get("scene_colors") or [])),
                extra_targets=np.concatenate([_targets(first)[1:], _targets(second)]).astype(np.float32),
                mixup="intra_task")
     return out
@@ -59,9 +66,8 @@ def cross_task_mixup(samples: Sequence[Sample]) -> Sample:
     first = samples[0]
     if any(s["instruction"] == first["instruction"] for s in samples[1:]):
         raise ValueError("cross-task mixup needs the other samples' instructions to differ from the first's")
-    points, rgb = _concat(samples)
     out = dict(first)
-    out.update(points=points, rgb=rgb, mixup="+".join([*applied_mixups(first), "cross_task"]))
+    out.update(_concat(samples, [True] + [False] * (len(samples) - 1)), mixup="+".join([*applied_mixups(first), "cross_task"]))
     return out
 
 

@@ -52,7 +52,7 @@ def fuse_cameras(rgb, depth, intrinsics, extrinsics, bounds=SCENE_BOUNDS, pixel_
     """Fuse the cameras of one frame: rgb [C,H,W,3], depth [C,H,W], intrinsics [C,3,3], extrinsics [C,4,4].
 
     Returns ``(xyz float32 [N,3], rgb uint8 [N,3])`` of the valid points inside ``bounds`` (camera order, then
-    row-major pixel order).
+    row-major pixel order); extra uint8 channels after the colour (rgb [C,H,W,3 + k]) travel with each point.
     """
     rgb = np.asarray(rgb)
     depth = np.asarray(depth)
@@ -63,9 +63,9 @@ def fuse_cameras(rgb, depth, intrinsics, extrinsics, bounds=SCENE_BOUNDS, pixel_
         p = depth_to_points(depth[c], intrinsics[c], extrinsics[c], pixel_offset)
         m = crop_mask(p, bounds)
         pts.append(p[m])
-        cols.append(rgb[c].reshape(-1, 3)[m])
+        cols.append(rgb[c].reshape(-1, rgb.shape[-1])[m])
     if not pts:
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+        return np.zeros((0, 3), np.float32), np.zeros((0, rgb.shape[-1]), np.uint8)
     return np.concatenate(pts).astype(np.float32), np.concatenate(cols).astype(np.uint8)
 
 

@@ -31,6 +31,8 @@ class Episode:
     instructions: list[str] = field(default_factory=list)  # all paraphrases of the variation
     control_hz: float = 0.0
     meta: dict = field(default_factory=dict)
+    # uint8 [T, C, H, W] 1 = a pixel of an object the instruction names by colour (None: not recorded)
+    semantic: np.ndarray | None = None
 
     @property
     def num_frames(self) -> int:

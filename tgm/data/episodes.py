@@ -3,7 +3,8 @@
 The Episode contract (ARCHITECTURE.md): per recorded frame, the four RGB-D cameras with intrinsics and
 extrinsics, the gripper pose, gripper open state, joint positions and velocities, and the ignore-collisions
 flag of the motion that leads to the next keyframe; plus the expert's keyframe indices and actions, task,
-variation, instruction, seed, perturbation and success. RGB is uint8, depth float16 metres.
+variation, instruction, seed, perturbation and success. RGB is uint8, depth float16 metres; ``semantic`` (uint8, 1 on
+the pixels of the object the instruction names by colour) where the recorder rendered it.
 
 Files are ``.npz`` archives (zip with CRC checks, no pickles: ``allow_pickle=False`` on load).
 """
@@ -43,6 +44,8 @@ def save_episode(ep: Episode, path: str | Path) -> int:
     arrays = {name: np.asarray(getattr(ep, name)) for name in ARRAY_FIELDS}
     arrays["rgb"] = arrays["rgb"].astype(np.uint8, copy=False)
     arrays["depth"] = arrays["depth"].astype(np.float16, copy=False)
+    if ep.semantic is not None:
+        arrays["semantic"] = np.asarray(ep.semantic).astype(np.uint8, copy=False)
     arrays["header"] = np.frombuffer(json.dumps(ep.header()).encode(), dtype=np.uint8)
     buf = io.BytesIO()
     # np.savez_compressed's format with a faster deflate level (3: ~40% less time than 6, ~10% more bytes)
@@ -68,6 +71,8 @@ def load_episode(path: str | Path, frames: bool = True) -> Episode:
                 if not frames and name in ("rgb", "depth"):
                     continue
                 data[name] = z[name]
+            if frames and "semantic" in z.files:
+                data["semantic"] = z["semantic"]
     except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError, json.JSONDecodeError) as e:
         raise CorruptEpisodeError(f"corrupt or truncated episode file {path}: {type(e).__name__}: {e}") from e
     if not frames:

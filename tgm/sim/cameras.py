@@ -67,8 +67,10 @@ def wrist_pose(hand_pos, hand_quat) -> CameraPose:
     return CameraPose(eye, target, r @ np.array([1.0, 0.0, 0.0]), WRIST_FOV)
 
 
-def render(client: int, pose: CameraPose, size: int, light_color=None, light_direction=None):
-    """RGB uint8 [H,W,3], metric depth float32 [H,W], intrinsics, camera-to-world extrinsic."""
+def render(client: int, pose: CameraPose, size: int, light_color=None, light_direction=None,
+           segmentation: bool = False):
+    """RGB uint8 [H,W,3], metric depth float32 [H,W], intrinsics, camera-to-world extrinsic; with
+    ``segmentation`` a fifth item, the body id of every pixel int32 [H,W] (-1 = background)."""
     view = view_matrix(pose)
     proj = pb.computeProjectionMatrixFOV(pose.fov_deg, 1.0, NEAR, FAR)
     kwargs = {}
@@ -76,9 +78,10 @@ def render(client: int, pose: CameraPose, size: int, light_color=None, light_dir
         kwargs["lightColor"] = list(map(float, light_color))
     if light_direction is not None:
         kwargs["lightDirection"] = list(map(float, light_direction))
-    _, _, rgba, depth, _ = pb.getCameraImage(size, size, view, proj, renderer=pb.ER_TINY_RENDERER,
-                                             flags=pb.ER_NO_SEGMENTATION_MASK, shadow=0,
-                                             physicsClientId=client, **kwargs)
+    flags = 0 if segmentation else pb.ER_NO_SEGMENTATION_MASK
+    _, _, rgba, depth, seg = pb.getCameraImage(size, size, view, proj, renderer=pb.ER_TINY_RENDERER,
+                                               flags=flags, shadow=0, physicsClientId=client, **kwargs)
     rgb = np.asarray(rgba, np.uint8).reshape(size, size, 4)[..., :3]
     z = linear_depth(np.asarray(depth, np.float32).reshape(size, size))
-    return rgb, z.astype(np.float32), intrinsics(size, pose.fov_deg), cam_to_world(view)
+    out = (rgb, z.astype(np.float32), intrinsics(size, pose.fov_deg), cam_to_world(view))
+    return (*out, np.asarray(seg, np.int32).reshape(size, size)) if segmentation else out

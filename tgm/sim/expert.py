@@ -16,18 +16,19 @@ from tgm.core.types import Episode
 from tgm.sim.env import TgmEnv
 
 FRAME_KEYS = ("rgb", "depth", "extrinsics", "gripper_pose", "gripper_open", "joint_positions",
-              "joint_velocities")
+              "joint_velocities", "semantic")
 
 
 def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episode, dict]:
     """Run the expert for ``seed``; returns the episode (``success`` says whether to keep it) and stats."""
     t0 = time.perf_counter()
-    obs, info = env.reset(seed=int(seed))
-    obs = env.stack(obs)
-    frames = [obs]
+    _, info = env.reset(seed=int(seed))
     world = env.world
-    world.recorder = lambda: frames.append(world.observe())
+    obs = world.observe(semantic=True)
+    frames = [obs]
+    world.recorder = lambda: frames.append(world.observe(semantic=True))
     keyframes, actions, failure = [], [], None
+    scene_colors = world.scene_colors()
     try:
         for action in env.expert_actions():
             if len(actions) >= max_keyframes:
@@ -39,8 +40,8 @@ def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episod
                 failure = "ik_failure"
                 break
             world.recorder = None
-            frames.append(world.observe())
-            world.recorder = lambda: frames.append(world.observe())
+            frames.append(world.observe(semantic=True))
+            world.recorder = lambda: frames.append(world.observe(semantic=True))
             keyframes.append(len(frames) - 1)
     finally:
         world.recorder = None
@@ -65,9 +66,11 @@ def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episod
         gripper_open=stack["gripper_open"].astype(np.float32),
         joint_positions=stack["joint_positions"].astype(np.float32),
         joint_velocities=stack["joint_velocities"].astype(np.float32), ignore_collisions=ignore,
+        semantic=stack["semantic"].astype(np.uint8),
         keyframes=kf, keyframe_actions=acts[: len(kf)], perturbation=env.perturbation,
         instructions=list(info["instructions"]), control_hz=float(world.control_hz),
-        meta={"failure": failure, "perturbation_log": jsonable(getattr(world.perturbation, "log", {}))},
+        meta={"failure": failure, "perturbation_log": jsonable(getattr(world.perturbation, "log", {})),
+              "scene_colors": scene_colors},
     )
     stats = {"seconds": time.perf_counter() - t0, "frames": T, "keyframes": len(kf), "failure": failure}
     return ep, stats

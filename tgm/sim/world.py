@@ -17,7 +17,7 @@ from tgm.core.action import Action, symmetric_grasp_euler
 from tgm.core.bounds import ACTION_BOUNDS
 from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
-from tgm.sim.colors import rgba
+from tgm.sim.colors import COLORS, rgba
 from tgm.sim.robot import ARM_JOINTS, ARM_LINKS, FINGER_JOINTS, HAND_LINK, MotionResult, Panda
 
 TABLE_HALF = (0.6, 0.7, 0.375)     # the table is a solid block from the floor (z = -0.75) to z = 0
@@ -213,25 +213,41 @@ class World:
     def settle(self, seconds: float = 0.3) -> None:
         self.step(int(seconds * self.physics_hz))
 
-    def observe(self) -> dict:
-        """Render every camera; returns rgb [C,H,W,3] uint8, depth [C,H,W] float32, intrinsics, extrinsics."""
-        rgbs, depths, ks, exts = [], [], [], []
+    def observe(self, semantic: bool = False) -> dict:
+        """Render every camera; returns rgb [C,H,W,3] uint8, depth [C,H,W] float32, intrinsics, extrinsics; with
+        ``semantic`` also ``semantic`` uint8 [C,H,W], 1 on the pixels of objects whose colour the instruction
+        names (``Obj.semantic_color``), the mask the colour-swap augmentation recolours."""
+        rgbs, depths, ks, exts, masks = [], [], [], [], []
         light = self.light_color
+        named = np.array([o.body for o in self.objects.values() if o.semantic_color], np.int32)
         for name in self.camera_names:
             if name == "wrist":
                 pose = cams.wrist_pose(*self.robot.link_pose(8))
             else:
                 pose = self.camera_poses[name]
-            rgb, depth, k, ext = cams.render(self.c, pose, self.image_size, light_color=light)
+            rgb, depth, k, ext, *seg = cams.render(self.c, pose, self.image_size, light_color=light,
+                                                   segmentation=semantic)
             rgbs.append(rgb), depths.append(depth), ks.append(k), exts.append(ext)
+            if semantic:
+                masks.append(np.isin(seg[0] & 0xFFFFFF, named).astype(np.uint8))
         q, dq = self.robot.joint_state()
         pos, quat = self.robot.grasp_pose()
-        return {
+        out = {
             "rgb": np.stack(rgbs), "depth": np.stack(depths), "intrinsics": np.stack(ks),
             "extrinsics": np.stack(exts), "camera_names": list(self.camera_names),
             "gripper_pose": np.concatenate([pos, quat]).astype(np.float32),
             "gripper_open": np.float32(self.robot.is_open), "joint_positions": q, "joint_velocities": dq,
         }
+        if semantic:
+            out["semantic"] = np.stack(masks)
+        return out
+
+    def scene_colors(self) -> list[str]:
+        """Palette names of the colours of the objects the instruction does not name (what a colour swap must
+        not turn the named object into)."""
+        names = {tuple(round(float(v), 4) for v in rgb): n for n, rgb in COLORS.items()}
+        return sorted({names[k] for o in self.objects.values() if not o.semantic_color and o.color is not None
+                       if (k := tuple(round(float(v), 4) for v in o.color[:3])) in names})
 
     # --- the motion layer: one keyframe action -----------------------------------------------------------
     def execute(self, action: Action, speed_m_s: float = 0.5) -> MotionResult:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-MIXUP_KEYS = ("samples", "intra_task", "cross_task", "both")
+MIXUP_KEYS = ("samples", "intra_task", "cross_task", "both", "color_swap")
 
 
 class StepIndices(Sampler):
@@ -47,10 +47,12 @@ class StepBatches(Dataset):
     """``dataset[(step, indices)]`` -> that step's collated batch (this rank's shard), with ``"stage2_rand"``
     [b, 3] (the crop noise's uniform draws), ``"step"`` and ``"mixup_counts"`` (over the global batch)."""
 
-    def __init__(self, samples: list[dict], augment_cfg, seed: int, rank: int = 0, world: int = 1):
+    def __init__(self, samples: list[dict], augment_cfg, seed: int, rank: int = 0, world: int = 1,
+                 embedding: dict | None = None):
         from tgm.augment.mixup import MixupPool
 
         self.pool = MixupPool(samples, np.random.default_rng(seed))
+        self.embedding = embedding or {}
         self.augment, self.seed, self.rank, self.world = augment_cfg, int(seed), int(rank), int(world)
 
     def __getitem__(self, item) -> dict:
@@ -61,7 +63,7 @@ class StepBatches(Dataset):
         step, idx = item
         rng = np.random.default_rng([self.seed, step])
         self.pool.rng = rng
-        smps = [augment_for_training(self.pool, int(i), self.augment, rng) for i in idx]
+        smps = [augment_for_training(self.pool, int(i), self.augment, rng, embedding=self.embedding) for i in idx]
         counts = dict.fromkeys(MIXUP_KEYS, 0)
         for smp in smps:
             kinds = applied_mixups(smp)
@@ -69,6 +71,7 @@ class StepBatches(Dataset):
             counts["intra_task"] += "intra_task" in kinds
             counts["cross_task"] += "cross_task" in kinds
             counts["both"] += len(kinds) == 2
+            counts["color_swap"] += "color_swap" in smp
         gen = torch.Generator().manual_seed(self.seed * 1_000_003 + step)
         rand = torch.rand(len(smps), 3, generator=gen)
         lo, hi = shard(len(smps), self.rank, self.world)

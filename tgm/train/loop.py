@@ -57,7 +57,8 @@ def load_samples(buffer) -> list[dict]:
         out.append(make_sample(s["points"], s["rgb"], s["instruction"], s["action"], s["task"],
                                kind=s["kind"], episode=s["episode"], frame=s["frame"],
                                variation=s.get("variation", 0),
-                               gripper_open=s.get("gripper_open"), step=s.get("target_keyframe")))
+                               gripper_open=s.get("gripper_open"), step=s.get("target_keyframe"),
+                               semantic=s.get("semantic"), scene_colors=s.get("scene_colors", [])))
     return out
 
 
@@ -106,7 +107,8 @@ def _ema_pairs(ema, net) -> tuple[list, list]:
 def mixup_rates(counts: dict) -> dict:
     n = max(1, int(counts["samples"]))
     return {"intra_task": round(counts["intra_task"] / n, 4), "cross_task": round(counts["cross_task"] / n, 4),
-            "both": round(counts["both"] / n, 4), "samples": int(counts["samples"])}
+            "both": round(counts["both"] / n, 4), "color_swap": round(counts.get("color_swap", 0) / n, 4),
+            "samples": int(counts["samples"])}
 
 
 def save_policy(directory, net, cfg, embedding: dict) -> Path:
@@ -136,7 +138,7 @@ class Trainer:
             torch.cuda.set_device(self.device)      # NCCL's collectives (the setup's barrier) use the current device
         self.config_dict = cfg.model_dump(mode="json")
         self.start, self.history, self.wall_before = 0, [], 0.0
-        self.mixed = {"samples": 0, "intra_task": 0, "cross_task": 0, "both": 0}   # the mixup rates' counts
+        self.mixed = {"samples": 0, "intra_task": 0, "cross_task": 0, "both": 0, "color_swap": 0}   # rates' counts
         self.running: dict[str, torch.Tensor] = {}
         self.t_start = time.perf_counter()
 
@@ -240,7 +242,7 @@ class Trainer:
         from tgm.train.data import StepBatches, StepIndices, step_loader
 
         self.indices = StepIndices(self.sampler, start, stop)
-        data = StepBatches(self.samples, self.cfg.augment, self.tc.seed, self.rank, self.world)
+        data = StepBatches(self.samples, self.cfg.augment, self.tc.seed, self.rank, self.world, self.embedding)
         return step_loader(data, self.indices, self.cfg.train.workers, pin_memory=self.device.type == "cuda")
 
     def heatmap_norm(self, batch: dict):

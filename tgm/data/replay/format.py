@@ -10,6 +10,8 @@ strategy, compact for the optimized one), all chunks uncompressed, memory-mappab
     obs/obs_00000.xyz.npy   int16 [M, 3] (quantised over SCENE_BOUNDS) or float16
     obs/obs_00000.rgb.npy   uint8 [M, 3]
     obs/obs_00000.off.npy   int64 [n + 1] point offsets of the chunk's n observations
+    obs/obs_00000.sem.npy   uint8 [M] 1 = a point of the object the instruction names by colour (only where
+                            a chunk's episodes recorded the mask; a missing file reads as zeros)
 
 ``per_camera_images`` (what YARR's UniformReplayBuffer keeps for PerAct / RVT-2: per observation and camera the
 RGB image and the uncropped world-xyz point-cloud image, plus the low-dim state; no compression)::
@@ -17,6 +19,7 @@ RGB image and the uncropped world-xyz point-cloud image, plus the low-dim state;
     obs/img_00000.rgb.npy   uint8   [n, C, 3, H, W]
     obs/img_00000.pcd.npy   float32 [n, C, 3, H, W] world xyz of every pixel (NaN where the depth is invalid)
     obs/img_00000.low.npy   float32 [n, D] gripper open, gripper pose (7), joint positions
+    obs/img_00000.sem.npy   uint8   [n, C, H, W] the semantic mask per pixel (as for compact: where recorded)
     obs/index.npy           int32   [num_observations, 2] (episode index, frame) of each observation
 
 and for both::
@@ -114,12 +117,13 @@ class CompactChunkWriter:
     def __init__(self, folder: Path, chunk_size: int, encoding: str):
         self.folder, self.chunk_size, self.encoding = folder, int(chunk_size), encoding
         self.folder.mkdir(parents=True, exist_ok=True)
-        self.count, self._xyz, self._rgb = 0, [], []
+        self.count, self._xyz, self._rgb, self._sem = 0, [], [], []
         self.chunks = 0
 
-    def add(self, xyz: np.ndarray, rgb: np.ndarray) -> int:
+    def add(self, xyz: np.ndarray, rgb: np.ndarray, semantic: np.ndarray | None = None) -> int:
         self._xyz.append(encode_xyz(xyz, self.encoding))
         self._rgb.append(rgb.astype(np.uint8))
+        self._sem.append(semantic)
         self.count += 1
         if len(self._xyz) >= self.chunk_size:
             self.flush()
@@ -137,8 +141,11 @@ class CompactChunkWriter:
         atomic_write_bytes(f"{stem}.xyz.npy", npy_bytes(xyz))
         atomic_write_bytes(f"{stem}.rgb.npy", npy_bytes(rgb))
         atomic_write_bytes(f"{stem}.off.npy", npy_bytes(off))
+        if any(m is not None and m.any() for m in self._sem):
+            sem = [np.zeros(n, np.uint8) if m is None else np.asarray(m, np.uint8) for m, n in zip(self._sem, sizes)]
+            atomic_write_bytes(f"{stem}.sem.npy", npy_bytes(np.concatenate(sem)))
         self.chunks += 1
-        self._xyz, self._rgb = [], []
+        self._xyz, self._rgb, self._sem = [], [], []
 
 
 class ImageChunkWriter:
@@ -148,11 +155,11 @@ class ImageChunkWriter:
         self.folder, self.chunk_size = folder, int(chunk_size)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.count, self.chunks = 0, 0
-        self._rgb, self._pcd, self._low, self.index = [], [], [], []
+        self._rgb, self._pcd, self._low, self._sem, self.index = [], [], [], [], []
         self.shape: tuple | None = None
 
     def add(self, rgb: np.ndarray, pcd: np.ndarray, low: np.ndarray, episode: int, frame: int,
-            episode_name: str = "") -> int:
+            episode_name: str = "", semantic: np.ndarray | None = None) -> int:
         if self.shape is None:
             self.shape = (tuple(rgb.shape), int(low.shape[0]))
         elif (tuple(rgb.shape), int(low.shape[0])) != self.shape:
@@ -161,6 +168,7 @@ class ImageChunkWriter:
         self._rgb.append(rgb)
         self._pcd.append(pcd)
         self._low.append(low)
+        self._sem.append(semantic)
         self.index.append((episode, frame))
         self.count += 1
         if len(self._rgb) >= self.chunk_size:
@@ -174,8 +182,12 @@ class ImageChunkWriter:
         atomic_write_bytes(f"{stem}.rgb.npy", npy_bytes(np.stack(self._rgb).astype(np.uint8)))
         atomic_write_bytes(f"{stem}.pcd.npy", npy_bytes(np.stack(self._pcd).astype(np.float32)))
         atomic_write_bytes(f"{stem}.low.npy", npy_bytes(np.stack(self._low).astype(np.float32)))
+        if any(m is not None and m.any() for m in self._sem):
+            shape = self._rgb[0].shape[:1] + self._rgb[0].shape[2:]
+            sem = [np.zeros(shape, np.uint8) if m is None else np.asarray(m, np.uint8) for m in self._sem]
+            atomic_write_bytes(f"{stem}.sem.npy", npy_bytes(np.stack(sem)))
         self.chunks += 1
-        self._rgb, self._pcd, self._low = [], [], []
+        self._rgb, self._pcd, self._low, self._sem = [], [], [], []
 
     def close(self) -> None:
         self.flush()

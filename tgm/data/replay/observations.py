@@ -18,12 +18,22 @@ def _episode_seed(name: str) -> int:
     return zlib.crc32(name.encode()) & 0x7FFFFFFF
 
 
+def _with_semantic(rgb: np.ndarray, semantic) -> np.ndarray:
+    """rgb [..., 3] with the semantic mask (zeros where none was recorded) as a fourth channel."""
+    sem = np.zeros(rgb.shape[:-1], np.uint8) if semantic is None else np.asarray(semantic, np.uint8)
+    return np.concatenate([rgb, sem[..., None]], axis=-1)
+
+
 def observation_cloud(ep, frame: int, max_points: int, seed: int, episode_name: str
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Fused, cropped, subsampled point cloud of one frame (deterministic in (seed, episode, frame))."""
-    xyz, rgb = fuse_cameras(ep.rgb[frame], ep.depth[frame], ep.intrinsics, ep.extrinsics[frame], SCENE_BOUNDS)
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fused, cropped, subsampled point cloud of one frame (deterministic in (seed, episode, frame)): xyz, rgb
+    and the semantic mask per point (uint8 [N], zeros where the episode has none)."""
+    semantic = None if ep.semantic is None else ep.semantic[frame]
+    xyz, col = fuse_cameras(_with_semantic(np.asarray(ep.rgb[frame]), semantic), ep.depth[frame], ep.intrinsics,
+                            ep.extrinsics[frame], SCENE_BOUNDS)
     rng = np.random.default_rng([int(seed), _episode_seed(episode_name), int(frame)])
-    return subsample(xyz, rgb, max_points, rng)
+    xyz, col = subsample(xyz, col, max_points, rng)
+    return xyz, np.ascontiguousarray(col[:, :3]), np.ascontiguousarray(col[:, 3])
 
 
 def camera_images(ep, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -42,11 +52,13 @@ def camera_images(ep, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def cloud_from_images(rgb_chw: np.ndarray, pcd_chw: np.ndarray, max_points: int, seed: int, episode_name: str,
-                      frame: int, bounds=SCENE_BOUNDS) -> tuple[np.ndarray, np.ndarray]:
+                      frame: int, bounds=SCENE_BOUNDS, semantic: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fuse per-camera images into the sample's cloud exactly as ``observation_cloud`` does from the depth:
-    camera order then row-major pixels, cropped to ``bounds``, the same seeded subset."""
+    camera order then row-major pixels, cropped to ``bounds``, the same seeded subset; ``semantic`` [C,H,W]."""
     xyz = np.asarray(pcd_chw, np.float32).transpose(0, 2, 3, 1).reshape(-1, 3)
-    col = np.asarray(rgb_chw, np.uint8).transpose(0, 2, 3, 1).reshape(-1, 3)
+    col = _with_semantic(np.asarray(rgb_chw, np.uint8).transpose(0, 2, 3, 1), semantic).reshape(-1, 4)
     m = crop_mask(xyz, bounds)
     rng = np.random.default_rng([int(seed), _episode_seed(episode_name), int(frame)])
-    return subsample(xyz[m], col[m], max_points, rng)
+    xyz, col = subsample(xyz[m], col[m], max_points, rng)
+    return xyz, np.ascontiguousarray(col[:, :3]), np.ascontiguousarray(col[:, 3])

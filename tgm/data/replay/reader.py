@@ -103,6 +103,9 @@ class ReplayBuffer:
             stem, parts = self.root / "obs" / f"img_{c:05d}", ("rgb", "pcd", "low")
         arrs = tuple(np.load(self._verify(f"obs/{stem.name}.{part}.npy"), mmap_mode="r", allow_pickle=False)
                      for part in parts)
+        sem = f"obs/{stem.name}.sem.npy"   # the semantic mask, where the chunk's episodes recorded one
+        arrs += (np.load(self._verify(sem), mmap_mode="r", allow_pickle=False) if (self.root / sem).exists()
+                 else None,)
         self._chunks[c] = arrs
         while len(self._chunks) > self.max_open_chunks:
             self._chunks.popitem(last=False)
@@ -114,27 +117,31 @@ class ReplayBuffer:
         if self.layout != "per_camera_images":
             raise ValueError(f"{self.root} stores {self.layout} observations, not per-camera images")
         c, r = divmod(int(obs_index), self.chunk_size)
-        rgb, pcd, low = self._chunk(c)
+        rgb, pcd, low, _ = self._chunk(c)
         return {"rgb": np.array(rgb[r], np.uint8), "pcd": np.array(pcd[r], np.float32),
                 "low_dim": np.array(low[r], np.float32)}
 
-    def observation(self, obs_index: int) -> tuple[np.ndarray, np.ndarray]:
-        """The sample's point cloud ``(xyz float32 [N,3], rgb uint8 [N,3])``, cropped to the scene bounds and
-        subsampled, whatever the layout (the per-camera layout crops and subsamples here, at read time)."""
+    def observation(self, obs_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The sample's point cloud ``(xyz float32 [N,3], rgb uint8 [N,3], semantic uint8 [N])``, cropped to the
+        scene bounds and subsampled, whatever the layout (the per-camera layout crops and subsamples here, at read
+        time); ``semantic`` is 1 on the points of the object the instruction names by colour, zeros where the
+        replay has no mask."""
         c, r = divmod(int(obs_index), self.chunk_size)
         if self.layout == "compact":
-            xyz, rgb, off = self._chunk(c)
+            xyz, rgb, off, sem = self._chunk(c)
             lo, hi = int(off[r]), int(off[r + 1])
-            return decode_xyz(np.asarray(xyz[lo:hi]), self.encoding, self.bounds), np.array(rgb[lo:hi], np.uint8)
+            mask = np.zeros(hi - lo, np.uint8) if sem is None else np.array(sem[lo:hi], np.uint8)
+            return (decode_xyz(np.asarray(xyz[lo:hi]), self.encoding, self.bounds), np.array(rgb[lo:hi], np.uint8),
+                    mask)
         if self._obs_index is None:
             self._obs_index = np.load(self._verify("obs/index.npy"), allow_pickle=False)
         e, frame = (int(v) for v in self._obs_index[int(obs_index)])
-        rgb, pcd, _ = self._chunk(c)
+        rgb, pcd, _, sem = self._chunk(c)
         return cloud_from_images(rgb[r], pcd[r], self.max_points, self.seed, self.tables["episodes"][e], frame,
-                                 self.bounds)
+                                 self.bounds, None if sem is None else sem[r])
 
     def __getitem__(self, i: int) -> dict:
-        """Sample ``i``: its cloud, instruction, action, kind, task, episode, frame, ``target_keyframe`` (the index
+        """Sample ``i``: its cloud (with the semantic mask and the episode's other objects' colours), instruction, action, kind, task, episode, frame, ``target_keyframe`` (the index
         of the keyframe whose action labels it), ``num_targets`` (keyframes in its episode) and gripper state."""
         n = len(self)
         i = int(i)
@@ -143,10 +150,12 @@ class ReplayBuffer:
         if not 0 <= i < n:
             raise IndexError(f"sample {i} out of range for a replay of {n}")
         col = self.columns
-        points, rgb = self.observation(col["obs_index"][i])
+        points, rgb, semantic = self.observation(col["obs_index"][i])
         e = int(col["episode"][i])
+        scene_colors = self.tables.get("scene_colors")
         return {
-            "points": points, "rgb": rgb,
+            "points": points, "rgb": rgb, "semantic": semantic,
+            "scene_colors": list(scene_colors[e]) if scene_colors else [],
             "instruction": self.tables["instructions"][int(col["instruction"][i])],
             "action": col["action"][i].astype(np.float32),
             "kind": self.tables["kinds"][int(col["kind"][i])],

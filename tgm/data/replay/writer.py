@@ -43,6 +43,7 @@ class ReplayWriter:
         self.tasks: list[str] = []
         self.instructions: list[str] = []
         self.episodes: list[str] = []
+        self.scene_colors: list[list[str]] = []
         self.layout_bytes = {"per_camera_images": 0, "compact": 0}
         self.cloud_seconds = 0.0
 
@@ -51,9 +52,10 @@ class ReplayWriter:
         cfg = self.replay
         if self.images:
             rgb_i, pcd_i, low_i = camera_images(ep, frame)
+            sem_i = None if ep.semantic is None else np.asarray(ep.semantic[frame], np.uint8)
             n_pts = min(int(crop_mask(pcd_i.transpose(0, 2, 3, 1).reshape(-1, 3)).sum()),
                         cfg.max_points if cfg.max_points > 0 else 1 << 62)
-            return ((rgb_i, pcd_i, low_i, e_idx, frame, name),
+            return ((rgb_i, pcd_i, low_i, e_idx, frame, name, sem_i),
                     (rgb_i.nbytes + pcd_i.nbytes + low_i.nbytes + 8, n_pts * (3 * XYZ_ITEM + 3) + 8))
         cloud = observation_cloud(ep, frame, cfg.max_points, cfg.seed, name)
         c_, h_, w_ = ep.depth.shape[1:]
@@ -67,6 +69,7 @@ class ReplayWriter:
 
         e_idx = len(self.episodes)
         self.episodes.append(name)
+        self.scene_colors.append(list((ep.meta or {}).get("scene_colors") or []))
         if ep.task not in self.tasks:
             self.tasks.append(ep.task)
         if ep.instruction not in self.instructions:
@@ -118,7 +121,7 @@ class ReplayWriter:
                   "xyz_encoding": cfg.xyz_encoding, "bounds": list(SCENE_BOUNDS), "chunk_size": cfg.chunk_size,
                   "num_observations": self.obs.count, "num_chunks": self.obs.chunks,
                   "observation_layout": self.layout, "image_shape": image_shape, "low_dim": low_dim,
-                  "max_points": cfg.max_points, "seed": cfg.seed}
+                  "max_points": cfg.max_points, "seed": cfg.seed, "scene_colors": self.scene_colors}
         atomic_write_json(self.root / "tables.json", tables)
         return arrays, tables
 

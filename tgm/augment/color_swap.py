@@ -1,0 +1,59 @@
+"""Colour swap: the object the instruction names by colour takes another palette colour, and the instruction
+names the new one (the target, the scene and every other colour stay).
+
+A task that names an object by colour (stack_cups: "stack the cups on the red one") gives a few demos per
+colour; the swap shows the same scene with any of the palette's colours named, so the colour word has to be read
+rather than the layout remembered. The named object's points are the replay's semantic mask (PyBullet's
+segmentation, recorded with the demos); the new colour is none of the scene's other objects' colours, so the
+instruction stays unambiguous. The renderer shades a colour by a factor per pixel (rgb = albedo x shade, no
+specular term): the swap keeps each point's shade; a black object has none to keep and gets ``BLACK_SHADE``.
+"""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+
+from tgm.sim.colors import COLOR_NAMES, COLORS
+
+BLACK_SHADE = 0.68   # the renderer's median shade on the named cups (docs/decisions.md, "Colour swap")
+
+
+def named_color(instruction: str) -> str | None:
+    """The palette colour an instruction names, if it names exactly one."""
+    words = set(re.findall(r"[a-z]+", instruction.lower()))
+    found = [c for c in COLOR_NAMES if c in words]
+    return found[0] if len(found) == 1 else None
+
+
+def recolor(rgb: np.ndarray, mask: np.ndarray, old: str, new: str) -> np.ndarray:
+    """``rgb`` uint8 [N, 3] with the points in ``mask`` turned from palette colour ``old`` to ``new``, shade kept."""
+    a, b = np.asarray(COLORS[old], np.float64), np.asarray(COLORS[new], np.float64)
+    px = rgb[mask].astype(np.float64) / 255.0
+    shade = px @ a / (a @ a) if a @ a > 0.05 else np.full(len(px), BLACK_SHADE)
+    out = np.array(rgb, np.uint8, copy=True)
+    out[mask] = np.clip(np.round(shade[:, None] * b * 255.0), 0, 255).astype(np.uint8)
+    return out
+
+
+def color_swap(sample: dict, rng: np.random.Generator, prob: float, embedding: dict) -> dict:
+    """With probability ``prob``, the swapped sample (``embedding``: instruction -> its features; an instruction
+    outside it, a sample without a mask or an instruction naming no single colour is left as it is). Draws
+    nothing when ``prob`` is 0, so switching the swap off leaves every other draw of the step unchanged."""
+    if prob <= 0 or rng.random() >= prob:
+        return sample
+    mask = sample.get("semantic")
+    old = named_color(sample["instruction"])
+    if mask is None or old is None or not np.any(mask):
+        return sample
+    banned = set(sample.get("scene_colors") or []) | {old}
+    choices = [c for c in COLOR_NAMES if c not in banned]
+    new = choices[int(rng.integers(len(choices)))]
+    text = re.sub(rf"\b{old}\b", new, sample["instruction"])
+    if text not in embedding:
+        return sample
+    out = dict(sample)
+    out.update(rgb=recolor(np.asarray(sample["rgb"], np.uint8), np.asarray(mask).astype(bool), old, new),
+               instruction=text, embedding=embedding[text], color_swap=(old, new))
+    return out
