@@ -310,3 +310,24 @@ def test_junit_compare_sums_the_tests_both_runs_have(tmp_path):
     got = mod.compare(mod.test_seconds(tmp_path / "old.xml"), mod.test_seconds(tmp_path / "new.xml"))
     assert (got["common_tests"], got["common_old_s"], got["common_new_s"], got["only_new_s"]) == (1, 2.0, 5.0, 4.0)
     assert got["largest_changes_s"] == [["tests.test_a", 3.0]]
+
+
+def test_recipe_compare_pairs_arms_by_training_seed(tmp_path):
+    spec = importlib.util.spec_from_file_location("recipe_compare",
+                                                  Path(__file__).parents[1] / "benchmarks/recipe_compare.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    wins = {"a0": [1, 1, 0, 0], "a1": [1, 0, 0, 0], "b0": [1, 1, 1, 0], "b1": [1, 1, 0, 1]}
+    for name, xs in wins.items():
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "episodes.jsonl").write_text("".join(
+            json.dumps({"task": "t" if i < 2 else "u", "seed": 500000 + i, "success": bool(x)}) + "\n"
+            for i, x in enumerate(xs)))
+    arms = {k: [mod.outcomes(tmp_path / f"{k}{s}") for s in (0, 1)] for k in ("a", "b")}
+    res = mod.compare(arms, "a")
+    assert res["arms"]["a"]["all"]["per_seed"] == [2, 1] and res["arms"]["b"]["t"]["per_seed"] == [2, 2]
+    rows = {r["task"]: r for r in res["comparisons"]}
+    # per seed, b - a over the four episodes: +1/4 and +2/4 -> +37.5 points, two groups (the training seeds)
+    assert rows["all"]["diff"] == 37.5 and rows["all"]["seeds"] == 2 and rows["all"]["pairs"] == 8
+    assert rows["t"]["diff"] == 25.0 and all(r["holm_p"] >= r["p"] for r in rows.values())
+    assert "| b | t | +25.0 |" in mod.markdown(res, None)
