@@ -39,6 +39,9 @@ def compare(arms: dict[str, list[dict]], reference: str) -> dict:
         cells = {}
         for task in [*tasks, "all"]:
             gs = [np.array([v for (t, _), v in sorted(run.items()) if task in (t, "all")], float) for run in runs]
+            if len({g.size for g in gs}) > 1:
+                raise SystemExit(f"arm {name}, {task}: the seeds hold {[g.size for g in gs]} episodes (a run not "
+                                 "finished?)")
             lo, hi = success_interval(gs)
             cells[task] = {"per_seed": [int(g.sum()) for g in gs], "episodes_per_seed": int(gs[0].size),
                            "success_pct": round(100 * float(np.mean(np.concatenate(gs))), 1),
