@@ -130,3 +130,46 @@ def test_controller_samples_ik_like_rlbench():
     assert np.linalg.norm(p - a.position) < 0.01
     assert min(quat_angle(q, a.quaternion), quat_angle(q, euler_to_quat(symmetric_grasp_euler(e)))) < 0.05
     assert w.execute(Action((0.2, 0.6, 0.1), (np.pi, 0, 0), True, False)).ik_failed
+
+
+def test_counterfactual_instructions_name_the_other_objects_and_variations():
+    """The probe of whether a policy reads its instruction: the colour word of each other (not held, uniquely
+    coloured) object, and every other variation's instruction, each predicted on the same observation."""
+    import torch
+
+    from tgm.config import ModelConfig
+    from tgm.evaluate.keyframes import (colour_counterfactuals, counterfactual_summary, predict_samples,
+                                        validation_keyframes, with_embeddings)
+    from tgm.model.policy import TGMPolicyNet
+
+    torch.manual_seed(0)
+
+    class Tiny:   # what the probe needs of a CheckpointPolicy: the network and instruction features
+        net = TGMPolicyNet(ModelConfig(widths=[8, 16, 32], render={"image_size": 16, "stage2_image_size": 16},
+                                       text_dim=8, text_tokens=0))
+
+        @staticmethod
+        def embed(text):
+            return np.random.default_rng(abs(hash(text)) % 2 ** 32).standard_normal((1, 8)).astype(np.float32)
+
+    samples = with_embeddings(validation_keyframes(["stack_cups", "open_drawer"], 1, {"image_size": 32}, 512),
+                              Tiny.embed)
+    assert samples and all(s["objects"] for s in samples if s["task"] == "stack_cups")
+    rows = colour_counterfactuals(Tiny, samples, predict_samples(Tiny.net, samples))
+    for i, s in enumerate(samples):
+        mine = [r for r in rows if r["sample"] == i]
+        if s["task"] == "open_drawer":     # the two other drawers' instructions, no object
+            assert len(mine) == 2 and all(r["object"] is None for r in mine)
+            continue
+        named = next(o["color"] for o in s["objects"] if o["named"])
+        want = {o["name"] for o in s["objects"] if not (o["named"] or o["held"]) and o["color"] != named
+                and sum(p["color"] == o["color"] for p in s["objects"]) == 1}
+        assert {r["object"] for r in mine} == want
+        for r in mine:
+            color = next(o["color"] for o in s["objects"] if o["name"] == r["object"])
+            assert f" {color} " in f" {r['instruction']} " and named not in r["instruction"].split()
+            assert r["moved_cm"] >= 0 and "to_object_cm" in r
+    assert any(r["object"] for r in rows)
+    summary = counterfactual_summary(rows)
+    assert sum(c.get("variation", {}).get("pairs", 0) for k, c in summary.items() if k.startswith("open_drawer")) == \
+        sum(r["object"] is None for r in rows)

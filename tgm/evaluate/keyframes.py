@@ -10,6 +10,9 @@ view's plane): the measurements behind a mislocalisation.
 
     python -m tgm.evaluate.keyframes --policy POLICY_DIR --tasks stack_cups,... --episodes 10 [--views] [--out FILE]
     python -m tgm.evaluate.keyframes --summarise FILE       # the per-view summary of a --views run
+
+``--counterfactual`` asks whether the policy reads the colour: each keyframe is predicted again with the colour word
+of another object of the scene (``colour_counterfactuals``).
 """
 
 from __future__ import annotations
@@ -100,7 +103,8 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
                     xyz, rgb = fuse_cameras(obs["rgb"], obs["depth"], obs["intrinsics"], obs["extrinsics"])
                     xyz, rgb = subsample(xyz, rgb, max_points, np.random.default_rng([0, seed, k]))
                     episode.append(make_sample(xyz, rgb, env.instruction, action.to_array(), task, seed=seed,
-                                               gripper_open=float(obs["gripper_open"]), step=k))
+                                               gripper_open=float(obs["gripper_open"]), step=k,
+                                               variation=int(env.variation), objects=_scene_objects(env.world)))
                     o, _, terminated, truncated, info = env.step(action)
                     obs = env.stack(o)
                     if terminated or truncated:
@@ -112,6 +116,83 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
                     out.extend(episode)
         finally:
             env.close()
+    return out
+
+
+def _scene_objects(world) -> list[dict]:
+    """The scene's objects with a palette colour, where they stand and whether the gripper holds them."""
+    from tgm.sim.colors import COLORS
+
+    names = {tuple(round(float(v), 4) for v in rgb): n for n, rgb in COLORS.items()}
+    held = set(world.grasped_objects())
+    out = []
+    for name, o in world.objects.items():
+        color = names.get(tuple(round(float(v), 4) for v in o.color[:3])) if o.color is not None else None
+        if color is not None:
+            out.append({"name": name, "color": color, "xy": [round(float(v), 4) for v in world.pose(name)[0][:2]],
+                        "named": bool(o.semantic_color), "held": name in held})
+    return out
+
+
+def colour_counterfactuals(pol, samples: list[dict], pred: np.ndarray) -> list[dict]:
+    """Does the policy read the instruction? Each sample predicted again (1) with the colour word of every other
+    (not held, uniquely coloured) object of the scene, where the instruction names one palette colour: how far the
+    predicted position moves and whether it lands on that object (xy within 6 cm); (2) with the first paraphrase
+    of every other variation of its task (``object`` None): how far it moves."""
+    import re
+
+    from tgm.augment.color_swap import named_color
+    from tgm.sim.tasks import get_task
+
+    rows, alt = [], []
+
+    def add(s, i, text, obj):
+        alt.append({**s, "instruction": text, "embedding": pol.embed(text)})
+        rows.append({"task": s["task"], "seed": s["seed"], "step": s["step"], "sample": i, "instruction": text,
+                     "object": None if obj is None else obj["name"], "object_xy": None if obj is None else obj["xy"]})
+
+    for i, s in enumerate(samples):
+        old = named_color(s["instruction"])
+        objs = s.get("objects") or []
+        counts = {}
+        for o in objs:
+            counts[o["color"]] = counts.get(o["color"], 0) + 1
+        for o in objs:
+            if old is not None and not (o["named"] or o["held"] or o["color"] == old or counts[o["color"]] > 1):
+                add(s, i, re.sub(rf"\b{old}\b", o["color"], s["instruction"]), o)
+        task = get_task(s["task"])
+        for v in range(task.n_variations):
+            if v != s.get("variation") and task.n_variations <= 3:
+                add(s, i, task.instructions(v)[0], None)
+    if not rows:
+        return []
+    moved = predict_samples(pol.net, alt)
+    for r, p in zip(rows, moved):
+        base = pred[r["sample"]]
+        r["moved_cm"] = round(100 * float(np.linalg.norm(p[:3] - base[:3])), 2)
+        if r["object_xy"] is not None:
+            r["to_object_cm"] = round(100 * float(np.linalg.norm(p[:2] - np.asarray(r["object_xy"]))), 2)
+            r["before_to_object_cm"] = round(100 * float(np.linalg.norm(base[:2] - np.asarray(r["object_xy"]))), 2)
+    return rows
+
+
+def counterfactual_summary(rows: list[dict]) -> dict:
+    """Per task and keyframe step: the colour pairs (the share whose prediction moved more than 5 cm, and that
+    lands on the newly named object, within 6 cm, before and after the word changed) and the variation pairs (the
+    share that moved more than 5 cm)."""
+    out = {}
+    for key in sorted({(r["task"], r["step"]) for r in rows}):
+        rs = [r for r in rows if (r["task"], r["step"]) == key]
+        cell = {}
+        for kind, sel in (("colour", [r for r in rs if r["object"] is not None]),
+                          ("variation", [r for r in rs if r["object"] is None])):
+            if sel:
+                cell[kind] = {"pairs": len(sel), "moved_over_5cm": int(sum(r["moved_cm"] > 5 for r in sel)),
+                              "moved_cm_median": round(float(np.median([r["moved_cm"] for r in sel])), 2)}
+                if kind == "colour":
+                    cell[kind]["on_object_before"] = int(sum(r["before_to_object_cm"] <= 6 for r in sel))
+                    cell[kind]["on_object_after"] = int(sum(r["to_object_cm"] <= 6 for r in sel))
+        out[f"{key[0]}:{key[1]}"] = cell
     return out
 
 
@@ -181,6 +262,8 @@ def main(argv=None) -> None:
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--views", action="store_true", help="add the per-view report of each sample")
+    ap.add_argument("--counterfactual", action="store_true",
+                    help="also predict each sample with the colour word of another object of the scene")
     ap.add_argument("--out")
     a = ap.parse_args(argv)
     if a.summarise:
@@ -211,12 +294,16 @@ def main(argv=None) -> None:
     tasks = sorted({s["task"] for s in samples})
     res = {"all": summary(err), "tasks": {t: summary({k: v[[s["task"] == t for s in samples]] for k, v in err.items()})
                                           for t in tasks}, "samples": rows}
+    if a.counterfactual:
+        cf = colour_counterfactuals(pol, samples, pred)
+        res["counterfactual"] = counterfactual_summary(cf)
+        res["counterfactual_pairs"] = cf
     text = json.dumps(res, indent=1)
     if a.out:
         from pathlib import Path
 
         Path(a.out).write_text(text)
-    print(json.dumps({k: res[k] for k in ("all", "tasks")}, indent=1))
+    print(json.dumps({k: res[k] for k in ("all", "tasks", "counterfactual") if k in res}, indent=1))
 
 
 if __name__ == "__main__":
