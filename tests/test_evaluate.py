@@ -64,11 +64,11 @@ def test_random_low_and_failure_causes(tmp_path):
     assert {r["failure_cause"] for r in recs} <= {"collision", "timeout", "wrong_object", "dropped"}
     assert all(r["n_actions"] == 6 for r in recs)
     s = evaluate("random", "rlbench", ["stack_blocks"], None, episodes=3, repeats=1, workers=0,
-                 out_dir=tmp_path / "b", progress=False, policy_kwargs={"reachable_only": False})
+                 out_dir=tmp_path / "b", progress=False, max_actions=8, policy_kwargs={"reachable_only": False})
     assert s["overall"]["mean"] <= 25.0
     recs = _lines(tmp_path / "b" / "episodes.jsonl")
     assert {r["failure_cause"] for r in recs} <= {"ik_failure", "collision", "timeout", "wrong_object", "dropped"}
-    assert all(0 < r["n_actions"] <= 25 for r in recs)
+    assert all(0 < r["n_actions"] <= 8 for r in recs)
 
 
 def test_rendered_rollout_and_png_strip(tmp_path):
@@ -196,8 +196,9 @@ def test_average_rank_with_ties():
 
 
 def test_resume_after_interruption_records_each_episode_once(tmp_path):
+    # bookkeeping only: three actions an episode (a random pose is reached by sampling IK, so episodes run long)
     kw = dict(policy_spec="random", suite="colosseum", tasks=["stack_blocks"], perturbations=["none", "distractor"],
-              episodes=2, repeats=2, workers=0, out_dir=tmp_path, progress=False,
+              episodes=2, repeats=2, workers=0, out_dir=tmp_path, progress=False, max_actions=3,
               policy_kwargs={"reachable_only": False})
     first = evaluate(**kw, limit=4)                                   # interrupted after 4 episodes
     assert first["recorded_episodes"] == 4 and not first["complete"]
@@ -236,7 +237,7 @@ def test_crash_is_retried_once_then_recorded_as_sim_crash(tmp_path):
     bad = TEST_SEED_BASE + 1
     policy = _RaisingPolicy(bad)
     s = evaluate(policy, "rlbench", ["stack_blocks"], None, episodes=3, repeats=1, workers=0, out_dir=tmp_path,
-                 progress=False)
+                 progress=False, max_actions=3)
     recs = {r["seed"]: r for r in _lines(tmp_path / "episodes.jsonl")}
     assert len(recs) == 3 and s["sim_crashes"] == 1
     assert recs[bad]["failure_cause"] == "sim_crash" and recs[bad]["attempts"] == 2 and not recs[bad]["success"]
@@ -269,7 +270,7 @@ def test_worker_process_death_in_pool(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "run"
     s = evaluate("faulty_policy_mod:Faulty", "rlbench", ["stack_blocks"], None, episodes=3, repeats=1, workers=2,
-                 out_dir=out, progress=False,
+                 out_dir=out, progress=False, max_actions=3,
                  policy_kwargs={"exit_seed": TEST_SEED_BASE + 1, "raise_seed": TEST_SEED_BASE + 2})
     recs = {r["seed"] - TEST_SEED_BASE: r for r in _lines(out / "episodes.jsonl")}
     assert sorted(recs) == [0, 1, 2] and s["complete"]
