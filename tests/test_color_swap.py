@@ -128,3 +128,25 @@ def test_mixups_keep_the_mask_of_the_instructions_scene_only():
     cross = cross_task_mixup([a, {**b, "instruction": "stack the cups on the lime one", "task": "x"}, other])
     assert cross["semantic"].shape == (430,)
     assert cross["semantic"][:200].sum() == 50 and not cross["semantic"][200:].any()   # distractors: no mask
+
+
+def test_the_distractor_adds_a_scene_naming_another_colour_to_placing_samples():
+    from tgm.augment.color_swap import color_distractor
+    from tgm.augment.mixup import MixupPool
+
+    rng = np.random.default_rng(2)
+    placing = {**_cup_sample(rng, "red", scene=("blue",)), "gripper_open": 0.0}
+    partners = [_cup_sample(rng, "red", scene=("lime",)),         # names the same colour: never
+                _cup_sample(rng, "green", scene=("red",)),        # has a red cup: never
+                _cup_sample(rng, "navy", scene=("lime",))]        # the only valid partner
+    pool = MixupPool([placing, *partners], rng)
+    for _ in range(10):
+        out = color_distractor(placing, rng, 1.0, pool)
+        assert out["color_distractor"] == "navy" and len(out["points"]) == 400
+        np.testing.assert_array_equal(out["points"][200:], partners[2]["points"])
+        np.testing.assert_array_equal(out["semantic"], np.concatenate([placing["semantic"], np.zeros(200)]))
+        assert out["action"] is placing["action"] and out["instruction"] == placing["instruction"]
+    grasping = {**placing, "gripper_open": 1.0}                   # the next action grasps: left alone
+    assert color_distractor(grasping, rng, 1.0, pool) is grasping
+    state = rng.bit_generator.state
+    assert color_distractor(placing, rng, 0.0, pool) is placing and rng.bit_generator.state == state

@@ -246,6 +246,8 @@ class AugmentConfig(Strict):
     # the object the instruction names by colour recoloured, and the instruction renamed, with this probability
     # per sample (tgm.augment.color_swap; a recipe choice every variant shares: docs/decisions.md)
     color_swap_prob: Fraction = 0.0
+    # a same-task scene naming another colour added, without targets, to placing samples (tgm.augment.color_swap)
+    color_distractor_prob: Fraction = 0.0
 
 
 class TrainConfig(Strict):

@@ -1,4 +1,6 @@
-"""Colour swap: the object the instruction names by colour takes another palette colour, and the instruction
+"""Colour grounding: the colour swap and the colour distractor, for instructions that name an object by colour.
+
+Colour swap: the object the instruction names by colour takes another palette colour, and the instruction
 names the new one (the target, the scene and every other colour stay).
 
 A task that names an object by colour (stack_cups: "stack the cups on the red one") gives a few demos per
@@ -7,6 +9,12 @@ rather than the layout remembered. The named object's points are the replay's se
 segmentation, recorded with the demos); the new colour is none of the scene's other objects' colours, so the
 instruction stays unambiguous. The renderer shades a colour by a factor per pixel (rgb = albedo x shade, no
 specular term): the swap keeps each point's shade; a black object has none to keep and gets ``BLACK_SHADE``.
+
+A swap keeps each scene's target where it was, so a policy that reads only the layout still fits it. The colour
+distractor adds what the layout cannot answer: where the next action places what the gripper holds onto the
+named object, a scene of the same task with another object named (and none of the named colour) is concatenated
+without targets, as cross-task mixup concatenates other tasks' scenes; two such objects stand in the cloud and
+only the colour word tells which one is meant.
 """
 
 from __future__ import annotations
@@ -56,4 +64,30 @@ def color_swap(sample: dict, rng: np.random.Generator, prob: float, embedding: d
     out = dict(sample)
     out.update(rgb=recolor(np.asarray(sample["rgb"], np.uint8), np.asarray(mask).astype(bool), old, new),
                instruction=text, embedding=embedding[text], color_swap=(old, new))
+    return out
+
+
+def color_distractor(sample: dict, rng: np.random.Generator, prob: float, pool) -> dict:
+    """With probability ``prob``, for a sample whose gripper is closed and whose instruction names one colour:
+    ``sample`` with a partner of the same task from ``pool`` (a ``MixupPool``) concatenated, whose instruction
+    names another colour and whose scene has none of this one (no target on it, no mask). Draws nothing at 0."""
+    if prob <= 0 or rng.random() >= prob:
+        return sample
+    color = named_color(sample["instruction"])
+    if color is None or float(sample.get("gripper_open", 1.0)) > 0.5 or sample.get("semantic") is None:
+        return sample
+    idx = [i for i in pool.by_task.get(str(sample.get("task", "")), [])
+           if (c := named_color(pool.samples[i]["instruction"])) not in (None, color)
+           and color not in (pool.samples[i].get("scene_colors") or [])]
+    if not idx:
+        return sample
+    other = pool.samples[int(idx[int(rng.integers(len(idx)))])]
+    out = dict(sample)
+    n = len(np.asarray(other["points"]).reshape(-1, 3))
+    out.update(points=np.concatenate([np.asarray(sample["points"], np.float32).reshape(-1, 3),
+                                      np.asarray(other["points"], np.float32).reshape(-1, 3)]),
+               rgb=np.concatenate([np.asarray(sample["rgb"], np.uint8).reshape(-1, 3),
+                                   np.asarray(other["rgb"], np.uint8).reshape(-1, 3)]),
+               semantic=np.concatenate([np.asarray(sample["semantic"], np.uint8), np.zeros(n, np.uint8)]),
+               color_distractor=named_color(other["instruction"]))
     return out

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-MIXUP_KEYS = ("samples", "intra_task", "cross_task", "both", "color_swap")
+MIXUP_KEYS = ("samples", "intra_task", "cross_task", "both", "color_swap", "color_distractor")
 
 
 class StepIndices(Sampler):
@@ -72,6 +72,7 @@ class StepBatches(Dataset):
             counts["cross_task"] += "cross_task" in kinds
             counts["both"] += len(kinds) == 2
             counts["color_swap"] += "color_swap" in smp
+            counts["color_distractor"] += "color_distractor" in smp
         gen = torch.Generator().manual_seed(self.seed * 1_000_003 + step)
         rand = torch.rand(len(smps), 3, generator=gen)
         lo, hi = shard(len(smps), self.rank, self.world)

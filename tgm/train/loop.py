@@ -24,6 +24,7 @@ import torch
 
 from tgm.core.io import hash_obj, read_manifest, write_manifest
 from tgm.train.closed_loop import ClosedLoopCheck, _diagnosis, _success_check_summary, training_episodes
+from tgm.train.data import MIXUP_KEYS
 
 LOG_EVERY = 10        # the history's steps get the detailed metrics; host syncs happen on these steps only
 
@@ -108,7 +109,7 @@ def mixup_rates(counts: dict) -> dict:
     n = max(1, int(counts["samples"]))
     return {"intra_task": round(counts["intra_task"] / n, 4), "cross_task": round(counts["cross_task"] / n, 4),
             "both": round(counts["both"] / n, 4), "color_swap": round(counts.get("color_swap", 0) / n, 4),
-            "samples": int(counts["samples"])}
+            "color_distractor": round(counts.get("color_distractor", 0) / n, 4), "samples": int(counts["samples"])}
 
 
 def save_policy(directory, net, cfg, embedding: dict) -> Path:
@@ -138,7 +139,7 @@ class Trainer:
             torch.cuda.set_device(self.device)      # NCCL's collectives (the setup's barrier) use the current device
         self.config_dict = cfg.model_dump(mode="json")
         self.start, self.history, self.wall_before = 0, [], 0.0
-        self.mixed = {"samples": 0, "intra_task": 0, "cross_task": 0, "both": 0, "color_swap": 0}   # rates' counts
+        self.mixed = dict.fromkeys(MIXUP_KEYS, 0)   # the augmentations' counts (their rates in the manifest)
         self.running: dict[str, torch.Tensor] = {}
         self.t_start = time.perf_counter()
 
