@@ -67,7 +67,8 @@ def cross_task_mixup(samples: Sequence[Sample]) -> Sample:
     if any(s["instruction"] == first["instruction"] for s in samples[1:]):
         raise ValueError("cross-task mixup needs the other samples' instructions to differ from the first's")
     out = dict(first)
-    out.update(_concat(samples, [True] + [False] * (len(samples) - 1)), mixup="+".join([*applied_mixups(first), "cross_task"]))
+    out.update(_concat(samples, [True] + [False] * (len(samples) - 1)),
+               mixup="+".join([*applied_mixups(first), "cross_task"]))
     return out
 
 

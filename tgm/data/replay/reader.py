@@ -141,8 +141,9 @@ class ReplayBuffer:
                                  self.bounds, None if sem is None else sem[r])
 
     def __getitem__(self, i: int) -> dict:
-        """Sample ``i``: its cloud (with the semantic mask and the episode's other objects' colours), instruction, action, kind, task, episode, frame, ``target_keyframe`` (the index
-        of the keyframe whose action labels it), ``num_targets`` (keyframes in its episode) and gripper state."""
+        """Sample ``i``: its cloud (with the semantic mask and the episode's other objects' colours), instruction,
+        action, kind, task, episode, frame, ``target_keyframe`` (the index of the keyframe whose action labels it),
+        ``num_targets`` (keyframes in its episode) and gripper state."""
         n = len(self)
         i = int(i)
         if i < 0:
