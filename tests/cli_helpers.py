@@ -13,12 +13,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def tgm_env(home: Path, **extra: str) -> dict:
-    """Its own home per test; the derived-file cache (robot URDF, textures, the expert's plans: content-keyed) is
-    the one the in-process tests use, so the CLI tests replay an expert's plan once, not once per home."""
-    from tgm.core.io import cache_dir
-
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "MLFLOW_"))}
-    env.update(TGM_HOME=str(home), TGM_CACHE=str(cache_dir()), PYTHONUNBUFFERED="1", **extra)
+    env.update(TGM_HOME=str(home), TGM_CACHE=str(home / "cache"), PYTHONUNBUFFERED="1", **extra)
     return env
 
 
