@@ -20,6 +20,7 @@ only the colour word tells which one is meant.
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 
 import numpy as np
 
@@ -28,6 +29,7 @@ from tgm.sim.colors import COLOR_NAMES, COLORS
 BLACK_SHADE = 0.68   # the renderer's median shade on the named cups (docs/decisions.md, "Colour swap")
 
 
+@lru_cache(maxsize=4096)   # asked per sample and per pool member at every training step
 def named_color(instruction: str) -> str | None:
     """The palette colour an instruction names, if it names exactly one."""
     words = set(re.findall(r"[a-z]+", instruction.lower()))

@@ -121,13 +121,12 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
 
 def _scene_objects(world) -> list[dict]:
     """The scene's objects with a palette colour, where they stand and whether the gripper holds them."""
-    from tgm.sim.colors import COLORS
+    from tgm.sim.colors import palette_name
 
-    names = {tuple(round(float(v), 4) for v in rgb): n for n, rgb in COLORS.items()}
     held = set(world.grasped_objects())
     out = []
     for name, o in world.objects.items():
-        color = names.get(tuple(round(float(v), 4) for v in o.color[:3])) if o.color is not None else None
+        color = palette_name(o.color)
         if color is not None:
             out.append({"name": name, "color": color, "xy": [round(float(v), 4) for v in world.pose(name)[0][:2]],
                         "named": bool(o.semantic_color), "held": name in held})

@@ -31,6 +31,16 @@ DARK_COLORS = ("black", "navy", "maroon", "gray", "green", "purple", "teal", "ol
 DARK_TASKS = ("stack_cups", "setup_chess")   # the dark-object tasks (Table III: colour inversion)
 
 
+_BY_RGB = {tuple(round(v, 4) for v in rgb): name for name, rgb in COLORS.items()}
+
+
+def palette_name(color) -> str | None:
+    """The palette name of an RGB(A) colour, None for a colour outside the palette (or no colour)."""
+    if color is None:
+        return None
+    return _BY_RGB.get(tuple(round(float(v), 4) for v in tuple(color)[:3]))
+
+
 def rgba(name_or_rgb, alpha: float = 1.0) -> list[float]:
     rgb = COLORS[name_or_rgb] if isinstance(name_or_rgb, str) else tuple(name_or_rgb)
     return [float(rgb[0]), float(rgb[1]), float(rgb[2]), float(alpha)]

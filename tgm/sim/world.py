@@ -17,7 +17,7 @@ from tgm.core.action import Action, symmetric_grasp_euler
 from tgm.core.bounds import ACTION_BOUNDS
 from tgm.core.geometry import euler_to_quat, quat_angle
 from tgm.sim import cameras as cams
-from tgm.sim.colors import COLORS, rgba
+from tgm.sim.colors import palette_name, rgba
 from tgm.sim.robot import ARM_JOINTS, ARM_LINKS, FINGER_JOINTS, HAND_LINK, MotionResult, Panda
 
 TABLE_HALF = (0.6, 0.7, 0.375)     # the table is a solid block from the floor (z = -0.75) to z = 0
@@ -245,9 +245,8 @@ class World:
     def scene_colors(self) -> list[str]:
         """Palette names of the colours of the objects the instruction does not name (what a colour swap must
         not turn the named object into)."""
-        names = {tuple(round(float(v), 4) for v in rgb): n for n, rgb in COLORS.items()}
-        return sorted({names[k] for o in self.objects.values() if not o.semantic_color and o.color is not None
-                       if (k := tuple(round(float(v), 4) for v in o.color[:3])) in names})
+        return sorted({c for o in self.objects.values() if not o.semantic_color
+                       if (c := palette_name(o.color)) is not None})
 
     # --- the motion layer: one keyframe action -----------------------------------------------------------
     def execute(self, action: Action, speed_m_s: float = 0.5) -> MotionResult:
