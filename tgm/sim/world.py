@@ -219,7 +219,7 @@ class World:
         names (``Obj.semantic_color``), the mask the colour-swap augmentation recolours."""
         rgbs, depths, ks, exts, masks = [], [], [], [], []
         light = self.light_color
-        named = np.array([o.body for o in self.objects.values() if o.semantic_color], np.int32)
+        named = np.array([o.body for o in self.objects.values() if o.semantic_color], np.int32) if semantic else None
         for name in self.camera_names:
             if name == "wrist":
                 pose = cams.wrist_pose(*self.robot.link_pose(8))
