@@ -13,7 +13,6 @@ import csv
 import hashlib
 import io
 import json
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -219,6 +218,15 @@ def study(tmp_path_factory):
     return uri, parent, old, base
 
 
+@pytest.fixture(scope="module")
+def default_report(study):
+    """The default report (``compile_report`` of the latest study run), compiled once: the tests that only read its
+    files share it (none writes into it)."""
+    uri, _, _, base = study
+    out = base / "report"
+    return out, compile_report(EXP, out, tracking_uri=uri)
+
+
 def _digest(d):
     return {p.relative_to(d).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(d.rglob("*")) if p.is_file()}
@@ -305,13 +313,12 @@ def test_cell_intervals_against_the_records_in_mlflow(study):
         assert avg.ci == pytest.approx(tuple(100 * x for x in proportion_confint(k, len(recs), method="wilson")))
 
 
-def test_paired_table_against_the_records_in_mlflow(study):
+def test_paired_table_against_the_records_in_mlflow(study, default_report):
     """paired_vs_full: each variant's pairs with full on shared (task, setting, seed), the difference, its
     interval, the exact McNemar p (statsmodels, on the table of the records; one training seed), its Holm
     adjustment over the table (statsmodels) and the verdict."""
-    uri, parent, _, base = study
-    out = base / "paired"
-    compile_report(EXP, out, tracking_uri=uri)
+    uri, parent, _, _ = study
+    out, _ = default_report
     rows = list(csv.DictReader(io.StringIO((out / "tables/paired_vs_full.csv").read_text())))
     t = Tracker(uri, EXP)
     runs = {r.info.run_name: r for r in t.find_runs(parent_id=parent) if r.info.status == "FINISHED"}
@@ -384,27 +391,24 @@ def test_writers_log_the_contracts_names(study):
 
 
 # ----------------------------------------------------------------------------------- tables
-def test_compile_and_regenerate_identically(study):
+def test_compile_and_regenerate_identically(study, default_report):
     uri, parent, _, base = study
-    out = base / "out"
-    written = compile_report(EXP, out, tracking_uri=uri)
+    first_out, written = default_report
     assert {"tables/table1_rlbench.md", "tables/table1_rlbench.tex", "tables/table1_rlbench.csv",
             "tables/table2_colosseum.md", "tables/table3_color_inversion.tex", "tables/sampling_replay.md",
             "tables/sampling_training.csv", "tables/cleaning_remedies.md", "figures/training_curves.png",
             "figures/rlbench_tasks.png", "figures/colosseum_settings.png", "figures/replay_size.png",
             "figures/temporal_histogram.png", "report.md"} <= set(written)
-    first = _digest(out)
-    shutil.rmtree(out)
+    first = _digest(first_out)
+    out = base / "out"         # a second compile, of the study run named, in another folder: the same bytes
     compile_report(EXP, out, tracking_uri=uri, parent_run_id=parent)
     assert _digest(out) == first
     for png in out.glob("figures/*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and b"Software" not in png.read_bytes()
 
 
-def test_table1_contents(study):
-    uri, parent, _, base = study
-    out = base / "t1"
-    compile_report(EXP, out, tracking_uri=uri)
+def test_table1_contents(default_report):
+    out, _ = default_report
     md = (out / "tables/table1_rlbench.md").read_text()
     for v in ("full", "wo_ctm", "wo_cib", "depth_branch", "baseline", "wo_itm"):
         assert f"| {v} |" in md
@@ -460,14 +464,13 @@ def _published_mean(name: str, key: str, model_key: str, model: str, keys) -> fl
     return sum(vals) / len(vals)
 
 
-def test_claims_table(study):
+def test_claims_table(study, default_report):
     """One row per claim, its figures computed from the episode records the store holds; the paper's figures on
     the tasks and settings we measured (from the reference CSVs); Holm over the table's family."""
     from tgm.sim.colors import DARK_TASKS
 
-    uri, parent, _, base = study
-    out = base / "claims"
-    compile_report(EXP, out, tracking_uri=uri)
+    uri, _, _, _ = study
+    out, _ = default_report
     lines = (out / "tables/claims.md").read_text().splitlines()
     rows = list(csv.DictReader(io.StringIO((out / "tables/claims.csv").read_text())))
     s = load_study(EXP, uri)
@@ -519,7 +522,7 @@ def test_claims_table(study):
     assert report.index("The paper's claims on our suite") < report.index("Table I: multi-task success")
 
 
-def test_remedy_pairs_from_a_second_study_get_their_own_section(study):
+def test_remedy_pairs_from_a_second_study_get_their_own_section(study, default_report):
     uri, _, _, base = study
     out = base / "with-remedies"
     written = compile_report(EXP, out, tracking_uri=uri, remedies_experiment=EXP)
@@ -530,13 +533,12 @@ def test_remedy_pairs_from_a_second_study_get_their_own_section(study):
     head = report.index(f"## Sec. III-A: the remedy pairs (experiment {EXP})")
     assert report.index("The paper's claims on our suite") < head < report.index("## Figures")
     assert "| commit |" in report[head:] and "| motion_saliency |" in report[head:]
-    assert "remedy_claims" not in compile_report(EXP, base / "without", tracking_uri=uri)
+    assert not [f for f in default_report[1] if "remedy_claims" in f]      # the default report has no such section
 
 
-def test_other_tables(study):
-    uri, parent, _, base = study
-    out = base / "t2"
-    compile_report(EXP, out, tracking_uri=uri)
+def test_other_tables(study, default_report):
+    uri, _, _, _ = study
+    out, _ = default_report
     t2 = (out / "tables/table2_colosseum.md").read_text()
     assert "All Perturbations" in t2 and "MO-COLOR" in t2 and "RLBench" in t2 and "Avg. rank" in t2
     full = next(line for line in t2.splitlines() if line.startswith("| full |"))
