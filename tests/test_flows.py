@@ -123,15 +123,52 @@ def test_tgm_train_reuses_the_policy_the_ablation_trained(study):
     assert [Path(out["out"])] == trained and out["steps"] == 12
 
 
-def test_deleted_work_folder_recomputes_everything_although_prefect_storage_remains(study):
+def test_a_deleted_work_folder_recomputes_every_stage_on_a_dask_cluster_with_the_local_runners_figures(study,
+                                                                                                   tmp_path):
+    """The work folder deleted while Prefect's storage remains: every stage is recomputed, here on a real cluster,
+    as the paper preset uses one (``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1): every stage
+    runs on the workers and gets the figures of the local runner. (One study for both behaviours: each needs a
+    study whose every stage runs.)"""
     import shutil
+
+    from distributed import Client
+
+    from tgm.track.ui import free_port
 
     home, first = study
     shutil.rmtree(home / ".tgm" / "work")
     assert (home / ".tgm" / "prefect").exists()
-    res = _tgm(home, *SMOKE)
-    assert res["failures"] == {} and set(res["stages"].values()) == {"ran"}, res["stages"]
-    assert res["success"] == first["success"]
+    port, dask = free_port(), str(Path(sys.executable).with_name("dask"))
+    env = {**_env(home), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}   # a worker's stage may start processes
+    log = open(tmp_path / "dask.log", "w")
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              env=env, stdout=log, stderr=subprocess.STDOUT)]
+    try:
+        for i in range(2):
+            procs.append(subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--host", "127.0.0.1",
+                                           "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
+                                           "--local-directory", str(tmp_path / f"worker{i}")],
+                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+        with Client(f"tcp://127.0.0.1:{port}", timeout=120) as client:
+            client.wait_for_workers(2, timeout=120)
+            res = _tgm(home, *SMOKE, "--runner", f"dask://127.0.0.1:{port}", "--experiment", "tgm-smoke-dask")
+            ran_on = client.run(os.getpid)   # worker address -> pid
+        assert set(res["stages"].values()) == {"ran"}, res["stages"]   # nothing reused: the outputs are gone
+        assert res["failures"] == {} and res["success"] == first["success"]
+        pids = {json.loads(m.read_text())["stage_pid"] for m in (home / ".tgm" / "work").glob("*/*/manifest.json")}
+        assert pids and pids <= set(ran_on.values()), (pids, ran_on)   # every stage ran in a worker process
+        runs = _runs(home, "tgm-smoke-dask", res["parent_run_id"])
+        assert runs["train/full"].data.tags["content_key"] == _runs(home, first["experiment"],
+                                                                    first["parent_run_id"])["train/full"].data.tags["content_key"]
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
 
 
 def test_changing_one_variant_retrains_and_reevaluates_only_it(study):
@@ -146,7 +183,8 @@ def test_changing_one_variant_retrains_and_reevaluates_only_it(study):
 
 def test_killed_ablation_resumes_training_from_its_checkpoint(study):
     home, _ = study
-    args = [*SMOKE, "--variants", "full", "--set", "train.steps=40", "--set", "train.checkpoint_every=5"]
+    args = [*SMOKE, "--set", "train.steps=40", "--set", "train.checkpoint_every=5"]
+    args[args.index("full,baseline")] = "full"     # a second --variants would add to the first, not replace it
     before = set((home / ".tgm" / "work" / "train").glob("full-*"))
     proc = subprocess.Popen([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(home),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
@@ -171,49 +209,6 @@ def test_dask_local_runner_completes_the_study(study):
     home, first = study
     res = _tgm(home, *SMOKE, "--runner", "dask-local")
     assert res["failures"] == {} and res["success"] == first["success"]
-
-
-def test_a_dask_cluster_on_localhost_runs_every_stage_with_the_local_runners_figures(study, tmp_path):
-    """A real cluster, as the paper preset uses one: ``dask scheduler`` and two ``dask worker`` processes on
-    127.0.0.1; the smoke study on a fresh work folder runs every stage on the workers and gets the figures of the
-    local runner."""
-    from distributed import Client
-
-    from tgm.track.ui import free_port
-
-    home, first = study
-    port, dask = free_port(), str(Path(sys.executable).with_name("dask"))
-    env = {**_env(home), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}   # a worker's stage may start processes
-    log = open(tmp_path / "dask.log", "w")
-    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              env=env, stdout=log, stderr=subprocess.STDOUT)]
-    try:
-        for i in range(2):
-            procs.append(subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--host", "127.0.0.1",
-                                           "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
-                                           "--local-directory", str(tmp_path / f"worker{i}")],
-                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
-        with Client(f"tcp://127.0.0.1:{port}", timeout=120) as client:
-            client.wait_for_workers(2, timeout=120)
-            res = _tgm(home, *SMOKE, "--runner", f"dask://127.0.0.1:{port}", "--work-dir", str(tmp_path / "work"),
-                       "--experiment", "tgm-smoke-dask")
-            ran_on = client.run(os.getpid)   # worker address -> pid
-        assert set(res["stages"].values()) == {"ran"}, res["stages"]   # nothing reused from the local run
-        assert res["failures"] == {} and res["success"] == first["success"]
-        pids = {json.loads(m.read_text())["stage_pid"] for m in (tmp_path / "work").glob("*/*/manifest.json")}
-        assert pids and pids <= set(ran_on.values()), (pids, ran_on)   # every stage ran in a worker process
-        runs = _runs(home, "tgm-smoke-dask", res["parent_run_id"])
-        assert runs["train/full"].data.tags["content_key"] == _runs(home, first["experiment"],
-                                                                    first["parent_run_id"])["train/full"].data.tags["content_key"]
-    finally:
-        for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        log.close()
 
 
 def test_sweep_runs_a_study_per_value_and_draws_the_scaling_curve(study, tmp_path):
