@@ -277,8 +277,8 @@ def _wait_for(path_glob: Path, pattern: str, timeout: float = 600):
 def test_sigterm_ends_the_study_within_10_s_with_its_children_and_marks_its_runs_killed(tmp_path, study):
     import psutil
 
-    p = _start(tmp_path, "ablate", *TINY, "--set", "train.steps=400", "--set", "train.checkpoint_every=100")
-    _wait_for(tmp_path / ".tgm" / "work" / "train", "full-*/checkpoints")   # in the middle of training
+    p = _start(tmp_path, "ablate", *TINY, "--set", "train.steps=400", "--set", "train.checkpoint_every=10")
+    _wait_for(tmp_path / ".tgm" / "work" / "train", "full-*/checkpoints")   # in training: its first checkpoint
     kids = psutil.Process(p.pid).children(recursive=True)
     t0 = time.monotonic()
     p.send_signal(signal.SIGTERM)
