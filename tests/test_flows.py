@@ -183,8 +183,11 @@ def test_changing_one_variant_retrains_and_reevaluates_only_it(study):
 
 def test_killed_ablation_resumes_training_from_its_checkpoint(study):
     home, _ = study
-    args = [*SMOKE, "--set", "train.steps=40", "--set", "train.checkpoint_every=5"]
-    args[args.index("full,baseline")] = "full"     # a second --variants would add to the first, not replace it
+    # full alone (a second --variants would add to the first, not replace it), no in-training checks, one suite:
+    # what is killed and resumed is the training
+    args = [*SMOKE, "--set", "train.steps=40", "--set", "train.checkpoint_every=5",
+            "--set", "train.success_check_every=0", "--set", "eval.suites=[rlbench]"]
+    args[args.index("full,baseline")] = "full"
     before = set((home / ".tgm" / "work" / "train").glob("full-*"))
     proc = subprocess.Popen([sys.executable, "-m", "tgm.cli", "ablate", *args], cwd=ROOT, env=_env(home),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
