@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from cli_helpers import run_tgm
+from cli_helpers import kill_group, run_tgm
 from cli_helpers import tgm_env as _env
 
 pytestmark = pytest.mark.integration
@@ -86,9 +86,12 @@ def test_smoke_ablation_runs_every_stage_and_logs_it_to_mlflow(study):
     assert "| wall time | at least " in head and "the study run was still open" in head   # compiled in the run
 
 
-def test_rerun_with_same_inputs_is_fully_cached(study):
+def test_rerun_with_same_inputs_is_fully_cached_also_on_the_dask_local_runner(study):
+    """The rerun goes through the dask-local runner (a local Dask cluster): it completes the study, every stage
+    cached, with the first run's figures. (The local runner's reuse: the changed-variant and sweep tests.)"""
     home, first = study
-    again = _tgm(home, *SMOKE)
+    again = _tgm(home, *SMOKE, "--runner", "dask-local")
+    assert again["failures"] == {}
     assert set(again["stages"].values()) == {"cached"}, again["stages"]
     assert again["parent_run_id"] != first["parent_run_id"]
     assert again["success"] == first["success"]
@@ -141,14 +144,16 @@ def test_a_deleted_work_folder_recomputes_every_stage_on_a_dask_cluster_with_the
     port, dask = free_port(), str(Path(sys.executable).with_name("dask"))
     env = {**_env(home), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}   # a worker's stage may start processes
     log = open(tmp_path / "dask.log", "w")
+    # each in its own process group, killed whole: a worker's stages start Prefect servers that outlive it
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              env=env, stdout=log, stderr=subprocess.STDOUT)]
+                              env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)]
     try:
         for i in range(2):
             procs.append(subprocess.Popen([dask, "worker", f"tcp://127.0.0.1:{port}", "--host", "127.0.0.1",
                                            "--nworkers", "1", "--nthreads", "1", "--no-dashboard",
                                            "--local-directory", str(tmp_path / f"worker{i}")],
-                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT))
+                                          cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                          start_new_session=True))
         with Client(f"tcp://127.0.0.1:{port}", timeout=120) as client:
             client.wait_for_workers(2, timeout=120)
             res = _tgm(home, *SMOKE, "--runner", f"dask://127.0.0.1:{port}", "--experiment", "tgm-smoke-dask")
@@ -162,12 +167,7 @@ def test_a_deleted_work_folder_recomputes_every_stage_on_a_dask_cluster_with_the
                                                                     first["parent_run_id"])["train/full"].data.tags["content_key"]
     finally:
         for p in reversed(procs):
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            kill_group(p)
         log.close()
 
 
@@ -206,12 +206,6 @@ def test_killed_ablation_resumes_training_from_its_checkpoint(study):
     assert len(new_dirs) == 1
     manifest = json.loads((new_dirs.pop() / "manifest.json").read_text())
     assert manifest["steps"] == 40 and manifest["resumed_from_step"] >= 5
-
-
-def test_dask_local_runner_completes_the_study(study):
-    home, first = study
-    res = _tgm(home, *SMOKE, "--runner", "dask-local")
-    assert res["failures"] == {} and res["success"] == first["success"]
 
 
 def test_sweep_runs_a_study_per_value_and_draws_the_scaling_curve(study, tmp_path):
