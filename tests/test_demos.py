@@ -71,3 +71,34 @@ def test_demos_use_the_configured_cameras_keyframe_limit_and_attempts(tmp_path):
     assert m["incomplete"] == {"open_drawer": 0} and m["failed_discarded"] == {"open_drawer": 7}
     index = json.loads((tmp_path / "none" / "index.json").read_text())
     assert set(index["failed"].values()) == {"too_many_keyframes"}
+
+
+def test_name_each_records_one_scene_once_per_cup_the_instruction_can_name(tmp_path):
+    """stack_cups' seed 0 has three cups of unique colours: three demos of the same scene, each naming another
+    cup and releasing onto it; seed 1 (black mode: two black cups) can name its base only."""
+    import numpy as np
+    import pytest
+
+    from tgm.data.episodes import EpisodeStore
+    from tgm.sim.env import NoSuchNaming
+
+    m = generate_demos(["stack_cups"], 5, tmp_path / "d", seed=0, workers=1, image_size=16, progress=False,
+                       balance_variations=False, name_each=True)
+    assert m["episodes"] == {"stack_cups": 5} and m["failed_discarded"] == {"stack_cups": 0} and m["name_each"]
+    store = EpisodeStore(tmp_path / "d")
+    names = sorted(e["file"] for e in store.entries())
+    assert names == ["stack_cups_seed0000000.npz", "stack_cups_seed0000000_named1.npz",
+                     "stack_cups_seed0000000_named2.npz", "stack_cups_seed0000001.npz", "stack_cups_seed0000002.npz"]
+    eps = [store.load(n) for n in names[:3]]
+    assert all(np.array_equal(eps[0].depth[0], e.depth[0]) for e in eps)              # one scene
+    assert len({e.instruction for e in eps}) == 3 and len({e.variation for e in eps}) == 3
+    releases = np.array([e.keyframe_actions[1][:2] for e in eps])                       # onto the named cup
+    assert min(np.linalg.norm(releases[i] - releases[j]) for i in range(3) for j in range(i)) > 0.1
+    assert [e.meta.get("named", 0) for e in eps] == [0, 1, 2]
+    again = generate_demos(["stack_cups"], 5, tmp_path / "d", seed=0, workers=1, image_size=16, progress=False,
+                           balance_variations=False, name_each=True)
+    assert again["new_episodes"] == 0 and again["new_failures"] == 0
+    env = TgmEnv("stack_cups", image_size=16, perturbation="mo_color")
+    with pytest.raises(NoSuchNaming, match="unperturbed"):
+        env.reset(seed=0, options={"named": 1})
+    env.close()

@@ -100,6 +100,9 @@ class DemoConfig(Strict):
     # every variation gets ceil(episodes / variations) demos at most (seeds of a full variation are skipped), as
     # RLBench collects demos per variation; false: the first seeds whatever their variations
     balance_variations: bool = True
+    # each scene recorded once per object its instruction can name (Task.namings: stack_cups' cups of a unique
+    # colour), the expert replanned onto it, so the layout alone never tells the target: docs/decisions.md
+    name_each: bool = False
 
 
 class MotionSaliencyConfig(Strict):

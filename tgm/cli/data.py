@@ -37,6 +37,7 @@ def demos_generate(
     perturbation: Optional[str] = typer.Option(None, "--perturbation", help="COLOSSEUM factor"),
     workers: Optional[int] = typer.Option(None, "--workers", min=1, help="worker processes (at most the core count)"),
     image_size: Optional[int] = typer.Option(None, "--image-size", help="camera image side in pixels (16-2048)"),
+    overrides: Optional[List[str]] = typer.Option(None, "--set", help="config override, e.g. demos.name_each=true"),
 ):
     """Record expert demonstrations (atomic per-episode files + index; reruns skip valid episodes)."""
     from tgm.config import ConfigError, load_config
@@ -45,7 +46,8 @@ def demos_generate(
     given = {"sim.image_size": image_size, "demos.episodes_per_task": episodes, "demos.workers": workers,
              "demos.seed": seed}   # validated with the config's ranges, before any worker starts
     try:
-        cfg = load_config(preset or "smoke", overrides=[f"{k}={v}" for k, v in given.items() if v is not None])
+        cfg = load_config(preset or "smoke", overrides=[*(overrides or []),
+                                                        *(f"{k}={v}" for k, v in given.items() if v is not None)])
     except ConfigError as e:
         _fail(str(e))
     d = cfg.demos

@@ -31,9 +31,9 @@ class CorruptEpisodeError(RuntimeError):
     """An episode file is truncated, unreadable or incomplete; the message names the file."""
 
 
-def episode_filename(task: str, seed: int, perturbation: str | None = None) -> str:
+def episode_filename(task: str, seed: int, perturbation: str | None = None, named: int = 0) -> str:
     suffix = f"_{perturbation}" if perturbation else ""
-    return f"{task}{suffix}_seed{seed:07d}.npz"
+    return f"{task}{suffix}_seed{seed:07d}" + (f"_named{named}" if named else "") + ".npz"
 
 
 def save_episode(ep: Episode, path: str | Path) -> int:
@@ -126,7 +126,8 @@ class EpisodeStore:
     def add(self, ep: Episode, extra: dict | None = None) -> dict:
         """Save one episode and return its index entry (the caller merges entries into the index)."""
         self.root.mkdir(parents=True, exist_ok=True)
-        name = episode_filename(ep.task, ep.seed, ep.perturbation)
+        named = int(ep.meta.get("named", 0))
+        name = episode_filename(ep.task, ep.seed, ep.perturbation, named)
         nbytes = save_episode(ep, self.root / name)
         entry = {**ep.header(), "file": name, "bytes": nbytes, **(extra or {})}
         return entry

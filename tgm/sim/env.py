@@ -37,6 +37,10 @@ class ResetNeededError(gym.error.ResetNeeded, RuntimeError):
     """``step`` or ``render`` before ``reset``."""
 
 
+class NoSuchNaming(ValueError):
+    """``reset(options={"named": k})`` on a scene whose ``k``-th candidate cannot be named (``Task.rename``)."""
+
+
 def observation_space(camera_names, image_size: int) -> spaces.Dict:
     """The ``Dict`` observation space of an environment with these cameras and square image size."""
     n, s = len(camera_names), int(image_size)
@@ -118,36 +122,46 @@ class TgmEnv(gym.Env):
         self.observation_space = observation_space(self.world.camera_names, self.world.image_size)
         self.action_space = action_space()
         self.seed: int | None = None
+        self.named = 0
         self.n_actions = 0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Build the episode of ``seed`` (without a seed: one drawn from the environment's generator, itself
-        seeded by the last explicit seed). ``options`` is accepted and unused: an episode is its seed."""
+        seeded by the last explicit seed). ``options={"named": k}``: the seed's scene with its ``k``-th candidate
+        named instead (``Task.rename``; unperturbed only), as demos recorded with ``demos.name_each``."""
         super().reset(seed=seed)
         if seed is None:
             seed = int(self.np_random.integers(0, 2**31 - 1))
-        self.reset_state_only(seed)
+        self.reset_state_only(seed, int((options or {}).get("named", 0)))
         return self.observe(), self.info()
 
-    def reset_state_only(self, seed: int) -> None:
+    def reset_state_only(self, seed: int, named: int = 0) -> None:
         """Build the episode's scene without rendering an observation."""
         from tgm.sim import perturb
 
-        self.seed = int(seed)
+        self.seed, self.named = int(seed), int(named)
         rng = np.random.default_rng(self.seed)
         self.variation = int(rng.integers(self.task.n_variations))     # = seed_variation(task, seed)
         self.instructions = self.task.instructions(self.variation)
-        self.instruction = self.instructions[int(rng.integers(len(self.instructions)))]
+        template = int(rng.integers(len(self.instructions)))
+        self.instruction = self.instructions[template]
         pstate = perturb.sample(self.perturbation, self.seed, self.task) if self.perturbation else None
         self.world.reset(pstate)
         self.task.build(self.world, rng, self.variation)
+        if self.named:
+            v = None if self.perturbation else self.task.rename(self.world, self.named)
+            if v is None:
+                raise NoSuchNaming(f"{self.task_name} seed {seed}: no candidate {self.named} to name"
+                                   + (" (unperturbed scenes only)" if self.perturbation else ""))
+            self.variation, self.instructions = v, self.task.instructions(v)
+            self.instruction = self.instructions[template]
         if pstate is not None:
             pstate.apply(self.world)
         self.world.settle(0.25)
         self.n_actions = 0
 
     def info(self) -> dict:
-        return {"task": self.task_name, "seed": self.seed, "variation": self.variation,
+        return {"task": self.task_name, "seed": self.seed, "named": self.named, "variation": self.variation,
                 "instruction": self.instruction, "instructions": list(self.instructions),
                 "perturbation": self.perturbation, "n_actions": self.n_actions}
 

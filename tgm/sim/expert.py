@@ -19,10 +19,11 @@ FRAME_KEYS = ("rgb", "depth", "extrinsics", "gripper_pose", "gripper_open", "joi
               "joint_velocities", "semantic")
 
 
-def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episode, dict]:
-    """Run the expert for ``seed``; returns the episode (``success`` says whether to keep it) and stats."""
+def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25, named: int = 0) -> tuple[Episode, dict]:
+    """Run the expert for ``seed`` (its scene with candidate ``named`` named: ``TgmEnv.reset``); returns the
+    episode (``success`` says whether to keep it) and stats."""
     t0 = time.perf_counter()
-    _, info = env.reset(seed=int(seed))
+    _, info = env.reset(seed=int(seed), options={"named": named} if named else None)
     world = env.world
     obs = world.observe(semantic=True)
     frames = [obs]
@@ -70,7 +71,7 @@ def record_demo(env: TgmEnv, seed: int, max_keyframes: int = 25) -> tuple[Episod
         keyframes=kf, keyframe_actions=acts[: len(kf)], perturbation=env.perturbation,
         instructions=list(info["instructions"]), control_hz=float(world.control_hz),
         meta={"failure": failure, "perturbation_log": jsonable(getattr(world.perturbation, "log", {})),
-              "scene_colors": scene_colors},
+              "scene_colors": scene_colors, **({"named": int(named)} if named else {})},
     )
     stats = {"seconds": time.perf_counter() - t0, "frames": T, "keyframes": len(kf), "failure": failure}
     return ep, stats

@@ -22,6 +22,8 @@ class Task:
     n_variations: ClassVar[int] = 1
     # Perturbation factors that cannot apply to this task, with the reason (reported by `tgm tasks`).
     unsupported_factors: ClassVar[dict[str, str]] = {}
+    # objects of one scene the instruction can name (``rename``): > 1 where the target is one of look-alikes
+    namings: ClassVar[int] = 1
 
     def instructions(self, variation: int) -> list[str]:
         """Several paraphrases of the goal of ``variation``; the first is the canonical one."""
@@ -29,6 +31,11 @@ class Task:
 
     def build(self, world: World, rng: np.random.Generator, variation: int) -> None:
         raise NotImplementedError
+
+    def rename(self, world: World, k: int) -> int | None:
+        """After ``build``: make the scene's ``k``-th candidate (1 <= k < ``namings``) the object the instruction
+        names, where it can be named unambiguously; returns the variation that now applies, or None."""
+        return None
 
     def expert(self, world: World) -> Iterator[Action]:
         """Yield keyframe actions; the runner executes each before asking for the next."""

@@ -67,6 +67,7 @@ def _build_cup(world, name, position, yaw, color, scale, role, semantic):
 class StackCups(Task):
     name = "stack_cups"
     n_variations = len(COLOR_NAMES) * len(MODES)
+    namings = 3
     unsupported_factors = {
         "ro_color": "the receiver is the base cup, which the instruction names by colour: recolouring it "
                     "would change the task",
@@ -103,9 +104,25 @@ class StackCups(Task):
         r_out = (CUP_R + WALL_T / 2) * max(s_m, s_r)
         spots = self.sample_positions(rng, 3, 2 * r_out + 0.075, x_range=X_RANGE, y_range=Y_RANGE)
         yaws = rng.uniform(0, 2 * np.pi / N_WALLS, size=3)
+        self.colors, self.mode = [base_color, *colors], mode     # in build order (rename)
         self.base = _build_cup(world, "cup_base", spots[0], yaws[0], COLORS[base_color], s_r, "receiver", True)
         self.cups = [_build_cup(world, f"cup_{i}", spots[1 + i], yaws[1 + i], COLORS[c], s_m, "manipulated",
                                 False) for i, c in enumerate(colors)]
+
+    def rename(self, world, k: int) -> int | None:
+        """Cup ``k`` of the build order becomes the base where its colour is unique in the scene (the variation:
+        its colour, the scene's mode); roles, names and the segmentation flag move with it."""
+        cups = [self.base, *self.cups]
+        if not 0 < k < len(cups) or self.colors.count(self.colors[k]) != 1:
+            return None
+        new, old = cups[k], self.base
+        for obj, role, semantic in ((new, "receiver", True), (old, "manipulated", False)):
+            obj.role, obj.semantic_color = role, semantic
+        new.name, old.name = old.name, new.name
+        world.objects[new.name], world.objects[old.name] = new, old
+        self.base, self.cups = new, [c for c in cups if c is not new]
+        self.colors = [self.colors[k], *(c for i, c in enumerate(self.colors) if i != k)]
+        return COLOR_NAMES.index(self.colors[0]) + len(COLOR_NAMES) * MODES.index(self.mode)
 
     def object_region(self, world, plan=None, margin_m: float = 0.05):
         """Where a cup can stand (the layout's ranges plus a cup's outer radius), from the action space's floor
