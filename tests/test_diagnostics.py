@@ -121,3 +121,17 @@ def test_every_preset_runs_enough_success_checks_for_a_diagnosis():
         tc = load_config(preset, "full").train
         assert tc.success_check_every > 0, preset
         assert tc.steps // tc.success_check_every >= DiagnosticsConfig().min_points, preset
+
+
+def test_the_checks_training_episodes_are_the_demos_seeds_with_their_own_variation():
+    """Another naming of a seed's scene (demos.name_each) carries another variation: the check runs the seed as
+    the environment builds it, so the seed keeps its own."""
+    from tgm.sim.env import seed_variation
+    from tgm.train.closed_loop import training_episodes
+
+    samples = [{"task": "stack_cups", "episode": "stack_cups_seed0000003_named1.npz", "variation": 9},
+               {"task": "stack_cups", "episode": "stack_cups_seed0000003.npz", "variation": 48},
+               {"task": "stack_cups", "episode": "stack_cups_seed0000003_named2.npz", "variation": 7},
+               {"task": "stack_cups", "episode": "stack_cups_seed0000001_named1.npz", "variation": 5}]
+    want = [{"seed": s, "variation": seed_variation("stack_cups", s)} for s in (1, 3)]
+    assert training_episodes(samples) == {"stack_cups": want} and want[1]["variation"] not in (9, 7)

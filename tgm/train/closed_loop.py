@@ -11,15 +11,19 @@ import numpy as np
 
 
 def training_episodes(samples: list[dict]) -> dict[str, list[dict]]:
-    """task -> [{seed, variation}] of the demos behind the replay (seeds parsed from episode file names)."""
+    """task -> [{seed, variation}] of the demos behind the replay (seeds parsed from episode file names; the
+    variation the environment builds on the seed, which another naming of its scene, demos.name_each, does not
+    carry)."""
     import re
 
-    out: dict[str, dict] = {}
+    from tgm.sim.env import seed_variation
+
+    seeds: dict[str, set] = {}
     for s in samples:
         m = re.search(r"seed(\d+)", str(s["episode"]))
         if m:
-            out.setdefault(s["task"], {})[int(m.group(1))] = int(s.get("variation", 0))
-    return {t: [{"seed": k, "variation": v} for k, v in sorted(d.items())] for t, d in out.items()}
+            seeds.setdefault(s["task"], set()).add(int(m.group(1)))
+    return {t: [{"seed": k, "variation": seed_variation(t, k)} for k in sorted(d)] for t, d in seeds.items()}
 
 
 class ClosedLoopCheck:
