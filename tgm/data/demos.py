@@ -43,11 +43,9 @@ def _failed_key(task, perturbation, seed, named=0) -> str:
 
 
 def _record(job: tuple) -> dict:
-    """Worker: record one demo (task, seed, perturbation) and save it when successful."""
-    from tgm.sim.env import TgmEnv
+    """Worker: record one demo (task, seed, naming, perturbation) and save it when successful."""
+    from tgm.sim.env import NoSuchNaming, TgmEnv
     from tgm.sim.expert import record_demo
-
-    from tgm.sim.env import NoSuchNaming
 
     task, seed, named, perturbation, env_kw, max_keyframes, out_dir = job
     key = (task, perturbation, env_kw)
@@ -105,8 +103,8 @@ def demo_options(demos, sim) -> dict:
     d = DemoConfig.model_validate(demos) if isinstance(demos, dict) else demos
     s = SimConfig.model_validate(sim) if isinstance(sim, dict) else sim
     return {"seed": d.seed, "workers": d.workers, "max_attempts_factor": d.max_attempts_factor,
-            "balance_variations": d.balance_variations, "name_each": d.name_each, "max_keyframes": s.max_episode_keyframes,
-            **env_options(s)}
+            "balance_variations": d.balance_variations, "name_each": d.name_each,
+            "max_keyframes": s.max_episode_keyframes, **env_options(s)}
 
 
 _DEMOS, _SIM = DemoConfig(), SimConfig()   # the defaults' one home: tgm.config
