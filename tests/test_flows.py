@@ -126,8 +126,7 @@ def test_tgm_train_reuses_the_policy_the_ablation_trained(study):
     assert [Path(out["out"])] == trained and out["steps"] == 12
 
 
-def test_a_deleted_work_folder_recomputes_every_stage_on_a_dask_cluster_with_the_local_runners_figures(study,
-                                                                                                   tmp_path):
+def test_a_deleted_work_folder_is_recomputed_on_a_dask_cluster_with_the_local_runners_figures(study, tmp_path):
     """The work folder deleted while Prefect's storage remains: every stage is recomputed, here on a real cluster,
     as the paper preset uses one (``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1): every stage
     runs on the workers and gets the figures of the local runner. (One study for both behaviours: each needs a
