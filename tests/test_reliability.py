@@ -588,3 +588,25 @@ def test_a_tracking_failure_is_recorded_in_the_stage_folder_and_the_study_still_
     assert "Unfinished runs" not in report and "| full |" in report, report[:3000]
     again = _tgm(tmp_path, "report", "--experiment", "tgm-tests", "--out", str(tmp_path / "rep2"))
     assert again.returncode == 0 and "logged onto" not in again.stderr   # a second report has nothing to sync
+
+
+def test_a_refusal_names_a_holder_that_writes_its_record_just_after_taking_the_lock(tmp_path):
+    """The holder writes who it is right after taking the lock; a run refused in between reads the record again
+    instead of naming 'an unknown process'."""
+    from tgm.core.lock import LockBusy, exclusive
+
+    lock = tmp_path / "study.lock"
+    code = ("import fcntl, json, os, sys, time\n"
+            f"fd = os.open({str(lock)!r}, os.O_RDWR | os.O_CREAT)\n"
+            "fcntl.flock(fd, fcntl.LOCK_EX)\nprint('locked', flush=True)\ntime.sleep(0.3)\n"
+            "os.pwrite(fd, json.dumps({'pid': os.getpid(), 'host': 'h', 'started': 's', 'command': 'c'}).encode(), 0)\n"
+            "time.sleep(10)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "locked"
+        with pytest.raises(LockBusy, match=f"pid {proc.pid} on h"):
+            with exclusive(lock, "the work folder"):
+                pass
+    finally:
+        proc.kill()
+        proc.wait()

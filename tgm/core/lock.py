@@ -39,6 +39,17 @@ def describe_holder(text: str) -> str:
         return "an unknown process"
 
 
+def _read_holder(fd: int, tries: int = 20, pause_s: float = 0.05) -> str:
+    """The holder's record; a holder that has just taken the lock writes it a moment later, so an empty or partial
+    record is read again (up to ``tries`` times)."""
+    for _ in range(tries):
+        text = os.pread(fd, 4096, 0).decode(errors="replace")
+        if describe_holder(text) != "an unknown process":
+            break
+        time.sleep(pause_s)
+    return text
+
+
 @contextlib.contextmanager
 def exclusive(path: str | Path, what: str, wait_s: float = 0.0, poll_s: float = 0.2):
     """Hold the lock file ``path`` for the block. ``what`` names the locked thing in the refusal message."""
@@ -66,7 +77,7 @@ def exclusive(path: str | Path, what: str, wait_s: float = 0.0, poll_s: float = 
             break
         except BlockingIOError:
             if time.monotonic() >= deadline:
-                holder = os.pread(fd, 4096, 0).decode(errors="replace")
+                holder = _read_holder(fd)
                 os.close(fd)
                 waited = f" after waiting {wait_s:.0f} s" if wait_s else ""
                 raise LockBusy(f"{what} is in use by another run: {describe_holder(holder)}{waited}; wait for it "
