@@ -31,12 +31,17 @@ def _holder() -> dict:
             "command": " ".join(sys.argv)[:300]}
 
 
-def describe_holder(text: str) -> str:
+def _parse_holder(text: str) -> dict | None:
     try:
         h = json.loads(text)
-        return f"pid {h['pid']} on {h['host']} since {h['started']} ({h['command']})"
-    except (ValueError, KeyError, TypeError):
-        return "an unknown process"
+        return h if all(k in h for k in ("pid", "host", "started", "command")) else None
+    except (ValueError, TypeError):
+        return None
+
+
+def describe_holder(text: str) -> str:
+    h = _parse_holder(text)
+    return f"pid {h['pid']} on {h['host']} since {h['started']} ({h['command']})" if h else "an unknown process"
 
 
 def _read_holder(fd: int, tries: int = 20, pause_s: float = 0.05) -> str:
@@ -44,7 +49,7 @@ def _read_holder(fd: int, tries: int = 20, pause_s: float = 0.05) -> str:
     record is read again (up to ``tries`` times)."""
     for _ in range(tries):
         text = os.pread(fd, 4096, 0).decode(errors="replace")
-        if describe_holder(text) != "an unknown process":
+        if _parse_holder(text) is not None:
             break
         time.sleep(pause_s)
     return text
