@@ -126,3 +126,34 @@ def test_text_dim_must_be_the_text_encoders_feature_size():
     with pytest.raises(ConfigError, match=r"model.text_dim is 384 but the clip text encoder gives 512.*text_dim=512"):
         check_text_dim(ModelConfig(text_encoder="clip"), 512)
     assert check_text_dim(ModelConfig(text_encoder="clip", text_dim=512), 512) == 512
+
+
+def test_colour_grounding_marks_the_pixels_of_the_colour_its_words_name_and_learns_through_the_loss():
+    from tgm.model.network import ColorGrounding
+
+    rng = np.random.default_rng(0)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 3000, 400)
+    views = render_views(torch.tensor(pts), torch.tensor(rgb), size=16)
+    g = ColorGrounding(1, [1])
+    with torch.no_grad():                    # whatever the words, the colour read is the red cube's
+        g.color.weight.zero_()
+        g.color.bias.copy_(torch.logit(torch.tensor([200, 30, 30]) / 255.0))
+        g.proj[0].weight.fill_(1.0)
+        g.proj[0].bias.zero_()
+    match = g(views, torch.randn(1, 5, 1), None, [torch.zeros(3, 1, 16, 16)])[0][:, 0]
+    px = views.rgb[0].permute(0, 2, 3, 1)                                       # [V, S, S, 3]
+    red = (px - torch.tensor([200, 30, 30]) / 255.0).abs().amax(-1) < 0.02
+    blue = (px - torch.tensor([30, 30, 200]) / 255.0).abs().amax(-1) < 0.02
+    empty = views.occupancy[0, :, 0] == 0
+    assert red.any() and blue.any() and empty.any()
+    assert match[red].min() > 0.99 and match[blue].max() < 0.01 and match[empty].abs().max() == 0
+    # in the network, the loss reaches the words' queries and the colour they are read as
+    net = TGMPolicyNet(_tiny(color_grounding=2))
+    s = make_sample(pts, rgb, "x", [0.1, 0.0, 0.04, 0, 0, 0, 1, 0],
+                    embedding=rng.normal(size=EMB.shape).astype(np.float32))
+    loss, _ = net.loss(collate([s, s]))
+    loss.backward()
+    grounding = [m for m in net.modules() if isinstance(m, ColorGrounding)]
+    assert grounding and all(m.query.grad.abs().sum() > 0 and m.color.weight.grad.abs().sum() > 0
+                             for m in grounding)
+    assert not any(isinstance(m, ColorGrounding) for m in TGMPolicyNet(_tiny()).modules())

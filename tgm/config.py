@@ -220,6 +220,9 @@ class ModelConfig(Strict):
     # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot
     # (docs/decisions.md)
     rotation_sigma_bins: NonNegFloat = 1.5
+    # colour grounding: this many colours read from the instruction's tokens (attention pools -> RGB), each a
+    # per-pixel match map of the rendered views added to every encoder scale; 0 = off (docs/decisions.md)
+    color_grounding: NonNegInt = 0
 
 
     @model_validator(mode="after")

@@ -63,6 +63,34 @@ class MultiViewTransformer(nn.Module):
         return x
 
 
+class ColorGrounding(nn.Module):
+    """A direct path from the instruction's colour words to the views' pixels: ``k`` attention pools over the
+    instruction's tokens each give an RGB colour and a sharpness; each pixel's match (a Gaussian of its RGB
+    distance, 0 where empty) is max-pooled to every encoder scale and added through a 1x1 conv. Without it the
+    words meet the pixels only through FiLM and the transformer's low-resolution tokens."""
+
+    def __init__(self, k: int, widths):
+        super().__init__()
+        self.query = nn.Parameter(torch.randn(k, widths[-1]) * 0.02)
+        self.color = nn.Linear(widths[-1], 3)
+        self.log_sharpness = nn.Parameter(torch.full((k,), 3.0))
+        self.proj = nn.ModuleList(nn.Conv2d(k, w, 1) for w in widths)
+
+    def forward(self, views: RenderedViews, tok: torch.Tensor, mask: torch.Tensor | None,
+                feats: list[torch.Tensor]) -> list[torch.Tensor]:
+        """``tok`` [B, T, W] word features (``mask`` [B, T], True = a real token), ``feats`` per scale [B*V, w, s, s]."""
+        score = torch.einsum("btw,kw->bkt", tok, self.query)
+        if mask is not None:
+            score = score.masked_fill(~mask[:, None], float("-inf"))
+        words = torch.softmax(score, dim=-1).nan_to_num(0.0) @ tok                  # [B, K, W]
+        color = torch.sigmoid(self.color(words))                                     # [B, K, 3]
+        b, v, _, s, _ = views.rgb.shape
+        dist = (views.rgb[:, :, None] - color[:, None, :, :, None, None]).square().sum(3)   # [B, V, K, S, S]
+        match = torch.exp(-self.log_sharpness.exp()[:, None, None] * dist) * views.occupancy
+        match = match.reshape(b * v, -1, s, s)
+        return [f + proj(F.adaptive_max_pool2d(match, f.shape[-2:])) for f, proj in zip(feats, self.proj)]
+
+
 class StageNet(nn.Module):
     """Views + instruction embedding -> per-view heatmap logits and features for the action head."""
 
@@ -108,6 +136,7 @@ class StageNet(nn.Module):
         feat = N_VIEWS * (widths[0] * self.patch ** 2 + widths[-1])
         self.action_mlp = nn.Sequential(nn.Linear(feat + cond, 256), nn.GELU(),
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
+        self.grounding = ColorGrounding(int(cfg.color_grounding), widths) if cfg.color_grounding else None
 
     def forward(self, views: RenderedViews, text: torch.Tensor, proprio: torch.Tensor | None = None) -> dict:
         """``text``: instruction features [B, 1 + T, D] (``tgm.model.text.instruction_features``: pooled row,
@@ -120,6 +149,7 @@ class StageNet(nn.Module):
         cond = self.cond(pooled)                                                # [B, C]
         lang = self.lang_tokens(pooled).reshape(b, self.cfg.language_tokens, widths[-1])
         lang_mask = None
+        tok, mask = lang[:, :1], None               # the grounding's words without token features: the pooled row
         if self.cfg.text_tokens:
             raw = text[:, 1:1 + self.cfg.text_tokens]
             if raw.shape[1] == 0:
@@ -139,6 +169,8 @@ class StageNet(nn.Module):
             cond = cond + self.proprio_cond(proprio)
         cond_v = cond.repeat_interleave(N_VIEWS, dim=0)                          # [B*V, C]
         feats = self.branch(views, cond_v)                                       # per scale [B*V, w, s, s]
+        if self.grounding is not None:
+            feats = self.grounding(views, tok, mask, feats)
         low = feats[-1]
         s = low.shape[-1]
         tokens = low.reshape(b, N_VIEWS, widths[-1], s * s).transpose(2, 3)
