@@ -1,5 +1,6 @@
-"""The ablation DAG end to end with real Prefect (ephemeral server in a temp home) and a real SQLite MLflow
-store: completes, logs every stage, is cached on rerun, retrains only a changed variant, resumes after a kill,
+"""The ablation DAG end to end with real Prefect (the module study on Prefect's temporary server in a temp home, as
+nothing configured gives; the other commands on the worker's shared server, tests/cli_helpers.py) and a real SQLite
+MLflow store: completes, logs every stage, is cached on rerun, retrains only a changed variant, resumes after a kill,
 runs on a real local Dask cluster, and rejects bad parameters before any work starts."""
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ SMOKE = ["--preset", "tests", "--variants", "full,baseline", "--set", "demos.epi
          "--set", "train.success_check_every=6", "--set", "train.success_check_episodes=1"]
 
 
-def _tgm(home: Path, *args, timeout=900, check=True) -> dict:
-    proc = run_tgm(["ablate", *args], _env(home), timeout)
+def _tgm(home: Path, *args, timeout=900, check=True, ephemeral=False) -> dict:
+    proc = run_tgm(["ablate", *args], _env(home, ephemeral), timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"tgm ablate failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}")
     out = proc.stdout
@@ -47,7 +48,7 @@ def _runs(home: Path, experiment: str, parent: str) -> dict[str, object]:
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     home = tmp_path_factory.mktemp("tgm_home")
-    first = _tgm(home, *SMOKE)
+    first = _tgm(home, *SMOKE, ephemeral=True)   # the embedded defaults: Prefect's home and database in this home
     return home, first
 
 
@@ -143,7 +144,8 @@ def test_a_deleted_work_folder_is_recomputed_on_a_dask_cluster_with_the_local_ru
     port, dask = free_port(), str(Path(sys.executable).with_name("dask"))
     env = {**_env(home), "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}   # a worker's stage may start processes
     log = open(tmp_path / "dask.log", "w")
-    # each in its own process group, killed whole: a worker's stages start Prefect servers that outlive it
+    # each in its own process group, killed whole (the workers inherit the shared server's PREFECT_API_URL; on the
+    # embedded defaults a worker's stages start Prefect servers that outlive it)
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)]
     try:

@@ -1,5 +1,6 @@
-"""Reliability (issue 16), one test per defect, on real components (Prefect's ephemeral server, a SQLite MLflow
-store, real files and processes) at below-smoke scale: concurrent runs are refused, bad values are refused before
+"""Reliability (issue 16), one test per defect, on real components (a real Prefect server, shared by the file's
+commands, and Prefect's temporary server for the tests of that path; a SQLite MLflow store, real files and
+processes) at below-smoke scale: concurrent runs are refused, bad values are refused before
 any work, corrupt data is named, nothing hangs, killed runs do not stay RUNNING, --refresh recomputes, names and
 secrets do not escape."""
 
@@ -25,12 +26,13 @@ ROOT = Path(__file__).resolve().parent.parent
 TINY = ["--preset", "tests", "--variants", "full"]
 
 
-def _tgm(home: Path, *args, timeout=900) -> subprocess.CompletedProcess:
-    return run_tgm(args, _env(home), timeout)
+def _tgm(home: Path, *args, timeout=900, ephemeral=False) -> subprocess.CompletedProcess:
+    """``tgm *args`` on this worker's shared Prefect server, or (``ephemeral``) on the embedded defaults."""
+    return run_tgm(args, _env(home, ephemeral), timeout)
 
 
-def _start(home: Path, *args, new_session: bool = False) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "tgm.cli", *args], cwd=ROOT, env=_env(home),
+def _start(home: Path, *args, new_session: bool = False, ephemeral: bool = False) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "tgm.cli", *args], cwd=ROOT, env=_env(home, ephemeral),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=new_session)
 
 
@@ -181,7 +183,8 @@ def test_refresh_evaluate_recomputes_every_episode_and_refresh_train_restarts_at
 
 
 def test_an_unknown_refresh_stage_is_refused_before_any_server_starts(tmp_path):
-    p = _tgm(tmp_path, "ablate", "--preset", "smoke", "--refresh", "bogus", timeout=120)
+    # the embedded defaults, so the temporary server's database would be in this home had one started
+    p = _tgm(tmp_path, "ablate", "--preset", "smoke", "--refresh", "bogus", timeout=120, ephemeral=True)
     _refused(p, "bogus", "valid")
     assert not (tmp_path / ".tgm" / "prefect" / "prefect.db").exists()
 
@@ -277,7 +280,9 @@ def _wait_for(path_glob: Path, pattern: str, timeout: float = 600):
 def test_sigterm_ends_the_study_within_10_s_with_its_children_and_marks_its_runs_killed(tmp_path, study):
     import psutil
 
-    p = _start(tmp_path, "ablate", *TINY, "--set", "train.steps=400", "--set", "train.checkpoint_every=10")
+    # the embedded defaults: Prefect's temporary server is one of the children that must end
+    p = _start(tmp_path, "ablate", *TINY, "--set", "train.steps=400", "--set", "train.checkpoint_every=10",
+               ephemeral=True)
     _wait_for(tmp_path / ".tgm" / "work" / "train", "full-*/checkpoints")   # in training: its first checkpoint
     kids = psutil.Process(p.pid).children(recursive=True)
     t0 = time.monotonic()
@@ -425,7 +430,8 @@ def test_credentials_reach_prefect_parameters_only_as_environment_references():
 
 def test_a_study_on_a_tracking_server_with_credentials_stores_them_nowhere(tmp_path):
     """End to end: a real MLflow server, a URI with a password; neither Prefect's database, MLflow's store and
-    artifacts nor the output hold the password."""
+    artifacts nor the output hold the password. (The embedded defaults, so Prefect's database is in this home; the
+    default suite's complete study on Prefect's temporary server, with test_flows.py's module study.)"""
     from tgm.track.ui import free_port, start_ui, stop_ui
 
     store = f"sqlite:///{tmp_path / 'server' / 'mlflow.db'}"
@@ -433,7 +439,8 @@ def test_a_study_on_a_tracking_server_with_credentials_stores_them_nowhere(tmp_p
     proc, _ = start_ui(store, port=free_port(), experiment="tgm-smoke")
     try:
         port = proc.args[proc.args.index("--port") + 1]
-        p = _tgm(tmp_path, "ablate", *TINY, "--tracking-uri", f"http://alice:Pa55w0rd-zz@127.0.0.1:{port}")
+        p = _tgm(tmp_path, "ablate", *TINY, "--tracking-uri", f"http://alice:Pa55w0rd-zz@127.0.0.1:{port}",
+                 ephemeral=True)
         res = _result(p)
         assert "Pa55w0rd-zz" not in p.stdout + p.stderr and res["failures"] == {}
     finally:
