@@ -140,7 +140,7 @@ def test_colour_grounding_marks_the_pixels_of_the_colour_its_words_name_and_lear
         g.color.bias.copy_(torch.logit(torch.tensor([200, 30, 30]) / 255.0))
         g.proj[0].weight.fill_(1.0)
         g.proj[0].bias.zero_()
-    match = g(views, torch.randn(1, 5, 1), None, [torch.zeros(3, 1, 16, 16)])[0][:, 0]
+    match = g(views, g.colors(torch.randn(1, 5, 1), None), [torch.zeros(3, 1, 16, 16)])[0][:, 0]
     px = views.rgb[0].permute(0, 2, 3, 1)                                       # [V, S, S, 3]
     red = (px - torch.tensor([200, 30, 30]) / 255.0).abs().amax(-1) < 0.02
     blue = (px - torch.tensor([30, 30, 200]) / 255.0).abs().amax(-1) < 0.02
@@ -157,3 +157,32 @@ def test_colour_grounding_marks_the_pixels_of_the_colour_its_words_name_and_lear
     assert grounding and all(m.query.grad.abs().sum() > 0 and m.color.weight.grad.abs().sum() > 0
                              for m in grounding)
     assert not any(isinstance(m, ColorGrounding) for m in TGMPolicyNet(_tiny()).modules())
+
+
+def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_objects():
+    """Trained on the semantic mask alone (the red cube named), the first colour read becomes the cube's red."""
+    from tgm.model.network import ColorGrounding, grounding_loss
+
+    rng = np.random.default_rng(0)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 300, 50)
+    sem = np.r_[np.zeros(300, np.uint8), np.ones(50, np.uint8), np.zeros(50, np.uint8)]
+    batch = collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB, semantic=sem),
+                     make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB)])
+    assert batch["semantic"].tolist() == sem.tolist() + [0] * len(sem)
+    torch.manual_seed(0)
+    g = ColorGrounding(2, [8])
+    tok = torch.randn(2, 3, 8)
+    opt = torch.optim.Adam(g.parameters(), 0.05)
+    first = None
+    for _ in range(150):
+        loss = grounding_loss(g, g.colors(tok, None), batch)
+        first = loss.item() if first is None else first
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.2 * first, (first, loss.item())
+    assert torch.allclose(g.colors(tok, None)[0, 0], torch.tensor([200, 30, 30]) / 255.0, atol=0.05)
+    assert grounding_loss(g, g.colors(tok, None), {**batch, "semantic": torch.zeros_like(batch["semantic"])}) == 0
+    net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_loss=1.0))
+    _, metrics = net.loss(batch)
+    assert "loss_grounding" in metrics and "loss_grounding" not in TGMPolicyNet(_tiny(color_grounding=1)).loss(batch)[1]

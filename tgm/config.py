@@ -223,6 +223,9 @@ class ModelConfig(Strict):
     # colour grounding: this many colours read from the instruction's tokens (attention pools -> RGB), each a
     # per-pixel match map of the rendered views added to every encoder scale; 0 = off (docs/decisions.md)
     color_grounding: NonNegInt = 0
+    # weight of a loss that teaches the first colour read to match the named object's points (the replay's
+    # semantic mask, where a task names an object by colour); 0 = the grounding learns from the action loss alone
+    color_grounding_loss: NonNegFloat = 0.0
 
 
     @model_validator(mode="after")

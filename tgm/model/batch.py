@@ -12,6 +12,7 @@ A ``Sample`` is a plain dict (so replay files, mixup and augmentation stay numpy
                                   pooled row, then token rows), if already computed
     gripper_open float            optional: the gripper state at the observation (1 open), proprioception
     step         int              optional: the index of the keyframe being predicted (actions taken so far)
+    semantic     uint8   [N]      optional: 1 on the points of the object the instruction names by colour
 
 ``collate`` packs a list of samples with different N into one batch: packed points with a batch index (what the
 renderer takes), the text embeddings, and the targets (positions for the heatmaps, rotation bins, gripper and
@@ -88,7 +89,12 @@ def collate(samples: Sequence[Sample], text_encoder=None) -> dict:
         target_mask[i, :len(t)] = True
     rotation_bins = np.stack([encode_rotation(a[3:6]) for a in actions])
     proprio = np.stack([proprio_features(s.get("gripper_open"), s.get("step")) for s in samples])
-    return {
+    semantic = {}
+    if any(s.get("semantic") is not None for s in samples):     # zeros where a sample has no mask
+        semantic["semantic"] = torch.from_numpy(np.concatenate([
+            np.zeros(len(s["points"]), np.uint8) if s.get("semantic") is None else np.asarray(s["semantic"], np.uint8)
+            for s in samples]))
+    return {**semantic,
         "proprio": torch.from_numpy(proprio),
         "points": points, "rgb": rgb, "batch_index": batch_index, "batch_size": len(samples),
         "text": text, "action": torch.from_numpy(actions),

@@ -76,19 +76,38 @@ class ColorGrounding(nn.Module):
         self.log_sharpness = nn.Parameter(torch.full((k,), 3.0))
         self.proj = nn.ModuleList(nn.Conv2d(k, w, 1) for w in widths)
 
-    def forward(self, views: RenderedViews, tok: torch.Tensor, mask: torch.Tensor | None,
-                feats: list[torch.Tensor]) -> list[torch.Tensor]:
-        """``tok`` [B, T, W] word features (``mask`` [B, T], True = a real token), ``feats`` per scale [B*V, w, s, s]."""
+    def colors(self, tok: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        """``tok`` [B, T, W] word features (``mask`` [B, T], True = a real token) -> the colours read [B, K, 3]."""
         score = torch.einsum("btw,kw->bkt", tok, self.query)
         if mask is not None:
             score = score.masked_fill(~mask[:, None], float("-inf"))
         words = torch.softmax(score, dim=-1).nan_to_num(0.0) @ tok                  # [B, K, W]
-        color = torch.sigmoid(self.color(words))                                     # [B, K, 3]
+        return torch.sigmoid(self.color(words))
+
+    def match(self, rgb: torch.Tensor, colors: torch.Tensor) -> torch.Tensor:
+        """``rgb`` [..., 3] in 0..1 against ``colors`` [..., K, 3] broadcast -> matches [..., K] in 0..1."""
+        return torch.exp(-self.log_sharpness.exp() * (rgb.unsqueeze(-2) - colors).square().sum(-1))
+
+    def forward(self, views: RenderedViews, colors: torch.Tensor, feats: list[torch.Tensor]) -> list[torch.Tensor]:
+        """``colors`` [B, K, 3] (``colors``), ``feats`` per scale [B*V, w, s, s] -> the features with the maps added."""
         b, v, _, s, _ = views.rgb.shape
-        dist = (views.rgb[:, :, None] - color[:, None, :, :, None, None]).square().sum(3)   # [B, V, K, S, S]
-        match = torch.exp(-self.log_sharpness.exp()[:, None, None] * dist) * views.occupancy
-        match = match.reshape(b * v, -1, s, s)
+        rgb = views.rgb.permute(0, 1, 3, 4, 2)                                       # [B, V, S, S, 3]
+        match = self.match(rgb, colors[:, None, None, None]) * views.occupancy[:, :, 0, ..., None]
+        match = match.permute(0, 1, 4, 2, 3).reshape(b * v, -1, s, s)
         return [f + proj(F.adaptive_max_pool2d(match, f.shape[-2:])) for f, proj in zip(feats, self.proj)]
+
+
+def grounding_loss(grounding: ColorGrounding, colors: torch.Tensor, batch: dict) -> torch.Tensor:
+    """Balanced binary cross-entropy of the first colour's match on every point against the named object's mask
+    (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has."""
+    bi, sem = batch["batch_index"], batch["semantic"] > 0
+    m = grounding.match(batch["rgb"].float() / 255.0, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
+    n = colors.new_zeros(colors.shape[0])
+    n_pos = n.index_add(0, bi, sem.float())
+    pos = n.index_add(0, bi, -m.log() * sem) / n_pos.clamp(min=1)
+    neg = n.index_add(0, bi, -(1 - m).log() * ~sem) / n.index_add(0, bi, (~sem).float()).clamp(min=1)
+    has = (n_pos > 0).float()
+    return ((pos + neg) * has).sum() / has.sum().clamp(min=1)
 
 
 class StageNet(nn.Module):
@@ -169,8 +188,10 @@ class StageNet(nn.Module):
             cond = cond + self.proprio_cond(proprio)
         cond_v = cond.repeat_interleave(N_VIEWS, dim=0)                          # [B*V, C]
         feats = self.branch(views, cond_v)                                       # per scale [B*V, w, s, s]
+        colors = None
         if self.grounding is not None:
-            feats = self.grounding(views, tok, mask, feats)
+            colors = self.grounding.colors(tok, mask)
+            feats = self.grounding(views, colors, feats)
         low = feats[-1]
         s = low.shape[-1]
         tokens = low.reshape(b, N_VIEWS, widths[-1], s * s).transpose(2, 3)
@@ -186,7 +207,7 @@ class StageNet(nn.Module):
         if self.stem_stride > 1:
             logits = F.pixel_shuffle(logits, self.stem_stride)
         logits = logits.reshape(b, N_VIEWS, self.image_size, self.image_size)
-        return {"heatmap_logits": logits, "features": x, "pooled": pooled, "cond": cond}
+        return {"heatmap_logits": logits, "features": x, "pooled": pooled, "cond": cond, "colors": colors}
 
     def action_logits(self, out: dict, location: torch.Tensor, bounds: torch.Tensor) -> dict:
         """Rotation/gripper/collision logits from the features at ``location`` [B, 3] (world) in each view."""

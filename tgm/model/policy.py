@@ -17,7 +17,7 @@ import torch.nn.functional as F
 
 from tgm.core.action import ACTION_DIM, decode_rotation
 from tgm.core.bounds import SCENE_BOUNDS
-from tgm.model.network import StageNet
+from tgm.model.network import StageNet, grounding_loss
 from tgm.model.render import (
     as_bounds,
     back_project,
@@ -120,6 +120,11 @@ class TGMPolicyNet(nn.Module):
             act = self.stage2.action_logits(out2, target, bounds2)
         else:
             act = self.stage1.action_logits(out1, target, bounds1)
+        if self.cfg.color_grounding_loss and self.stage1.grounding is not None and "semantic" in batch:
+            stages = [(self.stage1, out1)] + ([(self.stage2, out2)] if self.stage2 is not None else [])
+            loss_g = sum(grounding_loss(net.grounding, out["colors"], batch) for net, out in stages)
+            metrics["loss_grounding"] = loss_g.detach()
+            total = total + self.cfg.color_grounding_loss * loss_g
         loss_rot = rotation_cross_entropy(act["rotation"], batch["rotation_bins"], self.cfg.rotation_sigma_bins)
         loss_grip = F.cross_entropy(act["gripper"], batch["gripper"])
         loss_coll = F.cross_entropy(act["collision"], batch["collision"])
