@@ -6,7 +6,8 @@ tokens, and the text encoder's per-token features, padding masked) -> transforme
 attention within each view and across views (as in RVT) -> an upsampling UNet decoder with skips, FiLM-conditioned
 on the instruction (pooled embedding plus an attention pool over its tokens) -> one heatmap per view. Rotation
 (72 bins x 3 axes), gripper open (2) and ignore-collisions (2) come from decoder features sampled at a 3D
-location's projection in every view plus pooled view features.
+location's projection in every view plus pooled view features. Optional (``model.color_grounding``): colours read
+from the instruction's tokens, matched against every pixel, added to every encoder scale (``ColorGrounding``).
 """
 
 from __future__ import annotations
