@@ -183,6 +183,8 @@ def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_object
     assert loss.item() < 0.2 * first, (first, loss.item())
     assert torch.allclose(g.colors(tok, None)[0, 0], torch.tensor([200, 30, 30]) / 255.0, atol=0.05)
     assert grounding_loss(g, g.colors(tok, None), {**batch, "semantic": torch.zeros_like(batch["semantic"])}) == 0
+    with pytest.raises(ValueError, match="needs model.color_grounding"):
+        _tiny(color_grounding_loss=1.0)
     net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_loss=1.0))
     _, metrics = net.loss(batch)
     assert "loss_grounding" in metrics and "loss_grounding" not in TGMPolicyNet(_tiny(color_grounding=1)).loss(batch)[1]

@@ -229,10 +229,12 @@ class ModelConfig(Strict):
 
 
     @model_validator(mode="after")
-    def _heads_divide_the_width(self):
+    def _consistent(self):
         if self.widths[-1] % self.transformer_heads:
             raise ValueError(f"the transformer width widths[-1] = {self.widths[-1]} must be a multiple of "
                              f"transformer_heads = {self.transformer_heads}")
+        if self.color_grounding_loss and not self.color_grounding:
+            raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it teaches)")
         return self
 
 
