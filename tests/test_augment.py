@@ -157,3 +157,30 @@ def test_augment_for_training_moves_every_target_with_the_scene():
     assert np.allclose(out["points"][0], out["action"][:3], atol=1e-5)
     assert np.allclose(out["points"][30], out["extra_targets"][0], atol=1e-5)
     assert not np.allclose(out["points"][0], samples[0]["points"][0])
+
+
+def test_start_pose_jitter_moves_only_the_robots_points_of_an_episodes_first_observation():
+    from tgm.augment.start_pose import start_pose_jitter
+    from tgm.sim.env import TgmEnv
+    from tgm.sim.robot import rest_pose_boxes
+
+    boxes = rest_pose_boxes()
+    env = TgmEnv("open_drawer", image_size=16)
+    try:
+        env.reset(seed=0)
+        gripper = env.world.robot.grasp_pose()[0]           # at the rest pose: inside the hand's boxes
+    finally:
+        env.close()
+    assert np.all((gripper >= boxes[:, 0]) & (gripper <= boxes[:, 1]), axis=1).any()
+    table = np.array([0.1, 0.1, 0.02])                       # on the table, outside every box
+    assert not np.all((table >= boxes[:, 0]) & (table <= boxes[:, 1]), axis=1).any()
+    s = make_sample(np.stack([gripper, table]), np.zeros((2, 3)), "a", [*table, 0, 0, 0, 1, 0], "t", frame=0)
+    rng = np.random.default_rng(0)
+    moved = [start_pose_jitter(s, rng, 0.15, boxes) for _ in range(50)]
+    d = np.stack([m["points"][0] - s["points"][0] for m in moved])
+    assert np.all(np.abs(d[:, :2]) <= 0.15 + 1e-6) and np.abs(d[:, :2]).max() > 0.1 and np.all(d[:, 2] == 0)
+    assert all(np.array_equal(m["points"][1], s["points"][1]) and np.array_equal(m["action"], s["action"])
+               for m in moved)
+    state = rng.bit_generator.state                          # later frames and the switch off: unchanged, no draw
+    assert start_pose_jitter({**s, "frame": 3}, rng, 0.15, boxes)["points"] is s["points"]
+    assert start_pose_jitter(s, rng, 0.0, boxes) is s and rng.bit_generator.state == state

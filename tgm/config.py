@@ -259,6 +259,9 @@ class AugmentConfig(Strict):
     color_swap_prob: Fraction = 0.0
     # a same-task scene naming another colour added, without targets, to placing samples (tgm.augment.color_swap)
     color_distractor_prob: Fraction = 0.0
+    # an episode's first observation: the robot's points moved up to this far in x and y (tgm.augment.start_pose;
+    # 0: off), so a first target is not read off the rest pose's gripper
+    start_jitter_m: Annotated[float, Field(ge=0, le=0.5, allow_inf_nan=False)] = 0.0
 
 
 class TrainConfig(Strict):

@@ -47,6 +47,19 @@ def low_poly_urdf() -> str:
     return str(out)
 
 
+def rest_pose_boxes(margin: float = 0.01) -> np.ndarray:
+    """Axis-aligned boxes [L, 2, 3] (lo, hi; metres, world) around each Panda link at ``REST_POSE``, grown by
+    ``margin``: where the robot's points lie in an episode's first observation (every episode starts there)."""
+    c = pb.connect(pb.DIRECT)
+    try:
+        robot = Panda(c)
+        boxes = [pb.getAABB(robot.id, link, physicsClientId=c) for link in range(-1, pb.getNumJoints(robot.id,
+                                                                                                     physicsClientId=c))]
+    finally:
+        pb.disconnect(c)
+    return np.array([[np.subtract(lo, margin), np.add(hi, margin)] for lo, hi in boxes], np.float64)
+
+
 @dataclass
 class MotionResult:
     reached: bool

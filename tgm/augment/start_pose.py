@@ -1,0 +1,36 @@
+"""Start-pose jitter: in an episode's first observation the robot stands at its rest pose, the same in every
+episode, so a network can anchor a first target on the gripper's place instead of on the object (open_drawer's
+bottom fin: docs/decisions.md). The jitter moves the robot's points of such a sample (those inside its rest-pose
+link boxes) by a uniform random offset in x and y, the observation of a start pose drawn around the rest pose;
+the targets stay, as the objects do."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+
+@lru_cache(maxsize=1)
+def _boxes() -> np.ndarray:
+    from tgm.sim.robot import rest_pose_boxes
+
+    return rest_pose_boxes()
+
+
+def start_pose_jitter(sample: dict, rng: np.random.Generator, jitter_m: float, boxes: np.ndarray | None = None) -> dict:
+    """``sample`` with its robot's points moved by up to ``jitter_m`` in x and y where it is an episode's first
+    observation (``frame`` 0); every other sample, and ``jitter_m`` 0, unchanged (no random draw)."""
+    if jitter_m <= 0 or sample.get("frame") != 0:
+        return sample
+    b = _boxes() if boxes is None else np.asarray(boxes)
+    pts = np.asarray(sample["points"])
+    inside = np.all((pts >= b[:, 0].min(0)) & (pts <= b[:, 1].max(0)), axis=1)    # the boxes' hull first
+    idx = np.flatnonzero(inside)
+    near = pts[idx]
+    inside[idx] = np.any(np.all((near[:, None] >= b[None, :, 0]) & (near[:, None] <= b[None, :, 1]), axis=2), axis=1)
+    shift = np.zeros(3, np.float32)
+    shift[:2] = rng.uniform(-jitter_m, jitter_m, 2)
+    out = dict(sample)
+    out["points"] = np.where(inside[:, None], pts + shift, pts).astype(pts.dtype, copy=False)
+    return out
