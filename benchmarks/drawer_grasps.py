@@ -4,10 +4,12 @@ the bottom drawer's misses (a grasp on the drawer's side edge instead of its cen
 For the expert's first keyframe (the fin grasp) on validation seeds ``val_seed(0, 0..N-1)``, the network's
 prediction and the target are mapped into the cabinet's base frame (x back, y across the drawer, z up); a miss is
 a prediction more than 3 cm from the target, an edge grasp one with |y| > 6 cm (the drawers are 20 cm wide, the fin
-sits at y = 0). Each sample also carries stage 1's per-view heatmap peak error (``view_report``). Prints one JSON
-line of counts per drawer; ``--out`` writes the samples too.
+sits at y = 0). Each sample also carries stage 1's per-view heatmap peak error (``view_report``) and the error
+when the robot's points (its rest-pose boxes, ``tgm.sim.robot.rest_pose_boxes``) are moved in y by the fin's own
+y (the gripper over the fin: ``error_gripper_over_cm``) or by minus it (``error_gripper_away_cm``): whether the
+grasp follows the gripper's place. Prints one JSON line of counts per drawer; ``--out`` writes the samples too.
 
-    python benchmarks/drawer_grasps.py --policy POLICY_DIR [--episodes 30] [--out FILE]
+    python benchmarks/drawer_grasps.py --policy DIR[,DIR...] [--episodes 30] [--out FILE]
 """
 
 from __future__ import annotations
@@ -22,51 +24,82 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without install
 
 
-def main(argv=None) -> None:
-    import torch
-
+def measure(policy: str, episodes: int, samples_cache: dict) -> list[dict]:
+    """The per-sample rows of one policy (see the module docstring)."""
     from tgm.evaluate.keyframes import predict_samples, validation_keyframes, view_report, with_embeddings
     from tgm.model.policy import load_checkpoint_policy
     from tgm.sim.env import TgmEnv
+    from tgm.sim.robot import rest_pose_boxes
     from tgm.sim.tasks import _articulated_util as au
-    from tgm.sim.tasks.open_drawer import OpenDrawer
 
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policy", required=True)
-    ap.add_argument("--episodes", type=int, default=30)
-    ap.add_argument("--out")
-    a = ap.parse_args(argv)
-    torch.set_num_threads(1)
-    pol = load_checkpoint_policy(a.policy)
-    samples = [s for s in with_embeddings(validation_keyframes(["open_drawer"], a.episodes, {"image_size": 128},
-                                                               pol.max_points), pol.embed) if s["step"] == 0]
-    pred = predict_samples(pol.net, samples)
+    pol = load_checkpoint_policy(policy)
+    if "samples" not in samples_cache:      # the expert's keyframes do not depend on the policy
+        samples_cache["samples"] = [s for s in validation_keyframes(["open_drawer"], episodes, {"image_size": 128},
+                                                                    pol.max_points) if s["step"] == 0]
+    samples = with_embeddings(samples_cache["samples"], pol.embed)
+    boxes = rest_pose_boxes()
+
+    def predicted(sign: float) -> np.ndarray:      # the robot's points moved in y by sign x the fin's y
+        moved = []
+        for s in samples:
+            pts = s["points"].copy()
+            robot = np.any(np.all((pts[:, None] >= boxes[None, :, 0]) & (pts[:, None] <= boxes[None, :, 1]), 2), 1)
+            pts[robot, 1] += sign * s["action"][1]
+            moved.append({**s, "points": pts})
+        return predict_samples(pol.net, moved)
+
+    pred, over, away = predicted(0.0), predicted(1.0), predicted(-1.0)
     env = TgmEnv("open_drawer", image_size=16)
     rows = []
     try:
-        for s, p in zip(samples, pred):
+        for s, p, po, pa in zip(samples, pred, over, away):
             env.reset_state_only(int(s["seed"]))
-            body = env.task.cabinet.body
-            t_local = au.to_local(env.world, body, s["action"][:3])
-            p_local = au.to_local(env.world, body, p[:3])
+            body, t = env.task.cabinet.body, s["action"][:3]
             rows.append({"seed": int(s["seed"]), "drawer": au.DRAWER_NAMES[int(s["variation"])],
-                         "target_local": [round(float(v), 4) for v in t_local],
-                         "pred_local": [round(float(v), 4) for v in p_local],
-                         "error_cm": round(100 * float(np.linalg.norm(p[:3] - s["action"][:3])), 2),
+                         "target_local": [round(float(v), 4) for v in au.to_local(env.world, body, t)],
+                         "pred_local": [round(float(v), 4) for v in au.to_local(env.world, body, p[:3])],
+                         **{k: round(100 * float(np.linalg.norm(q[:3] - t)), 2) for k, q in
+                            (("error_cm", p), ("error_gripper_over_cm", po), ("error_gripper_away_cm", pa))},
                          "views": view_report(pol.net, s)})
     finally:
         env.close()
-    summary = {}
-    for d in au.DRAWER_NAMES[:OpenDrawer.n_variations]:
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict:
+    from tgm.sim.tasks import _articulated_util as au
+
+    out = {}
+    for d in au.DRAWER_NAMES:
         rs = [r for r in rows if r["drawer"] == d]
         miss = [r for r in rs if r["error_cm"] > 3]
-        summary[d] = {"n": len(rs), "miss_over_3cm": len(miss),
-                      "edge_grasps": sum(abs(r["pred_local"][1] - r["target_local"][1]) > 0.06 for r in miss),
-                      "median_error_cm": round(float(np.median([r["error_cm"] for r in rs])), 2) if rs else None}
-    out = {"policy": str(a.policy), "episodes": a.episodes, "drawers": summary}
+        out[d] = {"n": len(rs), "miss_over_3cm": len(miss),
+                  "edge_grasps": sum(abs(r["pred_local"][1] - r["target_local"][1]) > 0.06 for r in miss),
+                  "miss_with_gripper_over_fin": sum(r["error_gripper_over_cm"] > 3 for r in rs),
+                  "miss_with_gripper_away": sum(r["error_gripper_away_cm"] > 3 for r in rs),
+                  "median_error_cm": round(float(np.median([r["error_cm"] for r in rs])), 2) if rs else None}
+    return out
+
+
+def main(argv=None) -> None:
+    import torch
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", required=True, help="one policy folder, or several separated by commas")
+    ap.add_argument("--episodes", type=int, default=30)
+    ap.add_argument("--command", default="", help="how the policies were made, kept in the output")
+    ap.add_argument("--out")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    cache, per = {}, {}
+    for policy in a.policy.split(","):
+        per[policy] = measure(policy, a.episodes, cache)
+    out = {"episodes": a.episodes, "command": a.command,
+           "policies": {p: summarise(rows) for p, rows in per.items()},
+           "all": summarise([r for rows in per.values() for r in rows])}
     print(json.dumps(out))
     if a.out:
-        Path(a.out).write_text(json.dumps({**out, "samples": rows}, indent=1))
+        Path(a.out).write_text(json.dumps({**out, "samples": per}, indent=1) + "\n")
 
 
 if __name__ == "__main__":
