@@ -5,8 +5,8 @@
 # 6 policies x 2400 steps at 0.76 s/step = 3.1 core-hours of training, 396 episodes at 8.6 s = 0.9 h; GPU: no GPU
 # step measured.
 demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40, workers: 2}
-# stage 2: a 0.15 m cube over 24 px (the default's 6 mm pixels, faster steps)
-model: {render: {stage2_image_size: 24, stage2_crop_m: 0.15}}
+# stage 2: the default's 0.2 m cube over 24 px (8 mm pixels, faster steps than the default's 32)
+model: {render: {stage2_image_size: 24}}
 # (task balance, the keyframe / demo-aug periods and the stage-2 crop noise are method choices: defaults in
 # tgm/config.py, the same in every preset.) Three closed-loop checks (every 800 steps), each on one training seed
 # and one validation seed per task (at most 12 actions: a diagnostic, not the evaluation), feed the Scenario
