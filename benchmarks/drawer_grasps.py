@@ -29,7 +29,7 @@ def measure(policy: str, episodes: int, samples_cache: dict) -> list[dict]:
     from tgm.evaluate.keyframes import predict_samples, validation_keyframes, view_report, with_embeddings
     from tgm.model.policy import load_checkpoint_policy
     from tgm.sim.env import TgmEnv
-    from tgm.sim.robot import rest_pose_boxes
+    from tgm.sim.robot import rest_pose_mask
     from tgm.sim.tasks import _articulated_util as au
 
     pol = load_checkpoint_policy(policy)
@@ -37,14 +37,12 @@ def measure(policy: str, episodes: int, samples_cache: dict) -> list[dict]:
         samples_cache["samples"] = [s for s in validation_keyframes(["open_drawer"], episodes, {"image_size": 128},
                                                                     pol.max_points) if s["step"] == 0]
     samples = with_embeddings(samples_cache["samples"], pol.embed)
-    boxes = rest_pose_boxes()
 
     def predicted(sign: float) -> np.ndarray:      # the robot's points moved in y by sign x the fin's y
         moved = []
         for s in samples:
             pts = s["points"].copy()
-            robot = np.any(np.all((pts[:, None] >= boxes[None, :, 0]) & (pts[:, None] <= boxes[None, :, 1]), 2), 1)
-            pts[robot, 1] += sign * s["action"][1]
+            pts[rest_pose_mask(pts), 1] += sign * s["action"][1]
             moved.append({**s, "points": pts})
         return predict_samples(pol.net, moved)
 

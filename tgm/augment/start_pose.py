@@ -6,16 +6,7 @@ the targets stay, as the objects do."""
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import numpy as np
-
-
-@lru_cache(maxsize=1)
-def _boxes() -> np.ndarray:
-    from tgm.sim.robot import rest_pose_boxes
-
-    return rest_pose_boxes()
 
 
 def start_pose_jitter(sample: dict, rng: np.random.Generator, jitter_m: float, boxes: np.ndarray | None = None) -> dict:
@@ -23,12 +14,10 @@ def start_pose_jitter(sample: dict, rng: np.random.Generator, jitter_m: float, b
     observation (``frame`` 0); every other sample, and ``jitter_m`` 0, unchanged (no random draw)."""
     if jitter_m <= 0 or sample.get("frame") != 0:
         return sample
-    b = _boxes() if boxes is None else np.asarray(boxes)
+    from tgm.sim.robot import rest_pose_mask
+
     pts = np.asarray(sample["points"])
-    inside = np.all((pts >= b[:, 0].min(0)) & (pts <= b[:, 1].max(0)), axis=1)    # the boxes' hull first
-    idx = np.flatnonzero(inside)
-    near = pts[idx]
-    inside[idx] = np.any(np.all((near[:, None] >= b[None, :, 0]) & (near[:, None] <= b[None, :, 1]), axis=2), axis=1)
+    inside = rest_pose_mask(pts, boxes)
     shift = np.zeros(3, np.float32)
     shift[:2] = rng.uniform(-jitter_m, jitter_m, 2)
     out = dict(sample)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import re
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -47,17 +48,31 @@ def low_poly_urdf() -> str:
     return str(out)
 
 
+@lru_cache(maxsize=4)
 def rest_pose_boxes(margin: float = 0.01) -> np.ndarray:
     """Axis-aligned boxes [L, 2, 3] (lo, hi; metres, world) around each Panda link at ``REST_POSE``, grown by
     ``margin``: where the robot's points lie in an episode's first observation (every episode starts there)."""
     c = pb.connect(pb.DIRECT)
     try:
         robot = Panda(c)
-        boxes = [pb.getAABB(robot.id, link, physicsClientId=c) for link in range(-1, pb.getNumJoints(robot.id,
-                                                                                                     physicsClientId=c))]
+        links = range(-1, pb.getNumJoints(robot.id, physicsClientId=c))
+        boxes = [pb.getAABB(robot.id, link, physicsClientId=c) for link in links]
     finally:
         pb.disconnect(c)
-    return np.array([[np.subtract(lo, margin), np.add(hi, margin)] for lo, hi in boxes], np.float64)
+    out = np.array([[np.subtract(lo, margin), np.add(hi, margin)] for lo, hi in boxes], np.float64)
+    out.setflags(write=False)
+    return out
+
+
+def rest_pose_mask(points, boxes: np.ndarray | None = None) -> np.ndarray:
+    """Which of ``points`` [N, 3] lie inside the robot's rest-pose boxes (``rest_pose_boxes()`` by default)."""
+    b = rest_pose_boxes() if boxes is None else np.asarray(boxes)
+    pts = np.asarray(points)
+    inside = np.all((pts >= b[:, 0].min(0)) & (pts <= b[:, 1].max(0)), axis=1)    # the boxes' hull first
+    idx = np.flatnonzero(inside)
+    near = pts[idx, None]
+    inside[idx] = np.any(np.all((near >= b[None, :, 0]) & (near <= b[None, :, 1]), axis=2), axis=1)
+    return inside
 
 
 @dataclass
