@@ -46,7 +46,7 @@ def measure(policy: str, episodes: int, samples_cache: dict) -> list[dict]:
             moved.append({**s, "points": pts})
         return predict_samples(pol.net, moved)
 
-    pred, over, away = predicted(0.0), predicted(1.0), predicted(-1.0)
+    pred, over, away = predict_samples(pol.net, samples), predicted(1.0), predicted(-1.0)
     env = TgmEnv("open_drawer", image_size=16)
     rows = []
     try:

@@ -162,7 +162,7 @@ def test_augment_for_training_moves_every_target_with_the_scene():
 def test_start_pose_jitter_moves_only_the_robots_points_of_an_episodes_first_observation():
     from tgm.augment.start_pose import start_pose_jitter
     from tgm.sim.env import TgmEnv
-    from tgm.sim.robot import rest_pose_boxes
+    from tgm.sim.robot import rest_pose_boxes, rest_pose_mask
 
     boxes = rest_pose_boxes()
     env = TgmEnv("open_drawer", image_size=16)
@@ -171,9 +171,8 @@ def test_start_pose_jitter_moves_only_the_robots_points_of_an_episodes_first_obs
         gripper = env.world.robot.grasp_pose()[0]           # at the rest pose: inside the hand's boxes
     finally:
         env.close()
-    assert np.all((gripper >= boxes[:, 0]) & (gripper <= boxes[:, 1]), axis=1).any()
     table = np.array([0.1, 0.1, 0.02])                       # on the table, outside every box
-    assert not np.all((table >= boxes[:, 0]) & (table <= boxes[:, 1]), axis=1).any()
+    assert rest_pose_mask(np.stack([gripper, table]), boxes).tolist() == [True, False]
     s = make_sample(np.stack([gripper, table]), np.zeros((2, 3)), "a", [*table, 0, 0, 0, 1, 0], "t", frame=0)
     rng = np.random.default_rng(0)
     moved = [start_pose_jitter(s, rng, 0.15, boxes) for _ in range(50)]

@@ -90,7 +90,8 @@ class ColorGrounding(nn.Module):
         return torch.exp(-self.log_sharpness.exp() * (rgb.unsqueeze(-2) - colors).square().sum(-1))
 
     def forward(self, views: RenderedViews, colors: torch.Tensor, feats: list[torch.Tensor]) -> list[torch.Tensor]:
-        """``colors`` [B, K, 3] (from ``colors``), ``feats`` per scale [B*V, w, s, s] -> the features with the maps added."""
+        """``colors`` [B, K, 3] (from ``colors``), ``feats`` per scale [B*V, w, s, s] -> the features with the maps
+        added."""
         b, v, _, s, _ = views.rgb.shape
         rgb = views.rgb.permute(0, 1, 3, 4, 2)                                       # [B, V, S, S, 3]
         match = self.match(rgb, colors[:, None, None, None]) * views.occupancy[:, :, 0, ..., None]
