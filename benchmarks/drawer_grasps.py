@@ -6,8 +6,11 @@ prediction and the target are mapped into the cabinet's base frame (x back, y ac
 a prediction more than 3 cm from the target, an edge grasp one with |y| > 6 cm (the drawers are 20 cm wide, the fin
 sits at y = 0). Each sample also carries stage 1's per-view heatmap peak error (``view_report``) and the error
 when the robot's points (its rest-pose boxes, ``tgm.sim.robot.rest_pose_boxes``) are moved in y by the fin's own
-y (the gripper over the fin: ``error_gripper_over_cm``) or by minus it (``error_gripper_away_cm``): whether the
-grasp follows the gripper's place. Prints one JSON line of counts per drawer; ``--out`` writes the samples too.
+y (the gripper over the fin: ``error_gripper_over_cm``), by minus it (``error_gripper_away_cm``), 0.35 m to the
+side away from the fin (off the cabinet in every view: ``error_gripper_aside_cm``) or removed
+(``error_robot_removed_cm``): whether the grasp follows the gripper's place, and whether as an anchor (the
+aside move pulls the grasp away) or by covering the cabinet (it does not). Prints one JSON line of counts per
+drawer; ``--out`` writes the samples too.
 
     python benchmarks/drawer_grasps.py --policy DIR[,DIR...] [--episodes 30] [--out FILE]
 """
@@ -38,26 +41,33 @@ def measure(policy: str, episodes: int, samples_cache: dict) -> list[dict]:
                                                                     pol.max_points) if s["step"] == 0]
     samples = with_embeddings(samples_cache["samples"], pol.embed)
 
-    def predicted(sign: float) -> np.ndarray:      # the robot's points moved in y by sign x the fin's y
+    def predicted(dy) -> np.ndarray:      # the robot's points moved in y by dy(fin's y); None: removed
         moved = []
         for s in samples:
-            pts = s["points"].copy()
-            pts[rest_pose_mask(pts), 1] += sign * s["action"][1]
+            pts, robot = s["points"].copy(), rest_pose_mask(s["points"])
+            if dy is None:
+                moved.append({**s, **{k: s[k][~robot] for k in ("points", "rgb", "semantic")
+                                      if s.get(k) is not None}})
+                continue
+            pts[robot, 1] += dy(s["action"][1])
             moved.append({**s, "points": pts})
         return predict_samples(pol.net, moved)
 
-    pred, over, away = predict_samples(pol.net, samples), predicted(1.0), predicted(-1.0)
+    pred, over, away = predict_samples(pol.net, samples), predicted(lambda y: y), predicted(lambda y: -y)
+    # off the cabinet: 0.35 m across, to the side away from the fin (no longer above the cabinet in any view)
+    aside, removed = predicted(lambda y: -0.35 * np.sign(y or 1.0)), predicted(None)
     env = TgmEnv("open_drawer", image_size=16)
     rows = []
     try:
-        for s, p, po, pa in zip(samples, pred, over, away):
+        for s, p, po, pa, ps, pr in zip(samples, pred, over, away, aside, removed):
             env.reset_state_only(int(s["seed"]))
             body, t = env.task.cabinet.body, s["action"][:3]
             rows.append({"seed": int(s["seed"]), "drawer": au.DRAWER_NAMES[int(s["variation"])],
                          "target_local": [round(float(v), 4) for v in au.to_local(env.world, body, t)],
                          "pred_local": [round(float(v), 4) for v in au.to_local(env.world, body, p[:3])],
                          **{k: round(100 * float(np.linalg.norm(q[:3] - t)), 2) for k, q in
-                            (("error_cm", p), ("error_gripper_over_cm", po), ("error_gripper_away_cm", pa))},
+                            (("error_cm", p), ("error_gripper_over_cm", po), ("error_gripper_away_cm", pa),
+                             ("error_gripper_aside_cm", ps), ("error_robot_removed_cm", pr))},
                          "views": view_report(pol.net, s)})
     finally:
         env.close()
@@ -75,6 +85,8 @@ def summarise(rows: list[dict]) -> dict:
                   "edge_grasps": sum(abs(r["pred_local"][1] - r["target_local"][1]) > 0.06 for r in miss),
                   "miss_with_gripper_over_fin": sum(r["error_gripper_over_cm"] > 3 for r in rs),
                   "miss_with_gripper_away": sum(r["error_gripper_away_cm"] > 3 for r in rs),
+                  "miss_with_gripper_aside": sum(r.get("error_gripper_aside_cm", 0) > 3 for r in rs),
+                  "miss_with_robot_removed": sum(r.get("error_robot_removed_cm", 0) > 3 for r in rs),
                   "median_error_cm": round(float(np.median([r["error_cm"] for r in rs])), 2) if rs else None}
     return out
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout without install
+from tgm.core.types import MASK_NAMED
 from tgm.sim.env import TgmEnv
 
 
@@ -31,7 +32,7 @@ def main() -> None:
         albedo = np.asarray(env.task.base.color[:3], np.float64)
         if albedo @ albedo < 0.05:
             continue
-        px = obs["rgb"][obs["semantic"].astype(bool)].astype(np.float64) / 255.0
+        px = obs["rgb"][(obs["semantic"] & MASK_NAMED) > 0].astype(np.float64) / 255.0
         s = px @ albedo / (albedo @ albedo)
         worst = max(worst, float(np.abs(px - s[:, None] * albedo).max()))
         shades.append(s)

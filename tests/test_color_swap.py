@@ -7,6 +7,7 @@ import pytest
 from tgm.augment.color_swap import BLACK_SHADE, color_swap, named_color, recolor
 from tgm.augment.mixup import cross_task_mixup, intra_task_mixup
 from tgm.config import ReplayConfig
+from tgm.core.types import MASK_NAMED, MASK_ROBOT
 from tgm.data.replay.build import build_replay
 from tgm.data.replay.reader import ReplayBuffer
 from tgm.data.synthetic import make_episode, write_store
@@ -26,8 +27,10 @@ def test_the_mask_covers_the_named_cup_and_nothing_else():
             env.reset(seed=seed)
             obs = env.world.observe(semantic=True)
             assert np.array_equal(obs["rgb"], env.world.observe()["rgb"])      # the mask costs no pixel
-            mask = obs["semantic"].astype(bool)
+            mask = (obs["semantic"] & MASK_NAMED) > 0
             assert mask.shape == obs["depth"].shape and mask.sum() > 20
+            np.testing.assert_array_equal(obs["semantic"] & MASK_ROBOT, obs["robot"] * MASK_ROBOT)   # the robot's bit
+            assert obs["robot"].any() and not (mask & (obs["robot"] > 0)).any()
             base = np.asarray(COLORS[_palette_name(env.task.base.color)])
             px = obs["rgb"][mask].astype(float) / 255
             if base @ base > 0.05:      # the renderer shades the albedo by a factor: rgb is parallel to it
@@ -39,7 +42,7 @@ def test_the_mask_covers_the_named_cup_and_nothing_else():
         env.close()
         env = TgmEnv("meat_off_grill", image_size=32)       # no object named by colour: an empty mask
         env.reset(seed=0)
-        assert not env.world.observe(semantic=True)["semantic"].any()
+        assert not (env.world.observe(semantic=True)["semantic"] & MASK_NAMED).any()
     finally:
         env.close()
 

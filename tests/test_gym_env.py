@@ -118,3 +118,21 @@ def test_recorded_intrinsics_are_exact_opencv_intrinsics(task):
         above = pts[(pts[:, 2] > 0.01) & (np.abs(pts[:, 0]) < 0.6) & (np.abs(pts[:, 1]) < 0.6)]
         assert _on_a_body(env, above).mean() < on
     env.close()
+
+
+def test_the_observation_carries_each_cameras_robot_mask():
+    """``<camera>_robot`` is 1 on the robot's pixels (PyBullet's segmentation), the label bit demos record."""
+    from tgm.core.types import MASK_ROBOT
+
+    env = TgmEnv("open_drawer", image_size=32)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert env.observation_space.contains(obs)
+        stacked = env.stack(obs)
+        assert stacked["robot"].shape == stacked["depth"].shape and stacked["robot"].dtype == np.uint8
+        assert stacked["robot"][env.world.camera_names.index("wrist")].sum() > 0      # the fingers in view
+        assert 0 < stacked["robot"].mean() < 0.5
+        sem = env.world.observe(semantic=True)["semantic"]
+        np.testing.assert_array_equal((sem & MASK_ROBOT) > 0, stacked["robot"] > 0)
+    finally:
+        env.close()

@@ -188,3 +188,31 @@ def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_object
     net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_loss=1.0))
     _, metrics = net.loss(batch)
     assert "loss_grounding" in metrics and "loss_grounding" not in TGMPolicyNet(_tiny(color_grounding=1)).loss(batch)[1]
+
+
+def test_dropping_the_robots_points_renders_and_predicts_as_the_scene_without_them():
+    """model.robot_points = "drop": the points whose label bits mark the robot leave every view, in training and
+    at inference; the named object's bit alone drops nothing; without label bits the network refuses."""
+    from tgm.core.types import MASK_NAMED, MASK_ROBOT
+
+    rng = np.random.default_rng(0)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 300, 50)
+    labels = np.r_[np.zeros(300, np.uint8), np.full(50, MASK_NAMED, np.uint8), np.full(50, MASK_ROBOT, np.uint8)]
+    torch.manual_seed(0)
+    drop = TGMPolicyNet(_tiny(robot_points="drop")).eval()
+    keep = TGMPolicyNet(_tiny()).eval()
+    keep.load_state_dict(drop.state_dict())
+    action = [0.1, 0.0, 0.04, 0, 0, 0, 1, 0]
+    full = collate([make_sample(pts, rgb, "x", action, embedding=EMB, semantic=labels)])
+    scene = collate([make_sample(pts[:350], rgb[:350], "x", action, embedding=EMB, semantic=labels[:350])])
+    bounds = torch.tensor([[-0.35, -0.45, -0.02, 0.55, 0.45, 0.88]])
+    assert torch.equal(drop.render(full, bounds, 16).rgb, keep.render(scene, bounds, 16).rgb)
+    assert not torch.equal(keep.render(full, bounds, 16).rgb, keep.render(scene, bounds, 16).rgb)
+    torch.manual_seed(1)
+    loss_drop = drop.loss(full, generator=torch.Generator().manual_seed(0))[0]
+    loss_keep = keep.loss(scene, generator=torch.Generator().manual_seed(0))[0]
+    assert torch.allclose(loss_drop, loss_keep)
+    np.testing.assert_array_equal(drop.predict(pts, rgb, EMB, labels=labels),
+                                  keep.predict(pts[:350], rgb[:350], EMB))
+    with pytest.raises(ValueError, match="label bits"):
+        drop.predict(pts, rgb, EMB)

@@ -215,6 +215,9 @@ class ModelConfig(Strict):
     # language tokens: "gripper" = gripper open; "gripper_step" also the keyframe step (one-hot), which breaks
     # closed-loop retries (docs/decisions.md); "none" = point cloud and language only
     proprio: Literal["none", "gripper", "gripper_step"] = "gripper"
+    # the robot's own points in the views: "keep" (RVT's) or "drop" (left out in training and at inference by the
+    # label mask's MASK_ROBOT bit, so no target is read off the gripper's place; its state stays in the proprio)
+    robot_points: Literal["keep", "drop"] = "keep"
     # rotation/gripper/collision head: features of a patch x patch pixel window around the location in each view
     action_patch: PosInt = 1
     # rotation targets: a wrapped Gaussian of this width (in 5-degree bins) around the true bin; 0 = one-hot

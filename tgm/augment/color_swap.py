@@ -24,6 +24,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from tgm.augment.mixup import robot_bits
+from tgm.core.types import MASK_NAMED
 from tgm.sim.colors import COLOR_NAMES, COLORS
 
 BLACK_SHADE = 0.68   # the renderer's median shade on the named cups (docs/decisions.md, "Colour swap")
@@ -53,7 +55,7 @@ def color_swap(sample: dict, rng: np.random.Generator, prob: float, embedding: d
     nothing when ``prob`` is 0, so switching the swap off leaves every other draw of the step unchanged."""
     if prob <= 0 or rng.random() >= prob:
         return sample
-    mask = sample.get("semantic")
+    mask = None if sample.get("semantic") is None else (np.asarray(sample["semantic"]) & MASK_NAMED) > 0
     old = named_color(sample["instruction"])
     if mask is None or old is None or not np.any(mask):
         return sample
@@ -64,7 +66,7 @@ def color_swap(sample: dict, rng: np.random.Generator, prob: float, embedding: d
     if text not in embedding:
         return sample
     out = dict(sample)
-    out.update(rgb=recolor(np.asarray(sample["rgb"], np.uint8), np.asarray(mask).astype(bool), old, new),
+    out.update(rgb=recolor(np.asarray(sample["rgb"], np.uint8), mask, old, new),
                instruction=text, embedding=embedding[text], color_swap=(old, new))
     return out
 
@@ -90,6 +92,6 @@ def color_distractor(sample: dict, rng: np.random.Generator, prob: float, pool) 
                                       np.asarray(other["points"], np.float32).reshape(-1, 3)]),
                rgb=np.concatenate([np.asarray(sample["rgb"], np.uint8).reshape(-1, 3),
                                    np.asarray(other["rgb"], np.uint8).reshape(-1, 3)]),
-               semantic=np.concatenate([np.asarray(sample["semantic"], np.uint8), np.zeros(n, np.uint8)]),
+               semantic=np.concatenate([np.asarray(sample["semantic"], np.uint8), robot_bits(other)]),
                color_distractor=named_color(other["instruction"]))
     return out

@@ -27,19 +27,29 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from tgm.core.types import MASK_ROBOT
+
 Sample = dict
 
 
+def robot_bits(sample: Sample) -> np.ndarray:
+    """uint8 [N] the sample's label bits with only ``MASK_ROBOT`` kept (zeros where it has no mask): what a scene
+    mixed in as a distractor carries, whose named object is not the instruction's."""
+    n = len(np.asarray(sample["points"]).reshape(-1, 3))
+    sem = sample.get("semantic")
+    return np.zeros(n, np.uint8) if sem is None else (np.asarray(sem, np.uint8) & MASK_ROBOT)
+
+
 def _concat(samples: Sequence[Sample], named: Sequence[bool]) -> dict:
-    """Concatenated points and colours; the semantic mask kept for the samples ``named`` marks (the ones whose
-    instruction the mix keeps: a distractor's named object is not the instruction's), zeros for the others."""
+    """Concatenated points and colours; the label bits kept for the samples ``named`` marks (the ones whose
+    instruction the mix keeps), only the robot's for the others (``robot_bits``)."""
     points = np.concatenate([np.asarray(s["points"], np.float32).reshape(-1, 3) for s in samples])
     rgb = np.concatenate([np.asarray(s["rgb"], np.uint8).reshape(-1, 3) for s in samples])
     out = {"points": points, "rgb": rgb}
     if any(s.get("semantic") is not None for s in samples):
         out["semantic"] = np.concatenate([
-            np.asarray(s["semantic"], np.uint8) if keep and s.get("semantic") is not None
-            else np.zeros(len(np.asarray(s["points"]).reshape(-1, 3)), np.uint8) for s, keep in zip(samples, named)])
+            np.asarray(s["semantic"], np.uint8) if keep and s.get("semantic") is not None else robot_bits(s)
+            for s, keep in zip(samples, named)])
     return out
 
 

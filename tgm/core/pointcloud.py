@@ -79,4 +79,27 @@ def subsample(xyz: np.ndarray, rgb: np.ndarray, max_points: int, rng: np.random.
     return xyz[keep], rgb[keep]
 
 
-__all__ = ["depth_to_points", "fuse_cameras", "crop_mask", "subsample"]
+def labelled_cloud(rgb, depth, intrinsics, extrinsics, labels, max_points: int, rng: np.random.Generator
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``fuse_cameras`` then ``subsample`` with per-pixel uint8 ``labels`` [C,H,W] (or None) travelling with each
+    point: ``(xyz [N,3], rgb uint8 [N,3], labels uint8 [N] or None)``."""
+    rgb = np.asarray(rgb)
+    if labels is not None:
+        rgb = np.concatenate([rgb, np.asarray(labels, np.uint8)[..., None]], axis=-1)
+    xyz, col = fuse_cameras(rgb, depth, intrinsics, extrinsics)
+    xyz, col = subsample(xyz, col, max_points, rng)
+    return xyz, np.ascontiguousarray(col[:, :3]), None if labels is None else np.ascontiguousarray(col[:, 3])
+
+
+def stacked_cloud(obs: dict, max_points: int, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A stacked observation (``tgm.sim.env.stack_observation``) -> its ``labelled_cloud``, the subset drawn as
+    the replay draws it, labelled ``MASK_ROBOT`` on the robot's points where it has the ``robot`` mask."""
+    from tgm.core.types import MASK_ROBOT
+
+    robot = obs.get("robot")
+    labels = None if robot is None else np.asarray(robot, np.uint8) * MASK_ROBOT
+    return labelled_cloud(obs["rgb"], obs["depth"], obs["intrinsics"], obs["extrinsics"], labels, max_points, rng)
+
+
+__all__ = ["depth_to_points", "fuse_cameras", "crop_mask", "subsample", "labelled_cloud", "stacked_cloud"]

@@ -8,6 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+MASK_NAMED = 1      # label bits of ``Episode.semantic`` and a sample's ``semantic``: the object named by colour,
+MASK_ROBOT = 2      # and the robot's own pixels / points
+
+
 @dataclass
 class Episode:
     task: str
@@ -31,7 +35,8 @@ class Episode:
     instructions: list[str] = field(default_factory=list)  # all paraphrases of the variation
     control_hz: float = 0.0
     meta: dict = field(default_factory=dict)
-    # uint8 [T, C, H, W] 1 = a pixel of an object the instruction names by colour (None: not recorded)
+    # uint8 [T, C, H, W] label bits per pixel: MASK_NAMED = an object the instruction names by colour, MASK_ROBOT =
+    # the robot (None: not recorded; demos before the robot bit carry MASK_NAMED only)
     semantic: np.ndarray | None = None
 
     @property

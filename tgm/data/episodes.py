@@ -3,8 +3,8 @@
 The Episode contract (ARCHITECTURE.md): per recorded frame, the four RGB-D cameras with intrinsics and
 extrinsics, the gripper pose, gripper open state, joint positions and velocities, and the ignore-collisions
 flag of the motion that leads to the next keyframe; plus the expert's keyframe indices and actions, task,
-variation, instruction, seed, perturbation and success. RGB is uint8, depth float16 metres; ``semantic`` (uint8, 1 on
-the pixels of the object the instruction names by colour) where the recorder rendered it.
+variation, instruction, seed, perturbation and success. RGB is uint8, depth float16 metres; ``semantic`` (uint8 label bits:
+``MASK_NAMED`` on the object the instruction names by colour, ``MASK_ROBOT`` on the robot) where recorded.
 
 Files are ``.npz`` archives (zip with CRC checks, no pickles: ``allow_pickle=False`` on load).
 """

@@ -84,9 +84,10 @@ def predict_samples(net, samples: list[dict], batch_size: int = 8) -> np.ndarray
 def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, max_points: int = 8192,
                          first: int = 0) -> list[dict]:
     """Samples of the expert's keyframes on validation seeds ``val_seed(0, first .. first + episodes - 1)`` of
-    each task: the fused cloud observed before each keyframe (subsampled as ``CheckpointPolicy`` does), the
-    instruction, the gripper state and the keyframe index. Episodes where the expert fails are skipped."""
-    from tgm.core.pointcloud import fuse_cameras, subsample
+    each task: the fused cloud observed before each keyframe (subsampled as ``CheckpointPolicy`` does, with the
+    robot's label bits), the instruction, the gripper state and the keyframe index. Episodes where the expert
+    fails are skipped."""
+    from tgm.core.pointcloud import stacked_cloud
     from tgm.model.batch import make_sample
     from tgm.sim.env import TgmEnv
     from tgm.sim.seeds import val_seed
@@ -100,9 +101,9 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
                 obs = env.stack(env.reset(seed=seed)[0])
                 episode, success = [], False
                 for k, action in enumerate(env.expert_actions()):
-                    xyz, rgb = fuse_cameras(obs["rgb"], obs["depth"], obs["intrinsics"], obs["extrinsics"])
-                    xyz, rgb = subsample(xyz, rgb, max_points, np.random.default_rng([0, seed, k]))
+                    xyz, rgb, labels = stacked_cloud(obs, max_points, np.random.default_rng([0, seed, k]))
                     episode.append(make_sample(xyz, rgb, env.instruction, action.to_array(), task, seed=seed,
+                                               semantic=labels,
                                                gripper_open=float(obs["gripper_open"]), step=k,
                                                variation=int(env.variation), objects=_scene_objects(env.world)))
                     o, _, terminated, truncated, info = env.step(action)

@@ -12,7 +12,7 @@ A ``Sample`` is a plain dict (so replay files, mixup and augmentation stay numpy
                                   pooled row, then token rows), if already computed
     gripper_open float            optional: the gripper state at the observation (1 open), proprioception
     step         int              optional: the index of the keyframe being predicted (actions taken so far)
-    semantic     uint8   [N]      optional: 1 on the points of the object the instruction names by colour
+    semantic     uint8   [N]      optional: label bits, MASK_NAMED (the object named by colour) | MASK_ROBOT
 
 ``collate`` packs a list of samples with different N into one batch: packed points with a batch index (what the
 renderer takes), the text embeddings, and the targets (positions for the heatmaps, rotation bins, gripper and

@@ -17,6 +17,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from tgm.core.action import ROTATION_BINS
+from tgm.core.types import MASK_NAMED
 from tgm.model.batch import PROPRIO_DIM
 from tgm.model.color_inversion import STREAM_CHANNELS, ColorInversionBranch
 from tgm.model.encoders import ConvBlock, build_vision_encoder
@@ -102,7 +103,7 @@ class ColorGrounding(nn.Module):
 def grounding_loss(grounding: ColorGrounding, colors: torch.Tensor, batch: dict) -> torch.Tensor:
     """Balanced binary cross-entropy of the first colour's match on every point against the named object's mask
     (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has."""
-    bi, sem = batch["batch_index"], batch["semantic"] > 0
+    bi, sem = batch["batch_index"], (batch["semantic"] & MASK_NAMED) > 0
     m = grounding.match(batch["rgb"].float() / 255.0, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
     n = colors.new_zeros(colors.shape[0])
     n_pos = n.index_add(0, bi, sem.float())

@@ -68,7 +68,21 @@ class TGMPolicyNet(nn.Module):
         self.stage2 = StageNet(cfg, r.stage2_image_size, self.text_dim) if cfg.coarse_to_fine else None
 
     # ------------------------------------------------------------------------------------------ rendering
+    def scene_points(self, batch: dict) -> dict:
+        """The batch the views are rendered from: with ``robot_points = "drop"``, without the points whose label
+        bits mark the robot (``MASK_ROBOT``), in training and at inference alike."""
+        if self.cfg.robot_points == "keep":
+            return batch
+        from tgm.core.types import MASK_ROBOT
+
+        if batch.get("semantic") is None:
+            raise ValueError("model.robot_points = 'drop' needs each point's label bits (a replay built from demos "
+                             "that record the robot's mask, or observations with the cameras' robot masks)")
+        keep = (batch["semantic"] & MASK_ROBOT) == 0
+        return {**batch, **{k: batch[k][keep] for k in ("points", "rgb", "batch_index", "semantic")}}
+
     def render(self, batch: dict, bounds, size: int):
+        batch = self.scene_points(batch)
         return render_views(batch["points"], batch["rgb"], bounds, size, batch_index=batch["batch_index"],
                             batch_size=batch["batch_size"], invert=self.invert)
 
@@ -182,9 +196,9 @@ class TGMPolicyNet(nn.Module):
 
     @torch.no_grad()
     def predict_many(self, clouds: list[tuple], embeddings, proprio=None) -> np.ndarray:
-        """B observations in one forward pass: ``clouds`` [(points [N_i, 3], rgb [N_i, 3] uint8)], ``embeddings``
-        [B, 1 + T, D] (or [B, D]), ``proprio`` [B, PROPRIO_DIM] (None: unknown) -> actions [B, 8] float32 on the
-        host. Inputs are built on the network's device; the result is copied back once."""
+        """B observations in one forward pass: ``clouds`` [(points [N_i, 3], rgb [N_i, 3] uint8[, labels [N_i]
+        uint8])], ``embeddings`` [B, 1 + T, D] (or [B, D]), ``proprio`` [B, PROPRIO_DIM] (None: unknown) -> actions
+        [B, 8] float32 on the host. Inputs are built on the network's device; the result is copied back once."""
         from tgm.model.batch import PROPRIO_DIM
         from tgm.model.render import pack_clouds
 
@@ -195,6 +209,8 @@ class TGMPolicyNet(nn.Module):
         batch = {"points": pts.to(dev), "rgb": rgb.to(dev), "batch_index": index.to(dev), "batch_size": b,
                  "text": torch.as_tensor(np.asarray(embeddings, np.float32)).to(dev),
                  "proprio": torch.from_numpy(proprio.reshape(b, -1)).to(dev)}
+        if clouds and all(len(c) > 2 and c[2] is not None for c in clouds):
+            batch["semantic"] = torch.from_numpy(np.concatenate([np.asarray(c[2], np.uint8) for c in clouds])).to(dev)
         if self.training:   # switching modes walks every module: only when needed (callers keep eval mode)
             self.eval()
             try:
@@ -205,13 +221,14 @@ class TGMPolicyNet(nn.Module):
             a = self.predict_batch(batch)
         return a.cpu().numpy().astype(np.float32)
 
-    def predict(self, points, rgb, instruction_embedding, gripper_open=None, step=None) -> np.ndarray:
+    def predict(self, points, rgb, instruction_embedding, gripper_open=None, step=None, labels=None) -> np.ndarray:
         """One observation: points [N, 3], rgb [N, 3] uint8, the instruction's features [1 + T, D] (a pooled
-        embedding [D] for a model with ``text_tokens = 0``) and the proprioception (gripper open, keyframe actions
-        taken so far; None = unknown) -> action array [8] (float32)."""
+        embedding [D] for a model with ``text_tokens = 0``), the proprioception (gripper open, keyframe actions
+        taken so far; None = unknown) and the points' label bits (``MASK_ROBOT``; None = none) -> action [8]."""
         from tgm.model.batch import proprio_features
 
-        a = self.predict_many([(np.asarray(points, np.float32), rgb)], np.asarray(instruction_embedding)[None],
+        cloud = (np.asarray(points, np.float32), rgb) + (() if labels is None else (labels,))
+        a = self.predict_many([cloud], np.asarray(instruction_embedding)[None],
                               proprio_features(gripper_open, step)[None])[0]
         assert a.shape == (ACTION_DIM,)
         return a
@@ -262,23 +279,26 @@ class CheckpointPolicy:
                                                                 self.net.cfg.text_tokens)[0].cpu().numpy()
         return self.embeddings[instruction]
 
-    def _cloud(self, observation: dict) -> tuple[np.ndarray, np.ndarray]:
-        """The observation's fused, cropped and subsampled cloud (the replay's), seeded by (seed, episode, step)."""
-        from tgm.core.pointcloud import fuse_cameras, subsample
+    def _cloud(self, observation: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The observation's fused, cropped and subsampled cloud (the replay's), seeded by (seed, episode, step),
+        with the robot's label bits where the observation has its mask."""
+        from tgm.core.pointcloud import stacked_cloud
 
-        xyz, rgb = fuse_cameras(observation["rgb"], observation["depth"], observation["intrinsics"],
-                                observation["extrinsics"])
+        if self.net.cfg.robot_points == "drop" and observation.get("robot") is None:
+            raise ValueError("this policy leaves the robot's points out (model.robot_points = 'drop'): the "
+                             "observation needs the cameras' robot masks ('robot' [C,H,W], TgmEnv's <camera>_robot)")
         rng = np.random.default_rng([self.seed, self._episode_seed, self._step])
-        return subsample(xyz, rgb, self.max_points, rng)
+        return stacked_cloud(observation, self.max_points, rng)
 
     def act(self, observation: dict, instruction: str):
         from tgm.core.action import Action
 
-        xyz, rgb = self._cloud(observation)
+        xyz, rgb, labels = self._cloud(observation)
         step = self._step
         self._step += 1
         return Action.from_array(self.net.predict(xyz, rgb, self.embed(instruction),
-                                                  gripper_open=observation.get("gripper_open"), step=step))
+                                                  gripper_open=observation.get("gripper_open"), step=step,
+                                                  labels=labels))
 
     def act_batch(self, observations: list[dict], instructions: list[str]) -> np.ndarray:
         """Independent observations (each the first of its episode, seed 0: what a served model answers) in one

@@ -49,6 +49,7 @@ def observation_space(camera_names, image_size: int) -> spaces.Dict:
     for name in camera_names:
         cams[f"{name}_rgb"] = spaces.Box(0, 255, (s, s, 3), np.uint8)
         cams[f"{name}_depth"] = spaces.Box(0.0, inf, (s, s), np.float32)
+        cams[f"{name}_robot"] = spaces.Box(0, 1, (s, s), np.uint8)     # the robot's pixels (RLBench's masks)
     return spaces.Dict({
         **cams,
         "intrinsics": spaces.Box(-inf, inf, (n, 3, 3), np.float32),
@@ -77,6 +78,7 @@ def gym_observation(stacked: dict, instruction: str) -> dict:
     for i, name in enumerate(stacked["camera_names"]):
         out[f"{name}_rgb"] = np.ascontiguousarray(stacked["rgb"][i])
         out[f"{name}_depth"] = np.ascontiguousarray(stacked["depth"][i], dtype=np.float32)
+        out[f"{name}_robot"] = np.ascontiguousarray(stacked["robot"][i], dtype=np.uint8)
     out["intrinsics"] = np.asarray(stacked["intrinsics"], np.float32)
     out["extrinsics"] = np.asarray(stacked["extrinsics"], np.float32)
     out["gripper_pose"] = np.asarray(stacked["gripper_pose"], np.float32)
@@ -88,10 +90,11 @@ def gym_observation(stacked: dict, instruction: str) -> dict:
 
 
 def stack_observation(obs: dict, camera_names) -> dict:
-    """A ``gym_observation`` dict -> the stacked layout (``rgb`` [C,H,W,3], ``depth`` [C,H,W], ``camera_names``,
-    scalar ``gripper_open``) that the episode recorder and the policies read."""
+    """A ``gym_observation`` dict -> the stacked layout (``rgb`` [C,H,W,3], ``depth`` and ``robot`` [C,H,W],
+    ``camera_names``, scalar ``gripper_open``) that the episode recorder and the policies read."""
     names = list(camera_names)
     return {"rgb": np.stack([obs[f"{n}_rgb"] for n in names]), "depth": np.stack([obs[f"{n}_depth"] for n in names]),
+            "robot": np.stack([obs[f"{n}_robot"] for n in names]),
             "intrinsics": obs["intrinsics"], "extrinsics": obs["extrinsics"], "camera_names": names,
             "gripper_pose": obs["gripper_pose"], "gripper_open": np.float32(obs["gripper_open"][0]),
             "joint_positions": obs["joint_positions"], "joint_velocities": obs["joint_velocities"],

@@ -214,10 +214,13 @@ class World:
         self.step(int(seconds * self.physics_hz))
 
     def observe(self, semantic: bool = False) -> dict:
-        """Render every camera; returns rgb [C,H,W,3] uint8, depth [C,H,W] float32, intrinsics, extrinsics; with
-        ``semantic`` also ``semantic`` uint8 [C,H,W], 1 on the pixels of objects whose colour the instruction
-        names (``Obj.semantic_color``), the mask the colour-swap augmentation recolours."""
-        rgbs, depths, ks, exts, masks = [], [], [], [], []
+        """Render every camera; returns rgb [C,H,W,3] uint8, depth [C,H,W] float32, intrinsics, extrinsics and
+        ``robot`` uint8 [C,H,W] (1 on the robot's pixels); with ``semantic`` also ``semantic`` uint8 [C,H,W], the
+        label bits of ``Episode.semantic`` (``MASK_NAMED`` on objects whose colour the instruction names,
+        ``Obj.semantic_color``, the mask the colour-swap augmentation recolours; ``MASK_ROBOT`` on the robot)."""
+        from tgm.core.types import MASK_NAMED, MASK_ROBOT
+
+        rgbs, depths, ks, exts, masks, robots = [], [], [], [], [], []
         light = self.light_color
         named = np.array([o.body for o in self.objects.values() if o.semantic_color], np.int32) if semantic else None
         for name in self.camera_names:
@@ -225,11 +228,13 @@ class World:
                 pose = cams.wrist_pose(*self.robot.link_pose(8))
             else:
                 pose = self.camera_poses[name]
-            rgb, depth, k, ext, *seg = cams.render(self.c, pose, self.image_size, light_color=light,
-                                                   segmentation=semantic)
+            rgb, depth, k, ext, seg = cams.render(self.c, pose, self.image_size, light_color=light,
+                                                  segmentation=True)
             rgbs.append(rgb), depths.append(depth), ks.append(k), exts.append(ext)
+            body = seg & 0xFFFFFF
+            robots.append((body == self.robot.id).astype(np.uint8))
             if semantic:
-                masks.append(np.isin(seg[0] & 0xFFFFFF, named).astype(np.uint8))
+                masks.append((np.isin(body, named) * MASK_NAMED + robots[-1] * MASK_ROBOT).astype(np.uint8))
         q, dq = self.robot.joint_state()
         pos, quat = self.robot.grasp_pose()
         out = {
@@ -237,6 +242,7 @@ class World:
             "extrinsics": np.stack(exts), "camera_names": list(self.camera_names),
             "gripper_pose": np.concatenate([pos, quat]).astype(np.float32),
             "gripper_open": np.float32(self.robot.is_open), "joint_positions": q, "joint_velocities": dq,
+            "robot": np.stack(robots),
         }
         if semantic:
             out["semantic"] = np.stack(masks)

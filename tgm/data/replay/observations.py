@@ -11,7 +11,7 @@ import zlib
 import numpy as np
 
 from tgm.core.bounds import SCENE_BOUNDS
-from tgm.core.pointcloud import crop_mask, depth_to_points, fuse_cameras, subsample
+from tgm.core.pointcloud import crop_mask, depth_to_points, labelled_cloud, subsample
 
 
 def _episode_seed(name: str) -> int:
@@ -19,7 +19,7 @@ def _episode_seed(name: str) -> int:
 
 
 def _with_semantic(rgb: np.ndarray, semantic) -> np.ndarray:
-    """rgb [..., 3] with the semantic mask (zeros where none was recorded) as a fourth channel."""
+    """rgb [..., 3] with the label bits (zeros where none was recorded) as a fourth channel."""
     sem = np.zeros(rgb.shape[:-1], np.uint8) if semantic is None else np.asarray(semantic, np.uint8)
     return np.concatenate([rgb, sem[..., None]], axis=-1)
 
@@ -27,13 +27,11 @@ def _with_semantic(rgb: np.ndarray, semantic) -> np.ndarray:
 def observation_cloud(ep, frame: int, max_points: int, seed: int, episode_name: str
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fused, cropped, subsampled point cloud of one frame (deterministic in (seed, episode, frame)): xyz, rgb
-    and the semantic mask per point (uint8 [N], zeros where the episode has none)."""
-    semantic = None if ep.semantic is None else ep.semantic[frame]
-    xyz, col = fuse_cameras(_with_semantic(np.asarray(ep.rgb[frame]), semantic), ep.depth[frame], ep.intrinsics,
-                            ep.extrinsics[frame], SCENE_BOUNDS)
+    and the label bits per point (``Episode.semantic``; uint8 [N], zeros where the episode has none)."""
+    semantic = np.zeros(np.shape(ep.depth[frame]), np.uint8) if ep.semantic is None else ep.semantic[frame]
     rng = np.random.default_rng([int(seed), _episode_seed(episode_name), int(frame)])
-    xyz, col = subsample(xyz, col, max_points, rng)
-    return xyz, np.ascontiguousarray(col[:, :3]), np.ascontiguousarray(col[:, 3])
+    return labelled_cloud(ep.rgb[frame], ep.depth[frame], ep.intrinsics, ep.extrinsics[frame], semantic, max_points,
+                          rng)
 
 
 def camera_images(ep, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -124,8 +124,8 @@ class ReplayBuffer:
     def observation(self, obs_index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The sample's point cloud ``(xyz float32 [N,3], rgb uint8 [N,3], semantic uint8 [N])``, cropped to the
         scene bounds and subsampled, whatever the layout (the per-camera layout crops and subsamples here, at read
-        time); ``semantic`` is 1 on the points of the object the instruction names by colour, zeros where the
-        replay has no mask."""
+        time); ``semantic`` holds the label bits (``MASK_NAMED`` on the object the instruction names by colour,
+        ``MASK_ROBOT`` on the robot), zeros where the replay has no mask."""
         c, r = divmod(int(obs_index), self.chunk_size)
         if self.layout == "compact":
             xyz, rgb, off, sem = self._chunk(c)
