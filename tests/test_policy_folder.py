@@ -73,3 +73,19 @@ def test_batched_prediction_matches_one_row_at_a_time(folder):
         rows.append(pol.act(o, t).to_array())
     assert batched.shape == (2, 8) and batched.dtype == np.float32
     np.testing.assert_allclose(batched, np.stack(rows), atol=1e-5)
+
+
+def test_an_evaluation_folder_is_not_resumed_for_a_policy_retrained_in_place(folder, tmp_path):
+    from tgm.evaluate.suites import evaluate
+
+    path, net, emb = folder
+    kw = dict(policy_spec=str(path), tasks=["stack_blocks"], episodes=1, workers=0, out_dir=tmp_path / "eval",
+              progress=False, limit=0)
+    evaluate(**kw)
+    evaluate(**kw)                                                 # the same weights: resumes
+    with torch.no_grad():
+        next(net.parameters()).add_(1.0)
+    cfg = json.loads((path / "policy.json").read_text())["config"]
+    write_policy_folder(path, net, cfg, emb)                       # retrained into the same folder
+    with pytest.raises(ValueError, match="policy_weights"):
+        evaluate(**kw)

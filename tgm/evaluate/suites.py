@@ -5,10 +5,10 @@ settings, at most ``max_actions`` keyframe actions each) and run by ``tgm.evalua
 crash recovery, or this process for ``workers=0``).
 
 Output folder: ``episodes.jsonl`` (``tgm.evaluate.records.RecordLog``: one record per line, flushed and fsynced
-per episode), ``summary.json``, ``manifest.json``, ``run.json`` (what the folder is for: the policy and suite,
-checked on resume) and ``strips/`` (PNG strips of chosen episodes). Rerunning into the same folder skips episodes
-already recorded, keyed by (suite, task, setting, repeat, seed); a truncated last line (an interrupted write) is
-discarded.
+per episode), ``summary.json``, ``manifest.json``, ``run.json`` (what the folder is for: the policy, its weights'
+digest and the suite, checked on resume) and ``strips/`` (PNG strips of chosen episodes). Rerunning into the same
+folder skips episodes already recorded, keyed by (suite, task, setting, repeat, seed); a truncated last line (an
+interrupted write) is discarded.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def evaluate(policy_spec, suite: str = "rlbench", tasks=None, perturbations=None
     tasks = check_tasks(tasks) if tasks else list(TASK_NAMES)
     policy_label = _policy_label(policy_spec, workers, policy_kwargs)
     out = Path(out_dir)
-    _claim_folder(out, {"policy": policy_label,
+    _claim_folder(out, {"policy": policy_label, "policy_weights": _policy_weights(policy_spec),
                         "policy_kwargs": json.loads(json.dumps(policy_kwargs or {}, default=str)),
                         "suite": suite, "split": split, "max_actions": max_actions, "image_size": image_size,
                         "cameras": list(cameras) if cameras else None})
@@ -138,6 +138,15 @@ def _policy_label(policy_spec, workers: int, policy_kwargs: dict | None) -> str:
     return type(policy_spec).__name__
 
 
+def _policy_weights(policy_spec) -> str | None:
+    """A policy folder's weights digest, so that a folder retrained in place is not resumed as the same policy."""
+    if not isinstance(policy_spec, (str, Path)) or not Path(policy_spec).is_dir():
+        return None
+    from tgm.model.policy_folder import weights_sha256
+
+    return weights_sha256(policy_spec)
+
+
 def _claim_folder(out: Path, run_info: dict) -> None:
     """``out``'s run.json: written on the first run, and a resume into a folder of other settings refused."""
     from tgm.core.io import atomic_write_json
@@ -146,7 +155,7 @@ def _claim_folder(out: Path, run_info: dict) -> None:
     run_path = out / "run.json"
     if run_path.exists():
         prev = json.loads(run_path.read_text())
-        clash = {k: (prev.get(k), v) for k, v in run_info.items() if prev.get(k) != v}
+        clash = {k: (prev[k], v) for k, v in run_info.items() if k in prev and prev[k] != v}   # older: fewer keys
         if clash:
             raise EvaluationError(f"{out} holds an evaluation with different settings {clash}; "
                                   "use another --out folder")

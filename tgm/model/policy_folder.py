@@ -56,6 +56,14 @@ def resolve(path) -> Path:
     return path / "policy" if (path / "policy").is_dir() else path
 
 
+def weights_sha256(path) -> str | None:
+    """The weights' sha256 that a policy (or run) folder's policy.json records; None where there is none."""
+    try:
+        return json.loads((resolve(path) / "policy.json").read_text())["sha256"]["model.safetensors"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def read_policy_folder(path, device: str | torch.device = "cpu"):
     """-> (network on ``device`` in eval mode, {instruction: features [1 + T, D] float32}, policy.json's dict)."""
     from safetensors.torch import load_file
