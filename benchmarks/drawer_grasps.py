@@ -2,15 +2,15 @@
 the bottom drawer's misses (a grasp on the drawer's side edge instead of its centre fin).
 
 For the expert's first keyframe (the fin grasp) on validation seeds ``val_seed(0, 0..N-1)``, the network's
-prediction and the target are mapped into the cabinet's base frame (x back, y across the drawer, z up); a miss is
-a prediction more than 3 cm from the target, an edge grasp one with |y| > 6 cm (the drawers are 20 cm wide, the fin
-sits at y = 0). Each sample also carries stage 1's per-view heatmap peak error (``view_report``) and the error
-when the robot's points (its rest-pose boxes, ``tgm.sim.robot.rest_pose_boxes``) are moved in y by the fin's own
-y (the gripper over the fin: ``error_gripper_over_cm``), by minus it (``error_gripper_away_cm``), 0.35 m to the
-side away from the fin (off the cabinet in every view: ``error_gripper_aside_cm``) or removed
-(``error_robot_removed_cm``): whether the grasp follows the gripper's place, and whether as an anchor (the
-aside move pulls the grasp away) or by covering the cabinet (it does not). Prints one JSON line of counts per
-drawer; ``--out`` writes the samples too.
+prediction and the target are mapped into the cabinet's base frame (x back, y across the drawer, z up); a miss is a
+prediction more than 3 cm from the target, an edge grasp one with |y| > 6 cm (the drawers are 20 cm wide, the fin
+sits at y = 0), an other-drawer grasp one more than half a section (``CAB_H`` / 2) above or below the fin. Each
+sample also carries stage 1's per-view heatmap peak error (``view_report``) and the error when the robot's points
+(its rest-pose boxes, ``tgm.sim.robot.rest_pose_boxes``) are moved in y by the fin's own y (the gripper over the
+fin: ``error_gripper_over_cm``), by minus it (``error_gripper_away_cm``), 0.35 m to the side away from the fin (off
+the cabinet in every view: ``error_gripper_aside_cm``) or removed (``error_robot_removed_cm``): whether the grasp
+follows the gripper's place, and whether as an anchor (the aside move pulls the grasp away) or by covering the
+cabinet (it does not). Prints one JSON line of counts per drawer; ``--out`` writes the samples too.
 
     python benchmarks/drawer_grasps.py --policy DIR[,DIR...] [--episodes 30] [--out FILE]
 """
@@ -83,6 +83,8 @@ def summarise(rows: list[dict]) -> dict:
         miss = [r for r in rs if r["error_cm"] > 3]
         out[d] = {"n": len(rs), "miss_over_3cm": len(miss),
                   "edge_grasps": sum(abs(r["pred_local"][1] - r["target_local"][1]) > 0.06 for r in miss),
+                  "other_drawer_grasps": sum(abs(r["pred_local"][2] - r["target_local"][2]) > au.CAB_H / 2
+                                             for r in miss),
                   "miss_with_gripper_over_fin": sum(r["error_gripper_over_cm"] > 3 for r in rs),
                   "miss_with_gripper_away": sum(r["error_gripper_away_cm"] > 3 for r in rs),
                   "miss_with_gripper_aside": sum(r.get("error_gripper_aside_cm", 0) > 3 for r in rs),
