@@ -192,7 +192,8 @@ def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_object
 
 def test_dropping_the_robots_points_renders_and_predicts_as_the_scene_without_them():
     """model.robot_points = "drop": the points whose label bits mark the robot leave every view, in training and
-    at inference; the named object's bit alone drops nothing; without label bits the network refuses."""
+    at inference; the named object's bit alone drops nothing; without label bits, or in training without any
+    robot bit, the network refuses."""
     from tgm.core.types import MASK_NAMED, MASK_ROBOT
 
     rng = np.random.default_rng(0)
@@ -216,3 +217,5 @@ def test_dropping_the_robots_points_renders_and_predicts_as_the_scene_without_th
                                   keep.predict(pts[:350], rgb[:350], EMB))
     with pytest.raises(ValueError, match="label bits"):
         drop.predict(pts, rgb, EMB)
+    with pytest.raises(ValueError, match="predate"):     # a training batch from demos recorded before the bit
+        drop.train().loss(scene, generator=torch.Generator().manual_seed(0))

@@ -79,6 +79,9 @@ class TGMPolicyNet(nn.Module):
             raise ValueError("model.robot_points = 'drop' needs each point's label bits (a replay built from demos "
                              "that record the robot's mask, or observations with the cameras' robot masks)")
         keep = (batch["semantic"] & MASK_ROBOT) == 0
+        if self.training and bool(keep.all()):   # a training batch always shows some of the arm: labels without the bit
+            raise ValueError("model.robot_points = 'drop' found no point labelled as the robot's: the demos predate "
+                             "the MASK_ROBOT label bit; regenerate them (tgm demos generate) and rebuild the replay")
         return {**batch, **{k: batch[k][keep] for k in ("points", "rgb", "batch_index", "semantic")}}
 
     def render(self, batch: dict, bounds, size: int):
