@@ -158,3 +158,28 @@ def test_back_project_keeps_to_the_action_space():
     below = torch.tensor([[0.025, -0.075, -0.5, 0.175, 0.075, -0.35]])
     hb = gaussian_heatmaps(torch.tensor([[[0.1, 0.0, -0.4]]]), below, 24, 1.5)
     assert torch.allclose(back_project(hb, below), back_project(hb, below, allowed=None))
+
+
+def test_product_fusion_takes_the_voxel_every_view_agrees_on():
+    """A top view sharply on one object (and less on another) against front and side views broadly on the other:
+    the sum of probabilities follows the one sharp view, the product (sum of log-probabilities) the place every
+    view gives mass to."""
+    size = 16
+    a, b = torch.tensor([0.2, 0.2, 0.5]), torch.tensor([0.8, 0.8, 0.5])
+    sharp = [gaussian_heatmaps(p[None, None], UNIT, size, sigma=0.5)[:, :1] for p in (a, b)]
+    top = 0.8 * sharp[0] + 0.2 * sharp[1]
+    rest = gaussian_heatmaps(b[None, None], UNIT, size, sigma=3.0)[:, 1:]
+    h = torch.cat([top, rest], 1) + 1e-9
+    by_sum, by_product = back_project(h, UNIT, allowed=None), back_project(h.log(), UNIT, allowed=None)
+    assert (by_sum[0, :2] - a[:2]).abs().max() < 1 / size
+    assert (by_product[0] - b).abs().max() < 1 / size
+
+
+def test_view_fusion_picks_the_scores_back_projection_sums():
+    from tgm.config import ModelConfig, RenderConfig
+    from tgm.model.policy import TGMPolicyNet
+
+    logits = torch.randn(2, 3, 8, 8)
+    for fusion, expected in (("sum", logits.flatten(2).softmax(-1)), ("product", logits.flatten(2).log_softmax(-1))):
+        net = TGMPolicyNet(ModelConfig(render=RenderConfig(view_fusion=fusion), widths=[8], text_tokens=0))
+        assert torch.allclose(net._view_scores(logits), expected.view_as(logits))

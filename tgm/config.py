@@ -178,6 +178,10 @@ class RenderConfig(Strict):
     # that often hold a neighbouring object, so stage 2 learns which one the instruction names (docs/decisions.md)
     stage2_noise_m: NonNegFloat = 0.06
     heatmap_sigma_px: PosFloat = 1.5     # Gaussian target width, in pixels of each stage's views
+    # back-projection's score of a voxel from its three views: "sum" of their probabilities (RVT's), or
+    # "product" (the sum of log-probabilities: a voxel scores high only where every view agrees). Inference
+    # only: the loss is per view either way (docs/decisions.md)
+    view_fusion: Literal["sum", "product"] = "sum"
 
 
 class ModelConfig(Strict):

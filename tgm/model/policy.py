@@ -151,8 +151,7 @@ class TGMPolicyNet(nn.Module):
         if not detailed:
             return total, metrics
         with torch.no_grad():
-            pos1 = back_project(F.softmax(out1["heatmap_logits"].flatten(2), -1).view_as(out1["heatmap_logits"]),
-                                bounds1)
+            pos1 = back_project(self._view_scores(out1["heatmap_logits"]), bounds1)
             metrics.update(
                 stage1_error_m=(pos1 - target).norm(dim=1).mean(),
                 rotation_acc=(act["rotation"].argmax(-1) == batch["rotation_bins"]).float().mean(),
@@ -176,6 +175,13 @@ class TGMPolicyNet(nn.Module):
         return torch.stack([n1, heatmap_valid(tp, bounds2, self.stage2.image_size, tm).float().sum()])
 
     # ------------------------------------------------------------------------------------------ inference
+    def _view_scores(self, logits: torch.Tensor) -> torch.Tensor:
+        """Heatmap logits [B, V, S, S] -> the per-view scores back-projection sums (``render.view_fusion``):
+        probabilities ("sum") or log-probabilities ("product")."""
+        flat = logits.flatten(2)
+        p = F.log_softmax(flat, -1) if self.cfg.render.view_fusion == "product" else F.softmax(flat, -1)
+        return p.view_as(logits)
+
     @property
     def device(self) -> torch.device:
         return self.scene_bounds.device
@@ -186,10 +192,10 @@ class TGMPolicyNet(nn.Module):
         tgm.core.action layout, on the same device."""
         b = batch["batch_size"]
         out1, bounds1 = self._stage(self.stage1, batch, as_bounds(self.scene_bounds, b))
-        pos = back_project(_probabilities(out1["heatmap_logits"]), bounds1)
+        pos = back_project(self._view_scores(out1["heatmap_logits"]), bounds1)
         if self.stage2 is not None:
             out2, bounds2 = self._stage(self.stage2, batch, zoom_bounds(pos, self.cfg.render.stage2_crop_m))
-            pos = back_project(_probabilities(out2["heatmap_logits"]), bounds2)
+            pos = back_project(self._view_scores(out2["heatmap_logits"]), bounds2)
             act = self.stage2.action_logits(out2, pos, bounds2)
         else:
             act = self.stage1.action_logits(out1, pos, bounds1)
@@ -248,8 +254,6 @@ def _bin_centres(k: int, device) -> torch.Tensor:
     return _BIN_CENTRES[key]
 
 
-def _probabilities(logits: torch.Tensor) -> torch.Tensor:
-    return F.softmax(logits.flatten(2), dim=-1).view_as(logits)
 
 
 class CheckpointPolicy:
