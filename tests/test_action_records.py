@@ -6,7 +6,7 @@ import numpy as np
 
 from tgm.core.action import Action
 from tgm.evaluate.actions import region_distance
-from tgm.evaluate.keyframes import action_errors, summary
+from tgm.evaluate.keyframes import action_errors, pooled_summary, summary
 from tgm.evaluate.policies import OraclePolicy, RandomPolicy
 from tgm.evaluate.rollout import failure_index, run_episode
 from tgm.sim.env import TgmEnv
@@ -98,6 +98,18 @@ def test_region_distance_and_action_errors():
     assert abs(e["rotation_deg"][0] - 180) < 1e-3 and e["rotation_sym_deg"][0] < 1e-3
     s = summary(e, "val_")
     assert s["val_translation_cm_median"] == 3.0 and s["val_n"] == 1
+
+
+def test_pooled_summary_joins_the_samples_of_several_runs(tmp_path):
+    import json
+
+    def row(task, cm):
+        return {"task": task, "translation_m": cm / 100, "rotation_deg": 1.0, "rotation_sym_deg": 1.0, "gripper_ok": True}
+    for i, rows in enumerate(([row("a", 1), row("b", 9)], [row("a", 3)])):
+        (tmp_path / f"k{i}.json").write_text(json.dumps({"samples": rows}))
+    s = pooled_summary([tmp_path / "k0.json", tmp_path / "k1.json"])
+    assert s["all"]["n"] == 3 and s["all"]["translation_cm_median"] == 3.0
+    assert s["tasks"]["a"]["translation_cm_median"] == 2.0 and s["tasks"]["b"]["n"] == 1
 
 
 def test_failure_table_counts_causes_from_records():

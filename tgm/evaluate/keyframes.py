@@ -63,6 +63,22 @@ def summary(errors: dict, prefix: str = "") -> dict[str, float]:
     return out
 
 
+def pooled_summary(paths) -> dict:
+    """The summary over every sample of several ``--out`` files: all, and per task."""
+    from pathlib import Path
+
+    rows = [r for p in paths for r in json.loads(Path(p).read_text())["samples"]]
+    if not rows:
+        raise ValueError(f"no samples in {', '.join(map(str, paths))}")
+
+    def errors(sel):
+        return {k: np.array([r[k] for r in sel]) for k in ("translation_m", "rotation_deg", "rotation_sym_deg",
+                                                            "gripper_ok")}
+    tasks = sorted({r["task"] for r in rows})
+    return {"files": [str(p) for p in paths], "all": summary(errors(rows)),
+            "tasks": {t: summary(errors([r for r in rows if r["task"] == t])) for t in tasks}}
+
+
 def predict_samples(net, samples: list[dict], batch_size: int = 8) -> np.ndarray:
     """The network's actions for samples (``tgm.model.batch`` samples carrying their ``embedding``)."""
     import torch
@@ -259,6 +275,8 @@ def main(argv=None) -> None:
     ap.add_argument("--policy")
     ap.add_argument("--tasks")
     ap.add_argument("--summarise", help="print the views summary of an --out file of an earlier --views run")
+    ap.add_argument("--pool", nargs="+", metavar="OUT", help="one summary (all, per task) over the samples of "
+                    "several --out files, e.g. one per training seed")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--image-size", type=int, default=128)
     ap.add_argument("--views", action="store_true", help="add the per-view report of each sample")
@@ -270,6 +288,9 @@ def main(argv=None) -> None:
         from pathlib import Path
 
         print(json.dumps(views_summary(json.loads(Path(a.summarise).read_text())["samples"]), indent=1))
+        return
+    if a.pool:
+        print(json.dumps(pooled_summary(a.pool), indent=1))
         return
     if not (a.policy and a.tasks):
         ap.error("--policy and --tasks are required")
