@@ -6,6 +6,9 @@ for stack_cups, not on the base cup). MLflow's episode records alone. Prints one
 
     python benchmarks/wrong_object.py --experiment tgm-study --task stack_cups [--far-m 0.13] [--groups 20]
                                       [--tracking-uri URI]
+    python benchmarks/wrong_object.py --records NAME=episodes.jsonl[,episodes.jsonl...] ... --task stack_cups
+
+(``--records``: the episode records of ``tgm eval`` folders instead of a study's MLflow runs, one name per arm.)
 
 ``--groups N`` also counts the releases by ``variation // N`` (stack_cups: 0 random, 1 black, 2 dark other cups).
 """
@@ -84,9 +87,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--far-m", type=float, default=0.13, help="a release farther than this from the expert's")
     ap.add_argument("--groups", type=int, default=None, help="also count releases by variation // GROUPS")
     ap.add_argument("--tracking-uri", default=None)
+    ap.add_argument("--records", action="append", default=None, metavar="NAME=FILE[,FILE]",
+                    help="episodes.jsonl files of tgm eval (repeatable, one name per arm) instead of MLflow")
     a = ap.parse_args(argv)
-    by_variant = load_records(a.experiment, a.tracking_uri)
-    print(json.dumps({"benchmark": "wrong_object", "experiment": a.experiment, "task": a.task,
+    if a.records:
+        by_variant = {}
+        for item in a.records:
+            name, sep, files = item.partition("=")
+            if not sep or not files:
+                ap.error(f"--records {item!r} must look like NAME=FILE[,FILE]")
+            by_variant[name] = [json.loads(line) for f in files.split(",")
+                                for line in Path(f).read_text().splitlines() if line.strip()]
+    else:
+        by_variant = load_records(a.experiment, a.tracking_uri)
+    print(json.dumps({"benchmark": "wrong_object", "experiment": None if a.records else a.experiment, "task": a.task,
                       "variants": {v: {**wrong_grasps(recs, a.task),
                                        "first_release": first_release(recs, a.task, a.far_m, a.groups)}
                                    for v, recs in sorted(by_variant.items())}}))

@@ -277,6 +277,23 @@ def test_wrong_object_benchmark_finds_the_first_wrong_grasp():
     assert got["actions_median"] == 15.5 and got["expert_plan_length_median"] == 4
 
 
+def test_wrong_object_benchmark_reads_evaluation_folders_records(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("wrong_object", Path(__file__).parents[1] / "benchmarks/wrong_object.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    wrong = {"task": "stack_cups", "failure_cause": "wrong_object", "n_actions": 25, "expert_plan_length": 4,
+             "variation": 0, "events": {"wrong_object": ["cup_base"]},
+             "actions": [{"index": 0, "held": ["cup_base"], "gripper_open": False}]}
+    files = [tmp_path / "a.jsonl", tmp_path / "b.jsonl"]
+    files[0].write_text(json.dumps(wrong) + "\n")
+    files[1].write_text(json.dumps({**wrong, "failure_cause": None, "events": {"wrong_object": []}}) + "\n\n")
+    assert mod.main(["--records", f"arm={files[0]},{files[1]}"]) == 0
+    got = json.loads(capsys.readouterr().out)["variants"]["arm"]
+    assert got["episodes"] == 2 and got["wrong_object"] == 1 and got["first_wrong_grasp_at"] == {"0": 1}
+    with pytest.raises(SystemExit):
+        mod.main(["--records", "no-name"])
+
+
 def test_wrong_object_benchmark_measures_the_first_release_against_the_experts():
     spec = importlib.util.spec_from_file_location("wrong_object", Path(__file__).parents[1] / "benchmarks/wrong_object.py")
     mod = importlib.util.module_from_spec(spec)
