@@ -254,8 +254,6 @@ def _bin_centres(k: int, device) -> torch.Tensor:
     return _BIN_CENTRES[key]
 
 
-
-
 class CheckpointPolicy:
     """A trained TGM-VLA network behind the evaluator's Policy protocol: observation -> fused point cloud
     (the same fusion, crop and subsampling as the replay) -> two-stage prediction -> Action."""
