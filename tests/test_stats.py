@@ -348,3 +348,21 @@ def test_recipe_compare_pairs_arms_by_training_seed(tmp_path):
     assert rows["all"]["diff"] == 37.5 and rows["all"]["seeds"] == 2 and rows["all"]["pairs"] == 8
     assert rows["t"]["diff"] == 25.0 and all(r["holm_p"] >= r["p"] for r in rows.values())
     assert "| b | t | +25.0 |" in mod.markdown(res, None)
+
+
+def test_eval_cost_benchmark_splits_episode_time_into_actions_and_seconds_per_action(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("eval_cost", Path(__file__).parents[1] / "benchmarks/eval_cost.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    run = tmp_path / "evaluate" / "full-rlbench-0"
+    run.mkdir(parents=True)
+    recs = [{"task": "stack_cups", "n_actions": 4, "wall_time_s": 2.0, "success": True, "failure_cause": None},
+            {"task": "stack_cups", "n_actions": 16, "wall_time_s": 6.0, "success": False, "failure_cause": "timeout"},
+            {"task": "open_drawer", "n_actions": 2, "wall_time_s": 0.5, "success": True, "failure_cause": None}]
+    (run / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    got = mod.main([f"a={tmp_path}"])["arms"]["a"]
+    assert got["stack_cups"]["actions_per_episode"] == 10.0 and got["stack_cups"]["action_s"] == 0.4
+    assert got["stack_cups"]["causes"] == {"timeout": 1} and got["all"]["episodes"] == 3
+    assert json.loads(capsys.readouterr().out)["arms"]["a"]["open_drawer"]["episode_s"] == 0.5
+    with pytest.raises(SystemExit):
+        mod.main([f"b={tmp_path / 'empty'}"])
