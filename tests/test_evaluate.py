@@ -280,6 +280,31 @@ def test_worker_process_death_in_pool(tmp_path, monkeypatch):
     assert s["sim_crashes"] == 2
 
 
+@pytest.mark.parametrize("method", ["forkserver", "spawn"])
+def test_pool_workers_see_the_owners_environment_of_the_moment(tmp_path, monkeypatch, method):
+    """A forkserver, once started, forks every later worker from itself: the workers still get the pool owner's
+    environment as it is when the pool starts (here a value set after an earlier pool started the server)."""
+    mod = tmp_path / "env_policy_mod.py"
+    mod.write_text(textwrap.dedent("""
+        import os
+        from tgm.evaluate.policies import RandomPolicy
+
+        class EnvReader(RandomPolicy):
+            def reset(self, env_info):
+                super().reset(env_info)
+                if os.environ.get("TGM_TEST_MARK") != "second":
+                    raise RuntimeError(f"worker saw TGM_TEST_MARK={os.environ.get('TGM_TEST_MARK')}")
+    """))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    kw = dict(suite="rlbench", tasks=["stack_blocks"], perturbations=None, episodes=1, repeats=1, workers=2,
+              progress=False, max_actions=1, start_method=method, retries=0)
+    monkeypatch.setenv("TGM_TEST_MARK", "first")
+    evaluate("random", out_dir=tmp_path / "a", **kw)
+    monkeypatch.setenv("TGM_TEST_MARK", "second")
+    s = evaluate("env_policy_mod:EnvReader", out_dir=tmp_path / "b", **kw)
+    assert s["sim_crashes"] == 0, _lines(tmp_path / "b" / "episodes.jsonl")[0].get("error")
+
+
 def test_colosseum_episodes_override_applies_to_that_suite_only(tmp_path):
     from tgm.config import load_config
     from tgm.evaluate.suites import evaluate_from_config

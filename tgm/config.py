@@ -327,7 +327,8 @@ class EvalConfig(Strict):
     # wall-clock limit of one episode, seconds; None: 30 s per allowed action (max_actions) plus a minute. An
     # episode past it is killed with its worker process and recorded as sim_hang (never dropped)
     episode_timeout_s: PosFloat | None = None
-    start_method: Literal["spawn", "forkserver"] = "spawn"
+    # worker processes: forkserver forks them from a server that imported torch and the simulator once
+    start_method: Literal["spawn", "forkserver"] = "forkserver"
 
 
 class TrackingConfig(Strict):

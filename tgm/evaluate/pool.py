@@ -1,10 +1,10 @@
 """Running planned episodes: the episode worker (a policy and its envs) and the crash-recovering process pool.
 
-Workers are processes ('spawn' by default, or 'forkserver'); each builds its ``EpisodeWorker`` once (the policy,
-and one env per (task, setting)). An exception in an episode (simulator or policy) is retried once in a fresh env;
-a second failure is recorded as ``sim_crash`` with the error. A worker process that dies (a segfault in the
-simulator) breaks the pool: ``CrashRecoveringPool`` restarts it and retries the episodes that were in flight,
-recording ``sim_crash`` after the second loss. An episode still running after ``episode_timeout_s`` (a hung
+Workers are processes ('forkserver' by default: forked from a server that imported torch and the simulator once;
+or 'spawn'); each builds its ``EpisodeWorker`` once (the policy, and one env per (task, setting)). An exception in
+an episode (simulator or policy) is retried once in a fresh env; a second failure is recorded as ``sim_crash`` with
+the error. A worker process that dies (a segfault in the simulator) breaks the pool: ``CrashRecoveringPool``
+restarts it and retries the episodes that were in flight, recording ``sim_crash`` after the second loss. An episode still running after ``episode_timeout_s`` (a hung
 simulator) is killed with its worker process and recorded as ``sim_hang``; the episodes in flight beside it are
 re-run. ``run_in_process`` runs the episodes in this process on one
 ``EpisodeWorker`` (no isolation; used by tests and for debugging).
@@ -117,8 +117,15 @@ def run_in_process(todo, strip_for, emit, worker_args: tuple) -> None:
 _process_worker: EpisodeWorker | None = None
 
 
-def _start_process_worker(*worker_args) -> None:
+# what a forkserver imports once, so that its workers start without importing torch and the simulator
+_PRELOAD = ["torch", "pybullet", "tgm.evaluate.pool", "tgm.evaluate.policies", "tgm.model.policy", "tgm.sim.env"]
+
+
+def _start_process_worker(environ: dict, *worker_args) -> None:
     global _process_worker
+    # a forkserver's child has the server's environment, not the pool owner's: take the owner's
+    os.environ.clear()
+    os.environ.update(environ)
     _process_worker = EpisodeWorker(*worker_args)
 
 
@@ -176,12 +183,14 @@ class CrashRecoveringPool:
 
         workers, retries = self.workers, self.retries
         ctx = mp.get_context(self.start_method)
+        if self.start_method == "forkserver":     # workers fork with the heavy imports done (once per server)
+            ctx.set_forkserver_preload(_PRELOAD)
         queue = list(todo)[::-1]       # pop() from the end keeps plan order
         suspects: list[dict] = []      # in flight when a worker died: re-run alone
         deaths: dict[tuple, int] = {}  # worker deaths of an episode run alone
         while queue or suspects:
             pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_start_process_worker,
-                                       initargs=self.worker_args)
+                                       initargs=(dict(os.environ), *self.worker_args))
             inflight: dict = {}        # future -> (spec, ran alone, submitted at)
             broken = False
             try:
