@@ -46,8 +46,8 @@ def main(argv=None) -> dict:
         if not sep or not name or not folder:
             ap.error(f"expected NAME=DIR, got {arm!r}")
         recs = read_records(Path(folder))
-        out["arms"][name] = {"all": cost(recs),
-                             **{t: cost([r for r in recs if r["task"] == t]) for t in sorted({r["task"] for r in recs})}}
+        tasks = sorted({r["task"] for r in recs})
+        out["arms"][name] = {"all": cost(recs), **{t: cost([r for r in recs if r["task"] == t]) for t in tasks}}
     print(json.dumps(out))
     return out
 

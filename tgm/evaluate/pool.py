@@ -4,10 +4,10 @@ Workers are processes ('forkserver' by default: forked from a server that import
 or 'spawn'); each builds its ``EpisodeWorker`` once (the policy, and one env per (task, setting)). An exception in
 an episode (simulator or policy) is retried once in a fresh env; a second failure is recorded as ``sim_crash`` with
 the error. A worker process that dies (a segfault in the simulator) breaks the pool: ``CrashRecoveringPool``
-restarts it and retries the episodes that were in flight, recording ``sim_crash`` after the second loss. An episode still running after ``episode_timeout_s`` (a hung
-simulator) is killed with its worker process and recorded as ``sim_hang``; the episodes in flight beside it are
-re-run. ``run_in_process`` runs the episodes in this process on one
-``EpisodeWorker`` (no isolation; used by tests and for debugging).
+restarts it and retries the episodes that were in flight, recording ``sim_crash`` after the second loss. An
+episode still running after ``episode_timeout_s`` (a hung simulator) is killed with its worker process and recorded
+as ``sim_hang``; the episodes in flight beside it are re-run. ``run_in_process`` runs the episodes in this process
+on one ``EpisodeWorker`` (no isolation; used by tests and for debugging).
 """
 
 from __future__ import annotations
