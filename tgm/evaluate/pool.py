@@ -182,8 +182,10 @@ class CrashRecoveringPool:
         import multiprocessing as mp
 
         workers, retries = self.workers, self.retries
-        ctx = mp.get_context(self.start_method)
-        if self.start_method == "forkserver":     # workers fork with the heavy imports done (once per server)
+        # forkserver where the platform has it (not Windows): workers fork with the heavy imports done
+        method = self.start_method if self.start_method in mp.get_all_start_methods() else "spawn"
+        ctx = mp.get_context(method)
+        if method == "forkserver":
             ctx.set_forkserver_preload(_PRELOAD)
         queue = list(todo)[::-1]       # pop() from the end keeps plan order
         suspects: list[dict] = []      # in flight when a worker died: re-run alone
