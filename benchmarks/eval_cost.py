@@ -16,6 +16,8 @@ import json
 from collections import Counter
 from pathlib import Path
 
+from tgm.evaluate.records import RecordLog
+
 
 def cost(records: list[dict]) -> dict:
     """Figures of one group of episode records."""
@@ -33,7 +35,7 @@ def read_records(folder: Path) -> list[dict]:
     files = sorted(folder.rglob("episodes.jsonl"))
     if not files:
         raise SystemExit(f"no episodes.jsonl under {folder}")
-    return [json.loads(line) for f in files for line in f.read_text().splitlines() if line.strip()]
+    return [r for f in files for r in RecordLog(f).load(repair=False)]
 
 
 def main(argv=None) -> dict:

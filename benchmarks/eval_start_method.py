@@ -20,13 +20,14 @@ import tempfile
 _CHILD = """
 import json, os, sys, time
 from tgm.evaluate import evaluate
+from tgm.evaluate.records import RecordLog
 if __name__ == "__main__":
     policy, tasks, episodes, workers, method, out = sys.argv[1:]
     t0 = time.perf_counter()
     evaluate(policy, "rlbench", tasks.split(","), None, episodes=int(episodes), repeats=1, workers=int(workers),
              out_dir=out, progress=False, start_method=method)
     wall = time.perf_counter() - t0
-    recs = [json.loads(x) for x in open(os.path.join(out, "episodes.jsonl"))]
+    recs = RecordLog(os.path.join(out, "episodes.jsonl")).load(repair=False)
     print(json.dumps({"wall_s": wall, "episodes_s": sum(r["wall_time_s"] for r in recs), "episodes": len(recs),
                       "success": sorted(f"{r['task']}:{r['seed']}:{r['success']}" for r in recs)}))
 """
