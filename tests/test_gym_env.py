@@ -136,3 +136,23 @@ def test_the_observation_carries_each_cameras_robot_mask():
         np.testing.assert_array_equal((sem & MASK_ROBOT) > 0, stacked["robot"] > 0)
     finally:
         env.close()
+
+
+def test_a_semantic_env_carries_the_named_objects_mask_to_the_policys_cloud():
+    """``env.semantic`` (the oracle-grounding diagnostic): observations also hold ``<camera>_semantic``, and the
+    policy's cloud takes its label bits from it, the named cup's points marked ``MASK_NAMED``; off by default."""
+    from tgm.core.pointcloud import stacked_cloud
+    from tgm.core.types import MASK_NAMED, MASK_ROBOT
+
+    env = TgmEnv("stack_cups", image_size=32)
+    try:
+        obs, _ = env.reset(seed=0)
+        assert "front_semantic" not in obs and "semantic" not in env.stack(obs)
+        env.semantic = True
+        obs, _ = env.reset(seed=0)
+        stacked = env.stack(obs)
+        np.testing.assert_array_equal((stacked["semantic"] & MASK_ROBOT) > 0, stacked["robot"] > 0)
+        _, _, labels = stacked_cloud(stacked, 4096, np.random.default_rng(0))
+        assert 0 < ((labels & MASK_NAMED) > 0).mean() < 0.2 and ((labels & MASK_ROBOT) > 0).any()
+    finally:
+        env.close()

@@ -219,3 +219,35 @@ def test_dropping_the_robots_points_renders_and_predicts_as_the_scene_without_th
         drop.predict(pts, rgb, EMB)
     with pytest.raises(ValueError, match="predate"):     # a training batch from demos recorded before the bit
         drop.train().loss(scene, generator=torch.Generator().manual_seed(0))
+
+
+def test_the_oracle_grounding_map_is_the_named_objects_mask():
+    """model.color_grounding_oracle: the first grounding map is the rendered mask of the points labelled
+    MASK_NAMED (zeros without labels), so what the network predicts follows the label, not the colour read."""
+    from tgm.core.types import MASK_NAMED
+    from tgm.model.network import ColorGrounding
+
+    rng = np.random.default_rng(0)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 3000, 400)
+    sem = np.r_[np.zeros(3000, np.uint8), np.zeros(400, np.uint8), np.full(400, MASK_NAMED, np.uint8)]  # blue named
+    views = render_views(torch.tensor(pts), torch.tensor(rgb), size=16, named=torch.tensor(sem > 0))
+    px = views.rgb[0].permute(0, 2, 3, 1)
+    blue = (px - torch.tensor([30, 30, 200]) / 255.0).abs().amax(-1) < 0.02
+    assert blue.any() and torch.equal(views.named[0, :, 0] > 0, blue)
+    g = ColorGrounding(1, [1])
+    with torch.no_grad():
+        g.proj[0].weight.fill_(1.0)
+        g.proj[0].bias.zero_()
+    out = g(views, g.colors(torch.randn(1, 5, 1), None), [torch.zeros(3, 1, 16, 16)])[0][:, 0]
+    assert torch.equal(out > 0.5, blue)
+    with pytest.raises(ValueError, match="needs model.color_grounding"):
+        _tiny(color_grounding_oracle=True)
+    net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_oracle=True)).eval()
+    heat = {}
+    for name, labels in (("blue", sem), ("red", np.r_[np.zeros(3000), np.ones(400), np.zeros(400)].astype(np.uint8)),
+                         ("none", None)):
+        batch = collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB, semantic=labels)])
+        with torch.no_grad():
+            heat[name] = net._stage(net.stage1, batch, net.scene_bounds[None])[0]["heatmap_logits"]
+    assert not torch.allclose(heat["blue"], heat["red"]) and not torch.allclose(heat["none"], heat["blue"])
+    assert net.loss(collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB, semantic=sem)] * 2))[0].isfinite()

@@ -233,6 +233,9 @@ class ModelConfig(Strict):
     # weight of a loss that teaches the first colour read to match the named object's points (the replay's
     # semantic mask, where a task names an object by colour); 0 = the grounding learns from the action loss alone
     color_grounding_loss: NonNegFloat = 0.0
+    # diagnostic, privileged: the grounding's first map is the named object's mask from the simulator's labels, in
+    # training and at evaluation, so the cup choice is given and what remains is measured (docs/decisions.md)
+    color_grounding_oracle: bool = False
 
 
     @model_validator(mode="after")
@@ -242,6 +245,8 @@ class ModelConfig(Strict):
                              f"transformer_heads = {self.transformer_heads}")
         if self.color_grounding_loss and not self.color_grounding:
             raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it teaches)")
+        if self.color_grounding_oracle and not self.color_grounding:
+            raise ValueError("model.color_grounding_oracle needs model.color_grounding >= 1 (the map it replaces)")
         return self
 
 

@@ -94,11 +94,14 @@ def labelled_cloud(rgb, depth, intrinsics, extrinsics, labels, max_points: int, 
 def stacked_cloud(obs: dict, max_points: int, rng: np.random.Generator
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """A stacked observation (``tgm.sim.env.stack_observation``) -> its ``labelled_cloud``, the subset drawn as
-    the replay draws it, labelled ``MASK_ROBOT`` on the robot's points where it has the ``robot`` mask."""
+    the replay draws it, labelled ``MASK_ROBOT`` on the robot's points where it has the ``robot`` mask, or with
+    the full label bits where it has the ``semantic`` mask (World.observe's, a privileged diagnostic)."""
     from tgm.core.types import MASK_ROBOT
 
     robot = obs.get("robot")
     labels = None if robot is None else np.asarray(robot, np.uint8) * MASK_ROBOT
+    if obs.get("semantic") is not None:
+        labels = np.asarray(obs["semantic"], np.uint8)
     return labelled_cloud(obs["rgb"], obs["depth"], obs["intrinsics"], obs["extrinsics"], labels, max_points, rng)
 
 

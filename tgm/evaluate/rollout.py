@@ -145,8 +145,8 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     if expert_reference is None:
         expert_reference = bool(getattr(policy, "needs_observation", True))
     plan = expert_plan(env, seed, max_actions) if expert_reference else None
-    want_frames = strip_path is not None
-    observe = bool(render or want_frames)
+    env.semantic = bool(getattr(policy, "needs_semantic", False))     # the label bits: diagnostics only
+    observe = bool(render or strip_path is not None)
     if observe:
         obs, info = env.reset(seed=int(seed))
         obs = env.stack(obs)
@@ -159,7 +159,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
     box = region(world, plan) if callable(region) else world.object_box()
     monitor = CollisionMonitor(world)
     world.step_hooks.append(monitor)
-    trace = _Trace(env, box, plan, monitor, strip_camera if want_frames else None, obs)
+    trace = _Trace(env, box, plan, monitor, strip_camera if strip_path is not None else None, obs)
     policy.reset({**info, "env": env, "seed": int(seed)})
 
     success, cause, n_actions = False, None, 0
@@ -202,7 +202,7 @@ def run_episode(env, policy, seed: int, *, max_actions: int = 25, render: bool =
         "expert_plan": None if plan is None else [a[:3] for a in plan],
         "object_region": [[round(float(v), 4) for v in box[0]], [round(float(v), 4) for v in box[1]]],
     }
-    if want_frames:
+    if strip_path is not None:
         status = "success" if success else f"failed: {cause}"
         header = f"{env.task_name} [{env.perturbation or 'none'}] seed {seed}: '{instruction}' -> {status}"
         record["strip"] = str(write_strip(strip_path, trace.frames, header, trace.captions))

@@ -96,6 +96,8 @@ class ColorGrounding(nn.Module):
         b, v, _, s, _ = views.rgb.shape
         rgb = views.rgb.permute(0, 1, 3, 4, 2)                                       # [B, V, S, S, 3]
         match = self.match(rgb, colors[:, None, None, None]) * views.occupancy[:, :, 0, ..., None]
+        if views.named is not None:            # the oracle diagnostic: the first map is the named object's mask
+            match = torch.cat([views.named[:, :, 0, ..., None], match[..., 1:]], dim=-1)
         match = match.permute(0, 1, 4, 2, 3).reshape(b * v, -1, s, s)
         return [f + proj(F.adaptive_max_pool2d(match, f.shape[-2:])) for f, proj in zip(feats, self.proj)]
 

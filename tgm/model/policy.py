@@ -86,8 +86,15 @@ class TGMPolicyNet(nn.Module):
 
     def render(self, batch: dict, bounds, size: int):
         batch = self.scene_points(batch)
+        named = None
+        if self.cfg.color_grounding_oracle:     # zeros where no label says which object the instruction names
+            from tgm.core.types import MASK_NAMED
+
+            sem = batch.get("semantic")
+            named = torch.zeros(len(batch["points"]), dtype=torch.bool, device=batch["points"].device) \
+                if sem is None else (sem & MASK_NAMED) > 0
         return render_views(batch["points"], batch["rgb"], bounds, size, batch_index=batch["batch_index"],
-                            batch_size=batch["batch_size"], invert=self.invert)
+                            batch_size=batch["batch_size"], invert=self.invert, named=named)
 
     def _stage(self, net: StageNet, batch: dict, bounds: torch.Tensor):
         views = self.render(batch, bounds, net.image_size)
@@ -260,6 +267,11 @@ class CheckpointPolicy:
 
     needs_observation = True
     name = "tgm"
+
+    @property
+    def needs_semantic(self) -> bool:
+        """Whether observations must carry the simulator's label bits (the oracle grounding diagnostic)."""
+        return bool(getattr(self.net.cfg, "color_grounding_oracle", False))
 
     def __init__(self, net: TGMPolicyNet, embeddings: dict, max_points: int = 8192, text_encoder=None,
                  seed: int = 0):

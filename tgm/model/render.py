@@ -54,6 +54,7 @@ class RenderedViews(NamedTuple):
     coords: torch.Tensor            # normalised xyz of the winning point, 0 where empty
     occupancy: torch.Tensor         # 1 where a point landed
     bounds: torch.Tensor            # [B, 6] the cube each sample was rendered in
+    named: torch.Tensor | None = None   # [B, V, 1, S, S] 1 where the winning point is the named object's; None if not asked
 
     def geometry(self) -> torch.Tensor:
         """Depth, coordinates and occupancy stacked: ``[B, V, 5, S, S]``."""
@@ -141,12 +142,13 @@ def pack_clouds(points: Sequence, rgb: Sequence) -> tuple[torch.Tensor, torch.Te
 
 def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, size: int = 64,
                  batch_index: torch.Tensor | None = None, batch_size: int | None = None,
-                 invert: bool = True, views: Sequence[str] = VIEWS) -> RenderedViews:
+                 invert: bool = True, views: Sequence[str] = VIEWS, named=None) -> RenderedViews:
     """Z-buffer a batch of clouds into orthographic views.
 
     ``points`` [N, 3] world xyz and ``rgb`` [N, 3] (uint8 0..255 or float 0..1) are the packed clouds of a batch;
     ``batch_index`` [N] says which cloud each point belongs to (None: one cloud). ``bounds`` is one cube for all
     clouds or [B, 6], one per cloud (the stage-2 zoomed crops). Points outside their cloud's cube are dropped.
+    ``named`` [N] (bool or 0/1): a per-point mask carried to the pixels by the same z-buffer (``RenderedViews.named``).
     The returned images are views of [C, B, V, S, S] buffers (not contiguous): the first convolution copies them.
     """
     points = torch.as_tensor(points, dtype=torch.float32)
@@ -213,7 +215,9 @@ def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, s
         return t.view(-1, batch_size, n_views, size, size).permute(1, 2, 0, 3, 4)
 
     inverted = img(occ - g[:3]) if invert else None                          # 1 - rgb on points, 0 elsewhere
-    return RenderedViews(img(g[:3]), inverted, img(depth.unsqueeze(0)), img(g[3:]), img(occ.unsqueeze(0)), b)
+    mask = None if named is None else img(torch.cat([torch.as_tensor(named, device=device).float(),
+                                                     torch.zeros(1, device=device)]).index_select(0, winner)[None])
+    return RenderedViews(img(g[:3]), inverted, img(depth.unsqueeze(0)), img(g[3:]), img(occ.unsqueeze(0)), b, mask)
 
 
 def view_grid_scores(heatmaps: torch.Tensor) -> torch.Tensor:

@@ -79,6 +79,8 @@ def gym_observation(stacked: dict, instruction: str) -> dict:
         out[f"{name}_rgb"] = np.ascontiguousarray(stacked["rgb"][i])
         out[f"{name}_depth"] = np.ascontiguousarray(stacked["depth"][i], dtype=np.float32)
         out[f"{name}_robot"] = np.ascontiguousarray(stacked["robot"][i], dtype=np.uint8)
+        if "semantic" in stacked:
+            out[f"{name}_semantic"] = np.ascontiguousarray(stacked["semantic"][i], dtype=np.uint8)
     out["intrinsics"] = np.asarray(stacked["intrinsics"], np.float32)
     out["extrinsics"] = np.asarray(stacked["extrinsics"], np.float32)
     out["gripper_pose"] = np.asarray(stacked["gripper_pose"], np.float32)
@@ -93,12 +95,15 @@ def stack_observation(obs: dict, camera_names) -> dict:
     """A ``gym_observation`` dict -> the stacked layout (``rgb`` [C,H,W,3], ``depth`` and ``robot`` [C,H,W],
     ``camera_names``, scalar ``gripper_open``) that the episode recorder and the policies read."""
     names = list(camera_names)
-    return {"rgb": np.stack([obs[f"{n}_rgb"] for n in names]), "depth": np.stack([obs[f"{n}_depth"] for n in names]),
-            "robot": np.stack([obs[f"{n}_robot"] for n in names]),
-            "intrinsics": obs["intrinsics"], "extrinsics": obs["extrinsics"], "camera_names": names,
-            "gripper_pose": obs["gripper_pose"], "gripper_open": np.float32(obs["gripper_open"][0]),
-            "joint_positions": obs["joint_positions"], "joint_velocities": obs["joint_velocities"],
-            "instruction": obs["instruction"]}
+    out = {"rgb": np.stack([obs[f"{n}_rgb"] for n in names]), "depth": np.stack([obs[f"{n}_depth"] for n in names]),
+           "robot": np.stack([obs[f"{n}_robot"] for n in names]),
+           "intrinsics": obs["intrinsics"], "extrinsics": obs["extrinsics"], "camera_names": names,
+           "gripper_pose": obs["gripper_pose"], "gripper_open": np.float32(obs["gripper_open"][0]),
+           "joint_positions": obs["joint_positions"], "joint_velocities": obs["joint_velocities"],
+           "instruction": obs["instruction"]}
+    if f"{names[0]}_semantic" in obs:
+        out["semantic"] = np.stack([obs[f"{n}_semantic"] for n in names])
+    return out
 
 
 class TgmEnv(gym.Env):
@@ -127,6 +132,9 @@ class TgmEnv(gym.Env):
         self.seed: int | None = None
         self.named = 0
         self.n_actions = 0
+        # observations also carry ``<camera>_semantic``, the label bits (World.observe's ``semantic``): privileged,
+        # for diagnostics only (model.color_grounding_oracle); not part of observation_space
+        self.semantic = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Build the episode of ``seed`` (without a seed: one drawn from the environment's generator, itself
@@ -170,7 +178,7 @@ class TgmEnv(gym.Env):
 
     def observe(self) -> dict:
         """Render every camera: an element of ``observation_space``."""
-        return gym_observation(self.world.observe(), self.instruction)
+        return gym_observation(self.world.observe(semantic=self.semantic), self.instruction)
 
     def stack(self, obs: dict) -> dict:
         """``stack_observation`` with this environment's cameras."""
