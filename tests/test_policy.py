@@ -251,3 +251,39 @@ def test_the_oracle_grounding_map_is_the_named_objects_mask():
             heat[name] = net._stage(net.stage1, batch, net.scene_bounds[None])[0]["heatmap_logits"]
     assert not torch.allclose(heat["blue"], heat["red"]) and not torch.allclose(heat["none"], heat["blue"])
     assert net.loss(collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB, semantic=sem)] * 2))[0].isfinite()
+
+
+def test_the_teacher_forced_grounding_map_is_the_mask_in_training_and_the_thresholded_read_at_inference():
+    """model.color_grounding_teacher: where a training sample has a named mask the first map is that mask; where
+    it has none (-1), and always at inference, it is the first colour read's match thresholded at 0.5."""
+    from tgm.core.types import MASK_NAMED
+    from tgm.model.network import ColorGrounding
+
+    rng = np.random.default_rng(0)
+    pts, rgb = _scene(rng, (0.1, 0.0, 0.04), 3000, 400)
+    sem = np.r_[np.zeros(3400, np.uint8), np.full(400, MASK_NAMED, np.uint8)]          # the blue cube named
+    views = render_views(torch.tensor(pts), torch.tensor(rgb), size=16, named=torch.tensor(sem > 0))
+    px = views.rgb[0].permute(0, 2, 3, 1)
+    red = (px - torch.tensor([200, 30, 30]) / 255.0).abs().amax(-1) < 0.02
+    blue = views.named[0, :, 0] > 0
+    g = ColorGrounding(1, [1], teacher=True)
+    with torch.no_grad():                    # the colour read is the red cube's: the map disagrees with the mask
+        g.color.weight.zero_()
+        g.color.bias.copy_(torch.logit(torch.tensor([200, 30, 30]) / 255.0))
+        g.proj[0].weight.fill_(1.0)
+        g.proj[0].bias.zero_()
+    colors = g.colors(torch.randn(1, 5, 1), None)
+
+    def first_map(v):
+        return g(v, colors, [torch.zeros(3, 1, 16, 16)])[0][:, 0]
+    assert torch.equal(first_map(views), blue.float())
+    for unlabelled in (views._replace(named=torch.full_like(views.named, -1.0)), views._replace(named=None)):
+        assert torch.equal(first_map(unlabelled), red.float())
+    with pytest.raises(ValueError, match="needs model.color_grounding_loss"):
+        _tiny(color_grounding=1, color_grounding_teacher=True)
+    net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_loss=1.0, color_grounding_teacher=True))
+    labelled = collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB, semantic=sem)])
+    assert net.loss(labelled)[0].isfinite()
+    net.eval()                               # inference reads no labels
+    bare = collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB)])
+    assert torch.equal(net.predict_batch(labelled), net.predict_batch(bare))

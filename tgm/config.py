@@ -236,6 +236,9 @@ class ModelConfig(Strict):
     # diagnostic, privileged: the grounding's first map is the named object's mask from the simulator's labels, in
     # training and at evaluation, so the cup choice is given and what remains is measured (docs/decisions.md)
     color_grounding_oracle: bool = False
+    # teacher forcing of the first map: in training the named object's mask where a sample has one, otherwise (and
+    # at inference) the first colour read's match thresholded at 0.5; needs the grounding loss to learn the read
+    color_grounding_teacher: bool = False
 
 
     @model_validator(mode="after")
@@ -247,6 +250,9 @@ class ModelConfig(Strict):
             raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it teaches)")
         if self.color_grounding_oracle and not self.color_grounding:
             raise ValueError("model.color_grounding_oracle needs model.color_grounding >= 1 (the map it replaces)")
+        if self.color_grounding_teacher and (self.color_grounding_oracle or not self.color_grounding_loss):
+            raise ValueError("model.color_grounding_teacher needs model.color_grounding_loss > 0 (the read it "
+                             "thresholds at inference) and excludes model.color_grounding_oracle")
         return self
 
 

@@ -101,8 +101,8 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
                          first: int = 0) -> list[dict]:
     """Samples of the expert's keyframes on validation seeds ``val_seed(0, first .. first + episodes - 1)`` of
     each task: the fused cloud observed before each keyframe (subsampled as ``CheckpointPolicy`` does, with the
-    robot's label bits), the instruction, the gripper state and the keyframe index. Episodes where the expert
-    fails are skipped."""
+    full label bits: the robot's and the named object's), the instruction, the gripper state and the keyframe
+    index. Episodes where the expert fails are skipped."""
     from tgm.core.pointcloud import stacked_cloud
     from tgm.model.batch import make_sample
     from tgm.sim.env import TgmEnv
@@ -111,6 +111,7 @@ def validation_keyframes(tasks, episodes: int, sim_options: dict | None = None, 
     out = []
     for task in tasks:
         env = TgmEnv(task, **(sim_options or {}))
+        env.semantic = True
         try:
             for i in range(first, first + episodes):
                 seed = val_seed(0, i)

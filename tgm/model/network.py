@@ -71,8 +71,9 @@ class ColorGrounding(nn.Module):
     distance, 0 where empty) is max-pooled to every encoder scale and added through a 1x1 conv. Without it the
     words meet the pixels only through FiLM and the transformer's low-resolution tokens."""
 
-    def __init__(self, k: int, widths):
+    def __init__(self, k: int, widths, teacher: bool = False):
         super().__init__()
+        self.teacher = teacher
         self.query = nn.Parameter(torch.randn(k, widths[-1]) * 0.02)
         self.color = nn.Linear(widths[-1], 3)
         self.log_sharpness = nn.Parameter(torch.full((k,), 3.0))
@@ -96,8 +97,12 @@ class ColorGrounding(nn.Module):
         b, v, _, s, _ = views.rgb.shape
         rgb = views.rgb.permute(0, 1, 3, 4, 2)                                       # [B, V, S, S, 3]
         match = self.match(rgb, colors[:, None, None, None]) * views.occupancy[:, :, 0, ..., None]
-        if views.named is not None:            # the oracle diagnostic: the first map is the named object's mask
-            match = torch.cat([views.named[:, :, 0, ..., None], match[..., 1:]], dim=-1)
+        first = views.named[:, :, 0, ..., None] if views.named is not None else None    # the oracle's mask
+        if self.teacher:        # the read's match thresholded, replaced by the mask where a sample has one (>= 0)
+            hard = (match[..., :1] > 0.5).float()
+            first = hard if first is None else torch.where(first >= 0, first, hard)
+        if first is not None:
+            match = torch.cat([first, match[..., 1:]], dim=-1)
         match = match.permute(0, 1, 4, 2, 3).reshape(b * v, -1, s, s)
         return [f + proj(F.adaptive_max_pool2d(match, f.shape[-2:])) for f, proj in zip(feats, self.proj)]
 
@@ -160,7 +165,8 @@ class StageNet(nn.Module):
         feat = N_VIEWS * (widths[0] * self.patch ** 2 + widths[-1])
         self.action_mlp = nn.Sequential(nn.Linear(feat + cond, 256), nn.GELU(),
                                         nn.Linear(256, 3 * ROTATION_BINS + 2 + 2))
-        self.grounding = ColorGrounding(int(cfg.color_grounding), widths) if cfg.color_grounding else None
+        self.grounding = ColorGrounding(int(cfg.color_grounding), widths, bool(cfg.color_grounding_teacher)) \
+            if cfg.color_grounding else None
 
     def forward(self, views: RenderedViews, text: torch.Tensor, proprio: torch.Tensor | None = None) -> dict:
         """``text``: instruction features [B, 1 + T, D] (``tgm.model.text.instruction_features``: pooled row,

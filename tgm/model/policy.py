@@ -86,15 +86,20 @@ class TGMPolicyNet(nn.Module):
 
     def render(self, batch: dict, bounds, size: int):
         batch = self.scene_points(batch)
-        named = None
-        if self.cfg.color_grounding_oracle:     # zeros where no label says which object the instruction names
+        named, teacher = None, self.cfg.color_grounding_teacher and self.training
+        if self.cfg.color_grounding_oracle or teacher:     # the named object's mask (0 without labels)
             from tgm.core.types import MASK_NAMED
 
             sem = batch.get("semantic")
             named = torch.zeros(len(batch["points"]), dtype=torch.bool, device=batch["points"].device) \
                 if sem is None else (sem & MASK_NAMED) > 0
-        return render_views(batch["points"], batch["rgb"], bounds, size, batch_index=batch["batch_index"],
-                            batch_size=batch["batch_size"], invert=self.invert, named=named)
+        views = render_views(batch["points"], batch["rgb"], bounds, size, batch_index=batch["batch_index"],
+                             batch_size=batch["batch_size"], invert=self.invert, named=named)
+        if teacher:             # -1 on the samples without a named object: the grounding uses its own read there
+            has = torch.zeros(batch["batch_size"], device=named.device).index_add_(
+                0, batch["batch_index"].to(named.device), named.float()) > 0
+            views = views._replace(named=torch.where(has[:, None, None, None, None], views.named, -1.0))
+        return views
 
     def _stage(self, net: StageNet, batch: dict, bounds: torch.Tensor):
         views = self.render(batch, bounds, net.image_size)
