@@ -5,7 +5,8 @@
 For every keyframe of the expert on validation seeds (``tgm.evaluate.keyframes.validation_keyframes``, whose label
 bits mark the named object) the first colour read by each stage's ``ColorGrounding`` is matched against every
 point, and each palette-coloured object of the scene gets the mean match of its points (the points within the
-object's footprint, 5 cm of its centre in xy, above the table). Per policy and stage: how often the named object
+object's footprint, 5 cm of its centre in xy, above the table; only keyframes whose objects stand more than 10 cm
+apart, so no footprint holds another object's points). Per policy and stage: how often the named object
 has the highest mean match (``choice_acc``, the grounding's cup choice), the per-point precision and recall of
 match > 0.5 against the named mask, and the RGB distance of the colour read to the named palette colour; also per
 stack_cups mode (the other cups of random, black or dark colours). Prints ONE JSON line.
@@ -59,7 +60,9 @@ def measure(policy: str, tasks: list[str], episodes: int) -> dict:
     rows = []
     for s in samples:
         named = [o for o in s.get("objects", []) if o["named"]]
-        if len(named) != 1 or s.get("semantic") is None:
+        xy = np.array([o["xy"] for o in s.get("objects", [])]).reshape(-1, 2)
+        apart = len(xy) < 2 or np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(len(xy), 1)].min() > 0.1
+        if len(named) != 1 or s.get("semantic") is None or not apart:   # a stacked cup hides whose points are whose
             continue
         pts, rgb = np.asarray(s["points"]), torch.as_tensor(np.asarray(s["rgb"]), dtype=torch.float32) / 255.0
         sem = (np.asarray(s["semantic"]) & MASK_NAMED) > 0
