@@ -156,7 +156,7 @@ def test_colour_grounding_marks_the_pixels_of_the_colour_its_words_name_and_lear
     grounding = [m for m in net.modules() if isinstance(m, ColorGrounding)]
     assert grounding and all(m.query.grad.abs().sum() > 0 and m.color.weight.grad.abs().sum() > 0
                              for m in grounding)
-    assert not any(isinstance(m, ColorGrounding) for m in TGMPolicyNet(_tiny()).modules())
+    assert not any(isinstance(m, ColorGrounding) for m in TGMPolicyNet(_tiny(color_grounding=0, color_grounding_loss=0, color_grounding_teacher=False)).modules())
 
 
 def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_objects():
@@ -184,10 +184,11 @@ def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_object
     assert torch.allclose(g.colors(tok, None)[0, 0], torch.tensor([200, 30, 30]) / 255.0, atol=0.05)
     assert grounding_loss(g, g.colors(tok, None), {**batch, "semantic": torch.zeros_like(batch["semantic"])}) == 0
     with pytest.raises(ValueError, match="needs model.color_grounding"):
-        _tiny(color_grounding_loss=1.0)
+        _tiny(color_grounding=0)
     net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_loss=1.0))
     _, metrics = net.loss(batch)
-    assert "loss_grounding" in metrics and "loss_grounding" not in TGMPolicyNet(_tiny(color_grounding=1)).loss(batch)[1]
+    assert "loss_grounding" in metrics and "loss_grounding" not in TGMPolicyNet(
+        _tiny(color_grounding=1, color_grounding_loss=0, color_grounding_teacher=False)).loss(batch)[1]
 
 
 def test_dropping_the_robots_points_renders_and_predicts_as_the_scene_without_them():
@@ -241,8 +242,9 @@ def test_the_oracle_grounding_map_is_the_named_objects_mask():
     out = g(views, g.colors(torch.randn(1, 5, 1), None), [torch.zeros(3, 1, 16, 16)])[0][:, 0]
     assert torch.equal(out > 0.5, blue)
     with pytest.raises(ValueError, match="needs model.color_grounding"):
-        _tiny(color_grounding_oracle=True)
-    net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_oracle=True)).eval()
+        _tiny(color_grounding=0, color_grounding_loss=0, color_grounding_teacher=False, color_grounding_oracle=True)
+    net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_oracle=True, color_grounding_loss=0,
+                             color_grounding_teacher=False)).eval()
     heat = {}
     for name, labels in (("blue", sem), ("red", np.r_[np.zeros(3000), np.ones(400), np.zeros(400)].astype(np.uint8)),
                          ("none", None)):
@@ -280,7 +282,7 @@ def test_the_teacher_forced_grounding_map_is_the_mask_in_training_and_the_thresh
     for unlabelled in (views._replace(named=torch.full_like(views.named, -1.0)), views._replace(named=None)):
         assert torch.equal(first_map(unlabelled), red.float())
     with pytest.raises(ValueError, match="needs model.color_grounding_loss"):
-        _tiny(color_grounding=1, color_grounding_teacher=True)
+        _tiny(color_grounding=1, color_grounding_loss=0)
     net = TGMPolicyNet(_tiny(color_grounding=1, color_grounding_loss=1.0, color_grounding_teacher=True))
     labelled = collate([make_sample(pts, rgb, "x", np.zeros(8), embedding=EMB, semantic=sem)])
     assert net.loss(labelled)[0].isfinite()

@@ -228,17 +228,18 @@ class ModelConfig(Strict):
     # (docs/decisions.md)
     rotation_sigma_bins: NonNegFloat = 1.5
     # colour grounding: this many colours read from the instruction's tokens (attention pools -> RGB), each a
-    # per-pixel match map of the rendered views added to every encoder scale; 0 = off (docs/decisions.md)
-    color_grounding: NonNegInt = 0
+    # per-pixel match map of the rendered views added to every encoder scale; 0 = off, with the loss at 0 and the
+    # teacher off (the recipe: docs/decisions.md "Teacher-forced colour grounding")
+    color_grounding: NonNegInt = 2
     # weight of a loss that teaches the first colour read to match the named object's points (the replay's
     # semantic mask, where a task names an object by colour); 0 = the grounding learns from the action loss alone
-    color_grounding_loss: NonNegFloat = 0.0
+    color_grounding_loss: NonNegFloat = 1.0
     # diagnostic, privileged: the grounding's first map is the named object's mask from the simulator's labels, in
     # training and at evaluation, so the cup choice is given and what remains is measured (docs/decisions.md)
     color_grounding_oracle: bool = False
     # teacher forcing of the first map: in training the named object's mask where a sample has one, otherwise (and
     # at inference) the first colour read's match thresholded at 0.5; needs the grounding loss to learn the read
-    color_grounding_teacher: bool = False
+    color_grounding_teacher: bool = True
 
 
     @model_validator(mode="after")
@@ -246,13 +247,15 @@ class ModelConfig(Strict):
         if self.widths[-1] % self.transformer_heads:
             raise ValueError(f"the transformer width widths[-1] = {self.widths[-1]} must be a multiple of "
                              f"transformer_heads = {self.transformer_heads}")
+        off = "; model.color_grounding=0 turns the grounding off with model.color_grounding_loss=0 and " \
+              "model.color_grounding_teacher=false"
         if self.color_grounding_loss and not self.color_grounding:
-            raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it teaches)")
+            raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it teaches)" + off)
         if self.color_grounding_oracle and not self.color_grounding:
             raise ValueError("model.color_grounding_oracle needs model.color_grounding >= 1 (the map it replaces)")
-        if self.color_grounding_teacher and (self.color_grounding_oracle or not self.color_grounding_loss):
+        if self.color_grounding_teacher and not self.color_grounding_loss:
             raise ValueError("model.color_grounding_teacher needs model.color_grounding_loss > 0 (the read it "
-                             "thresholds at inference) and excludes model.color_grounding_oracle")
+                             "thresholds at inference)" + off)
         return self
 
 

@@ -111,13 +111,15 @@ def grounding_loss(grounding: ColorGrounding, colors: torch.Tensor, batch: dict)
     """Balanced binary cross-entropy of the first colour's match on every point against the named object's mask
     (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has."""
     bi, sem = batch["batch_index"], (batch["semantic"] & MASK_NAMED) > 0
-    m = grounding.match(batch["rgb"].float() / 255.0, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
     n = colors.new_zeros(colors.shape[0])
     n_pos = n.index_add(0, bi, sem.float())
+    has = n_pos > 0
+    keep = has[bi]                           # only the points of samples with a mask (the others weigh 0)
+    bi, sem = bi[keep], sem[keep]
+    m = grounding.match(batch["rgb"][keep].float() / 255.0, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
     pos = n.index_add(0, bi, -m.log() * sem) / n_pos.clamp(min=1)
     neg = n.index_add(0, bi, -(1 - m).log() * ~sem) / n.index_add(0, bi, (~sem).float()).clamp(min=1)
-    has = (n_pos > 0).float()
-    return ((pos + neg) * has).sum() / has.sum().clamp(min=1)
+    return (pos + neg).sum() / has.float().sum().clamp(min=1)
 
 
 class StageNet(nn.Module):

@@ -151,7 +151,8 @@ class TGMPolicyNet(nn.Module):
             act = self.stage1.action_logits(out1, target, bounds1)
         if self.cfg.color_grounding_loss and self.stage1.grounding is not None and "semantic" in batch:
             stages = [(self.stage1, out1)] + ([(self.stage2, out2)] if self.stage2 is not None else [])
-            loss_g = sum(grounding_loss(net.grounding, out["colors"], batch) for net, out in stages)
+            seen = self.scene_points(batch)     # the points the views show
+            loss_g = sum(grounding_loss(net.grounding, out["colors"], seen) for net, out in stages)
             metrics["loss_grounding"] = loss_g.detach()
             total = total + self.cfg.color_grounding_loss * loss_g
         loss_rot = rotation_cross_entropy(act["rotation"], batch["rotation_bins"], self.cfg.rotation_sigma_bins)

@@ -22,6 +22,8 @@ import torch
 
 FORMAT = 2
 FILES = ("policy.json", "model.safetensors", "text.safetensors")
+# model keys whose default changed: a policy.json written before them was trained with these values
+_BEFORE_KEYS = {"color_grounding": 0, "color_grounding_loss": 0.0, "color_grounding_teacher": False}
 
 
 class PolicyFolderError(ValueError):
@@ -88,7 +90,8 @@ def read_policy_folder(path, device: str | torch.device = "cpu"):
         if want and hashlib.sha256(f.read_bytes()).hexdigest() != want:
             raise PolicyFolderError(f"{f}: checksum differs from {meta_path.name} (truncated or altered)")
     try:
-        net = TGMPolicyNet(ModelConfig.model_validate(meta["config"]["model"]), text_dim=meta["text_dim"])
+        net = TGMPolicyNet(ModelConfig.model_validate({**_BEFORE_KEYS, **meta["config"]["model"]}),
+                           text_dim=meta["text_dim"])
     except (KeyError, TypeError, ValueError) as e:
         raise PolicyFolderError(f"{meta_path}: not a policy description ({type(e).__name__}: {e})") from None
     try:
