@@ -43,6 +43,12 @@ def _stage_colours(net, sample) -> list:
     return got
 
 
+def _summary(rows: list[dict]) -> dict:
+    med = lambda k: round(float(np.median([r[k] for r in rows])), 3)  # noqa: E731
+    return {"n": len(rows), "choice_acc": round(float(np.mean([r["choice_ok"] for r in rows])), 3),
+            "precision_median": med("precision"), "recall_median": med("recall"), "rgb_error_median": med("rgb_error")}
+
+
 def measure(policy: str, tasks: list[str], episodes: int) -> dict:
     import torch
 
@@ -87,13 +93,11 @@ def measure(policy: str, tasks: list[str], episodes: int) -> dict:
         sel = [r for r in rows if r["stage"] == stage]
         by_mode = defaultdict(list)
         for r in sel:      # stack_cups' variation: colour + 20 x mode (random, black, dark)
-            by_mode[("random", "black", "dark")[int(r["variation"]) // 20] if r["task"] == "stack_cups" else "-"].append(r)
-        summ = lambda rs: {"n": len(rs), "choice_acc": round(float(np.mean([r["choice_ok"] for r in rs])), 3),  # noqa: E731
-                           "precision_median": round(float(np.median([r["precision"] for r in rs])), 3),
-                           "recall_median": round(float(np.median([r["recall"] for r in rs])), 3),
-                           "rgb_error_median": round(float(np.median([r["rgb_error"] for r in rs])), 3)}
-        out["stages"][f"stage{stage}"] = {"all": summ(sel), "modes": {k: summ(v) for k, v in sorted(by_mode.items())},
-                                          "wrong_colours": sorted({r["colour"] for r in sel if not r["choice_ok"]})}
+            mode = ("random", "black", "dark")[int(r["variation"]) // 20] if r["task"] == "stack_cups" else "-"
+            by_mode[mode].append(r)
+        out["stages"][f"stage{stage}"] = {
+            "all": _summary(sel), "modes": {k: _summary(v) for k, v in sorted(by_mode.items())},
+            "wrong_colours": sorted({r["colour"] for r in sel if not r["choice_ok"]})}
     return out
 
 

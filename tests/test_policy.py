@@ -156,7 +156,8 @@ def test_colour_grounding_marks_the_pixels_of_the_colour_its_words_name_and_lear
     grounding = [m for m in net.modules() if isinstance(m, ColorGrounding)]
     assert grounding and all(m.query.grad.abs().sum() > 0 and m.color.weight.grad.abs().sum() > 0
                              for m in grounding)
-    assert not any(isinstance(m, ColorGrounding) for m in TGMPolicyNet(_tiny(color_grounding=0, color_grounding_loss=0, color_grounding_teacher=False)).modules())
+    off = _tiny(color_grounding=0, color_grounding_loss=0, color_grounding_teacher=False)
+    assert not any(isinstance(m, ColorGrounding) for m in TGMPolicyNet(off).modules())
 
 
 def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_objects():

@@ -250,7 +250,8 @@ class ModelConfig(Strict):
         off = "; model.color_grounding=0 turns the grounding off with model.color_grounding_loss=0 and " \
               "model.color_grounding_teacher=false"
         if self.color_grounding_loss and not self.color_grounding:
-            raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it teaches)" + off)
+            raise ValueError("model.color_grounding_loss needs model.color_grounding >= 1 (the colours it "
+                             "teaches)" + off)
         if self.color_grounding_oracle and not self.color_grounding:
             raise ValueError("model.color_grounding_oracle needs model.color_grounding >= 1 (the map it replaces)")
         if self.color_grounding_teacher and not self.color_grounding_loss:

@@ -54,7 +54,7 @@ class RenderedViews(NamedTuple):
     coords: torch.Tensor            # normalised xyz of the winning point, 0 where empty
     occupancy: torch.Tensor         # 1 where a point landed
     bounds: torch.Tensor            # [B, 6] the cube each sample was rendered in
-    named: torch.Tensor | None = None   # [B, V, 1, S, S] 1 where the winning point is the named object's; None if not asked
+    named: torch.Tensor | None = None   # [B, V, 1, S, S] 1 where the winning point is the named object's
 
     def geometry(self) -> torch.Tensor:
         """Depth, coordinates and occupancy stacked: ``[B, V, 5, S, S]``."""
