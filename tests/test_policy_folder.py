@@ -89,3 +89,22 @@ def test_an_evaluation_folder_is_not_resumed_for_a_policy_retrained_in_place(fol
     write_policy_folder(path, net, cfg, emb)                       # retrained into the same folder
     with pytest.raises(ValueError, match="policy_weights"):
         evaluate(**kw)
+
+
+def test_a_policy_written_before_the_grounding_was_the_recipe_loads_without_it(tmp_path):
+    """A policy.json without the colour-grounding keys (written before they became the defaults) was trained
+    without the grounding: it loads with the grounding off, weights and all."""
+    from tgm.model.network import ColorGrounding
+
+    off = ["model.color_grounding=0", "model.color_grounding_loss=0", "model.color_grounding_teacher=false"]
+    cfg = load_config("smoke", "full", ["model.widths=[8,16]", "model.render.image_size=16",
+                                        "model.render.stage2_image_size=16", *off])
+    net = TGMPolicyNet(cfg.model)
+    config = cfg.model_dump(mode="json")
+    for key in ("color_grounding", "color_grounding_loss", "color_grounding_teacher", "color_grounding_oracle"):
+        del config["model"][key]
+    write_policy_folder(tmp_path / "policy", net, config, {"a": np.zeros((1 + cfg.model.text_tokens, net.text_dim),
+                                                                        np.float32)})
+    back, _, _ = read_policy_folder(tmp_path / "policy")
+    assert back.cfg.color_grounding == 0 and not back.cfg.color_grounding_teacher
+    assert not any(isinstance(m, ColorGrounding) for m in back.modules())
