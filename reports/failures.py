@@ -18,6 +18,7 @@ episodes with a target outside the object region.
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 from pathlib import Path
 
@@ -138,7 +139,8 @@ def load_records(experiment: str, tracking_uri: str | None = None, parent_run_id
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--records", type=Path, action="append", required=True, help="episodes.jsonl (repeatable)")
+    ap.add_argument("--records", type=Path, action="append", required=True,
+                    help="episodes.jsonl, or gzipped (.gz; repeatable)")
     ap.add_argument("--variant", action="append", help="a name per --records (default: the folder names)")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--json", action="store_true", help="print the per-task numbers as JSON")
@@ -146,7 +148,8 @@ def main(argv=None) -> None:
     ap.add_argument("--refresh-regions", action="store_true", help="recompute the object regions from the tasks")
     a = ap.parse_args(argv)
     names = a.variant or [p.parent.name for p in a.records]
-    by_variant = {n: [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+    read = lambda p: gzip.decompress(p.read_bytes()).decode() if p.suffix == ".gz" else p.read_text()  # noqa: E731
+    by_variant = {n: [json.loads(line) for line in read(p).splitlines() if line.strip()]
                   for n, p in zip(names, a.records)}
     if a.refresh_regions:
         from tgm.evaluate.actions import refresh_regions

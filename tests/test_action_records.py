@@ -185,3 +185,23 @@ def test_counterfactual_instructions_name_the_other_objects_and_variations():
     summary = counterfactual_summary(rows)
     assert sum(c.get("variation", {}).get("pairs", 0) for k, c in summary.items() if k.startswith("open_drawer")) == \
         sum(r["object"] is None for r in rows)
+
+
+def test_the_failure_analysis_reads_gzipped_records_as_plain_ones(tmp_path, capsys):
+    """``tgm_reports.failures --records R.jsonl.gz``: the committed records of docs/results/records are gzipped."""
+    import gzip
+    import json
+
+    from tgm_reports.failures import main
+
+    recs = [{"task": "stack_cups", "seed": 1, "success": True, "failure_cause": None, "actions": []},
+            {"task": "stack_cups", "seed": 2, "success": False, "failure_cause": "timeout", "failed_at": 24,
+             "actions": []}]
+    text = "".join(json.dumps(r) + "\n" for r in recs)
+    (tmp_path / "e.jsonl").write_text(text)
+    (tmp_path / "e.jsonl.gz").write_bytes(gzip.compress(text.encode()))
+    out = []
+    for name in ("e.jsonl", "e.jsonl.gz"):
+        main(["--records", str(tmp_path / name), "--variant", "v", "--json"])
+        out.append(json.loads(capsys.readouterr().out))
+    assert out[0] == out[1] and out[0]["v"]["stack_cups"]["success"] == 1
