@@ -55,7 +55,8 @@ def measure(policy: str, tasks: list[str], episodes: int) -> dict:
     from tgm.core.types import MASK_NAMED
     from tgm.evaluate.keyframes import validation_keyframes, with_embeddings
     from tgm.evaluate.policies import load_policy
-    from tgm.sim.colors import COLORS
+    from tgm.sim.colors import COLOR_NAMES, COLORS
+    from tgm.sim.tasks.stack_cups import MODES
 
     torch.set_num_threads(1)
     pol = load_policy(policy)
@@ -92,8 +93,8 @@ def measure(policy: str, tasks: list[str], episodes: int) -> dict:
     for stage in sorted({r["stage"] for r in rows}):
         sel = [r for r in rows if r["stage"] == stage]
         by_mode = defaultdict(list)
-        for r in sel:      # stack_cups' variation: colour + 20 x mode (random, black, dark)
-            mode = ("random", "black", "dark")[int(r["variation"]) // 20] if r["task"] == "stack_cups" else "-"
+        for r in sel:      # stack_cups' variation: colour + len(COLOR_NAMES) x mode
+            mode = MODES[int(r["variation"]) // len(COLOR_NAMES)] if r["task"] == "stack_cups" else "-"
             by_mode[mode].append(r)
         out["stages"][f"stage{stage}"] = {
             "all": _summary(sel), "modes": {k: _summary(v) for k, v in sorted(by_mode.items())},

@@ -98,10 +98,9 @@ def stacked_cloud(obs: dict, max_points: int, rng: np.random.Generator
     the full label bits where it has the ``semantic`` mask (World.observe's, a privileged diagnostic)."""
     from tgm.core.types import MASK_ROBOT
 
-    robot = obs.get("robot")
-    labels = None if robot is None else np.asarray(robot, np.uint8) * MASK_ROBOT
-    if obs.get("semantic") is not None:
-        labels = np.asarray(obs["semantic"], np.uint8)
+    robot, semantic = obs.get("robot"), obs.get("semantic")
+    labels = np.asarray(semantic, np.uint8) if semantic is not None else \
+        None if robot is None else np.asarray(robot, np.uint8) * MASK_ROBOT
     return labelled_cloud(obs["rgb"], obs["depth"], obs["intrinsics"], obs["extrinsics"], labels, max_points, rng)
 
 

@@ -277,7 +277,7 @@ class CheckpointPolicy:
     @property
     def needs_semantic(self) -> bool:
         """Whether observations must carry the simulator's label bits (the oracle grounding diagnostic)."""
-        return bool(getattr(self.net.cfg, "color_grounding_oracle", False))
+        return self.net.cfg.color_grounding_oracle
 
     def __init__(self, net: TGMPolicyNet, embeddings: dict, max_points: int = 8192, text_encoder=None,
                  seed: int = 0):
