@@ -192,6 +192,33 @@ def test_the_grounding_loss_teaches_the_first_colour_read_to_be_the_named_object
         _tiny(color_grounding=1, color_grounding_loss=0, color_grounding_teacher=False)).loss(batch)[1]
 
 
+def test_the_grounding_loss_over_distinct_colours_is_the_per_point_loss():
+    """The loss sums over (sample, colour, mask bit) with counts; it equals the balanced cross-entropy written
+    out point by point, in value and in its gradients (other label bits ignored, a sample without a mask out)."""
+    from tgm.core.types import MASK_NAMED, MASK_ROBOT
+    from tgm.model.network import ColorGrounding, grounding_loss
+
+    rng = np.random.default_rng(3)
+    palette = rng.integers(0, 256, (12, 3)).astype(np.uint8)
+    n = (400, 300, 250)
+    bi = torch.from_numpy(np.repeat(np.arange(3), n))
+    rgb = torch.from_numpy(palette[rng.integers(0, 12, sum(n))])
+    sem = torch.from_numpy((rng.random(sum(n)) < 0.2) * MASK_NAMED + (rng.random(sum(n)) < 0.3) * MASK_ROBOT)
+    sem = sem.to(torch.uint8)
+    sem[bi == 1] &= ~MASK_NAMED & 0xFF                        # the second sample names nothing
+    torch.manual_seed(0)
+    g = ColorGrounding(2, [8])
+    colors = torch.rand(3, 2, 3, requires_grad=True)
+    loss = grounding_loss(g, colors, {"batch_index": bi, "rgb": rgb, "semantic": sem})
+    grads = torch.autograd.grad(loss, [colors, g.log_sharpness])
+    m = g.match(rgb.float() / 255.0, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
+    pos = (sem & MASK_NAMED) > 0
+    ref = sum((-m[(bi == b) & pos].log()).mean() + (-(1 - m[(bi == b) & ~pos]).log()).mean() for b in (0, 2)) / 2
+    assert torch.allclose(loss, ref, rtol=1e-5)
+    for got, want in zip(grads, torch.autograd.grad(ref, [colors, g.log_sharpness])):
+        assert torch.allclose(got, want, rtol=1e-4, atol=1e-6)
+
+
 def test_dropping_the_robots_points_renders_and_predicts_as_the_scene_without_them():
     """model.robot_points = "drop": the points whose label bits mark the robot leave every view, in training and
     at inference; the named object's bit alone drops nothing; without label bits, or in training without any

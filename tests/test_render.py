@@ -123,6 +123,25 @@ def test_zoomed_cube_per_sample_bounds():
             assert out.occupancy[b, v, 0, 8, 8] == 1
 
 
+def test_per_sample_cubes_match_single_renders_with_their_named_mask():
+    # stage 2's cubes: the batch render (which drops the points outside each cube first) gives every cloud the
+    # pixels, colours, depths and named mask of that cloud rendered alone in its cube
+    rng = np.random.default_rng(5)
+    clouds = [rng.random((n, 3)).astype(np.float32) for n in (300, 80, 500)]
+    colours = [rng.integers(0, 256, (len(c), 3)).astype(np.uint8) for c in clouds]
+    named = [rng.random(len(c)) < 0.3 for c in clouds]
+    centres = torch.tensor([[0.5, 0.5, 0.5], [0.2, 0.7, 0.4], [0.8, 0.3, 0.6]])
+    pts, rgb, bi = pack_clouds(clouds, colours)
+    batch = render_views(pts, rgb, zoom_bounds(centres, 0.3), size=10, batch_index=bi,
+                         named=torch.from_numpy(np.concatenate(named)))
+    for i, (c, col, m) in enumerate(zip(clouds, colours, named)):
+        single = render_views(torch.tensor(c), torch.tensor(col), zoom_bounds(centres[i], 0.3), size=10,
+                              named=torch.from_numpy(m))
+        for field in ("rgb", "inverted_rgb", "depth", "coords", "occupancy", "named"):
+            assert torch.equal(getattr(batch, field)[i], getattr(single, field)[0]), field
+        assert 0 < single.occupancy.sum() < single.occupancy.numel()
+
+
 def test_back_project_and_gaussian_targets_recover_the_point():
     rng = np.random.default_rng(3)
     lo, hi = np.array(SCENE_BOUNDS[:3]), np.array(SCENE_BOUNDS[3:])

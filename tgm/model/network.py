@@ -109,16 +109,25 @@ class ColorGrounding(nn.Module):
 
 def grounding_loss(grounding: ColorGrounding, colors: torch.Tensor, batch: dict) -> torch.Tensor:
     """Balanced binary cross-entropy of the first colour's match on every point against the named object's mask
-    (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has."""
+    (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has.
+
+    A point's term depends only on its sample, its RGB and its mask bit, and a cloud has few distinct colours
+    (about 150 of 8,192 points: flat-shaded meshes), so the sum runs over those triples weighted by their counts:
+    the same loss as per point (docs/decisions.md)."""
     bi, sem = batch["batch_index"], (batch["semantic"] & MASK_NAMED) > 0
+    rgb = batch["rgb"].long()
+    key = (bi.long() << 25) | (sem.long() << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+    key, count = torch.unique(key, return_counts=True)
+    bi, sem, count = key >> 25, ((key >> 24) & 1).bool(), count.to(colors.dtype)
     n = colors.new_zeros(colors.shape[0])
-    n_pos = n.index_add(0, bi, sem.float())
+    n_pos = n.index_add(0, bi, count * sem)
     has = n_pos > 0
     keep = has[bi]                           # only the points of samples with a mask (the others weigh 0)
-    bi, sem = bi[keep], sem[keep]
-    m = grounding.match(batch["rgb"][keep].float() / 255.0, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
-    pos = n.index_add(0, bi, -m.log() * sem) / n_pos.clamp(min=1)
-    neg = n.index_add(0, bi, -(1 - m).log() * ~sem) / n.index_add(0, bi, (~sem).float()).clamp(min=1)
+    key, bi, sem, count = key[keep], bi[keep], sem[keep], count[keep]
+    urgb = torch.stack([(key >> s) & 255 for s in (16, 8, 0)], dim=1).to(colors.dtype) / 255.0
+    m = grounding.match(urgb, colors[bi, :1])[..., 0].clamp(1e-4, 1 - 1e-4)
+    pos = n.index_add(0, bi, -m.log() * (count * sem)) / n_pos.clamp(min=1)
+    neg = n.index_add(0, bi, -(1 - m).log() * (count * ~sem)) / n.index_add(0, bi, count * ~sem).clamp(min=1)
     return (pos + neg).sum() / has.float().sum().clamp(min=1)
 
 

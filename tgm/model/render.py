@@ -167,6 +167,11 @@ def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, s
     if batch_size > 1 and batch_index is not None and b.stride(0) != 0:
         bp = b.index_select(0, batch_index)                                  # per-cloud cubes (stage 2)
         n = (points - bp[:, :3]) / (bp[:, 3:] - bp[:, :3])
+        if device.type == "cpu":    # a zoomed cube holds a few percent of the cloud: render only those points
+            keep = ((n >= 0) & (n <= 1)).all(dim=1).nonzero().squeeze(1)    # (in order: ties resolve alike)
+            n, rgb, batch_index = n[keep], torch.as_tensor(rgb)[keep], batch_index[keep]
+            named = None if named is None else torch.as_tensor(named)[keep]
+            n_pts = n.shape[0]
     else:
         n = (points - b[0, :3]) / (b[0, 3:] - b[0, :3])
     # channel-first rows with one zero "dummy point" at index N: empty pixels gather it, so no masking is needed
