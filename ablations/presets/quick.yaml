@@ -1,9 +1,9 @@
 # quick: the README's main job, minutes on a 2-core CPU, complete tables with real numbers. Scale only.
 # Three tasks with few keyframes and no colour-named target besides stack_cups; 40 demos per task, balanced over
 # the variations; 2400 steps at batch 4 and lr 2e-3. The runs behind these values: docs/decisions.md.
-# cost (benchmarks/preset_cost.py, one thread of this 2-core CPU at load 11: docs/results/device/preset_cost.json):
-# 6 policies x 2400 steps at 0.76 s/step = 3.1 core-hours of training, 396 episodes at 8.6 s = 0.9 h; GPU: no GPU
-# step measured.
+# cost (the main job at 1f9b4b7, two processes on this 2-core CPU: docs/results/main_job_eval_cost_grounding.json):
+# 6 trainings of 2400 steps in 1,135 s of summed wall, 312 evaluation episodes in 575 s of worker time; no GPU step
+# measured.
 demos: {tasks: [stack_cups, meat_off_grill, open_drawer], episodes_per_task: 40, workers: 2}
 # stage 2: the default's 0.2 m cube over 24 px (8 mm pixels, faster steps than the default's 32)
 model: {render: {stage2_image_size: 24}}
