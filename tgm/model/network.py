@@ -112,8 +112,8 @@ def grounding_loss(grounding: ColorGrounding, colors: torch.Tensor, batch: dict)
     (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has.
 
     A point's term depends only on its sample, its RGB and its mask bit, and a cloud has few distinct colours
-    (about 150 of 8,192 points: flat-shaded meshes), so the sum runs over those triples weighted by their counts:
-    the same loss as per point (docs/decisions.md)."""
+    (flat-shaded meshes: about 130 of 11,000 points a sample in quick's batches, benchmarks/train_step_ab.py), so
+    the sum runs over those triples weighted by their counts: the same loss as point by point."""
     bi, sem = batch["batch_index"], (batch["semantic"] & MASK_NAMED) > 0
     rgb = batch["rgb"].long()
     key = (bi.long() << 25) | (sem.long() << 24) | (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
