@@ -140,6 +140,23 @@ def pack_clouds(points: Sequence, rgb: Sequence) -> tuple[torch.Tensor, torch.Te
     return torch.cat(pts), torch.cat(cols), batch_index
 
 
+def _normalised(points: torch.Tensor, b: torch.Tensor, batch_index, batch_size: int):
+    """Each point in its cloud's cube (unit coordinates), and the indices of the points kept, or None for all.
+
+    One cube for all clouds when bounds were one row (expanded, stride 0): decided from the layout, never from the
+    values, so the renderer never waits on the device; a materialised [B, 6] gives the same pixels. Per-cloud
+    cubes (stage 2) hold a few percent of a cloud: on the CPU only those points are rendered (in order, so ties
+    resolve alike)."""
+    if not (batch_size > 1 and batch_index is not None and b.stride(0) != 0):
+        return (points - b[0, :3]) / (b[0, 3:] - b[0, :3]), None
+    bp = b.index_select(0, batch_index)
+    n = (points - bp[:, :3]) / (bp[:, 3:] - bp[:, :3])
+    if points.device.type != "cpu":
+        return n, None
+    keep = ((n >= 0) & (n <= 1)).all(dim=1).nonzero().squeeze(1)
+    return n[keep], keep
+
+
 def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, size: int = 64,
                  batch_index: torch.Tensor | None = None, batch_size: int | None = None,
                  invert: bool = True, views: Sequence[str] = VIEWS, named=None) -> RenderedViews:
@@ -162,18 +179,11 @@ def render_views(points: torch.Tensor, rgb: torch.Tensor, bounds=SCENE_BOUNDS, s
     if n_pts >= 1 << _INDEX_BITS:
         raise ValueError("too many points in one render call for the packed key")
     b = as_bounds(bounds, batch_size, device)
-    # one cube for all clouds when bounds were one row (expanded, stride 0): decided from the layout, never from
-    # the values, so the renderer never waits on the device; a materialised [B, 6] gives the same pixels
-    if batch_size > 1 and batch_index is not None and b.stride(0) != 0:
-        bp = b.index_select(0, batch_index)                                  # per-cloud cubes (stage 2)
-        n = (points - bp[:, :3]) / (bp[:, 3:] - bp[:, :3])
-        if device.type == "cpu":    # a zoomed cube holds a few percent of the cloud: render only those points
-            keep = ((n >= 0) & (n <= 1)).all(dim=1).nonzero().squeeze(1)    # (in order: ties resolve alike)
-            n, rgb, batch_index = n[keep], torch.as_tensor(rgb)[keep], batch_index[keep]
-            named = None if named is None else torch.as_tensor(named)[keep]
-            n_pts = n.shape[0]
-    else:
-        n = (points - b[0, :3]) / (b[0, 3:] - b[0, :3])
+    n, keep = _normalised(points, b, batch_index, batch_size)
+    if keep is not None:
+        rgb, batch_index = torch.as_tensor(rgb)[keep], batch_index[keep]
+        named = None if named is None else torch.as_tensor(named)[keep]
+        n_pts = n.shape[0]
     # channel-first rows with one zero "dummy point" at index N: empty pixels gather it, so no masking is needed
     n_t = torch.zeros(3, n_pts + 1, device=device)
     n_t[:, :n_pts] = n.t()
