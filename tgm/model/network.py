@@ -112,7 +112,7 @@ def grounding_loss(grounding: ColorGrounding, colors: torch.Tensor, batch: dict)
     (``batch["semantic"]``), averaged over the samples whose mask has points; 0 where none has.
 
     A point's term depends only on its sample, its RGB and its mask bit, and a cloud has few distinct colours
-    (flat-shaded meshes: about 140 of 11,500 points a sample in quick's batches, benchmarks/train_step_ab.py), so
+    (flat-shaded meshes: about 130 of 11,000 points a sample in quick's batches, benchmarks/train_step_ab.py), so
     the sum runs over those triples weighted by their counts: the same loss as point by point."""
     bi, sem = batch["batch_index"], (batch["semantic"] & MASK_NAMED) > 0
     rgb = batch["rgb"].long()
