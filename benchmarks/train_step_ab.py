@@ -5,7 +5,7 @@ speed hits both alike: for changes of ``grounding_loss`` (tgm/model/network.py) 
 
     python benchmarks/train_step_ab.py --replay R --ref COMMIT [--steps 100]
 
-Quick's full model, batch 4, one thread, augmentation and collate outside the timing. Prints ONE JSON line.
+Quick's full model at quick's batch size, one thread, augmentation and collate outside the timing. Prints ONE JSON line.
 """
 
 from __future__ import annotations
@@ -50,10 +50,9 @@ def main(argv=None) -> dict:
     from tgm.augment.mixup import MixupPool
     from tgm.augment.pipeline import augment_for_training
     from tgm.config import load_config
-    from tgm.data.replay.reader import ReplayBuffer
     from tgm.model.batch import collate
-    from tgm.train.loop import _optimizer, load_samples
-    from train_throughput import _text_features
+    from tgm.train.loop import _optimizer
+    from train_throughput import replay_samples
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:
@@ -62,20 +61,13 @@ def main(argv=None) -> dict:
     arms = {"ref": (old_net.grounding_loss, old_render.render_views),
             "tree": (network.grounding_loss, render.render_views)}
     cfg = load_config("quick", "full", [])
-    buf = ReplayBuffer(args.replay)
-    samples = load_samples(buf)
-    rng0 = np.random.default_rng(0)
-    emb = {t: _text_features(rng0, cfg.model.text_tokens) for t in sorted({s["instruction"] for s in samples})}
-    for s in samples:
-        s["embedding"] = emb[s["instruction"]]
     tc = cfg.train
-    order = buf.sampler(4, seed=0, task_balance=tc.task_balance, keyframe_period=tc.keyframe_period,
-                        demo_aug_period=tc.demo_aug_period)
+    samples, order = replay_samples(args.replay, cfg, tc.batch_size)
     pool = MixupPool(samples, np.random.default_rng(0))
     nets = {}
     for k in arms:
         torch.manual_seed(0)
-        net = policy.TGMPolicyNet(cfg.model, text_dim=len(next(iter(emb.values()))[0]))
+        net = policy.TGMPolicyNet(cfg.model, text_dim=samples[0]["embedding"].shape[-1])
         nets[k] = (net, _optimizer(net, tc))
     cpu, losses, distinct = dict.fromkeys(arms, 0.0), {k: [] for k in arms}, []
     for i in range(args.steps + 3):

@@ -73,6 +73,25 @@ def _synthetic_samples(n: int, points: int, tokens: int, seed: int = 0) -> list[
     return out
 
 
+def replay_samples(replay: str, cfg, batch_size: int):
+    """A replay's samples with random instruction features (one per instruction) and the training sampler
+    ``cfg.train`` configures: ``(samples, sampler)``."""
+    import numpy as np
+
+    from tgm.data.replay.reader import ReplayBuffer
+    from tgm.train.loop import load_samples
+
+    buf = ReplayBuffer(replay)
+    samples = load_samples(buf)
+    rng0 = np.random.default_rng(0)
+    emb = {t: _text_features(rng0, cfg.model.text_tokens) for t in sorted({s["instruction"] for s in samples})}
+    for s in samples:
+        s["embedding"] = emb[s["instruction"]]
+    tc = cfg.train
+    return samples, buf.sampler(batch_size, seed=0, task_balance=tc.task_balance, keyframe_period=tc.keyframe_period,
+                                demo_aug_period=tc.demo_aug_period)
+
+
 def _parse_config(spec: str) -> tuple[str, list[str]]:
     variant, _, rest = spec.partition("@")
     return variant, [o for o in re.split(r",(?![^\[]*\])", rest) if o]     # commas inside [...] are the value's
@@ -95,18 +114,7 @@ def _measure(preset: str, spec: str, device: str, steps: int, warmup: int, repla
     cfg = load_config(preset, variant, overrides)
     bs = cfg.train.batch_size
     if replay:
-        from tgm.data.replay.reader import ReplayBuffer
-        from tgm.train.loop import load_samples
-
-        buf = ReplayBuffer(replay)
-        samples = load_samples(buf)
-        rng0 = np.random.default_rng(0)
-        emb = {t: _text_features(rng0, cfg.model.text_tokens) for t in sorted({s["instruction"] for s in samples})}
-        for s in samples:
-            s["embedding"] = emb[s["instruction"]]
-        tc = cfg.train
-        order = buf.sampler(bs, seed=0, task_balance=tc.task_balance, keyframe_period=tc.keyframe_period,
-                            demo_aug_period=tc.demo_aug_period)
+        samples, order = replay_samples(replay, cfg, bs)
         next_batch = order.next_batch
     else:
         samples = _synthetic_samples(64, cfg.replay.max_points, cfg.model.text_tokens)
